@@ -1,0 +1,131 @@
+# gs default configuration. Every key a run uses is here; scenarios and user files override parts.
+# Units are in the key names (_m metres, _s seconds, _m_s metres/second, _deg degrees ...).
+# Frame: world, x/y on the floor, z up, origin where the lab puts it.
+version: 1
+name: default
+description: Four Crazyflies tracking a Turtlebot3 Burger on the paper-like path.
+
+swarm:
+  grid_spacing_m: 0.6        # spacing of generated starting positions (--uavs beyond the list)
+
+# Applied to every UAV before its own keys (order: uav_defaults -> uav_types.<type> -> uavs.<name>).
+uav_defaults:
+  type: cf21
+  uri: null                  # null: the command picks the backend (gs sim: sim://, gs fly: the mock)
+  initial_yaw_deg: 0.0
+
+uav_types:
+  cf21:                      # Crazyflie 2.1 with a 250 mAh LiPo
+    battery_warn_v: 3.6      # no takeoff below this
+    battery_critical_v: 3.3  # land and leave the formation below this
+
+uavs:                        # starting positions on the floor, >= 0.3 m apart
+  cf1: {initial_pos_m: [-0.6, -0.9, 0.0]}
+  cf2: {initial_pos_m: [0.0, -0.9, 0.0]}
+  cf3: {initial_pos_m: [0.6, -0.9, 0.0]}
+  cf4: {initial_pos_m: [0.0, -1.5, 0.0]}
+
+controller:
+  # Eq. 3-5: u_i = -k1 (e_i + lambda de_i) + mass a_t - k2 sum_j (1 - a / r_ij^2) p_ij.
+  # With k1 = k2 = a = 1 the equilibrium ring spacing is 0.84 m for 2 UAVs, 0.88 m for 3,
+  # 0.80 m for 4 (ring radius 0.57 m, outside the Burger's 0.1 m footprint plus a 0.3 m Flow-deck
+  # exclusion zone), 0.72 m for 5 and 0.54 m for 8: comfortable for Crazyflies in a small lab.
+  k1: 1.0                    # [1/s^2] pull of each UAV to the point above the target
+  k2: 1.0                    # [m/s^2] weight of the pairwise potential V = r + a/r
+  lambda: 1.5                # [s] derivative weight: damping k1*lambda = 1.5 /s (zeta 0.75 alone)
+  a: 1.0                     # [m^2] potential constant: V's minimum for an isolated pair is at 1 m
+  mass: 1.0                  # the paper's m (normalised, as in its analysis)
+  altitude_m: 0.5            # formation altitude above the target (Flow deck: keep 0.3..1.5 m)
+  # Limits: applied per UAV to the commanded acceleration (norm clamp) and to the velocity the
+  # setpoint asks for (norm clamp). They are the one place where the paper's guarantee can weaken:
+  # a clamped repulsion is weaker than the proof assumes. 0 disables a limit.
+  max_speed_m_s: 0.8         # below the firmware's 1 m/s PID cap, so the CF can follow
+  max_accel_m_s2: 2.0        # about 11 deg of tilt
+  feedback: reference        # reference | measured (see README: "Closing the loop")
+  setpoint: full_state       # full_state (pos+vel+acc feedforward) | position
+  position_gain_1_s: 2.0     # the firmware PID's xy position gain, used by `measured` to lead the setpoint
+  deviation_alarm_m: 0.3     # reference mode: |reference - estimate| above this raises an alarm
+  reseed_on_deviation: true  # ... and re-seeds that UAV's reference from its estimate
+
+scheduler:
+  rate_hz: 20.0              # setpoint and control rate (the paper's lab: 20 Hz)
+
+mission:
+  duration_s: 60.0           # length of the tracking phase; takeoff and landing come on top
+  takeoff_duration_s: 2.5    # high-level commander takeoff time
+  takeoff_timeout_s: 6.0     # a UAV not at altitude by then is failed
+  land_duration_s: 2.5
+  land_timeout_s: 6.0
+  connect_timeout_s: 10.0
+  fly_with_missing: true     # fly the UAVs that connected when some did not
+
+failure:                     # a scripted failure (also --fail-at/--fail-uav/--fail-mode)
+  at_s: null                 # seconds after tracking starts; null: none
+  uav: null                  # null: the last UAV
+  mode: land                 # land (it lands by itself) | motors (it drops) | link (goes silent)
+
+detection:                   # how the mission notices a failure from what it observes
+  stale_s: 0.3               # state estimate older than this: link lost
+  altitude_drop_m: 0.2       # tracking UAV this far below the formation altitude: failed
+  landed_z_m: 0.05           # below this a UAV counts as on the ground
+
+safety:
+  collision_distance_m: 0.15 # pairs closer than this count as a collision
+  min_separation_m: 0.3      # pairs closer than this raise a separation event
+
+metrics:                     # what "converged" means in summary.json
+  centroid_tol_m: 0.1        # formation centre within this of the target (x-y)
+  rate_tol_m_s: 0.05         # every pairwise distance changing slower than this
+  hold_s: 2.0                # ... continuously for this long
+
+sim:
+  model: crazyflie           # crazyflie (firmware-like PID, Flow-deck estimate) | ideal (the paper's double integrator)
+  seed: 1
+  substep_s: 0.01            # physics step
+  world_frame_reset: true    # estimator reset with kalman.initialX/Y/Z = the configured start (world frame)
+  est_noise_pos_m: 0.003     # Flow-deck estimate noise (1 sigma per sample)
+  est_noise_vel_m_s: 0.01
+  est_drift_m_sqrt_s: 0.002  # xy random-walk drift of the estimate
+  pos_gain_xy_1_s: 2.0       # firmware PID position loop (pid_xy kp)
+  pos_gain_z_1_s: 2.0
+  vel_gain_xy_1_s: 6.0       # velocity loop, as a first-order response
+  vel_gain_z_1_s: 6.0
+  max_vel_xy_m_s: 1.0        # the firmware's xy velocity cap
+  max_vel_z_m_s: 1.0
+  max_tilt_deg: 20.0
+  attitude_tau_s: 0.06       # attitude loop lag
+  battery_full_v: 4.15
+  battery_empty_v: 3.0
+  battery_drain_v_per_min: 0.1   # while the motors run
+  watchdog_level_s: 0.5      # firmware: no setpoint for 0.5 s -> level out
+  watchdog_cutoff_s: 2.0     # ... 2 s -> motors off, locked
+
+target:
+  source: null               # null: the command's simulated robot; ws://HOST:9090 for rosbridge
+  start_pos_m: [0.0, 0.0]
+  start_yaw_deg: 0.0
+  profile: paper             # a built-in name (paper, gazebo, lab, circle, line, stationary) or [[v, omega, t], ...]
+  loop: false                # false: the robot stops at the profile's end
+  max_speed_m_s: 0.22        # Turtlebot3 Burger limits
+  max_omega_rad_s: 2.84
+
+mock:                        # simulated Crazyflies served over CRTP (gs mock; gs fly without radio URIs)
+  host: 127.0.0.1            # loopback only unless you mean it
+  base_port: 19850           # UAV k (0-based) listens on udp://host:base_port+k
+  faults:                    # for every simulated UAV
+    loss: 0.0                # probability a packet is dropped (each way)
+    latency_ms: 0.0          # extra one-way latency
+    silent: false            # the link goes silent
+    refuse: false            # the link refuses to connect
+    battery_drain_v_per_min: 0.0
+    motor_failure: false
+    drift_m_s: 0.0           # extra estimator drift
+  uavs: {}                   # per-UAV overrides, e.g. {cf2: {faults: {loss: 0.2}}}
+  events: []                 # timed faults, e.g. [{t_s: 10, uav: cf2, fault: silent, value: true}]
+
+recording:
+  enabled: true
+
+replay:
+  filter_order: 4            # Butterworth low-pass order (zero phase: applied forward and back)
+  cutoff_hz: 5.0             # the paper: 5 Hz on 20 Hz data

@@ -1,0 +1,11 @@
+version: 1
+name: gazebo-s1
+description: "Paper, Gazebo scenario 1: four UAVs with firmware-like dynamics track the target (100 s)."
+uavs:
+  cf1: {initial_pos_m: [-0.7, -0.8, 0.0]}
+  cf2: {initial_pos_m: [0.0, -1.2, 0.0]}
+  cf3: {initial_pos_m: [0.7, -0.8, 0.0]}
+  cf4: {initial_pos_m: [0.0, -1.8, 0.0]}
+sim: {model: crazyflie}
+mission: {duration_s: 100.0}
+target: {profile: gazebo}

@@ -1,0 +1,1 @@
+"""Edges of the system: cflib links, target sources, and the simulated hardware behind them."""

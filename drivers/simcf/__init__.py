@@ -1,0 +1,1 @@
+"""Simulated Crazyflies: one model (`model.py`) served in-process (`sim://`) or over CRTP."""

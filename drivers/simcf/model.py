@@ -1,0 +1,374 @@
+"""A simulated Crazyflie fleet: firmware-like flight, Flow-deck estimate, battery, watchdog, faults.
+
+One vectorised model for N Crazyflies (arrays of shape (N, ...)), stepped to an absolute time.
+It is the single model behind every simulated backend: the in-process `sim://` link calls it
+directly on a virtual clock, and the CRTP server (`gs mock`) decodes cflib's packets into the
+same calls on a real clock.
+
+Flight (`model="crazyflie"`), like the firmware's cascaded PID:
+  position loop   v_cmd = kp_pos (p_sp - p) + v_ff, xy speed capped at `max_vel_xy_m_s` (1 m/s)
+  velocity loop   a_cmd = kv (v_cmd - v) + a_ff, xy tilt-limited to g·tan(max_tilt)
+  attitude lag    a ← a + (a_cmd - a) dt / τ
+`model="ideal"` is the paper's own: a double integrator driven by the setpoint's acceleration
+(exact for a held acceleration), perfect state; high-level plans are followed exactly.
+
+Commander rules kept from the firmware (crazyflie-firmware commander.c, crtp_commander_high_level.c,
+supervisor.c): a streamed setpoint overrides and stops a high-level plan; `notify_setpoint_stop`
+hands control back to the high-level commander, which outputs motors-off unless a high-level
+command follows at once; a streamed setpoint older than 0.5 s levels the UAV (roll/pitch zero,
+height kept), older than 2 s cuts the motors and locks it; the high-level `stop` and the stop
+setpoint cut the motors; emergency stop cuts and latches. There is no watchdog under the high-level
+commander. When a high-level landing ends on the floor the motors stop (the ground station also
+sends `stop`).
+
+Estimate: in the world frame when the estimator was reset with kalman.initialX/Y/Z (the default),
+otherwise in the UAV's local frame whose origin is where it was at reset. Gaussian noise per read,
+and an xy random-walk drift like the Flow deck's.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+
+G = 9.81
+HANDOVER_GRACE_S = 0.02  # after notify_setpoint_stop, the next HL tick decides (firmware: 100 Hz)
+
+
+class Source(enum.IntEnum):
+    NONE = 0  # nothing commands the UAV: motors off
+    HIGH_LEVEL = 1
+    LOW_LEVEL = 2
+
+
+class LowKind(enum.IntEnum):
+    POSITION = 0
+    FULL_STATE = 1
+    VELOCITY = 2
+
+
+class CrazyflieFleet:
+    """N simulated Crazyflies. Commands take the UAV index and the time they arrive."""
+
+    def __init__(self, initial_pos_m, cfg, rng: np.random.Generator | None = None, t0_s: float = 0.0):
+        p0 = np.array(initial_pos_m, float).reshape(-1, 3)
+        n = len(p0)
+        self.n = n
+        self.cfg = cfg
+        self.ideal = cfg.model == "ideal"
+        self.rng = rng if rng is not None else np.random.default_rng(cfg.seed)
+        self.t_s = float(t0_s)
+        self.pos = p0.copy()
+        self.vel = np.zeros((n, 3))
+        self.acc = np.zeros((n, 3))
+        self.yaw_deg = np.zeros(n)
+        self.motors_on = np.zeros(n, bool)
+        self.locked = np.zeros(n, bool)
+        self.tumbled = np.zeros(n, bool)
+        self.motor_failed = np.zeros(n, bool)
+        self.source = np.full(n, Source.NONE, int)
+        self.relaxed_at = np.full(n, np.nan)
+        # Low-level (streamed) setpoint.
+        self.sp_kind = np.zeros(n, int)
+        self.sp_pos = p0.copy()
+        self.sp_vel = np.zeros((n, 3))
+        self.sp_acc = np.zeros((n, 3))
+        self.sp_time = np.full(n, -np.inf)
+        self.leveled = np.zeros(n, bool)
+        # High-level plan: min-jerk from start to goal over [t0, t0 + T].
+        self.hl_start = p0.copy()
+        self.hl_goal = p0.copy()
+        self.hl_t0 = np.zeros(n)
+        self.hl_T = np.ones(n)
+        self.hl_landing = np.zeros(n, bool)
+        # Faults owned by the UAV itself.
+        self.fault_landing = np.zeros(n, bool)
+        # Estimator.
+        self.est_origin = np.zeros((n, 3))  # estimate = true - origin (+ drift)
+        self.drift = np.zeros((n, 3))
+        # Battery.
+        self.flight_time_s = np.zeros(n)
+        self.extra_drain_v = np.zeros(n)
+        self.battery_v = np.full(n, cfg.battery_full_v)
+        self.ctrl_target = p0.copy()  # what the controller is aiming at (ctrltarget.x/y/z)
+
+    # --- commands --------------------------------------------------------------------------
+
+    def _accepts_low_level(self, i: int) -> bool:
+        return not (self.locked[i] or self.motor_failed[i] or self.fault_landing[i])
+
+    def _low_level(self, i, t, kind, pos, vel, acc):
+        if not self._accepts_low_level(i):
+            return
+        self.sp_kind[i] = kind
+        self.sp_pos[i] = pos
+        self.sp_vel[i] = vel
+        self.sp_acc[i] = acc
+        self.sp_time[i] = t
+        self.relaxed_at[i] = np.nan
+        self.source[i] = Source.LOW_LEVEL  # a streamed setpoint stops any high-level plan
+        if not self.motors_on[i]:
+            self.motors_on[i] = True
+        self.leveled[i] = False
+
+    def set_position(self, i: int, t: float, pos_m, yaw_deg: float = 0.0) -> None:
+        self._low_level(i, t, LowKind.POSITION, pos_m, (0, 0, 0), (0, 0, 0))
+        self.yaw_deg[i] = yaw_deg
+
+    def set_full_state(self, i: int, t: float, pos_m, vel_m_s, acc_m_s2) -> None:
+        self._low_level(i, t, LowKind.FULL_STATE, pos_m, vel_m_s, acc_m_s2)
+
+    def set_velocity_world(self, i: int, t: float, vel_m_s) -> None:
+        self._low_level(i, t, LowKind.VELOCITY, self.pos[i], vel_m_s, (0, 0, 0))
+
+    def set_full_state_batch(self, idx: np.ndarray, t: float, pos_m, vel_m_s, acc_m_s2) -> None:
+        ok = ~(self.locked[idx] | self.motor_failed[idx] | self.fault_landing[idx])
+        idx = idx[ok]
+        self.sp_kind[idx] = LowKind.FULL_STATE
+        self.sp_pos[idx] = pos_m[ok]
+        self.sp_vel[idx] = vel_m_s[ok]
+        self.sp_acc[idx] = acc_m_s2[ok]
+        self.sp_time[idx] = t
+        self.relaxed_at[idx] = np.nan
+        self.source[idx] = Source.LOW_LEVEL
+        self.motors_on[idx] = True
+        self.leveled[idx] = False
+
+    def set_position_batch(self, idx: np.ndarray, t: float, pos_m) -> None:
+        z = np.zeros_like(pos_m)
+        self.set_full_state_batch(idx, t, pos_m, z, z)
+        self.sp_kind[idx] = LowKind.POSITION
+
+    def stop_setpoint(self, i: int, t: float) -> None:
+        """The commander's stop setpoint: motors off."""
+        self.source[i] = Source.NONE
+        self.motors_on[i] = False
+        self.sp_time[i] = t
+
+    def notify_setpoint_stop(self, i: int, t: float) -> None:
+        if self.source[i] == Source.LOW_LEVEL:
+            self.source[i] = Source.HIGH_LEVEL
+            self.relaxed_at[i] = t
+            # The HL commander starts from the current state with no plan.
+            self.hl_start[i] = self.hl_goal[i] = self.pos[i]
+            self.hl_T[i] = 0.0
+
+    def _hl_plan(self, i, t, goal, duration_s, landing=False):
+        if self.locked[i] or self.motor_failed[i]:
+            return
+        if self.source[i] == Source.LOW_LEVEL:
+            return  # the firmware ignores HL commands while a streamed setpoint has priority
+        self.source[i] = Source.HIGH_LEVEL
+        self.relaxed_at[i] = np.nan
+        self.hl_start[i] = self.pos[i]
+        self.hl_goal[i] = goal
+        self.hl_t0[i] = t
+        self.hl_T[i] = max(float(duration_s), 1e-3)
+        self.hl_landing[i] = landing
+        self.motors_on[i] = True
+
+    def hl_takeoff(self, i: int, t: float, height_m: float, duration_s: float) -> None:
+        goal = self.pos[i].copy()
+        goal[2] = height_m
+        self._hl_plan(i, t, goal, duration_s)
+
+    def hl_land(self, i: int, t: float, height_m: float, duration_s: float) -> None:
+        goal = self.pos[i].copy()
+        goal[2] = height_m
+        self._hl_plan(i, t, goal, duration_s, landing=True)
+
+    def hl_go_to(self, i: int, t: float, pos_m, duration_s: float) -> None:
+        self._hl_plan(i, t, np.asarray(pos_m, float), duration_s)
+
+    def hl_stop(self, i: int, t: float) -> None:
+        if self.source[i] != Source.LOW_LEVEL:
+            self.source[i] = Source.NONE
+            self.motors_on[i] = False
+
+    def emergency_stop(self, i: int, t: float) -> None:
+        self.source[i] = Source.NONE
+        self.motors_on[i] = False
+        self.locked[i] = True
+
+    def reset_estimator(self, i: int, initial_pos_m=None) -> None:
+        """kalman.resetEstimation: world frame if initial_pos_m (kalman.initialX/Y/Z) is given."""
+        self.drift[i] = 0.0
+        if initial_pos_m is None:
+            self.est_origin[i] = self.pos[i]
+        else:
+            self.est_origin[i] = self.pos[i] - np.asarray(initial_pos_m, float)
+
+    # --- faults ---------------------------------------------------------------------------
+
+    def fail_motors(self, i: int) -> None:
+        self.motor_failed[i] = True
+        self.motors_on[i] = False
+        self.source[i] = Source.NONE
+
+    def fail_land(self, i: int, t: float, duration_s: float = 2.0) -> None:
+        """The UAV lands by itself and ignores streamed setpoints from now on."""
+        self.fault_landing[i] = True
+        self.source[i] = Source.HIGH_LEVEL
+        goal = self.pos[i].copy()
+        goal[2] = 0.0
+        self.hl_start[i] = self.pos[i]
+        self.hl_goal[i] = goal
+        self.hl_t0[i] = t
+        self.hl_T[i] = duration_s
+        self.hl_landing[i] = True
+
+    def drain_battery(self, i: int, volts: float) -> None:
+        self.extra_drain_v[i] += volts
+
+    def add_drift(self, i: int, offset_m) -> None:
+        self.drift[i] += np.asarray(offset_m, float)
+
+    # --- readouts -------------------------------------------------------------------------
+
+    def estimate(self, noise: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """(pos, vel) estimates of all UAVs in their estimator frames."""
+        pos = self.pos - self.est_origin + self.drift
+        vel = self.vel.copy()
+        if noise and not self.ideal:
+            c = self.cfg
+            pos = pos + self.rng.normal(0.0, c.est_noise_pos_m, pos.shape) if c.est_noise_pos_m else pos
+            vel = vel + self.rng.normal(0.0, c.est_noise_vel_m_s, vel.shape) if c.est_noise_vel_m_s else vel
+        return pos, vel
+
+    @property
+    def is_flying(self) -> np.ndarray:
+        return self.motors_on & (self.pos[:, 2] > 0.02)
+
+    # --- physics --------------------------------------------------------------------------
+
+    def _hl_state(self, t: float, idx: np.ndarray):
+        T = self.hl_T[idx]
+        tau = np.clip((t - self.hl_t0[idx]) / np.where(T > 0, T, 1.0), 0.0, 1.0)
+        tau = np.where(T > 0, tau, 1.0)
+        s = tau ** 3 * (10 - 15 * tau + 6 * tau * tau)
+        ds = 30 * tau ** 2 * (1 - tau) ** 2 / np.where(T > 0, T, 1.0)
+        dds = 60 * tau * (1 - tau) * (1 - 2 * tau) / np.where(T > 0, T * T, 1.0)
+        d = self.hl_goal[idx] - self.hl_start[idx]
+        return (self.hl_start[idx] + d * s[:, None], d * ds[:, None], d * dds[:, None], tau >= 1.0)
+
+    def _targets(self, t: float):
+        """Setpoint (pos, vel ff, acc ff) and a 'hold z only' mask for every UAV at time t."""
+        c = self.cfg
+        sp_p, sp_v, sp_a = self.sp_pos.copy(), self.sp_vel.copy(), self.sp_acc.copy()
+        low = self.source == Source.LOW_LEVEL
+        age = t - self.sp_time
+        # Watchdog (streamed setpoints only).
+        cut = low & (age > c.watchdog_cutoff_s)
+        if cut.any():
+            self.motors_on[cut] = False
+            self.locked[cut] = True
+            self.source[cut] = Source.NONE
+            low &= ~cut
+        level = low & (age > c.watchdog_level_s)
+        self.leveled = level
+        vel_mode = low & (self.sp_kind == LowKind.VELOCITY)
+        hl = np.flatnonzero(self.source == Source.HIGH_LEVEL)
+        if len(hl):
+            p, v, a, done = self._hl_state(t, hl)
+            sp_p[hl], sp_v[hl], sp_a[hl] = p, v, a
+            finished_landing = done & self.hl_landing[hl] & (self.pos[hl, 2] < 0.03)
+            if finished_landing.any():
+                off = hl[finished_landing]
+                self.motors_on[off] = False
+                self.source[off] = Source.NONE
+            relaxed = ~np.isnan(self.relaxed_at[hl]) & (t - np.nan_to_num(self.relaxed_at[hl]) > HANDOVER_GRACE_S)
+            if relaxed.any():  # handed back with no HL command: the planner outputs motors-off
+                off = hl[relaxed]
+                self.motors_on[off] = False
+                self.source[off] = Source.NONE
+                self.relaxed_at[off] = np.nan
+        return sp_p, sp_v, sp_a, level, vel_mode
+
+    def step_to(self, t_s: float) -> None:
+        """Advance the physics to absolute time t_s."""
+        dt_total = t_s - self.t_s
+        if dt_total <= 0:
+            return
+        c = self.cfg
+        if not self.ideal and c.est_drift_m_sqrt_s > 0:
+            flying = self.motors_on[:, None]
+            step = self.rng.normal(0.0, c.est_drift_m_sqrt_s * np.sqrt(dt_total), (self.n, 3))
+            step[:, 2] = 0.0
+            self.drift += np.where(flying, step, 0.0)
+        if self.ideal:
+            self._step_ideal(t_s, dt_total)
+        else:
+            nsub = max(1, int(np.ceil(dt_total / c.substep_s - 1e-9)))
+            h = dt_total / nsub
+            for k in range(nsub):
+                self._step_pid(self.t_s + (k + 1) * h, h)
+        self.t_s = t_s
+        on = self.motors_on
+        self.flight_time_s[on] += dt_total
+        self.battery_v = (c.battery_full_v - c.battery_drain_v_per_min * self.flight_time_s / 60.0
+                          - self.extra_drain_v)
+        empty = self.battery_v <= c.battery_empty_v
+        if empty.any():
+            self.motors_on[empty] = False
+            self.source[empty] = Source.NONE
+
+    def _ground(self):
+        below = self.pos[:, 2] <= 0.0
+        if below.any():
+            falling = below & ~self.motors_on & (self.vel[:, 2] < -1.0)
+            self.tumbled |= falling & self.motor_failed
+            self.pos[below, 2] = 0.0
+            self.vel[below, 2] = np.maximum(self.vel[below, 2], 0.0)
+            rest = below & ~self.motors_on
+            self.vel[rest] = 0.0
+            self.acc[rest] = 0.0
+
+    def _step_ideal(self, t_s: float, dt: float) -> None:
+        sp_p, sp_v, sp_a, level, vel_mode = self._targets(self.t_s)
+        on = self.motors_on
+        a = np.where(on[:, None], sp_a, np.array([0.0, 0.0, -G]))
+        low = self.source == Source.LOW_LEVEL
+        pos_kind = low & (self.sp_kind == LowKind.POSITION)
+        if pos_kind.any():  # no acceleration to follow: a first-order position follower
+            self.vel[pos_kind] = self.cfg.pos_gain_xy_1_s * (sp_p[pos_kind] - self.pos[pos_kind])
+            a[pos_kind] = 0.0
+        a[level] = 0.0
+        self.pos += self.vel * dt + 0.5 * a * dt * dt
+        self.vel += a * dt
+        self.acc = a
+        hl = (self.source == Source.HIGH_LEVEL) & on
+        if hl.any():
+            idx = np.flatnonzero(hl)
+            p, v, acc, _ = self._hl_state(t_s, idx)
+            self.pos[idx], self.vel[idx], self.acc[idx] = p, v, acc
+        self.ctrl_target = sp_p
+        self._ground()
+
+    def _step_pid(self, t_s: float, h: float) -> None:
+        c = self.cfg
+        sp_p, sp_v, sp_a, level, vel_mode = self._targets(t_s)
+        kp = np.array([c.pos_gain_xy_1_s, c.pos_gain_xy_1_s, c.pos_gain_z_1_s])
+        kv = np.array([c.vel_gain_xy_1_s, c.vel_gain_xy_1_s, c.vel_gain_z_1_s])
+        v_cmd = kp * (sp_p - self.pos) + sp_v
+        v_cmd[vel_mode] = sp_v[vel_mode]
+        vxy = np.linalg.norm(v_cmd[:, :2], axis=1)
+        over = vxy > c.max_vel_xy_m_s
+        if over.any():
+            v_cmd[over, :2] *= (c.max_vel_xy_m_s / vxy[over])[:, None]
+        v_cmd[:, 2] = np.clip(v_cmd[:, 2], -c.max_vel_z_m_s, c.max_vel_z_m_s)
+        a_cmd = kv * (v_cmd - self.vel) + sp_a
+        a_max = G * np.tan(np.radians(c.max_tilt_deg))
+        axy = np.linalg.norm(a_cmd[:, :2], axis=1)
+        over = axy > a_max
+        if over.any():
+            a_cmd[over, :2] *= (a_max / axy[over])[:, None]
+        a_cmd[:, 2] = np.clip(a_cmd[:, 2], -0.8 * G, 1.0 * G)
+        a_cmd[level, :2] = 0.0  # watchdog: level out, keep height
+        self.acc += (a_cmd - self.acc) * min(1.0, h / c.attitude_tau_s)
+        off = ~self.motors_on
+        self.acc[off] = (0.0, 0.0, -G)
+        self.vel += self.acc * h
+        self.pos += self.vel * h
+        self.ctrl_target = sp_p
+        self._ground()

@@ -1,0 +1,219 @@
+"""The in-process simulated world behind `sim://` URIs: a Crazyflie fleet and a Turtlebot3.
+
+`sim://cf1` UAVs and a `sim://turtlebot` target share one `SimWorld` per run, stepped by the
+run's clock: on a `VirtualClock` the world advances whenever the clock does, so a mission runs
+as fast as the CPU allows; on any other clock it catches up to `clock.now()` on each call.
+This backend implements the same `SwarmLink` / `TargetSource` protocols as the cflib and rosbridge
+drivers, plus `GroundTruth` for metrics.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Iterable
+
+import numpy as np
+
+from drivers.simcf.model import CrazyflieFleet
+from drivers.simtarget.model import Turtlebot3
+from groundstation.errors import LinkError, NotSupportedError
+from groundstation.profiles import resolve_profile
+from groundstation.types import FailMode, SetpointBatch, SetpointKind, SwarmSnapshot, TargetState
+
+
+class SimWorld:
+    """Fleet + robot on one time axis."""
+
+    def __init__(self, config, clock, names: tuple[str, ...]):
+        self.config = config
+        self.clock = clock
+        rng = np.random.default_rng(config.sim.seed)
+        self.names = names
+        self.initial_pos_m = np.array([config.uavs[n].initial_pos_m for n in names], float)
+        self.fleet = CrazyflieFleet(self.initial_pos_m, config.sim, rng, t0_s=clock.now())
+        tc = config.target
+        self.robot = Turtlebot3(tc.start_pos_m, math.radians(tc.start_yaw_deg), resolve_profile(tc),
+                                loop=tc.loop, t0_s=clock.now())
+        self.robot.profile_running = False  # starts when the mission starts tracking
+        self.t_s = clock.now()
+        self._listening = hasattr(clock, "add_listener")
+        if self._listening:
+            clock.add_listener(self.advance_to)
+
+    def advance_to(self, t_s: float) -> None:
+        if t_s > self.t_s:
+            self.fleet.step_to(t_s)
+            self.robot.step_to(t_s)
+            self.t_s = t_s
+
+    def sync(self) -> float:
+        """Bring the world to the clock's time when the clock does not drive it."""
+        now = self.clock.now()
+        if not self._listening:
+            self.advance_to(now)
+        return now
+
+
+def _world(ctx, names=None) -> SimWorld:
+    world = ctx.shared.get("sim_world")
+    if world is None:
+        world = SimWorld(ctx.config, ctx.clock, tuple(names or ctx.config.uav_names))
+        ctx.shared["sim_world"] = world
+    return world
+
+
+class SimSwarmLink:
+    """`SwarmLink` over the simulated fleet; link faults (silent, refused) live here."""
+
+    def __init__(self, world: SimWorld, names: tuple[str, ...]):
+        self.world = world
+        self.names = names
+        self._k = {n: k for k, n in enumerate(names)}
+        self._idx = np.array([world.names.index(n) for n in names], int)
+        n = len(names)
+        self.silent = np.zeros(n, bool)
+        self.refused = np.zeros(n, bool)
+        self.connected = np.zeros(n, bool)
+        self.last_stamp = np.full(n, -np.inf)
+        self.last_pos = np.full((n, 3), np.nan)
+        self.last_vel = np.full((n, 3), np.nan)
+        self.sent = np.zeros(n, int)
+        self.local_frame = not world.config.sim.world_frame_reset
+        self.frame_offset = world.initial_pos_m[self._idx] if self.local_frame else np.zeros((n, 3))
+
+    def connect(self, timeout_s: float) -> dict[str, str | None]:
+        out = {}
+        f = self.world.fleet
+        for k, name in enumerate(self.names):
+            if self.refused[k]:
+                out[name] = "link refused"
+                continue
+            i = self._idx[k]
+            f.reset_estimator(i, None if self.local_frame else self.world.initial_pos_m[i])
+            self.connected[k] = True
+            out[name] = None
+        return out
+
+    def read(self, t_s: float) -> SwarmSnapshot:
+        self.world.sync()
+        f = self.world.fleet
+        pos, vel = f.estimate()
+        alive = self.connected & ~self.silent
+        idx = self._idx
+        self.last_pos[alive] = pos[idx][alive] + self.frame_offset[alive]
+        self.last_vel[alive] = vel[idx][alive]
+        self.last_stamp[alive] = t_s
+        arr = lambda a: _ro(a.copy())  # noqa: E731
+        flying = np.where(alive, f.is_flying[idx], False)
+        return SwarmSnapshot(t_s, self.names, arr(self.last_pos), arr(self.last_vel), arr(self.last_stamp),
+                             _ro(np.where(alive, f.battery_v[idx], np.nan)), _ro(flying),
+                             _ro(f.locked[idx].copy()), _ro(f.tumbled[idx].copy()))
+
+    def _targets(self, names: Iterable[str]) -> list[tuple[int, int]]:
+        out = []
+        for n in names:
+            k = self._k[n]
+            if self.connected[k] and not self.silent[k]:
+                out.append((k, self._idx[k]))
+        return out
+
+    def send(self, batch: SetpointBatch) -> None:
+        t = self.world.sync()
+        ks = np.array([self._k[n] for n in batch.names], int)
+        if len(ks) == 0:
+            return
+        ok = self.connected[ks] & ~self.silent[ks]
+        ks_ok = ks[ok]
+        pos = batch.pos_m[ok] - self.frame_offset[ks_ok]
+        if batch.kind is SetpointKind.FULL_STATE:
+            self.world.fleet.set_full_state_batch(self._idx[ks_ok], t, pos, batch.vel_m_s[ok], batch.acc_m_s2[ok])
+        else:
+            self.world.fleet.set_position_batch(self._idx[ks_ok], t, pos)
+        self.sent[ks_ok] += 1
+
+    def takeoff(self, names, height_m: float, duration_s: float) -> None:
+        t = self.world.sync()
+        for k, i in self._targets(names):
+            self.world.fleet.hl_takeoff(i, t, height_m - self.frame_offset[k, 2], duration_s)
+
+    def land(self, names, duration_s: float) -> None:
+        t = self.world.sync()
+        for k, i in self._targets(names):
+            self.world.fleet.notify_setpoint_stop(i, t)
+            self.world.fleet.hl_land(i, t, 0.0 - self.frame_offset[k, 2], duration_s)
+
+    def stop(self, names) -> None:
+        t = self.world.sync()
+        for _, i in self._targets(names):
+            self.world.fleet.hl_stop(i, t)
+
+    def emergency_stop(self, names) -> None:
+        t = self.world.sync()
+        for _, i in self._targets(names):
+            self.world.fleet.emergency_stop(i, t)
+
+    def inject_fault(self, name: str, mode: FailMode) -> None:
+        k = self._k[name]
+        i = self._idx[k]
+        t = self.world.sync()
+        if mode is FailMode.LAND:
+            self.world.fleet.fail_land(i, t)
+        elif mode is FailMode.MOTORS:
+            self.world.fleet.fail_motors(i)
+        elif mode is FailMode.LINK:
+            self.silent[k] = True
+        else:  # pragma: no cover - enum is closed
+            raise NotSupportedError(f"fault mode {mode!r}")
+
+    def refuse(self, name: str) -> None:
+        """Fault injection: this UAV's link will refuse to connect."""
+        self.refused[self._k[name]] = True
+
+    def health(self) -> dict[str, dict[str, float]]:
+        return {n: {"setpoints_sent": float(self.sent[k]), "silent": float(self.silent[k])}
+                for k, n in enumerate(self.names)}
+
+    def true_positions(self) -> np.ndarray:
+        return self.world.fleet.pos[self._idx].copy()
+
+    def close(self) -> None:
+        pass
+
+
+class SimTargetSource:
+    """`TargetSource` over the simulated robot: the exact state (the paper's assumption)."""
+
+    def __init__(self, world: SimWorld):
+        self.world = world
+
+    def start(self, t_s: float) -> None:
+        self.world.sync()
+        self.world.robot.start_profile(t_s)
+
+    def state(self, t_s: float) -> TargetState:
+        self.world.sync()
+        r = self.world.robot
+        return TargetState(t_s, r.pos_m, r.vel_m_s, r.acc_m_s2, age_s=0.0)
+
+    def true_state(self, t_s: float) -> TargetState:
+        return self.state(t_s)
+
+    def close(self) -> None:
+        pass
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+def open_sim_swarm(uris: dict[str, str], ctx) -> SimSwarmLink:
+    names = tuple(uris)
+    for n, u in uris.items():
+        if u.split("://", 1)[1] not in ("", n):
+            raise LinkError(f"uavs.{n}.uri: {u!r}: a sim:// URI names its UAV (sim://{n})")
+    return SimSwarmLink(_world(ctx, names), names)
+
+
+def open_sim_target(uri: str, ctx) -> SimTargetSource:
+    return SimTargetSource(_world(ctx))

@@ -1,0 +1,1 @@
+"""Simulated Turtlebot3 Burger: a unicycle model driven by a (v, ω) profile or /cmd_vel."""

@@ -1,0 +1,577 @@
+"""Configuration: YAML files parsed once into frozen, validated objects.
+
+Layers, later wins: `config/default.yaml` (every key, documented) → a scenario
+(`config/scenarios/NAME.yaml`) → a user file (`--config`) → `--set key=value` overrides → `--uavs N`.
+Each layer is a partial mapping deep-merged into the one before; `uavs` is replaced whole, since
+merging two fleets by name would silently fly UAVs nobody asked for. Unknown keys and bad values raise
+`ConfigError` naming the key, the value and the file it came from. Loading uses `yaml.safe_load`
+only, so a config cannot execute code.
+"""
+
+from __future__ import annotations
+
+import collections.abc
+import copy
+import dataclasses
+import enum
+import math
+import os
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+from groundstation.errors import ConfigError
+from groundstation.types import FailMode, SetpointKind
+
+CONFIG_VERSION = 1
+REPLACED_WHOLE = frozenset({"uavs"})
+
+
+def config_dir() -> Path:
+    """The shipped config folder (override with GS_CONFIG_DIR)."""
+    env = os.environ.get("GS_CONFIG_DIR")
+    return Path(env) if env else Path(__file__).resolve().parents[1] / "config"
+
+
+# --- value checks: each returns an error message or None -------------------------------------
+
+def positive(v):
+    return None if v > 0 else "must be > 0"
+
+
+def nonneg(v):
+    return None if v >= 0 else "must be >= 0"
+
+
+def probability(v):
+    return None if 0 <= v <= 1 else "must be between 0 and 1"
+
+
+def vec3(v):
+    return None if len(v) == 3 else "must have 3 elements [x, y, z]"
+
+
+def vec2(v):
+    return None if len(v) == 2 else "must have 2 elements [x, y]"
+
+
+def _key(name: str, **meta):
+    """A config field whose YAML key differs from its Python name (e.g. `lambda`)."""
+    return field(metadata={"key": name, **meta})
+
+
+def _check(fn):
+    return field(metadata={"check": fn})
+
+
+# --- sections ----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    k1: float = _check(positive)
+    k2: float = _check(positive)
+    lambda_: float = _key("lambda", check=positive)
+    a: float = _check(positive)
+    mass: float = _check(positive)
+    altitude_m: float = _check(positive)
+    max_speed_m_s: float = _check(nonneg)  # 0 disables the limit
+    max_accel_m_s2: float = _check(nonneg)  # 0 disables the limit
+    feedback: str = field(metadata={"choices": ("reference", "measured")})
+    setpoint: SetpointKind
+    position_gain_1_s: float = _check(positive)  # the firmware's xy position P gain, for `measured`
+    deviation_alarm_m: float = _check(positive)
+    reseed_on_deviation: bool
+
+
+@dataclass(frozen=True)
+class SchedulerConfig:
+    rate_hz: float = _check(positive)
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    duration_s: float = _check(nonneg)
+    takeoff_duration_s: float = _check(positive)
+    takeoff_timeout_s: float = _check(positive)
+    land_duration_s: float = _check(positive)
+    land_timeout_s: float = _check(positive)
+    connect_timeout_s: float = _check(positive)
+    fly_with_missing: bool  # fly the UAVs that connected when some do not
+
+
+@dataclass(frozen=True)
+class FailureConfig:
+    at_s: float | None
+    uav: str | None
+    mode: FailMode
+
+
+@dataclass(frozen=True)
+class DetectionConfig:
+    stale_s: float = _check(positive)
+    altitude_drop_m: float = _check(positive)
+    landed_z_m: float = _check(positive)
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    collision_distance_m: float = _check(positive)
+    min_separation_m: float = _check(positive)
+
+
+@dataclass(frozen=True)
+class MetricsConfig:
+    centroid_tol_m: float = _check(positive)
+    rate_tol_m_s: float = _check(positive)
+    hold_s: float = _check(positive)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    model: str = field(metadata={"choices": ("ideal", "crazyflie")})
+    seed: int
+    substep_s: float = _check(positive)
+    world_frame_reset: bool  # set kalman.initialX/Y/Z at reset (world frame) vs local frame
+    est_noise_pos_m: float = _check(nonneg)
+    est_noise_vel_m_s: float = _check(nonneg)
+    est_drift_m_sqrt_s: float = _check(nonneg)  # random-walk strength of the Flow-deck xy drift
+    pos_gain_xy_1_s: float = _check(positive)
+    pos_gain_z_1_s: float = _check(positive)
+    vel_gain_xy_1_s: float = _check(positive)
+    vel_gain_z_1_s: float = _check(positive)
+    max_vel_xy_m_s: float = _check(positive)
+    max_vel_z_m_s: float = _check(positive)
+    max_tilt_deg: float = _check(positive)
+    attitude_tau_s: float = _check(positive)
+    battery_full_v: float = _check(positive)
+    battery_empty_v: float = _check(positive)
+    battery_drain_v_per_min: float = _check(nonneg)
+    watchdog_level_s: float = _check(positive)
+    watchdog_cutoff_s: float = _check(positive)
+
+
+@dataclass(frozen=True)
+class FaultsConfig:
+    """Faults of a simulated Crazyflie (gs mock / the mock radio). Per-UAV overrides merge over these."""
+
+    loss: float = _check(probability)  # probability that a packet (either way) is dropped
+    latency_ms: float = _check(nonneg)  # extra one-way latency
+    silent: bool  # the link says nothing and hears nothing
+    refuse: bool  # the link refuses to connect
+    battery_drain_v_per_min: float = _check(nonneg)  # extra drain on top of sim.battery_drain_v_per_min
+    motor_failure: bool  # motors stop: the UAV drops
+    drift_m_s: float = _check(nonneg)  # extra xy estimator drift speed
+
+
+@dataclass(frozen=True)
+class MockEventConfig:
+    """A timed fault: at t_s (seconds after the mock started, or after tracking started for gs fly),
+    set `fault` (a FaultsConfig key) to `value` on `uav` (null: every UAV)."""
+
+    t_s: float = _check(nonneg)
+    uav: str | None
+    fault: str
+    value: Any
+
+
+@dataclass(frozen=True)
+class MockConfig:
+    host: str
+    base_port: int = _check(positive)  # UAV k listens on base_port + k (19850 upwards)
+    faults: FaultsConfig
+    uavs: Mapping[str, Any]  # name -> {faults: {...partial FaultsConfig...}}
+    events: tuple[MockEventConfig, ...]
+
+    def faults_for(self, name: str) -> FaultsConfig:
+        over = (self.uavs.get(name) or {}).get("faults") or {}
+        return dataclasses.replace(self.faults, **over)
+
+
+@dataclass(frozen=True)
+class RecordingConfig:
+    """Flight recording (filled in by the recording issue)."""
+
+    enabled: bool
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    """`gs replay` post-processing (filled in by the recording issue)."""
+
+    filter_order: int = _check(positive)
+    cutoff_hz: float = _check(positive)
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    source: str | None  # null: the command's simulated robot
+    start_pos_m: tuple[float, ...] = _check(vec2)
+    start_yaw_deg: float
+    profile: Any  # a built-in profile's name, or a list of [v_m_s, omega_rad_s, duration_s]
+    loop: bool
+    max_speed_m_s: float = _check(positive)
+    max_omega_rad_s: float = _check(positive)
+
+
+@dataclass(frozen=True)
+class UavTypeConfig:
+    battery_warn_v: float = _check(positive)
+    battery_critical_v: float = _check(positive)
+
+
+@dataclass(frozen=True)
+class UavConfig:
+    name: str
+    initial_pos_m: tuple[float, ...] = _check(vec3)
+    initial_yaw_deg: float
+    uri: str | None
+    type: str
+
+
+@dataclass(frozen=True)
+class SwarmConfig:
+    grid_spacing_m: float = _check(positive)
+
+
+@dataclass(frozen=True)
+class Config:
+    version: int
+    name: str
+    description: str
+    swarm: SwarmConfig
+    uav_defaults: Mapping[str, Any]  # keys applied to every UAV before its own (all → type → UAV)
+    uav_types: Mapping[str, UavTypeConfig]
+    uavs: Mapping[str, UavConfig]
+    controller: ControllerConfig
+    scheduler: SchedulerConfig
+    mission: MissionConfig
+    failure: FailureConfig
+    detection: DetectionConfig
+    safety: SafetyConfig
+    metrics: MetricsConfig
+    sim: SimConfig
+    target: TargetConfig
+    mock: MockConfig
+    recording: RecordingConfig
+    replay: ReplayConfig
+    sources: tuple[str, ...] = ()  # the files behind it, first to last (not a YAML key)
+
+    @property
+    def uav_names(self) -> tuple[str, ...]:
+        return tuple(self.uavs)
+
+    def uav_type(self, name: str) -> UavTypeConfig:
+        return self.uav_types[self.uavs[name].type]
+
+    def to_dict(self) -> dict:
+        """The plain mapping this config was built from (for logs and summaries)."""
+        return _to_plain(self)
+
+
+# --- parsing -----------------------------------------------------------------------------------
+
+def _yaml_key(f: dataclasses.Field) -> str:
+    return f.metadata.get("key", f.name)
+
+
+def _type_name(tp) -> str:
+    return getattr(tp, "__name__", str(tp))
+
+
+def _convert(tp, value, path: str, source: str):
+    """Convert a YAML value to the annotated type, or raise ConfigError naming key/value/file."""
+    def bad(msg):
+        return ConfigError(f"{source}: {path}: {value!r} {msg}")
+
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _convert(inner[0], value, path, source)
+    if tp is Any:
+        return value
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, value, path, source)
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        valid = [m.value for m in tp]
+        if value not in valid:
+            raise bad(f"is not one of {valid}")
+        return tp(value)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise bad("must be true or false")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad("must be an integer")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad("must be a number")
+        if not math.isfinite(value):
+            raise bad("must be finite")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise bad("must be a string")
+        return value
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise bad("must be a list")
+        (elem, _) = typing.get_args(tp)
+        return tuple(_convert(elem, v, f"{path}[{i}]", source) for i, v in enumerate(value))
+    if origin in (Mapping, dict, collections.abc.Mapping):
+        if not isinstance(value, Mapping):
+            raise bad("must be a mapping")
+        _, vt = typing.get_args(tp)
+        return types.MappingProxyType({k: _convert(vt, v, f"{path}.{k}", source) for k, v in value.items()})
+    raise bad(f"has an unsupported type {_type_name(tp)}")  # pragma: no cover - schema bug
+
+
+def _build(cls, data, path: str, source: str):
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{source}: {path or '<top>'}: {data!r} must be a mapping")
+    hints = typing.get_type_hints(cls)
+    fields = [f for f in dataclasses.fields(cls) if f.name != "sources"]
+    valid = {_yaml_key(f): f for f in fields}
+    unknown = sorted(set(data) - set(valid))
+    if unknown:
+        where = f"{path}." if path else ""
+        raise ConfigError(
+            f"{source}: unknown key {where}{unknown[0]!s} (valid keys here: {', '.join(sorted(valid))})")
+    kwargs = {}
+    for key, f in valid.items():
+        sub = f"{path}.{key}" if path else key
+        if key not in data:
+            raise ConfigError(f"{source}: missing key {sub}")
+        value = _convert(hints[f.name], data[key], sub, source)
+        check = f.metadata.get("check")
+        if check is not None and value is not None:
+            msg = check(value)
+            if msg:
+                raise ConfigError(f"{source}: {sub}: {data[key]!r} {msg}")
+        choices = f.metadata.get("choices")
+        if choices and value not in choices:
+            raise ConfigError(f"{source}: {sub}: {value!r} is not one of {list(choices)}")
+        kwargs[f.name] = value
+    return cls(**kwargs)
+
+
+def _to_plain(obj):
+    if dataclasses.is_dataclass(obj):
+        return {_yaml_key(f): _to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+                if f.name != "sources"}
+    if isinstance(obj, Mapping):
+        return {k: _to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, tuple):
+        return [_to_plain(v) for v in obj]
+    if isinstance(obj, enum.Enum):
+        return obj.value
+    return obj
+
+
+def deep_merge(base: dict, overlay: Mapping) -> dict:
+    """Merge `overlay` into a copy of `base`; mappings merge, everything else (and `uavs`) replaces."""
+    out = copy.deepcopy(base)
+    for k, v in overlay.items():
+        if k in out and isinstance(out[k], dict) and isinstance(v, Mapping) and k not in REPLACED_WHOLE:
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def read_yaml(path: Path) -> dict:
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: top level must be a mapping, got {type(data).__name__}")
+    version = data.get("version", CONFIG_VERSION)
+    if version != CONFIG_VERSION:
+        raise ConfigError(f"{path}: version: {version!r} is not supported (this gs reads version {CONFIG_VERSION})")
+    return data
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """`a.b.c=value` → (['a','b','c'], YAML-parsed value)."""
+    if "=" not in text:
+        raise ConfigError(f"--set: {text!r} must look like key=value")
+    key, raw = text.split("=", 1)
+    parts = key.strip().split(".")
+    if not all(parts):
+        raise ConfigError(f"--set: {key!r} is not a dotted key")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--set: {key}: {raw!r} is not a YAML value: {exc}") from None
+    return parts, value
+
+
+def apply_override(data: dict, parts: list[str], value) -> dict:
+    out = copy.deepcopy(data)
+    node = out
+    for p in parts[:-1]:
+        if p not in node or not isinstance(node[p], dict):
+            node[p] = {} if p not in node else node[p]
+            if not isinstance(node[p], dict):
+                raise ConfigError(f"--set: {'.'.join(parts)}: {p!r} is not a section")
+        node = node[p]
+    node[parts[-1]] = value
+    return out
+
+
+def scenario_names() -> list[str]:
+    return sorted(p.stem for p in (config_dir() / "scenarios").glob("*.yaml"))
+
+
+def scenario_path(name: str) -> Path:
+    path = config_dir() / "scenarios" / f"{name}.yaml"
+    if not path.is_file():
+        raise ConfigError(f"scenario {name!r} does not exist (available: {', '.join(scenario_names())})")
+    return path
+
+
+def generate_uavs(existing: Mapping[str, Mapping], n: int, spacing_m: float, around_xy) -> dict:
+    """Keep the first `n` UAVs of the config; add more on a grid beside them (`cf<k>`)."""
+    names = list(existing)[:n]
+    out = {k: dict(existing[k]) for k in names}
+    taken = [tuple(v.get("initial_pos_m", (0, 0, 0))[:2]) for v in out.values()]
+    side = max(1, math.ceil(math.sqrt(n)))
+    x0 = around_xy[0] - spacing_m * (side - 1) / 2
+    y0 = around_xy[1] - spacing_m * (side - 1) / 2 - spacing_m * (side + 1)
+    k, idx = 0, len(out) + 1
+    while len(out) < n:
+        x = x0 + spacing_m * (k % side)
+        y = y0 + spacing_m * (k // side)
+        k += 1
+        if any(math.hypot(x - tx, y - ty) < spacing_m * 0.99 for tx, ty in taken):
+            continue
+        while f"cf{idx}" in out or f"cf{idx}" in existing and f"cf{idx}" not in names:
+            idx += 1
+        out[f"cf{idx}"] = {"initial_pos_m": [round(x, 3), round(y, 3), 0.0]}
+        taken.append((x, y))
+        idx += 1
+    return out
+
+
+def load_config(scenario: str | None = None, file: str | Path | None = None,
+                overrides: list[str] = (), uavs: int | None = None) -> Config:
+    """Build the one Config a run uses from the layers described in the module docstring."""
+    default = config_dir() / "default.yaml"
+    sources = [str(default)]
+    data = read_yaml(default)
+    if scenario:
+        path = scenario_path(scenario)
+        data = deep_merge(data, read_yaml(path))
+        sources.append(str(path))
+    if file:
+        data = deep_merge(data, read_yaml(Path(file)))
+        sources.append(str(file))
+    for text in overrides:
+        parts, value = parse_override(text)
+        data = apply_override(data, parts, value)
+    if overrides:
+        sources.append("--set")
+    if uavs is not None:
+        if uavs < 1:
+            raise ConfigError(f"--uavs: {uavs!r} must be >= 1")
+        spacing = data.get("swarm", {}).get("grid_spacing_m", 0.6)
+        start = data.get("target", {}).get("start_pos_m", [0.0, 0.0])
+        data["uavs"] = generate_uavs(data.get("uavs") or {}, uavs, spacing, start)
+    return build_config(data, " + ".join(sources), tuple(sources))
+
+
+def build_config(data: Mapping, source: str = "<config>", sources: tuple[str, ...] = ()) -> Config:
+    data = dict(data)
+    raw_uavs = data.get("uavs")
+    if not isinstance(raw_uavs, Mapping) or not raw_uavs:
+        raise ConfigError(f"{source}: uavs: {raw_uavs!r} must be a non-empty mapping of UAV name → settings")
+    defaults = data.get("uav_defaults") or {}
+    if not isinstance(defaults, Mapping):
+        raise ConfigError(f"{source}: uav_defaults: {defaults!r} must be a mapping")
+    merged = {}
+    for name, spec in raw_uavs.items():
+        if not isinstance(name, str) or not name.isidentifier():
+            raise ConfigError(f"{source}: uavs: {name!r} is not a valid UAV name (letters, digits, _)")
+        if spec is None:
+            spec = {}
+        if not isinstance(spec, Mapping):
+            raise ConfigError(f"{source}: uavs.{name}: {spec!r} must be a mapping")
+        merged[name] = {"name": name, **defaults, **spec}
+    data["uavs"] = merged
+    cfg = _build(Config, data, "", source)
+    cfg = dataclasses.replace(cfg, sources=sources)
+    _cross_checks(cfg, source)
+    return cfg
+
+
+def _cross_checks(cfg: Config, source: str) -> None:
+    for name, u in cfg.uavs.items():
+        if u.type not in cfg.uav_types:
+            raise ConfigError(f"{source}: uavs.{name}.type: {u.type!r} is not one of {sorted(cfg.uav_types)}")
+    for tname, t in cfg.uav_types.items():
+        if t.battery_critical_v >= t.battery_warn_v:
+            raise ConfigError(f"{source}: uav_types.{tname}.battery_critical_v: {t.battery_critical_v!r} "
+                              f"must be below battery_warn_v ({t.battery_warn_v})")
+    f = cfg.failure
+    if f.uav is not None and f.uav not in cfg.uavs:
+        raise ConfigError(f"{source}: failure.uav: {f.uav!r} is not one of {list(cfg.uavs)}")
+    if f.at_s is not None and f.at_s < 0:
+        raise ConfigError(f"{source}: failure.at_s: {f.at_s!r} must be >= 0")
+    pos = [(n, u.initial_pos_m) for n, u in cfg.uavs.items()]
+    for i, (ni, pi) in enumerate(pos):
+        for nj, pj in pos[i + 1:]:
+            d = math.dist(pi, pj)
+            if d < cfg.safety.collision_distance_m:
+                raise ConfigError(f"{source}: uavs.{nj}.initial_pos_m: {list(pj)!r} is {d:.2f} m from {ni}; "
+                                  f"starting positions must be >= safety.collision_distance_m "
+                                  f"({cfg.safety.collision_distance_m}) apart")
+    _check_mock(cfg.mock, cfg, source)
+    if cfg.sim.watchdog_cutoff_s <= cfg.sim.watchdog_level_s:
+        raise ConfigError(f"{source}: sim.watchdog_cutoff_s: {cfg.sim.watchdog_cutoff_s!r} must exceed "
+                          f"sim.watchdog_level_s ({cfg.sim.watchdog_level_s})")
+    from groundstation.profiles import resolve_profile  # local: profiles imports config's error only
+    resolve_profile(cfg.target, source)
+
+
+def _check_mock(m: MockConfig, cfg: Config, source: str) -> None:
+    fault_keys = {f.name: f for f in dataclasses.fields(FaultsConfig)}
+    hints = typing.get_type_hints(FaultsConfig)
+    for name, spec in m.uavs.items():
+        if not isinstance(spec, Mapping) or set(spec) - {"faults"}:
+            raise ConfigError(f"{source}: mock.uavs.{name}: {spec!r} must be a mapping with one key, faults")
+        faults = spec.get("faults") or {}
+        if not isinstance(faults, Mapping):
+            raise ConfigError(f"{source}: mock.uavs.{name}.faults: {faults!r} must be a mapping")
+        for k, v in faults.items():
+            if k not in fault_keys:
+                raise ConfigError(f"{source}: unknown key mock.uavs.{name}.faults.{k} "
+                                  f"(valid keys here: {', '.join(sorted(fault_keys))})")
+            value = _convert(hints[k], v, f"mock.uavs.{name}.faults.{k}", source)
+            check = fault_keys[k].metadata.get("check")
+            if check and check(value):
+                raise ConfigError(f"{source}: mock.uavs.{name}.faults.{k}: {v!r} {check(value)}")
+    for i, ev in enumerate(m.events):
+        where = f"mock.events[{i}]"
+        if ev.fault not in fault_keys:
+            raise ConfigError(f"{source}: {where}.fault: {ev.fault!r} is not one of {sorted(fault_keys)}")
+        if ev.uav is not None and ev.uav not in cfg.uavs and not ev.uav.startswith("cf"):
+            raise ConfigError(f"{source}: {where}.uav: {ev.uav!r} is not one of {list(cfg.uavs)}")
+        value = _convert(hints[ev.fault], ev.value, f"{where}.value", source)
+        check = fault_keys[ev.fault].metadata.get("check")
+        if check and check(value):
+            raise ConfigError(f"{source}: {where}.value: {ev.value!r} {check(value)}")

@@ -1,0 +1,134 @@
+"""The paper's controller (eq. 3-5), a pure function vectorised over UAVs.
+
+    u_i = -k1 (e_i + λ ė_i) + m ẍ_t - k2 Σ_{j≠i, j active} (1 - a / r_ij²) (x_i - x_j) / r_ij
+    e_i = x_i - (x_t + altitude · ẑ)
+
+Arrays in, arrays out: no I/O, no clock, no hidden state. Inactive (failed, landed) UAVs are
+excluded from every other UAV's sum and get a zero command. The pairwise sum uses one distance
+matrix (scipy's cdist) and two matrix products, so the cost is O(N²) in C, not in Python.
+
+Limits: the commanded acceleration of each UAV is clamped in norm to `max_accel_m_s2` (0: off).
+This is the one place in the controller where the paper's guarantee can weaken: near-collisions
+ask for a repulsion that grows like 1/r², and a clamp caps it. `terms.accel_limited` says when.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.distance import cdist
+
+Z_UP = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class ControlParams:
+    k1: float
+    k2: float
+    lam: float
+    a: float
+    mass: float = 1.0
+    altitude_m: float = 0.5
+    max_accel_m_s2: float = 0.0  # 0: no limit
+
+    @staticmethod
+    def from_config(c) -> "ControlParams":
+        return ControlParams(k1=c.k1, k2=c.k2, lam=c.lambda_, a=c.a, mass=c.mass,
+                             altitude_m=c.altitude_m, max_accel_m_s2=c.max_accel_m_s2)
+
+
+@dataclass(frozen=True)
+class ControlTerms:
+    """The command and its parts, for every UAV (zeros where inactive), plus H of eq. 9."""
+
+    u_m_s2: np.ndarray  # (N, 3) commanded acceleration (after the limit)
+    pd_m_s2: np.ndarray  # (N, 3) -k1 (e + λ ė)
+    feedforward_m_s2: np.ndarray  # (N, 3) m ẍ_t
+    avoidance_m_s2: np.ndarray  # (N, 3) -k2 h_i
+    h: np.ndarray  # (N, 3) h_i = Σ ∇V_ij
+    e_m: np.ndarray  # (N, 3) position error to the point above the target
+    lyapunov: float  # H over the active UAVs
+    accel_limited: np.ndarray  # (N,) bool
+
+
+def pairwise_gradient(pos_m: np.ndarray, a: float) -> tuple[np.ndarray, float]:
+    """h_i = Σ_{j≠i} (1 - a/r_ij²) p_ij for positions (M, 3), and Σ_i Σ_{j≠i} V_ij (V = r + a/r)."""
+    m = len(pos_m)
+    if m < 2:
+        return np.zeros_like(pos_m), 0.0
+    r = cdist(pos_m, pos_m)
+    np.fill_diagonal(r, np.inf)
+    inv_r = 1.0 / r  # 0 on the diagonal
+    coef = (1.0 - a * inv_r * inv_r) * inv_r  # (1 - a/r²)/r, the weight of (x_i - x_j)
+    h = pos_m * coef.sum(axis=1, keepdims=True) - coef @ pos_m
+    np.fill_diagonal(r, 0.0)
+    v_sum = float(r.sum() + a * inv_r.sum())
+    return h, v_sum
+
+
+def control(pos_m: np.ndarray, vel_m_s: np.ndarray, active: np.ndarray,
+            target_pos_m: np.ndarray, target_vel_m_s: np.ndarray, target_acc_m_s2: np.ndarray,
+            p: ControlParams) -> ControlTerms:
+    """Eq. 3 for every active UAV; see the module docstring."""
+    n = len(pos_m)
+    active = np.asarray(active, bool)
+    idx = np.flatnonzero(active)
+    zeros = np.zeros((n, 3))
+    u, pd, ff, av, h_all, e_all = (zeros.copy() for _ in range(6))
+    limited = np.zeros(n, bool)
+    if len(idx) == 0:
+        return ControlTerms(u, pd, ff, av, h_all, e_all, 0.0, limited)
+    x = pos_m[idx]
+    v = vel_m_s[idx]
+    e = x - (np.asarray(target_pos_m, float) + p.altitude_m * Z_UP)
+    e_dot = v - np.asarray(target_vel_m_s, float)
+    h, v_sum = pairwise_gradient(x, p.a)
+    pd_a = -p.k1 * (e + p.lam * e_dot)
+    ff_a = np.broadcast_to(p.mass * np.asarray(target_acc_m_s2, float), x.shape)
+    av_a = -p.k2 * h
+    u_a = pd_a + ff_a + av_a
+    if p.max_accel_m_s2 > 0:
+        norm = np.linalg.norm(u_a, axis=1)
+        over = norm > p.max_accel_m_s2
+        if over.any():
+            u_a[over] *= (p.max_accel_m_s2 / norm[over])[:, None]
+        limited[idx] = over
+    lyap = 0.5 * p.k2 * v_sum + 0.5 * float(np.sum(p.mass * e_dot * e_dot) + p.k1 * np.sum(e * e))
+    u[idx], pd[idx], ff[idx], av[idx], h_all[idx], e_all[idx] = u_a, pd_a, ff_a, av_a, h, e
+    return ControlTerms(u, pd, ff, av, h_all, e_all, lyap, limited)
+
+
+def control_loop_reference(pos_m, vel_m_s, active, target_pos_m, target_vel_m_s, target_acc_m_s2,
+                           p: ControlParams) -> np.ndarray:
+    """The same law written as a straightforward per-pair Python loop (benchmarks and tests only)."""
+    n = len(pos_m)
+    u = np.zeros((n, 3))
+    tgt = np.asarray(target_pos_m, float) + p.altitude_m * Z_UP
+    for i in range(n):
+        if not active[i]:
+            continue
+        h = np.zeros(3)
+        for j in range(n):
+            if j == i or not active[j]:
+                continue
+            d = pos_m[i] - pos_m[j]
+            r = float(np.sqrt(d @ d))
+            h += (1.0 - p.a / (r * r)) * d / r
+        ui = (-p.k1 * ((pos_m[i] - tgt) + p.lam * (vel_m_s[i] - target_vel_m_s))
+              + p.mass * np.asarray(target_acc_m_s2) - p.k2 * h)
+        if p.max_accel_m_s2 > 0:
+            nrm = float(np.linalg.norm(ui))
+            if nrm > p.max_accel_m_s2:
+                ui = ui * (p.max_accel_m_s2 / nrm)
+        u[i] = ui
+    return u
+
+
+def equilibrium_residual(terms: ControlTerms, active: np.ndarray, p: ControlParams) -> float:
+    """max_i |K1 e_i + K2 h_i| over the active UAVs (zero at the paper's equilibrium, eq. 14)."""
+    active = np.asarray(active, bool)
+    if not active.any():
+        return 0.0
+    res = p.k1 * terms.e_m[active] + p.k2 * terms.h[active]
+    return float(np.max(np.linalg.norm(res, axis=1)))
