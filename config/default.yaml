@@ -108,6 +108,8 @@ target:
   loop: false                # false: the robot stops at the profile's end
   max_speed_m_s: 0.22        # Turtlebot3 Burger limits
   max_omega_rad_s: 2.84
+  stale_hold_s: 0.5          # no fresh odometry for this long: the UAVs hold position (no chasing a frozen target)
+  stale_land_s: 3.0          # ... for this long: they land
 
 mock:                        # simulated Crazyflies served over CRTP (gs mock; gs fly without radio URIs)
   host: 127.0.0.1            # loopback only unless you mean it

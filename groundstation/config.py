@@ -215,6 +215,8 @@ class TargetConfig:
     loop: bool
     max_speed_m_s: float = _check(positive)
     max_omega_rad_s: float = _check(positive)
+    stale_hold_s: float = _check(positive)  # target data older than this: hold the formation in place
+    stale_land_s: float = _check(positive)  # ... older than this: land every UAV
 
 
 @dataclass(frozen=True)
