@@ -110,6 +110,43 @@ target:
   max_omega_rad_s: 2.84
   stale_hold_s: 0.5          # no fresh odometry for this long: the UAVs hold position (no chasing a frozen target)
   stale_land_s: 3.0          # ... for this long: they land
+  # --- rosbridge client (target.source: ws://HOST:9090; see README "Target odometry") ---
+  topic: /odom               # nav_msgs/Odometry topic (with a namespace e.g. /tb3_0/odom)
+  odom_type: nav_msgs/Odometry  # this spelling works on ROS 1 and ROS 2 rosbridge
+  odom_origin_in_world: null # [x_m, y_m, yaw_deg] of the robot's odom frame in the world;
+                             # null: [start_pos_m, start_yaw_deg] (odometry was reset at the start pose)
+  twist_frame: body          # body: twist in child_frame_id (nav_msgs convention, TB3) | odom (broken drivers)
+  drive: cmd_vel             # cmd_vel: start() streams `profile` on cmd_vel_topic, zero on close (the
+                             # paper's lab) | none: never publish (someone else drives the robot)
+  cmd_vel_topic: /cmd_vel
+  cmd_vel_type: geometry_msgs/Twist  # Twist (ROS 1, Humble) | geometry_msgs/TwistStamped (Jazzy TB3)
+  cmd_vel_rate_hz: 10.0      # the ROS 2 TB3 holds the last command forever: resend often, zero on stop
+  connect_timeout_s: 3.0     # opening a ws:// source fails if the bridge does not answer by then
+  estimator:                 # target p, v, a at the tick time (benchmark: tools/bench_target.py)
+    method: unicycle         # unicycle (v' from an alpha-beta filter + centripetal v*omega) | centripetal
+                             # (v*omega only) | fd_vel_avg | fd_vel | fd_pos (finite differences, for comparison)
+    pair_average: true       # average each twist with the previous one (cancels the TB3 +-20 % beat)
+    alpha: 0.5               # alpha-beta filter on forward speed: speed gain [0..1]
+    beta: 0.05               # ... acceleration gain [0..1]
+    max_extrapolate_s: 0.25  # a query advances the newest sample along its arc by at most this
+    gap_reset_s: 0.5         # stamps further apart than this: restart the derivative filters
+    clock_jump_s: 0.5        # robot clock steps beyond this: reset the station/robot clock sync
+    clock_sync_window: 100   # samples in the sliding minimum of (receive time - stamp)
+  sim_server:                # simulated Turtlebot3 behind a rosbridge v2 websocket (gs mock; gs fly without source)
+    host: 127.0.0.1          # loopback only unless you mean it
+    port: 9090               # ws://host:port (rosbridge's default); 0: an ephemeral port
+    flavor: ros2             # ros2 (stamp sec/nanosec) | ros1 (secs/nsecs + header.seq)
+    noise: tb3               # tb3 (encoder ticks, 20/50 ms read beat, IMU yaw drift, slip, Wi-Fi latency) | ideal
+    odom_rate_hz: 20.0       # /odom rate (ROS 2 TB3: 20, ROS 1 TB3 and Gazebo: 30)
+    extra_latency_ms: 0.0    # added to the preset's network latency
+    clock_offset_s: 0.0      # robot clock minus station wall clock (an RPi without RTC can be far off)
+    drive: cmd_vel           # cmd_vel: stand still until /cmd_vel (like a real robot) | profile: play
+                             # `profile` from the server's start | idle: never move
+    cmd_vel_timeout_s: 0.0   # stop after this long without /cmd_vel; 0: hold forever (ROS 2 TB3; ROS 1: 0.5)
+    events: []               # timed faults, t_s after the first /cmd_vel (or the profile start):
+                             # [{t_s: 10, fault: stall, value: 2.0}]; faults: stall (s without /odom),
+                             # disconnect (drop clients, refuse for value s), clock_jump (s added to stamps),
+                             # reorder (swap the next value pairs), malformed (send value bad frames)
 
 mock:                        # simulated Crazyflies served over CRTP (gs mock; gs fly without radio URIs)
   host: 127.0.0.1            # loopback only unless you mean it

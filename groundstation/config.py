@@ -206,6 +206,49 @@ class ReplayConfig:
     cutoff_hz: float = _check(positive)
 
 
+def xy_yaw(v):
+    return None if len(v) == 3 else "must have 3 elements [x_m, y_m, yaw_deg]"
+
+
+@dataclass(frozen=True)
+class TargetEstimatorConfig:
+    """How target p, v, a are estimated from odometry (groundstation/target_estimator.py)."""
+
+    method: str = field(metadata={"choices": ("unicycle", "centripetal", "fd_vel_avg", "fd_vel", "fd_pos")})
+    pair_average: bool  # average each twist sample with the one before (cancels the TB3 20/50 ms beat)
+    alpha: float = _check(probability)  # alpha-beta filter on forward speed: speed gain
+    beta: float = _check(probability)  # ... acceleration gain
+    max_extrapolate_s: float = _check(nonneg)  # a query is advanced along the arc at most this far
+    gap_reset_s: float = _check(positive)  # stamps further apart than this restart the derivatives
+    clock_jump_s: float = _check(positive)  # robot clock steps larger than this reset clock sync
+    clock_sync_window: int = _check(positive)  # samples in the sliding minimum of (receive - stamp)
+
+
+@dataclass(frozen=True)
+class TargetSimEventConfig:
+    """A timed fault of the simulated rosbridge server, t_s after the robot's drive started."""
+
+    t_s: float = _check(nonneg)
+    fault: str = field(metadata={"choices": ("stall", "disconnect", "clock_jump", "reorder", "malformed")})
+    value: float  # stall: s of silence; disconnect: s the server refuses; clock_jump: s; reorder/malformed: count
+
+
+@dataclass(frozen=True)
+class TargetSimServerConfig:
+    """The simulated Turtlebot3 behind a rosbridge-compatible websocket (drivers/simtarget/server.py)."""
+
+    host: str
+    port: int = _check(nonneg)  # 0: an ephemeral port
+    flavor: str = field(metadata={"choices": ("ros2", "ros1")})
+    noise: str = field(metadata={"choices": ("tb3", "ideal")})
+    odom_rate_hz: float = _check(positive)
+    extra_latency_ms: float = _check(nonneg)
+    clock_offset_s: float  # robot clock minus station wall clock
+    drive: str = field(metadata={"choices": ("cmd_vel", "profile", "idle")})
+    cmd_vel_timeout_s: float = _check(nonneg)  # 0: the last command holds forever (ROS 2 TB3)
+    events: tuple[TargetSimEventConfig, ...]
+
+
 @dataclass(frozen=True)
 class TargetConfig:
     source: str | None  # null: the command's simulated robot
@@ -217,6 +260,17 @@ class TargetConfig:
     max_omega_rad_s: float = _check(positive)
     stale_hold_s: float = _check(positive)  # target data older than this: hold the formation in place
     stale_land_s: float = _check(positive)  # ... older than this: land every UAV
+    topic: str  # nav_msgs/Odometry topic
+    odom_type: str
+    odom_origin_in_world: tuple[float, ...] | None = _check(xy_yaw)  # [x_m, y_m, yaw_deg]; null: start pose
+    twist_frame: str = field(metadata={"choices": ("body", "odom")})
+    drive: str = field(metadata={"choices": ("cmd_vel", "none")})
+    cmd_vel_topic: str
+    cmd_vel_type: str = field(metadata={"choices": ("geometry_msgs/Twist", "geometry_msgs/TwistStamped")})
+    cmd_vel_rate_hz: float = _check(positive)
+    connect_timeout_s: float = _check(positive)
+    estimator: TargetEstimatorConfig
+    sim_server: TargetSimServerConfig
 
 
 @dataclass(frozen=True)
@@ -548,6 +602,9 @@ def _cross_checks(cfg: Config, source: str) -> None:
                           f"sim.watchdog_level_s ({cfg.sim.watchdog_level_s})")
     from groundstation.profiles import resolve_profile  # local: profiles imports config's error only
     resolve_profile(cfg.target, source)
+    if cfg.target.stale_land_s <= cfg.target.stale_hold_s:
+        raise ConfigError(f"{source}: target.stale_land_s: {cfg.target.stale_land_s!r} must exceed "
+                          f"target.stale_hold_s ({cfg.target.stale_hold_s})")
 
 
 def _check_mock(m: MockConfig, cfg: Config, source: str) -> None:
