@@ -56,22 +56,28 @@ def clamp_norm(v: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def step_reference(ref: Reference, u_m_s2: np.ndarray, active: np.ndarray, dt_s: float,
-                   max_speed_m_s: float) -> tuple[Reference, np.ndarray]:
-    """Advance the active references one tick under u (exact for constant u), speed-clamped."""
+                   max_speed_m_s: float) -> tuple[Reference, np.ndarray, np.ndarray]:
+    """Advance the active references one tick under u, speed-clamped.
+
+    Returns the new reference, the acceleration actually applied over the tick (u, or less where
+    the speed clamp bit: the setpoint's feedforward must match the reference it leads to), and
+    which UAVs were speed-limited. Exact for a constant acceleration over the tick."""
     active = np.asarray(active, bool)
     v_new = ref.vel_m_s + u_m_s2 * dt_s
     v_new, limited = clamp_norm(v_new, max_speed_m_s)
-    # Trapezoid on velocity: exact for unclamped constant u, consistent when clamped.
+    acc = (v_new - ref.vel_m_s) / dt_s
     p_new = ref.pos_m + 0.5 * (ref.vel_m_s + v_new) * dt_s
     pos = np.where(active[:, None], p_new, ref.pos_m)
     vel = np.where(active[:, None], v_new, ref.vel_m_s)
-    return Reference(pos, vel), limited & active
+    acc = np.where(active[:, None], acc, 0.0)
+    return Reference(pos, vel), acc, limited & active
 
 
-def reference_setpoints(names, ref: Reference, u_m_s2: np.ndarray, idx: np.ndarray,
+def reference_setpoints(names, ref: Reference, acc_m_s2: np.ndarray, idx: np.ndarray,
                         kind: SetpointKind, position_gain_1_s: float) -> SetpointBatch:
-    """Setpoints for the UAVs `idx` from their reference state at this tick."""
-    pos, vel, acc = ref.pos_m[idx], ref.vel_m_s[idx], u_m_s2[idx]
+    """Setpoints for the UAVs `idx` from their reference state at this tick and the acceleration
+    that takes the reference to the next tick (from `step_reference`)."""
+    pos, vel, acc = ref.pos_m[idx], ref.vel_m_s[idx], acc_m_s2[idx]
     if kind is SetpointKind.POSITION:
         pos = pos + vel / position_gain_1_s
     return SetpointBatch(tuple(names[i] for i in idx), kind, pos, vel, acc)

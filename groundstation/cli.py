@@ -1,0 +1,206 @@
+"""The `gs` command line: one parser built by `build_parser()`, one function per subcommand.
+
+  gs sim     the mission in virtual time on the in-process simulated world (sim://)
+  gs fly     the mission in real time through cflib (the mock radio unless radio:// URIs are set)
+  gs mock    serve simulated Crazyflies (and a simulated Turtlebot3) on loopback until Ctrl-C
+  gs replay  read a flight log, print and write its summary and figures
+  gs bench   check a swarm on the bench with motors off
+
+Errors a user can cause (bad scenario, key or value) print one line and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import logging
+import sys
+from pathlib import Path
+
+from groundstation import __version__
+from groundstation.errors import GsError
+
+log = logging.getLogger("gs")
+
+EXIT_OK, EXIT_UNSAFE, EXIT_USAGE = 0, 1, 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2 (argparse's own convention too)
+        self.exit(EXIT_USAGE, f"gs: error: {message}\n")
+
+
+def _add_run_args(p: argparse.ArgumentParser, *, sim: bool) -> None:
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--scenario", metavar="NAME", help="a shipped scenario (config/scenarios/NAME.yaml)")
+    p.add_argument("--config", metavar="FILE", help="a YAML config file layered over the scenario")
+    p.add_argument("--uavs", type=int, metavar="N", help="fly N UAVs (the first N of the config; more are generated)")
+    p.add_argument("--fail-at", type=float, metavar="T", help="make one UAV fail T s after tracking starts")
+    p.add_argument("--fail-uav", metavar="NAME", help="the UAV that fails (default: the last)")
+    p.add_argument("--fail-mode", choices=("land", "motors", "link"), help="how it fails (default: land)")
+    p.add_argument("--duration", type=float, metavar="S", help="length of the tracking phase [s]")
+    if sim:
+        p.add_argument("--seed", type=int, metavar="K", help="random seed of the simulated world")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any config key (dotted path, YAML value); repeatable")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<UTC time>/)")
+    p.add_argument("--quiet", action="store_true", help="no live terminal status")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="gs", description="Ground station: Crazyflies tracking a Turtlebot3 without collisions.")
+    p.add_argument("--version", action="version", version=f"gs {__version__}")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("sim", help="run the mission in virtual time on the simulated world")
+    _add_run_args(s, sim=True)
+    s.set_defaults(func=cmd_sim)
+    return p
+
+
+# --- shared plumbing ---------------------------------------------------------------------------
+
+def run_overrides(args) -> list[str]:
+    """The CLI flags as `--set` overrides, applied after the user's own --set."""
+    out = list(args.set)
+    if args.fail_at is not None:
+        out.append(f"failure.at_s={args.fail_at}")
+    if args.fail_uav is not None:
+        out.append(f"failure.uav={args.fail_uav}")
+    if args.fail_mode is not None:
+        out.append(f"failure.mode={args.fail_mode}")
+    if args.duration is not None:
+        out.append(f"mission.duration_s={args.duration}")
+    if getattr(args, "seed", None) is not None:
+        out.append(f"sim.seed={args.seed}")
+    return out
+
+
+def load_run_config(args):
+    from groundstation.config import load_config
+
+    return load_config(scenario=args.scenario, file=args.config, overrides=run_overrides(args), uavs=args.uavs)
+
+
+def out_dir(args) -> Path:
+    if args.out:
+        d = Path(args.out)
+    else:
+        d = Path("runs") / _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+def write_summary(d: Path, summary: dict) -> Path:
+    p = d / "summary.json"
+    p.write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    return p
+
+
+def _print_summary(s: dict, stream=sys.stdout) -> None:
+    ms = s["min_separation_m"]
+    sep = f"{ms['distance_m']:.3f} m ({'-'.join(ms['pair'])} at {ms['t_s']:.1f} s)" if ms["distance_m"] else "n/a"
+    fmt = lambda v, f="{:.3f}": "n/a" if v is None else f.format(v)  # noqa: E731
+    lines = [
+        f"uavs: {', '.join(s['uavs'])}   tracking: {s['duration_s']:.1f} s   ticks: {s['ticks']} (late {s['late_ticks']})",
+        f"min separation: {sep}   collisions: {len(s['collisions'])}",
+        f"centroid error: rms {fmt(s['centroid_error_rms_m'])} m, final {fmt(s['centroid_error_final_m'])} m;"
+        f" converged at {fmt(s['converged_at_s'], '{:.1f}')} s",
+    ]
+    for f in s["failures"]:
+        lines.append(f"failure: {f['uav']} at {fmt(f['t_fail_s'], '{:.2f}')} s, detected {fmt(f['t_detected_s'], '{:.2f}')} s,"
+                     f" re-converged {fmt(f['t_reconverged_s'], '{:.1f}')} s")
+    lines.append(f"active at the end: {', '.join(s.get('active_final') or []) or 'none'}")
+    print("\n".join(lines), file=stream)
+
+
+def finish_run(d: Path, cfg, trace, result, extra: dict | None = None, quiet: bool = False) -> int:
+    from groundstation.figures import write_figures
+    from groundstation.metrics import summarize
+
+    arrays = trace.arrays()
+    summary = summarize(arrays, cfg)
+    summary.update({
+        "scenario": cfg.name,
+        "completed": result.completed,
+        "aborted_reason": result.aborted_reason,
+        "connect_errors": result.connect_errors,
+        "final_modes": {k: v.value for k, v in result.final_modes.items()},
+        "version": __version__,
+        **(extra or {}),
+    })
+    write_summary(d, summary)
+    write_figures(arrays, d, cfg)
+    if not quiet:
+        _print_summary(summary)
+        print(f"wrote {d / 'summary.json'} and {d / 'figures'}/")
+    safe = result.completed and not summary["collisions"]
+    return EXIT_OK if safe else EXIT_UNSAFE
+
+
+# --- gs sim ------------------------------------------------------------------------------------
+
+def sim_uris(cfg) -> tuple[dict[str, str], str]:
+    uris = {n: (u.uri or f"sim://{n}") for n, u in cfg.uavs.items()}
+    return uris, cfg.target.source or "sim://turtlebot"
+
+
+def run_sim(cfg, recorders=(), quiet=True):
+    """Run one mission in virtual time; returns (MissionResult, Trace). Used by `gs sim` and tests."""
+    from groundstation.backends import RunContext, open_swarm, open_target
+    from groundstation.clock import VirtualClock
+    from groundstation.mission import Mission
+    from groundstation.trace import Trace
+
+    clock = VirtualClock()
+    ctx = RunContext(cfg, clock)
+    uris, target_uri = sim_uris(cfg)
+    link = open_swarm(uris, ctx)
+    target = open_target(target_uri, ctx)
+    trace = Trace(link.names, cfg.controller.k1, cfg.controller.k2)
+    try:
+        result = Mission(cfg, link, target, clock, [trace, *recorders]).run()
+    finally:
+        for r in recorders:
+            r.close()
+        link.close()
+        target.close()
+    return result, trace
+
+
+def cmd_sim(args) -> int:
+    import time
+
+    cfg = load_run_config(args)
+    d = out_dir(args)
+    if not args.quiet:
+        print(f"gs sim: {cfg.name} with {len(cfg.uavs)} UAVs, {cfg.mission.duration_s:g} s tracking -> {d}/")
+    wall0 = time.perf_counter()
+    result, trace = run_sim(cfg)
+    wall = time.perf_counter() - wall0
+    sim_s = trace.arrays().t_s[-1] - trace.arrays().t_s[0] if trace._rows else 0.0
+    return finish_run(d, cfg, trace, result, {"wall_s": wall, "realtime_factor": sim_s / wall if wall > 0 else None},
+                      quiet=args.quiet)
+
+
+# --- entry point -------------------------------------------------------------------------------
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except GsError as exc:
+        print(f"gs: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("gs: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,349 @@
+"""The mission: connect → preflight → take off → track → land, around one fixed-rate tick.
+
+Every tick: read one snapshot of the swarm, estimate the target, supervise (detect failures from
+what is observed: estimate age, supervisor flags, altitude, NaN), compute every command from that
+one snapshot with the pure controller, send one setpoint batch, hand a `TickRecord` to the
+recorders. A UAV that fails leaves `active`; the controller simply sees a smaller swarm.
+
+Scripted failures (`failure.at_s`) are injected through the swarm link (`inject_fault`) so that the
+mission has to notice them the same way it would notice a real one.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from groundstation.clock import Clock
+from groundstation.controller import ControlParams, ControlTerms, control
+from groundstation.interfaces import GroundTruth, SwarmLink, TargetSource
+from groundstation.scheduler import Scheduler
+from groundstation.setpoints import (Reference, clamp_norm, hold_setpoints, measured_setpoints,
+                                     reference_setpoints, step_reference)
+from groundstation.trace import Event, Recorder, TickRecord
+from groundstation.types import FailMode, SetpointBatch, SwarmSnapshot, TargetState, UavMode
+
+log = logging.getLogger(__name__)
+
+AIRBORNE_MODES = (UavMode.TAKING_OFF, UavMode.TRACKING, UavMode.HOLDING)
+ALTITUDE_REACHED_M = 0.07
+
+
+@dataclass
+class MissionResult:
+    completed: bool  # reached the end and landed everything it could
+    aborted_reason: str | None
+    connect_errors: dict[str, str]
+    final_modes: dict[str, UavMode]
+    failures: list[dict] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
+    t_track0_s: float = float("nan")
+    timing: dict = field(default_factory=dict)
+
+
+class Mission:
+    """One flight. `stop_event` set from outside (Ctrl-C) ends tracking early and lands everyone."""
+
+    def __init__(self, config, link: SwarmLink, target: TargetSource, clock: Clock,
+                 recorders: list[Recorder] = (), stop_event: threading.Event | None = None):
+        self.cfg = config
+        self.link = link
+        self.target = target
+        self.clock = clock
+        self.recorders = list(recorders)
+        self.stop_event = stop_event or threading.Event()
+        self.names = tuple(link.names)
+        n = len(self.names)
+        self.modes = [UavMode.IDLE] * n
+        self.params = ControlParams.from_config(config.controller)
+        self.dt_s = 1.0 / config.scheduler.rate_hz
+        self.reference: Reference | None = None
+        self.hold_pos = np.zeros((n, 3))
+        self.phase = "connect"
+        self.phase_t0 = 0.0
+        self.t_track0: float | None = None
+        self.events: list[Event] = []
+        self.failures: dict[str, dict] = {}
+        self.fault_injected = False
+        self.connect_errors: dict[str, str] = {}
+        self.target_stale_since: float | None = None
+        self.tick = 0
+        self._true = link if isinstance(link, GroundTruth) else None
+        self._target_truth = getattr(target, "true_state", None)
+        self._last_work_s = 0.0
+
+    # --- helpers ------------------------------------------------------------------------------
+
+    def _emit(self, t_s: float, kind: str, uav: str | None, message: str, level: str = "info") -> None:
+        ev = Event(t_s, kind, uav, message, level)
+        self.events.append(ev)
+        getattr(log, "warning" if level != "info" else "info")("%s %s", kind, message)
+        for r in self.recorders:
+            r.event(ev)
+
+    def _set_mode(self, i: int, mode: UavMode, t_s: float, why: str = "") -> None:
+        if self.modes[i] is mode:
+            return
+        old = self.modes[i]
+        self.modes[i] = mode
+        self._emit(t_s, "mode", self.names[i], f"{self.names[i]}: {old.value} -> {mode.value}"
+                   + (f" ({why})" if why else ""))
+
+    def _mask(self, *modes: UavMode) -> np.ndarray:
+        return np.array([m in modes for m in self.modes], bool)
+
+    def _names(self, mask: np.ndarray) -> list[str]:
+        return [self.names[i] for i in np.flatnonzero(mask)]
+
+    def _t_track(self, t_s: float) -> float:
+        return t_s - self.t_track0 if self.t_track0 is not None else float("-inf")
+
+    # --- the run ------------------------------------------------------------------------------
+
+    def run(self) -> MissionResult:
+        cfg = self.cfg
+        t = self.clock.now()
+        errors = self.link.connect(cfg.mission.connect_timeout_s)
+        self.connect_errors = {k: v for k, v in errors.items() if v}
+        for i, name in enumerate(self.names):
+            if errors.get(name):
+                self._set_mode(i, UavMode.FAILED, t, f"connect: {errors[name]}")
+                self._emit(t, "connect_failed", name, f"{name} did not connect: {errors[name]}", "error")
+        n_ok = sum(1 for m in self.modes if m is UavMode.IDLE)
+        if n_ok == 0:
+            return self._result(False, "no UAV connected")
+        if self.connect_errors and not cfg.mission.fly_with_missing:
+            self.link.close()
+            return self._result(False, f"UAVs did not connect: {sorted(self.connect_errors)}")
+        sched = Scheduler(self.clock, cfg.scheduler.rate_hz)
+        self.phase, self.phase_t0 = "preflight", sched.deadline()
+        while self.phase != "done":
+            due = sched.wait_next()
+            try:
+                self._tick(due, sched)
+            finally:
+                sched.done_tick()
+        self.timing = sched.timing.summary()
+        completed = all(m in (UavMode.LANDED, UavMode.FAILED) for m in self.modes)
+        return self._result(completed, None if completed else "not every UAV landed")
+
+    def _result(self, completed: bool, reason: str | None) -> MissionResult:
+        return MissionResult(completed, reason, self.connect_errors,
+                             dict(zip(self.names, self.modes)), list(self.failures.values()), self.events,
+                             self.t_track0 if self.t_track0 is not None else float("nan"),
+                             getattr(self, "timing", {}))
+
+    def _tick(self, t_s: float, sched: Scheduler) -> None:
+        snap = self.link.read(t_s)
+        tgt = self.target.state(t_s)
+        self._supervise(snap, t_s)
+        terms = ctrl_pos = ctrl_vel = batch = None
+        phase = self.phase
+        if phase == "preflight":
+            self._preflight(snap, t_s)
+        elif phase == "takeoff":
+            self._takeoff(snap, t_s)
+        elif phase == "track":
+            terms, ctrl_pos, ctrl_vel, batch = self._track(snap, tgt, t_s)
+        elif phase == "land":
+            self._land(snap, t_s)
+        active = self._mask(UavMode.TRACKING, UavMode.HOLDING)
+        rec = TickRecord(
+            tick=self.tick, t_s=t_s, t_track_s=self._t_track(t_s), phase=phase, snapshot=snap,
+            modes=tuple(self.modes), active=active, target=tgt,
+            true_pos_m=self._true.true_positions() if self._true is not None else None,
+            target_true=self._target_truth(t_s) if self._target_truth is not None else None,
+            ctrl_pos_m=ctrl_pos, ctrl_vel_m_s=ctrl_vel, terms=terms, setpoints=batch,
+            lateness_s=sched.timing.lateness_s[-1], work_s=self._last_work_s)
+        for r in self.recorders:
+            r.put(rec)
+        self.tick += 1
+        self._last_work_s = self.clock.now() - t_s
+
+    # --- supervision --------------------------------------------------------------------------
+
+    def _fail(self, i: int, t_s: float, why: str) -> None:
+        name = self.names[i]
+        was = self.modes[i]
+        self._set_mode(i, UavMode.FAILED, t_s, why)
+        rec = self.failures.setdefault(name, {"uav": name, "t_fail_s": None, "t_detected_s": None,
+                                              "reason": why})
+        rec["t_detected_s"] = self._t_track(t_s) if self.t_track0 is not None else None
+        rec["reason"] = why
+        rec["mode_when_failed"] = was.value
+        self._emit(t_s, "failure_detected", name, f"{name} failed: {why}", "error")
+        # Whatever went wrong, a UAV we no longer steer must come down: hand it to the HL lander.
+        self.link.land([name], self.cfg.mission.land_duration_s)
+
+    def _supervise(self, snap: SwarmSnapshot, t_s: float) -> None:
+        d = self.cfg.detection
+        alt = self.cfg.controller.altitude_m
+        age = snap.age_s
+        for i, mode in enumerate(self.modes):
+            if mode not in AIRBORNE_MODES and mode is not UavMode.LANDING:
+                continue
+            why = None
+            if age[i] > d.stale_s:
+                why = f"state estimate {age[i]:.2f} s old (link lost)"
+            elif not np.all(np.isfinite(snap.pos_m[i])) or not np.all(np.isfinite(snap.vel_m_s[i])):
+                why = "state estimate is not finite"
+            elif snap.is_locked[i] or snap.is_tumbled[i]:
+                why = "supervisor reports locked/tumbled"
+            elif mode in (UavMode.TRACKING, UavMode.HOLDING):
+                if not snap.is_flying[i]:
+                    why = "supervisor reports not flying"
+                elif snap.pos_m[i, 2] < alt - d.altitude_drop_m:
+                    why = f"altitude {snap.pos_m[i, 2]:.2f} m, {d.altitude_drop_m} m below the formation"
+            if why is not None:
+                if mode is UavMode.LANDING:
+                    if age[i] > d.stale_s:  # a landing UAV we cannot hear any more
+                        self._fail(i, t_s, why)
+                    continue
+                self._fail(i, t_s, why)
+
+    # --- phases -------------------------------------------------------------------------------
+
+    def _preflight(self, snap: SwarmSnapshot, t_s: float) -> None:
+        idle = self._mask(UavMode.IDLE)
+        fresh = snap.age_s <= self.cfg.detection.stale_s
+        waited = t_s - self.phase_t0
+        if np.all(fresh[idle]) or waited > self.cfg.mission.connect_timeout_s:
+            for i in np.flatnonzero(idle & ~fresh):
+                self._fail(i, t_s, "no state estimate before takeoff")
+            go = self._mask(UavMode.IDLE)
+            if not go.any():
+                self.phase = "done"
+                return
+            self.link.takeoff(self._names(go), self.cfg.controller.altitude_m, self.cfg.mission.takeoff_duration_s)
+            for i in np.flatnonzero(go):
+                self._set_mode(i, UavMode.TAKING_OFF, t_s)
+            self.phase, self.phase_t0 = "takeoff", t_s
+            self._emit(t_s, "phase", None, "takeoff")
+
+    def _takeoff(self, snap: SwarmSnapshot, t_s: float) -> None:
+        m = self.cfg.mission
+        up = self._mask(UavMode.TAKING_OFF)
+        elapsed = t_s - self.phase_t0
+        reached = np.abs(snap.pos_m[:, 2] - self.cfg.controller.altitude_m) < ALTITUDE_REACHED_M
+        if elapsed >= m.takeoff_duration_s and (np.all(reached[up]) or elapsed > m.takeoff_timeout_s):
+            for i in np.flatnonzero(up & ~reached):
+                self._fail(i, t_s, "did not reach the formation altitude")
+            go = self._mask(UavMode.TAKING_OFF)
+            if not go.any():
+                self._start_landing(t_s, "no UAV reached altitude")
+                return
+            for i in np.flatnonzero(go):
+                self._set_mode(i, UavMode.TRACKING, t_s)
+            self.reference = Reference.seeded(np.nan_to_num(snap.pos_m), np.nan_to_num(snap.vel_m_s))
+            self.hold_pos = np.nan_to_num(snap.pos_m).copy()
+            self.t_track0 = t_s
+            self.target.start(t_s)
+            self.phase, self.phase_t0 = "track", t_s
+            self._emit(t_s, "phase", None, "track")
+
+    def _inject(self, t_s: float) -> None:
+        f = self.cfg.failure
+        if f.at_s is None or self.fault_injected or self._t_track(t_s) < f.at_s - 1e-9:
+            return
+        self.fault_injected = True
+        name = f.uav or self.names[-1]
+        self.link.inject_fault(name, f.mode)
+        rec = self.failures.setdefault(name, {"uav": name, "t_fail_s": None, "t_detected_s": None,
+                                              "reason": None})
+        rec["t_fail_s"] = self._t_track(t_s)
+        rec["injected_mode"] = f.mode.value
+        self._emit(t_s, "fault_injected", name, f"{name}: injected failure '{f.mode.value}'", "warning")
+
+    def _track(self, snap: SwarmSnapshot, tgt: TargetState, t_s: float):
+        c = self.cfg.controller
+        self._inject(t_s)
+        if self.stop_event.is_set() or self._t_track(t_s) >= self.cfg.mission.duration_s - 1e-9:
+            self._start_landing(t_s, "operator stop" if self.stop_event.is_set() else "mission complete")
+            return None, None, None, None
+        flying = self._mask(UavMode.TRACKING, UavMode.HOLDING)
+        if not flying.any():
+            self._start_landing(t_s, "no UAV left tracking")
+            return None, None, None, None
+        # Target freshness: hold after stale_hold_s, land after stale_land_s.
+        tc = self.cfg.target
+        stale = (not tgt.valid) or tgt.age_s > tc.stale_hold_s
+        if stale:
+            if self.target_stale_since is None:
+                self.target_stale_since = t_s
+                self.hold_pos = np.where(flying[:, None], np.nan_to_num(snap.pos_m), self.hold_pos)
+                for i in np.flatnonzero(flying):
+                    self._set_mode(i, UavMode.HOLDING, t_s, "target stale")
+                self._emit(t_s, "target_stale", None, f"target data {tgt.age_s:.2f} s old: holding", "warning")
+            if tgt.age_s > tc.stale_land_s or t_s - self.target_stale_since > tc.stale_land_s - tc.stale_hold_s:
+                self._emit(t_s, "target_lost", None, "target lost: landing", "error")
+                self._start_landing(t_s, "target lost")
+                return None, None, None, None
+            idx = np.flatnonzero(flying)
+            batch = hold_setpoints(self.names, self.hold_pos, idx, c.setpoint)
+            self.link.send(batch)
+            return None, None, None, batch
+        if self.target_stale_since is not None:
+            self.target_stale_since = None
+            for i in np.flatnonzero(self._mask(UavMode.HOLDING)):
+                self._set_mode(i, UavMode.TRACKING, t_s, "target back")
+            self._emit(t_s, "target_fresh", None, "target data fresh again: tracking")
+            self.reference = Reference.seeded(np.nan_to_num(snap.pos_m), np.nan_to_num(snap.vel_m_s))
+        active = self._mask(UavMode.TRACKING)
+        idx = np.flatnonzero(active)
+        pos_meas = np.nan_to_num(snap.pos_m)
+        vel_meas = np.nan_to_num(snap.vel_m_s)
+        if c.feedback == "reference":
+            ref = self.reference
+            dev = np.linalg.norm(ref.pos_m - pos_meas, axis=1)
+            bad = active & (dev > c.deviation_alarm_m)
+            for i in np.flatnonzero(bad):
+                self._emit(t_s, "deviation", self.names[i],
+                           f"{self.names[i]}: {dev[i]:.2f} m from its reference", "warning")
+            if bad.any() and c.reseed_on_deviation:
+                ref = ref.reseed(bad, pos_meas, vel_meas)
+            terms = control(ref.pos_m, ref.vel_m_s, active, tgt.pos_m, tgt.vel_m_s, tgt.acc_m_s2, self.params)
+            self.reference, acc, _ = step_reference(ref, terms.u_m_s2, active, self.dt_s, c.max_speed_m_s)
+            batch = reference_setpoints(self.names, ref, acc, idx, c.setpoint, c.position_gain_1_s)
+            ctrl_pos, ctrl_vel = ref.pos_m, ref.vel_m_s
+        else:
+            terms = control(pos_meas, vel_meas, active, tgt.pos_m, tgt.vel_m_s, tgt.acc_m_s2, self.params)
+            batch, _ = measured_setpoints(self.names, pos_meas, vel_meas, terms.u_m_s2, idx, self.dt_s,
+                                          c.setpoint, c.max_speed_m_s, c.position_gain_1_s)
+            ctrl_pos, ctrl_vel = pos_meas, vel_meas
+        self.link.send(batch)
+        return terms, ctrl_pos, ctrl_vel, batch
+
+    def _start_landing(self, t_s: float, why: str) -> None:
+        airborne = self._mask(*AIRBORNE_MODES)
+        if airborne.any():
+            self.link.land(self._names(airborne), self.cfg.mission.land_duration_s)
+        for i in np.flatnonzero(airborne):
+            self._set_mode(i, UavMode.LANDING, t_s, why)
+        self.phase, self.phase_t0 = "land", t_s
+        self._emit(t_s, "phase", None, f"land ({why})")
+
+    def _land(self, snap: SwarmSnapshot, t_s: float) -> None:
+        m = self.cfg.mission
+        d = self.cfg.detection
+        elapsed = t_s - self.phase_t0
+        down = (snap.pos_m[:, 2] < d.landed_z_m) | ~snap.is_flying
+        landing = self._mask(UavMode.LANDING)
+        for i in np.flatnonzero(landing & down & (elapsed >= 0.5)):
+            self._set_mode(i, UavMode.LANDED, t_s)
+            self._emit(t_s, "landed", self.names[i], f"{self.names[i]} landed")
+        timed_out = elapsed > m.land_timeout_s
+        if timed_out:
+            for i in np.flatnonzero(self._mask(UavMode.LANDING)):
+                self._emit(t_s, "land_timeout", self.names[i], f"{self.names[i]} did not land in time", "error")
+        failed_up = self._mask(UavMode.FAILED) & ~down
+        if not self._mask(UavMode.LANDING).any() and (not failed_up.any() or timed_out):
+            self.link.stop(self._names(~self._mask(UavMode.IDLE)))  # motors off on the ground
+            self.phase = "done"
+            self._emit(t_s, "phase", None, "done")
+        elif timed_out:
+            self.link.stop(self._names(self._mask(UavMode.LANDED, UavMode.FAILED)))
+            self.phase = "done"
+            self._emit(t_s, "phase", None, "done (land timeout)")

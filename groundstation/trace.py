@@ -1,0 +1,170 @@
+"""What one tick produced (`TickRecord`), mission events, and the in-memory trace of a run.
+
+The mission hands every `TickRecord` and `Event` to its recorders (`Recorder` protocol): the
+in-memory `Trace` (metrics and figures at the end of a run) and the MCAP writer (the log). A log
+read back by `gs replay` becomes the same `TraceArrays`, so a replay computes the same metrics.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from groundstation.controller import ControlTerms
+from groundstation.types import SetpointBatch, SwarmSnapshot, TargetState, UavMode
+
+MODE_CODES = {m: k for k, m in enumerate(UavMode)}
+MODES_BY_CODE = list(UavMode)
+PHASES = ("connect", "preflight", "takeoff", "track", "land", "done")
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something the operator should know: a failure detected, a UAV landed, a stale target ..."""
+
+    t_s: float  # clock time
+    kind: str  # e.g. failure_detected, fault_injected, landed, target_stale, separation, collision
+    uav: str | None
+    message: str
+    level: str = "info"  # info | warning | error
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    tick: int
+    t_s: float  # clock time of the tick's deadline
+    t_track_s: float  # seconds since tracking started (negative before, during takeoff)
+    phase: str
+    snapshot: SwarmSnapshot  # estimates as the ground station saw them
+    modes: tuple[UavMode, ...]
+    active: np.ndarray  # (N,) bool: in the controller's sum this tick
+    target: TargetState  # the target as the ground station estimated it
+    true_pos_m: np.ndarray | None = None  # (N, 3) ground truth when the backend offers it
+    target_true: TargetState | None = None
+    ctrl_pos_m: np.ndarray | None = None  # (N, 3) the controller's input state (reference or measured)
+    ctrl_vel_m_s: np.ndarray | None = None
+    terms: ControlTerms | None = None
+    setpoints: SetpointBatch | None = None
+    lateness_s: float = 0.0
+    work_s: float = 0.0  # time the previous tick's work took
+
+
+class Recorder(Protocol):
+    def put(self, record: TickRecord) -> None: ...
+
+    def event(self, event: Event) -> None: ...
+
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class TraceArrays:
+    """A whole run as arrays: K ticks × N UAVs. NaN where a value does not exist."""
+
+    names: tuple[str, ...]
+    t_s: np.ndarray  # (K,)
+    t_track_s: np.ndarray  # (K,)
+    phase: np.ndarray  # (K,) str
+    est_pos_m: np.ndarray  # (K, N, 3)
+    est_vel_m_s: np.ndarray
+    stamp_s: np.ndarray  # (K, N)
+    battery_v: np.ndarray  # (K, N)
+    true_pos_m: np.ndarray  # (K, N, 3), NaN without ground truth
+    mode: np.ndarray  # (K, N) int codes into MODES_BY_CODE
+    active: np.ndarray  # (K, N) bool
+    ctrl_pos_m: np.ndarray  # (K, N, 3)
+    ctrl_vel_m_s: np.ndarray
+    u_m_s2: np.ndarray  # (K, N, 3)
+    pd_m_s2: np.ndarray
+    ff_m_s2: np.ndarray
+    avoid_m_s2: np.ndarray
+    lyapunov: np.ndarray  # (K,)
+    residual: np.ndarray  # (K, N, 3): K1 e + K2 h
+    sp_pos_m: np.ndarray  # (K, N, 3), NaN where no setpoint was sent
+    sp_vel_m_s: np.ndarray
+    sp_acc_m_s2: np.ndarray
+    target_pos_m: np.ndarray  # (K, 3)
+    target_vel_m_s: np.ndarray
+    target_acc_m_s2: np.ndarray
+    target_valid: np.ndarray  # (K,) bool
+    target_age_s: np.ndarray  # (K,)
+    target_true_pos_m: np.ndarray  # (K, 3) NaN without ground truth
+    target_true_vel_m_s: np.ndarray
+    target_true_acc_m_s2: np.ndarray
+    lateness_s: np.ndarray  # (K,)
+    work_s: np.ndarray  # (K,)
+    events: tuple[Event, ...] = ()
+
+    @property
+    def has_truth(self) -> bool:
+        return bool(np.isfinite(self.true_pos_m).any())
+
+    @property
+    def best_pos_m(self) -> np.ndarray:
+        """True positions where known, else the estimates (for safety metrics)."""
+        return self.true_pos_m if self.has_truth else self.est_pos_m
+
+
+@dataclass
+class Trace:
+    """An in-memory `Recorder` that keeps every tick, for metrics and figures at the end."""
+
+    names: tuple[str, ...]
+    k1: float = 1.0
+    k2: float = 1.0
+    _rows: list = field(default_factory=list)
+    events: list = field(default_factory=list)
+
+    def put(self, r: TickRecord) -> None:
+        n = len(self.names)
+        nan3 = np.full((n, 3), np.nan)
+        s = r.snapshot
+        sp_p = sp_v = sp_a = nan3
+        if r.setpoints is not None and len(r.setpoints.names):
+            sp_p, sp_v, sp_a = nan3.copy(), nan3.copy(), nan3.copy()
+            idx = [self.names.index(x) for x in r.setpoints.names]
+            sp_p[idx], sp_v[idx], sp_a[idx] = r.setpoints.pos_m, r.setpoints.vel_m_s, r.setpoints.acc_m_s2
+        t = r.terms
+        if t is not None:
+            terms = (t.u_m_s2, t.pd_m_s2, t.feedforward_m_s2, t.avoidance_m_s2, t.lyapunov,
+                     self.k1 * t.e_m + self.k2 * t.h)
+        else:
+            terms = (nan3, nan3, nan3, nan3, np.nan, nan3)
+        tt = r.target_true
+        self._rows.append((
+            r.t_s, r.t_track_s, r.phase, s.pos_m, s.vel_m_s, s.stamp_s, s.battery_v,
+            r.true_pos_m if r.true_pos_m is not None else nan3,
+            np.array([MODE_CODES[m] for m in r.modes]), np.array(r.active, bool),
+            r.ctrl_pos_m if r.ctrl_pos_m is not None else nan3,
+            r.ctrl_vel_m_s if r.ctrl_vel_m_s is not None else nan3,
+            *terms, sp_p, sp_v, sp_a,
+            r.target.pos_m, r.target.vel_m_s, r.target.acc_m_s2, r.target.valid, r.target.age_s,
+            tt.pos_m if tt is not None else np.full(3, np.nan),
+            tt.vel_m_s if tt is not None else np.full(3, np.nan),
+            tt.acc_m_s2 if tt is not None else np.full(3, np.nan),
+            r.lateness_s, r.work_s,
+        ))
+
+    def event(self, e: Event) -> None:
+        self.events.append(e)
+
+    def close(self) -> None:
+        pass
+
+    def arrays(self) -> TraceArrays:
+        cols = list(zip(*self._rows)) if self._rows else None
+        n = len(self.names)
+        if cols is None:
+            e3 = np.zeros((0, n, 3))
+            e1 = np.zeros((0, n))
+            z = np.zeros(0)
+            return TraceArrays(self.names, z, z, np.array([], str), e3, e3, e1, e1, e3, e1.astype(int),
+                               e1.astype(bool), e3, e3, e3, e3, e3, e3, z, e3, e3, e3, e3,
+                               np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), z.astype(bool), z,
+                               np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), z, z,
+                               tuple(self.events))
+        arr = [np.asarray(c) for c in cols]
+        arr[2] = np.asarray(cols[2], dtype=str)
+        return TraceArrays(self.names, *arr, events=tuple(self.events))
