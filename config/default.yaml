@@ -158,7 +158,8 @@ mock:                        # simulated Crazyflies served over CRTP (gs mock; g
     refuse: false            # the link refuses to connect
     battery_drain_v_per_min: 0.0
     motor_failure: false
-    drift_m_s: 0.0           # extra estimator drift
+    drift_m_s: 0.0           # extra xy estimator drift speed [m/s] while flying (fixed random direction per UAV)
+    land: false              # the UAV lands by itself (ignores streamed setpoints from then on)
   uavs: {}                   # per-UAV overrides, e.g. {cf2: {faults: {loss: 0.2}}}
   events: []                 # timed faults, e.g. [{t_s: 10, uav: cf2, fault: silent, value: true}]
 

@@ -165,6 +165,7 @@ class FaultsConfig:
     battery_drain_v_per_min: float = _check(nonneg)  # extra drain on top of sim.battery_drain_v_per_min
     motor_failure: bool  # motors stop: the UAV drops
     drift_m_s: float = _check(nonneg)  # extra xy estimator drift speed
+    land: bool  # the UAV lands by itself and ignores streamed setpoints from then on
 
 
 @dataclass(frozen=True)
