@@ -7,6 +7,14 @@ Arrays in, arrays out: no I/O, no clock, no hidden state. Inactive (failed, land
 excluded from every other UAV's sum and get a zero command. The pairwise sum uses one distance
 matrix (scipy's cdist) and two matrix products, so the cost is O(N²) in C, not in Python.
 
+Planar (default): the pairwise potential is computed on x-y distances only, and z is the PD term
+alone, pulling every UAV to the formation altitude. The paper's analysis holds unchanged in the
+plane (it is dimension-free) and z is an independent stable loop, so the guarantees carry over;
+and since an x-y distance never exceeds the 3-D one, the separation guarantee holds in 3-D too.
+Why: in full 3-D (`planar: false`, the paper read literally) four or more UAVs do not settle into a
+flat ring: the flat ring is a saddle of H and any asymmetry (sensor noise) tips it into a
+non-planar shape (a tetrahedron for N = 4), stacking Crazyflies in each other's downwash.
+
 Limits: the commanded acceleration of each UAV is clamped in norm to `max_accel_m_s2` (0: off).
 This is the one place in the controller where the paper's guarantee can weaken: near-collisions
 ask for a repulsion that grows like 1/r², and a clamp caps it. `terms.accel_limited` says when.
@@ -31,11 +39,12 @@ class ControlParams:
     mass: float = 1.0
     altitude_m: float = 0.5
     max_accel_m_s2: float = 0.0  # 0: no limit
+    planar: bool = True  # the potential acts in x-y; z is a plain PD loop to the formation altitude
 
     @staticmethod
     def from_config(c) -> "ControlParams":
         return ControlParams(k1=c.k1, k2=c.k2, lam=c.lambda_, a=c.a, mass=c.mass,
-                             altitude_m=c.altitude_m, max_accel_m_s2=c.max_accel_m_s2)
+                             altitude_m=c.altitude_m, max_accel_m_s2=c.max_accel_m_s2, planar=c.planar)
 
 
 @dataclass(frozen=True)
@@ -73,30 +82,42 @@ def control(pos_m: np.ndarray, vel_m_s: np.ndarray, active: np.ndarray,
     """Eq. 3 for every active UAV; see the module docstring."""
     n = len(pos_m)
     active = np.asarray(active, bool)
-    idx = np.flatnonzero(active)
-    zeros = np.zeros((n, 3))
-    u, pd, ff, av, h_all, e_all = (zeros.copy() for _ in range(6))
-    limited = np.zeros(n, bool)
-    if len(idx) == 0:
-        return ControlTerms(u, pd, ff, av, h_all, e_all, 0.0, limited)
-    x = pos_m[idx]
-    v = vel_m_s[idx]
-    e = x - (np.asarray(target_pos_m, float) + p.altitude_m * Z_UP)
+    everyone = bool(active.all())
+    if everyone:
+        x, v = pos_m, vel_m_s
+    else:
+        idx = np.flatnonzero(active)
+        x, v = pos_m[idx], vel_m_s[idx]
+    tgt = np.asarray(target_pos_m, float) + p.altitude_m * Z_UP
+    e = x - tgt
     e_dot = v - np.asarray(target_vel_m_s, float)
-    h, v_sum = pairwise_gradient(x, p.a)
+    if p.planar:
+        h2, v_sum = pairwise_gradient(x[:, :2], p.a)
+        h = np.zeros_like(x)
+        h[:, :2] = h2
+    else:
+        h, v_sum = pairwise_gradient(x, p.a)
     pd_a = -p.k1 * (e + p.lam * e_dot)
-    ff_a = np.broadcast_to(p.mass * np.asarray(target_acc_m_s2, float), x.shape)
+    ff_a = np.empty_like(x)
+    ff_a[:] = p.mass * np.asarray(target_acc_m_s2, float)
     av_a = -p.k2 * h
     u_a = pd_a + ff_a + av_a
-    if p.max_accel_m_s2 > 0:
-        norm = np.linalg.norm(u_a, axis=1)
-        over = norm > p.max_accel_m_s2
-        if over.any():
-            u_a[over] *= (p.max_accel_m_s2 / norm[over])[:, None]
-        limited[idx] = over
-    lyap = 0.5 * p.k2 * v_sum + 0.5 * float(np.sum(p.mass * e_dot * e_dot) + p.k1 * np.sum(e * e))
-    u[idx], pd[idx], ff[idx], av[idx], h_all[idx], e_all[idx] = u_a, pd_a, ff_a, av_a, h, e
-    return ControlTerms(u, pd, ff, av, h_all, e_all, lyap, limited)
+    lim = np.zeros(len(x), bool)
+    if p.max_accel_m_s2 > 0 and len(x):
+        norm = np.sqrt(np.einsum("ij,ij->i", u_a, u_a))
+        lim = norm > p.max_accel_m_s2
+        if lim.any():
+            u_a[lim] *= (p.max_accel_m_s2 / norm[lim])[:, None]
+    lyap = (0.5 * p.k2 * v_sum + 0.5 * p.mass * float(np.einsum("ij,ij->", e_dot, e_dot))
+            + 0.5 * p.k1 * float(np.einsum("ij,ij->", e, e))) if len(x) else 0.0
+    if everyone:
+        return ControlTerms(u_a, pd_a, ff_a, av_a, h, e, lyap, lim)
+    out = [np.zeros((n, 3)) for _ in range(6)]
+    for arr, val in zip(out, (u_a, pd_a, ff_a, av_a, h, e)):
+        arr[idx] = val
+    limited = np.zeros(n, bool)
+    limited[idx] = lim
+    return ControlTerms(*out, lyap, limited)
 
 
 def control_loop_reference(pos_m, vel_m_s, active, target_pos_m, target_vel_m_s, target_acc_m_s2,
@@ -113,6 +134,8 @@ def control_loop_reference(pos_m, vel_m_s, active, target_pos_m, target_vel_m_s,
             if j == i or not active[j]:
                 continue
             d = pos_m[i] - pos_m[j]
+            if p.planar:
+                d = np.array([d[0], d[1], 0.0])
             r = float(np.sqrt(d @ d))
             h += (1.0 - p.a / (r * r)) * d / r
         ui = (-p.k1 * ((pos_m[i] - tgt) + p.lam * (vel_m_s[i] - target_vel_m_s))

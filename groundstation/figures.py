@@ -80,9 +80,12 @@ def write_figures(a, out_dir, config=None, title: str | None = None) -> list[Pat
     ax1.legend(fontsize=8)
     ax1.set_title("formation centre vs target (x-y)")
     err = np.linalg.norm(cen[:, :2] - tgt[:, :2], axis=1)
-    ax2.plot(a.t_track_s[track], err[track], "r")
+    from groundstation.metrics import track_time
+
+    tt = track_time(a)
+    ax2.plot(tt[track], err[track], "r")
     for name, k in _failure_points(a):
-        ax2.axvline(a.t_track_s[k], color="k", ls=":", lw=1)
+        ax2.axvline(tt[k], color="k", ls=":", lw=1)
     ax2.set_xlabel("time since tracking started [s]")
     ax2.set_ylabel("|centre - target| (x-y) [m]")
     ax2.grid(alpha=0.3)

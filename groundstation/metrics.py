@@ -53,11 +53,20 @@ def _centroid_error(a: TraceArrays, pos: np.ndarray, tgt: np.ndarray) -> np.ndar
     return err
 
 
+def track_time(a: TraceArrays) -> np.ndarray:
+    """Seconds since tracking started for every tick (negative before it; NaN if it never did).
+    Ticks recorded before tracking began carry NaN; the offset is known from any later tick."""
+    known = np.flatnonzero(np.isfinite(a.t_track_s))
+    if not len(known):
+        return np.full(len(a.t_s), np.nan)
+    return a.t_s - (a.t_s[known[0]] - a.t_track_s[known[0]])
+
+
 def summarize(a: TraceArrays, config) -> dict:
     cfg = config
     names = a.names
     n = len(names)
-    t = a.t_track_s
+    t = track_time(a)
     track = a.phase == "track"
     pos = a.best_pos_m
     tgt_pos = np.where(np.isfinite(a.target_true_pos_m), a.target_true_pos_m, a.target_pos_m)
@@ -201,8 +210,8 @@ def _lyapunov_max_increase(a: TraceArrays) -> float | None:
 
 def _failures(a: TraceArrays) -> list[dict]:
     """One row per UAV that failed: injected (fault_injected event) and/or detected."""
-    known = np.flatnonzero(np.isfinite(a.t_track_s))
-    t0 = float(a.t_s[known[0]] - a.t_track_s[known[0]]) if len(known) else None
+    tt = track_time(a)
+    t0 = float(a.t_s[0] - tt[0]) if len(tt) and np.isfinite(tt[0]) else None
     rows: dict[str, dict] = {}
     for e in a.events:
         if e.kind not in ("fault_injected", "failure_detected") or e.uav is None:

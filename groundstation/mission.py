@@ -28,6 +28,11 @@ from groundstation.types import FailMode, SetpointBatch, SwarmSnapshot, TargetSt
 
 log = logging.getLogger(__name__)
 
+
+def _finite(a: np.ndarray) -> np.ndarray:
+    """`a` with non-finite entries (UAVs never heard from) set to 0."""
+    return a if np.isfinite(a).all() else np.where(np.isfinite(a), a, 0.0)
+
 AIRBORNE_MODES = (UavMode.TAKING_OFF, UavMode.TRACKING, UavMode.HOLDING)
 ALTITUDE_REACHED_M = 0.07
 
@@ -93,13 +98,16 @@ class Mission:
                    + (f" ({why})" if why else ""))
 
     def _mask(self, *modes: UavMode) -> np.ndarray:
-        return np.array([m in modes for m in self.modes], bool)
+        if len(modes) == 1:
+            m0 = modes[0]
+            return np.fromiter((m is m0 for m in self.modes), bool, len(self.modes))
+        return np.fromiter((m in modes for m in self.modes), bool, len(self.modes))
 
     def _names(self, mask: np.ndarray) -> list[str]:
         return [self.names[i] for i in np.flatnonzero(mask)]
 
     def _t_track(self, t_s: float) -> float:
-        return t_s - self.t_track0 if self.t_track0 is not None else float("-inf")
+        return t_s - self.t_track0 if self.t_track0 is not None else float("nan")
 
     # --- the run ------------------------------------------------------------------------------
 
@@ -180,29 +188,32 @@ class Mission:
 
     def _supervise(self, snap: SwarmSnapshot, t_s: float) -> None:
         d = self.cfg.detection
-        alt = self.cfg.controller.altitude_m
+        modes = self.modes
+        watched = np.array([m in AIRBORNE_MODES or m is UavMode.LANDING for m in modes])
+        if not watched.any():
+            return
         age = snap.age_s
-        for i, mode in enumerate(self.modes):
-            if mode not in AIRBORNE_MODES and mode is not UavMode.LANDING:
-                continue
-            why = None
-            if age[i] > d.stale_s:
+        stale = age > d.stale_s
+        nonfinite = ~(np.isfinite(snap.pos_m).all(axis=1) & np.isfinite(snap.vel_m_s).all(axis=1))
+        locked = snap.is_locked | snap.is_tumbled
+        flying_modes = np.array([m in (UavMode.TRACKING, UavMode.HOLDING) for m in modes])
+        grounded = flying_modes & ~snap.is_flying
+        low = flying_modes & (snap.pos_m[:, 2] < self.cfg.controller.altitude_m - d.altitude_drop_m)
+        landing = np.array([m is UavMode.LANDING for m in modes])
+        bad = watched & (stale | nonfinite | locked | grounded | low)
+        bad &= ~landing | stale  # a landing UAV is only failed when we cannot hear it any more
+        for i in np.flatnonzero(bad):
+            if stale[i]:
                 why = f"state estimate {age[i]:.2f} s old (link lost)"
-            elif not np.all(np.isfinite(snap.pos_m[i])) or not np.all(np.isfinite(snap.vel_m_s[i])):
+            elif nonfinite[i]:
                 why = "state estimate is not finite"
-            elif snap.is_locked[i] or snap.is_tumbled[i]:
+            elif locked[i]:
                 why = "supervisor reports locked/tumbled"
-            elif mode in (UavMode.TRACKING, UavMode.HOLDING):
-                if not snap.is_flying[i]:
-                    why = "supervisor reports not flying"
-                elif snap.pos_m[i, 2] < alt - d.altitude_drop_m:
-                    why = f"altitude {snap.pos_m[i, 2]:.2f} m, {d.altitude_drop_m} m below the formation"
-            if why is not None:
-                if mode is UavMode.LANDING:
-                    if age[i] > d.stale_s:  # a landing UAV we cannot hear any more
-                        self._fail(i, t_s, why)
-                    continue
-                self._fail(i, t_s, why)
+            elif grounded[i]:
+                why = "supervisor reports not flying"
+            else:
+                why = f"altitude {snap.pos_m[i, 2]:.2f} m, {d.altitude_drop_m} m below the formation"
+            self._fail(i, t_s, why)
 
     # --- phases -------------------------------------------------------------------------------
 
@@ -237,8 +248,8 @@ class Mission:
                 return
             for i in np.flatnonzero(go):
                 self._set_mode(i, UavMode.TRACKING, t_s)
-            self.reference = Reference.seeded(np.nan_to_num(snap.pos_m), np.nan_to_num(snap.vel_m_s))
-            self.hold_pos = np.nan_to_num(snap.pos_m).copy()
+            self.reference = Reference.seeded(_finite(snap.pos_m), _finite(snap.vel_m_s))
+            self.hold_pos = _finite(snap.pos_m).copy()
             self.t_track0 = t_s
             self.target.start(t_s)
             self.phase, self.phase_t0 = "track", t_s
@@ -273,7 +284,7 @@ class Mission:
         if stale:
             if self.target_stale_since is None:
                 self.target_stale_since = t_s
-                self.hold_pos = np.where(flying[:, None], np.nan_to_num(snap.pos_m), self.hold_pos)
+                self.hold_pos = np.where(flying[:, None], _finite(snap.pos_m), self.hold_pos)
                 for i in np.flatnonzero(flying):
                     self._set_mode(i, UavMode.HOLDING, t_s, "target stale")
                 self._emit(t_s, "target_stale", None, f"target data {tgt.age_s:.2f} s old: holding", "warning")
@@ -290,11 +301,11 @@ class Mission:
             for i in np.flatnonzero(self._mask(UavMode.HOLDING)):
                 self._set_mode(i, UavMode.TRACKING, t_s, "target back")
             self._emit(t_s, "target_fresh", None, "target data fresh again: tracking")
-            self.reference = Reference.seeded(np.nan_to_num(snap.pos_m), np.nan_to_num(snap.vel_m_s))
+            self.reference = Reference.seeded(_finite(snap.pos_m), _finite(snap.vel_m_s))
         active = self._mask(UavMode.TRACKING)
         idx = np.flatnonzero(active)
-        pos_meas = np.nan_to_num(snap.pos_m)
-        vel_meas = np.nan_to_num(snap.vel_m_s)
+        pos_meas = _finite(snap.pos_m)
+        vel_meas = _finite(snap.vel_m_s)
         if c.feedback == "reference":
             ref = self.reference
             dev = np.linalg.norm(ref.pos_m - pos_meas, axis=1)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import bisect
+
 import numpy as np
 
 from groundstation.errors import ConfigError
@@ -47,16 +49,30 @@ def resolve_profile(target_cfg, source: str = "<config>") -> np.ndarray:
     return arr
 
 
+class Profile:
+    """A resolved profile, ready for fast look-ups (called every physics step)."""
+
+    def __init__(self, rows: np.ndarray, loop: bool):
+        rows = np.asarray(rows, float)
+        self.rows = rows
+        self.loop = loop
+        self.v = rows[:, 0].tolist()
+        self.omega = rows[:, 1].tolist()
+        self.ends = np.cumsum(rows[:, 2]).tolist()
+        self.total_s = self.ends[-1]
+
+    def command_at(self, t_s: float) -> tuple[float, float]:
+        """The (v, ω) command at t_s since the profile started; zero before it and after its end."""
+        if t_s < 0:
+            return 0.0, 0.0
+        if self.loop:
+            t_s = t_s % self.total_s
+        elif t_s >= self.total_s:
+            return 0.0, 0.0
+        k = min(bisect.bisect_right(self.ends, t_s), len(self.v) - 1)
+        return self.v[k], self.omega[k]
+
+
 def command_at(profile: np.ndarray, t_s: float, loop: bool) -> tuple[float, float]:
     """The (v, ω) command the profile gives at time t_s since it started; zero after its end."""
-    if t_s < 0:
-        return 0.0, 0.0
-    total = float(profile[:, 2].sum())
-    if loop and total > 0:
-        t_s = t_s % total
-    elif t_s >= total:
-        return 0.0, 0.0
-    ends = np.cumsum(profile[:, 2])
-    k = int(np.searchsorted(ends, t_s, side="right"))
-    k = min(k, len(profile) - 1)
-    return float(profile[k, 0]), float(profile[k, 1])
+    return Profile(profile, loop).command_at(t_s)

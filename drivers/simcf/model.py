@@ -48,6 +48,11 @@ class LowKind(enum.IntEnum):
     VELOCITY = 2
 
 
+# Plain ints for the per-step code paths (enum attribute look-ups are slow in a 100 Hz loop).
+_NONE, _HL, _LOW = int(Source.NONE), int(Source.HIGH_LEVEL), int(Source.LOW_LEVEL)
+_POS, _FULL, _VEL = int(LowKind.POSITION), int(LowKind.FULL_STATE), int(LowKind.VELOCITY)
+
+
 class CrazyflieFleet:
     """N simulated Crazyflies. Commands take the UAV index and the time they arrive."""
 
@@ -67,7 +72,7 @@ class CrazyflieFleet:
         self.locked = np.zeros(n, bool)
         self.tumbled = np.zeros(n, bool)
         self.motor_failed = np.zeros(n, bool)
-        self.source = np.full(n, Source.NONE, int)
+        self.source = np.full(n, _NONE, int)
         self.relaxed_at = np.full(n, np.nan)
         # Low-level (streamed) setpoint.
         self.sp_kind = np.zeros(n, int)
@@ -107,48 +112,48 @@ class CrazyflieFleet:
         self.sp_acc[i] = acc
         self.sp_time[i] = t
         self.relaxed_at[i] = np.nan
-        self.source[i] = Source.LOW_LEVEL  # a streamed setpoint stops any high-level plan
+        self.source[i] = _LOW  # a streamed setpoint stops any high-level plan
         if not self.motors_on[i]:
             self.motors_on[i] = True
         self.leveled[i] = False
 
     def set_position(self, i: int, t: float, pos_m, yaw_deg: float = 0.0) -> None:
-        self._low_level(i, t, LowKind.POSITION, pos_m, (0, 0, 0), (0, 0, 0))
+        self._low_level(i, t, _POS, pos_m, (0, 0, 0), (0, 0, 0))
         self.yaw_deg[i] = yaw_deg
 
     def set_full_state(self, i: int, t: float, pos_m, vel_m_s, acc_m_s2) -> None:
-        self._low_level(i, t, LowKind.FULL_STATE, pos_m, vel_m_s, acc_m_s2)
+        self._low_level(i, t, _FULL, pos_m, vel_m_s, acc_m_s2)
 
     def set_velocity_world(self, i: int, t: float, vel_m_s) -> None:
-        self._low_level(i, t, LowKind.VELOCITY, self.pos[i], vel_m_s, (0, 0, 0))
+        self._low_level(i, t, _VEL, self.pos[i], vel_m_s, (0, 0, 0))
 
     def set_full_state_batch(self, idx: np.ndarray, t: float, pos_m, vel_m_s, acc_m_s2) -> None:
         ok = ~(self.locked[idx] | self.motor_failed[idx] | self.fault_landing[idx])
         idx = idx[ok]
-        self.sp_kind[idx] = LowKind.FULL_STATE
+        self.sp_kind[idx] = _FULL
         self.sp_pos[idx] = pos_m[ok]
         self.sp_vel[idx] = vel_m_s[ok]
         self.sp_acc[idx] = acc_m_s2[ok]
         self.sp_time[idx] = t
         self.relaxed_at[idx] = np.nan
-        self.source[idx] = Source.LOW_LEVEL
+        self.source[idx] = _LOW
         self.motors_on[idx] = True
         self.leveled[idx] = False
 
     def set_position_batch(self, idx: np.ndarray, t: float, pos_m) -> None:
         z = np.zeros_like(pos_m)
         self.set_full_state_batch(idx, t, pos_m, z, z)
-        self.sp_kind[idx] = LowKind.POSITION
+        self.sp_kind[idx] = _POS
 
     def stop_setpoint(self, i: int, t: float) -> None:
         """The commander's stop setpoint: motors off."""
-        self.source[i] = Source.NONE
+        self.source[i] = _NONE
         self.motors_on[i] = False
         self.sp_time[i] = t
 
     def notify_setpoint_stop(self, i: int, t: float) -> None:
-        if self.source[i] == Source.LOW_LEVEL:
-            self.source[i] = Source.HIGH_LEVEL
+        if self.source[i] == _LOW:
+            self.source[i] = _HL
             self.relaxed_at[i] = t
             # The HL commander starts from the current state with no plan.
             self.hl_start[i] = self.hl_goal[i] = self.pos[i]
@@ -157,9 +162,9 @@ class CrazyflieFleet:
     def _hl_plan(self, i, t, goal, duration_s, landing=False):
         if self.locked[i] or self.motor_failed[i]:
             return
-        if self.source[i] == Source.LOW_LEVEL:
+        if self.source[i] == _LOW:
             return  # the firmware ignores HL commands while a streamed setpoint has priority
-        self.source[i] = Source.HIGH_LEVEL
+        self.source[i] = _HL
         self.relaxed_at[i] = np.nan
         self.hl_start[i] = self.pos[i]
         self.hl_goal[i] = goal
@@ -182,12 +187,12 @@ class CrazyflieFleet:
         self._hl_plan(i, t, np.asarray(pos_m, float), duration_s)
 
     def hl_stop(self, i: int, t: float) -> None:
-        if self.source[i] != Source.LOW_LEVEL:
-            self.source[i] = Source.NONE
+        if self.source[i] != _LOW:
+            self.source[i] = _NONE
             self.motors_on[i] = False
 
     def emergency_stop(self, i: int, t: float) -> None:
-        self.source[i] = Source.NONE
+        self.source[i] = _NONE
         self.motors_on[i] = False
         self.locked[i] = True
 
@@ -204,12 +209,12 @@ class CrazyflieFleet:
     def fail_motors(self, i: int) -> None:
         self.motor_failed[i] = True
         self.motors_on[i] = False
-        self.source[i] = Source.NONE
+        self.source[i] = _NONE
 
     def fail_land(self, i: int, t: float, duration_s: float = 2.0) -> None:
         """The UAV lands by itself and ignores streamed setpoints from now on."""
         self.fault_landing[i] = True
-        self.source[i] = Source.HIGH_LEVEL
+        self.source[i] = _HL
         goal = self.pos[i].copy()
         goal[2] = 0.0
         self.hl_start[i] = self.pos[i]
@@ -256,19 +261,19 @@ class CrazyflieFleet:
         """Setpoint (pos, vel ff, acc ff) and a 'hold z only' mask for every UAV at time t."""
         c = self.cfg
         sp_p, sp_v, sp_a = self.sp_pos.copy(), self.sp_vel.copy(), self.sp_acc.copy()
-        low = self.source == Source.LOW_LEVEL
+        low = self.source == _LOW
         age = t - self.sp_time
         # Watchdog (streamed setpoints only).
         cut = low & (age > c.watchdog_cutoff_s)
         if cut.any():
             self.motors_on[cut] = False
             self.locked[cut] = True
-            self.source[cut] = Source.NONE
+            self.source[cut] = _NONE
             low &= ~cut
         level = low & (age > c.watchdog_level_s)
         self.leveled = level
-        vel_mode = low & (self.sp_kind == LowKind.VELOCITY)
-        hl = np.flatnonzero(self.source == Source.HIGH_LEVEL)
+        vel_mode = low & (self.sp_kind == _VEL)
+        hl = np.flatnonzero(self.source == _HL)
         if len(hl):
             p, v, a, done = self._hl_state(t, hl)
             sp_p[hl], sp_v[hl], sp_a[hl] = p, v, a
@@ -276,12 +281,12 @@ class CrazyflieFleet:
             if finished_landing.any():
                 off = hl[finished_landing]
                 self.motors_on[off] = False
-                self.source[off] = Source.NONE
+                self.source[off] = _NONE
             relaxed = ~np.isnan(self.relaxed_at[hl]) & (t - np.nan_to_num(self.relaxed_at[hl]) > HANDOVER_GRACE_S)
             if relaxed.any():  # handed back with no HL command: the planner outputs motors-off
                 off = hl[relaxed]
                 self.motors_on[off] = False
-                self.source[off] = Source.NONE
+                self.source[off] = _NONE
                 self.relaxed_at[off] = np.nan
         return sp_p, sp_v, sp_a, level, vel_mode
 
@@ -311,7 +316,7 @@ class CrazyflieFleet:
         empty = self.battery_v <= c.battery_empty_v
         if empty.any():
             self.motors_on[empty] = False
-            self.source[empty] = Source.NONE
+            self.source[empty] = _NONE
 
     def _ground(self):
         below = self.pos[:, 2] <= 0.0
@@ -328,8 +333,8 @@ class CrazyflieFleet:
         sp_p, sp_v, sp_a, level, vel_mode = self._targets(self.t_s)
         on = self.motors_on
         a = np.where(on[:, None], sp_a, np.array([0.0, 0.0, -G]))
-        low = self.source == Source.LOW_LEVEL
-        pos_kind = low & (self.sp_kind == LowKind.POSITION)
+        low = self.source == _LOW
+        pos_kind = low & (self.sp_kind == _POS)
         if pos_kind.any():  # no acceleration to follow: a first-order position follower
             self.vel[pos_kind] = self.cfg.pos_gain_xy_1_s * (sp_p[pos_kind] - self.pos[pos_kind])
             a[pos_kind] = 0.0
@@ -337,7 +342,7 @@ class CrazyflieFleet:
         self.pos += self.vel * dt + 0.5 * a * dt * dt
         self.vel += a * dt
         self.acc = a
-        hl = (self.source == Source.HIGH_LEVEL) & on
+        hl = (self.source == _HL) & on
         if hl.any():
             idx = np.flatnonzero(hl)
             p, v, acc, _ = self._hl_state(t_s, idx)

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from groundstation.profiles import command_at
+from groundstation.profiles import Profile
 
 MAX_V_M_S = 0.22
 MAX_OMEGA_RAD_S = 2.84
@@ -19,13 +19,13 @@ MAX_OMEGA_RAD_S = 2.84
 
 class Turtlebot3:
     def __init__(self, start_xy_m=(0.0, 0.0), start_yaw_rad: float = 0.0, profile: np.ndarray | None = None,
-                 loop: bool = False, t0_s: float = 0.0, wheel_tau_s: float = 0.06, substep_s: float = 0.01):
+                 loop: bool = False, t0_s: float = 0.0, wheel_tau_s: float = 0.06, substep_s: float = 0.025):
         self.x, self.y = float(start_xy_m[0]), float(start_xy_m[1])
         self.yaw = float(start_yaw_rad)
         self.v = 0.0
         self.omega = 0.0
         self.v_dot = 0.0
-        self.profile = profile
+        self.profile = Profile(profile, loop) if profile is not None else None
         self.loop = loop
         self.profile_t0_s = t0_s
         self.profile_running = profile is not None
@@ -43,15 +43,15 @@ class Turtlebot3:
     def command(self, v_m_s: float, omega_rad_s: float) -> None:
         """What /cmd_vel sets; stops the scripted profile."""
         self.profile_running = False
-        self.cmd_v = float(np.clip(v_m_s, -MAX_V_M_S, MAX_V_M_S))
-        self.cmd_omega = float(np.clip(omega_rad_s, -MAX_OMEGA_RAD_S, MAX_OMEGA_RAD_S))
+        self.cmd_v = max(-MAX_V_M_S, min(MAX_V_M_S, float(v_m_s)))
+        self.cmd_omega = max(-MAX_OMEGA_RAD_S, min(MAX_OMEGA_RAD_S, float(omega_rad_s)))
 
     def _cmd(self, t_s: float) -> tuple[float, float]:
         if self.stalled:
             return 0.0, 0.0
         if self.profile_running:
-            v, w = command_at(self.profile, t_s - self.profile_t0_s, self.loop)
-            return float(np.clip(v, -MAX_V_M_S, MAX_V_M_S)), float(np.clip(w, -MAX_OMEGA_RAD_S, MAX_OMEGA_RAD_S))
+            v, w = self.profile.command_at(t_s - self.profile_t0_s)
+            return max(-MAX_V_M_S, min(MAX_V_M_S, v)), max(-MAX_OMEGA_RAD_S, min(MAX_OMEGA_RAD_S, w))
         return self.cmd_v, self.cmd_omega
 
     def step_to(self, t_s: float) -> None:
