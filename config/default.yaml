@@ -36,6 +36,10 @@ controller:
   a: 1.0                     # [m^2] potential constant: V's minimum for an isolated pair is at 1 m
   mass: 1.0                  # the paper's m (normalised, as in its analysis)
   altitude_m: 0.5            # formation altitude above the target (Flow deck: keep 0.3..1.5 m)
+  # planar: the potential acts on x-y distances and z is a PD loop to the altitude. The paper read
+  # literally in 3-D (false) tips 4+ UAVs out of the flat ring into a stacked shape (a tetrahedron
+  # for 4), putting Crazyflies in each other's downwash; the guarantees hold in the plane as well.
+  planar: true
   # Limits: applied per UAV to the commanded acceleration (norm clamp) and to the velocity the
   # setpoint asks for (norm clamp). They are the one place where the paper's guarantee can weaken:
   # a clamped repulsion is weaker than the proof assumes. 0 disables a limit.
@@ -163,8 +167,13 @@ mock:                        # simulated Crazyflies served over CRTP (gs mock; g
   uavs: {}                   # per-UAV overrides, e.g. {cf2: {faults: {loss: 0.2}}}
   events: []                 # timed faults, e.g. [{t_s: 10, uav: cf2, fault: silent, value: true}]
 
-recording:
+recording:                   # the flight log DIR/log.mcap (MCAP, protobuf; opens in Foxglove and Rerun)
   enabled: true
+  compression: zstd          # zstd | lz4 | none (per chunk)
+  chunk_size_bytes: 1048576  # [bytes, uncompressed] a chunk is closed at this size ...
+  flush_interval_s: 1.0      # [s] ... or after this long: a killed run loses at most this much
+  queue_max_records: 1200    # [records] writer-thread backlog (60 s at 20 Hz); beyond it records are dropped, never the tick delayed
+  viewer_topics: true        # also write Foxglove poses, /tf, scene and per-UAV status (false: only what gs replay needs)
 
 replay:
   filter_order: 4            # Butterworth low-pass order (zero phase: applied forward and back)

@@ -80,6 +80,7 @@ class ControllerConfig:
     altitude_m: float = _check(positive)
     max_speed_m_s: float = _check(nonneg)  # 0 disables the limit
     max_accel_m_s2: float = _check(nonneg)  # 0 disables the limit
+    planar: bool  # potential on x-y distances, z a PD loop to the altitude (see controller.py)
     feedback: str = field(metadata={"choices": ("reference", "measured")})
     setpoint: SetpointKind
     position_gain_1_s: float = _check(positive)  # the firmware's xy position P gain, for `measured`
@@ -194,9 +195,14 @@ class MockConfig:
 
 @dataclass(frozen=True)
 class RecordingConfig:
-    """Flight recording (filled in by the recording issue)."""
+    """Flight recording: the MCAP log (see groundstation/recording.py)."""
 
     enabled: bool
+    compression: str = field(metadata={"choices": ("zstd", "lz4", "none")})
+    chunk_size_bytes: int = _check(positive)  # uncompressed bytes before a chunk is closed
+    flush_interval_s: float = _check(positive)  # close the open chunk at least this often (crash loss bound)
+    queue_max_records: int = _check(positive)  # ticks + events buffered for the writer thread
+    viewer_topics: bool  # also write Foxglove geometry and per-UAV status topics
 
 
 @dataclass(frozen=True)
