@@ -114,6 +114,11 @@ class SimOdometry:
         self._hist: list[tuple] = []
         self._record()
 
+    @property
+    def next_read_s(self) -> float:
+        """When the next odometry read is due on this time axis."""
+        return self._next_read_s
+
     # --- truth ---------------------------------------------------------------------------------
 
     def _record(self) -> None:
@@ -126,6 +131,13 @@ class SimOdometry:
 
     def true_state(self, t_s: float) -> TargetState:
         """Ground truth in the world frame at t_s ≤ the time advanced to (clamped to the history)."""
+        x, y, yaw, v, w, vd = self.true_unicycle(t_s)
+        c, s = math.cos(yaw), math.sin(yaw)
+        return TargetState(t_s, frozen_array([x, y, 0.0]), frozen_array([v * c, v * s, 0.0]),
+                           frozen_array([vd * c - v * w * s, vd * s + v * w * c, 0.0]), age_s=0.0)
+
+    def true_unicycle(self, t_s: float) -> tuple[float, float, float, float, float, float]:
+        """(x_m, y_m, yaw_rad, v_m_s, omega_rad_s, v_dot_m_s2) in the world frame at t_s, interpolated."""
         ts = self._hist_t
         k = bisect.bisect_left(ts, t_s)
         if k <= 0:
@@ -136,9 +148,7 @@ class SimOdometry:
             f = (t_s - ts[k - 1]) / (ts[k] - ts[k - 1])
             a, b = self._hist[k - 1], self._hist[k]
             x, y, yaw, v, w, vd = (ai + f * (bi - ai) for ai, bi in zip(a, b))
-        c, s = math.cos(yaw), math.sin(yaw)
-        return TargetState(t_s, frozen_array([x, y, 0.0]), frozen_array([v * c, v * s, 0.0]),
-                           frozen_array([vd * c - v * w * s, vd * s + v * w * c, 0.0]), age_s=0.0)
+        return x, y, yaw, v, w, vd
 
     # --- sensing -------------------------------------------------------------------------------
 
