@@ -1,0 +1,468 @@
+"""The cflib driver: the only module that imports cflib. `radio://`, `usb://`, `udp://` URIs.
+
+`open_cflib_swarm(uris, ctx)` returns a `SwarmLink` over one `cflib.crazyflie.Crazyflie` per UAV.
+
+Connect (all UAVs at once, no thread per UAV: cflib's `open_link` only starts the exchange):
+TOC download through a TOC cache (`~/.cache/gs/cflib-toc`, else a temp dir) → all param values
+read ("fully connected") → estimator in the WORLD frame: `kalman.initialX/Y/Z` = the configured
+`uavs.<name>.initial_pos_m`, `kalman.initialYaw` = `initial_yaw_deg` in radians, then
+`kalman.resetEstimation` 1 → 0, and we wait for the echo of the last write → two log blocks
+(`stateEstimate.x/y/z/vx/vy/vz`, 6 floats = 24 of the 26 bytes a block may carry, every 50 ms;
+`pm.vbat`, `pm.state`, `supervisor.info` every 200 ms) → the first state sample. A UAV that fails any
+step or misses the deadline is reported (name → reason) and closed in the background; it never
+blocks the others. Because the estimate is put in the world frame at reset, nothing downstream
+converts frames; a UAV must stand still at its configured start when `connect` runs.
+
+Per tick, callbacks from cflib's threads only write each UAV's latest-value mailbox, stamped with
+`ctx.clock.now()` on arrival; `read` freezes them into one `SwarmSnapshot`; `send` hands one setpoint
+per UAV to cflib from the caller's thread. Units are converted here only: position setpoints
+carry yaw in degrees; the high-level commander takes radians; full-state body rates are sent as
+rad/s because cflib packs `int(rate*1000)` and the firmware decodes milliradians/s (we send 0).
+
+Link health: cflib's 10 Hz latency ping thread per link is stopped after connecting (half of
+cflib's CPU per link); one keepalive thread for the whole swarm pings every UAV at 4 Hz instead,
+which keeps the firmware's 1 s "host connected" timer alive between streaming phases and still
+measures the latency. cflib does not notice a silent UDP peer, so `gs` itself watches the age of
+each estimate (`SwarmSnapshot.stamp_s`, and `health()["estimate_age_s"]`).
+
+Takeover for `inject_fault(name, LAND)` (works on real hardware): the driver drops the mission's
+setpoints for that UAV from then on and lands it (notify-setpoint-stop, then HL land). `MOTORS`
+and `LINK` need the simulated Crazyflie: they work when `ctx.shared["mock"]` is the MockServer
+serving that URI, and raise NotSupportedError otherwise. `close()` closes every link; cflib then
+sends a zero-thrust setpoint, which stops the motors: land first.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import struct
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Mapping
+
+import numpy as np
+
+from groundstation.errors import LinkError, NotSupportedError
+from groundstation.types import FailMode, SetpointBatch, SetpointKind, SwarmSnapshot
+
+log = logging.getLogger(__name__)
+
+STATE_LOG_PERIOD_MS = 50  # 20 Hz state estimate
+STATUS_LOG_PERIOD_MS = 200  # 5 Hz battery and supervisor state
+STATE_VARS = (("stateEstimate.x", "float"), ("stateEstimate.y", "float"), ("stateEstimate.z", "float"),
+              ("stateEstimate.vx", "float"), ("stateEstimate.vy", "float"), ("stateEstimate.vz", "float"))
+STATUS_VARS = (("pm.vbat", "float"), ("pm.state", "int8_t"), ("supervisor.info", "uint16_t"))
+KEEPALIVE_PERIOD_S = 0.25
+ESTIMATOR_RESET_TIMEOUT_S = 3.0
+EMERGENCY_STOP_REPEATS = 3  # unacknowledged: repeat against packet loss
+# supervisor.info bits (firmware supervisor.h)
+SB_IS_FLYING, SB_IS_TUMBLED, SB_IS_LOCKED, SB_CAN_FLY = 4, 5, 6, 3
+
+_NAN_STATE = (math.nan,) * 6 + (-math.inf,)
+_NAN_STATUS = (math.nan, -1, 0, -math.inf)
+_cflib_lock = threading.Lock()
+_cflib_ready = False
+
+
+def _init_cflib() -> None:
+    """cflib.crtp.init_drivers() once per process (it appends duplicates on every call)."""
+    global _cflib_ready
+    with _cflib_lock:
+        if not _cflib_ready:
+            import cflib.crtp
+
+            cflib.crtp.init_drivers()
+            _cflib_ready = True
+
+
+def toc_cache_dir() -> str:
+    """Where cflib keeps TOC caches (keyed by CRC): ~/.cache/gs/cflib-toc, else a temp dir."""
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "gs" / "cflib-toc"
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+        if os.access(base, os.W_OK):
+            return str(base)
+    except OSError:
+        pass
+    tmp = Path(tempfile.gettempdir()) / "gs-cflib-toc"
+    tmp.mkdir(parents=True, exist_ok=True)
+    return str(tmp)
+
+
+# --- unit conversions at the cflib boundary (the one place) -----------------------------------
+
+def hl_yaw_rad_from_deg(yaw_deg: float) -> float:
+    """The high-level commander takes radians."""
+    return math.radians(yaw_deg)
+
+
+def quat_xyzw_from_yaw_deg(yaw_deg: float) -> tuple[float, float, float, float]:
+    """Full-state orientation: a level attitude with this yaw."""
+    half = math.radians(yaw_deg) / 2.0
+    return (0.0, 0.0, math.sin(half), math.cos(half))
+
+
+def full_state_rates_arg_from_rad_s(rate_rad_s: float) -> float:
+    """cflib documents deg/s but sends int(v*1000) and the firmware decodes mrad/s: pass rad/s."""
+    return rate_rad_s
+
+
+@dataclass
+class _Uav:
+    name: str
+    uri: str
+    initial_pos_m: tuple[float, float, float]
+    initial_yaw_deg: float
+    cf: object = None
+    state: tuple = _NAN_STATE  # mailbox: x, y, z, vx, vy, vz, stamp_s
+    status: tuple = _NAN_STATUS  # mailbox: vbat, pm.state, supervisor.info, stamp_s
+    fully_connected: threading.Event = field(default_factory=threading.Event)
+    first_state: threading.Event = field(default_factory=threading.Event)
+    reset_acked: threading.Event = field(default_factory=threading.Event)
+    reset_echoes: int = 0
+    error: str | None = None
+    lost: str | None = None
+    ready: bool = False
+    taken_over: bool = False
+    ping_owned: bool = False
+    last_ping_s: float = -math.inf
+    setpoints_sent: int = 0
+    state_rx: int = 0
+    status_rx: int = 0
+    log_configs: list = field(default_factory=list)
+
+
+class CflibSwarmLink:
+    """`SwarmLink` over cflib (see the module docstring for the connect sequence and frames)."""
+
+    def __init__(self, uris: Mapping[str, str], ctx):
+        self.names = tuple(uris)
+        self._ctx = ctx
+        self._clock = ctx.clock
+        cfg = ctx.config
+        self._uavs: list[_Uav] = []
+        for name, uri in uris.items():
+            if name not in cfg.uavs:
+                raise LinkError(f"uavs.{name}: {uri!r} has no entry in the config (initial position needed)")
+            u = cfg.uavs[name]
+            self._uavs.append(_Uav(name, uri, tuple(u.initial_pos_m), u.initial_yaw_deg))
+        self._by_name = {u.name: u for u in self._uavs}
+        self._keepalive_stop = threading.Event()
+        self._keepalive: threading.Thread | None = None
+        self._closed = False
+
+    # --- connect --------------------------------------------------------------------------------
+
+    def connect(self, timeout_s: float) -> dict[str, str | None]:
+        _init_cflib()
+        from cflib.crazyflie import Crazyflie
+
+        deadline = time.monotonic() + timeout_s
+        cache = toc_cache_dir()
+        for u in self._uavs:
+            u.cf = Crazyflie(rw_cache=cache)
+            self._attach_link_callbacks(u)
+            u.cf.open_link(u.uri)
+        self._wait_all(deadline, lambda u: u.fully_connected, "TOC and param download")
+        for u in self._live():
+            self._start_estimator_reset(u)
+        self._wait_all(deadline, lambda u: u.reset_acked, "estimator reset (kalman.resetEstimation echo)")
+        for u in self._live():
+            self._start_logging(u)
+        self._wait_all(deadline, lambda u: u.first_state, "first state estimate")
+        result = {}
+        failed = []
+        for u in self._uavs:
+            if u.error is None:
+                u.ready = True
+                result[u.name] = None
+            else:
+                result[u.name] = u.error
+                failed.append(u)
+                log.warning("%s (%s): not connected: %s", u.name, u.uri, u.error)
+        if failed:
+            threading.Thread(target=_close_links, args=([u.cf for u in failed],), name="gs-cflib-close-failed",
+                             daemon=True).start()
+        if any(u.ready for u in self._uavs) and self._keepalive is None:
+            self._keepalive = threading.Thread(target=self._keepalive_loop, name="gs-cflib-keepalive", daemon=True)
+            self._keepalive.start()
+        return result
+
+    def _live(self) -> list[_Uav]:
+        return [u for u in self._uavs if u.error is None]
+
+    def _wait_all(self, deadline: float, event_of, step: str) -> None:
+        for u in self._live():
+            left = deadline - time.monotonic()
+            ev = event_of(u)
+            if not ev.wait(max(0.0, left)) and u.error is None:
+                u.error = f"no answer during {step} before the connect timeout"
+            if u.error is None and u.lost is not None:
+                u.error = u.lost
+
+    def _attach_link_callbacks(self, u: _Uav) -> None:
+        cf = u.cf
+
+        def failed(uri, msg, u=u):
+            u.error = u.error or f"connection failed: {_first_line(msg)}"
+            u.fully_connected.set()
+            u.reset_acked.set()
+            u.first_state.set()
+
+        def lost(uri, msg, u=u):
+            u.lost = f"connection lost: {_first_line(msg)}"
+            log.warning("%s: %s", u.name, u.lost)
+
+        cf.connection_failed.add_callback(failed)
+        cf.connection_lost.add_callback(lost)
+        cf.fully_connected.add_callback(lambda uri, u=u: u.fully_connected.set())
+
+    def _start_estimator_reset(self, u: _Uav) -> None:
+        """World frame: kalman.initialX/Y/Z/Yaw = the configured start, then resetEstimation 1 → 0."""
+        def echoed(name, value, u=u):
+            u.reset_echoes += 1
+            if u.reset_echoes >= 2:
+                u.reset_acked.set()
+
+        p = u.cf.param
+        x, y, z = u.initial_pos_m
+        try:
+            p.add_update_callback(group="kalman", name="resetEstimation", cb=echoed)
+            p.set_value("kalman.initialX", repr(float(x)))
+            p.set_value("kalman.initialY", repr(float(y)))
+            p.set_value("kalman.initialZ", repr(float(z)))
+            p.set_value("kalman.initialYaw", repr(hl_yaw_rad_from_deg(u.initial_yaw_deg)))
+            p.set_value("kalman.resetEstimation", "1")
+            p.set_value("kalman.resetEstimation", "0")
+        except (KeyError, AttributeError) as exc:
+            u.error = f"estimator setup: {exc}"
+            u.reset_acked.set()
+
+    def _start_logging(self, u: _Uav) -> None:
+        from cflib.crazyflie.log import LogConfig
+
+        cf = u.cf
+        clock_now = self._clock.now
+
+        def on_state(ts, data, conf, u=u):
+            u.state = (data["stateEstimate.x"], data["stateEstimate.y"], data["stateEstimate.z"],
+                       data["stateEstimate.vx"], data["stateEstimate.vy"], data["stateEstimate.vz"], clock_now())
+            u.state_rx += 1
+            u.first_state.set()
+
+        def on_status(ts, data, conf, u=u):
+            u.status = (data.get("pm.vbat", math.nan), data.get("pm.state", -1), data.get("supervisor.info", 0),
+                        clock_now())
+            u.status_rx += 1
+
+        def on_error(conf, msg, u=u):
+            u.error = u.error or f"log block {conf.name}: {msg}"
+            u.first_state.set()
+
+        try:
+            state = LogConfig(name="gs_state", period_in_ms=STATE_LOG_PERIOD_MS)
+            for v, fetch_as in STATE_VARS:
+                state.add_variable(v, fetch_as)
+            status = LogConfig(name="gs_status", period_in_ms=STATUS_LOG_PERIOD_MS)
+            for v, fetch_as in STATUS_VARS:
+                if cf.log.toc.get_element_by_complete_name(v) is not None:
+                    status.add_variable(v, fetch_as)
+                else:
+                    log.info("%s: log variable %s not offered; skipped", u.name, v)
+            for conf, cb in ((state, on_state), (status, on_status)):
+                if not conf.variables:
+                    continue
+                cf.log.add_config(conf)
+                conf.data_received_cb.add_callback(cb)
+                conf.error_cb.add_callback(on_error)
+                conf.start()
+                u.log_configs.append(conf)
+        except (KeyError, AttributeError) as exc:
+            u.error = f"logging setup: {exc}"
+            u.first_state.set()
+
+    # --- keepalive --------------------------------------------------------------------------------
+
+    def _keepalive_loop(self) -> None:
+        while not self._keepalive_stop.wait(0.05):
+            now = time.monotonic()
+            for u in self._uavs:
+                if u.ready and u.ping_owned and now - u.last_ping_s >= KEEPALIVE_PERIOD_S and u.cf.link is not None:
+                    u.cf.link_statistics.latency.ping()
+                    u.last_ping_s = now
+            for u in self._uavs:  # take over one cflib 10 Hz ping thread per pass (stop() joins it)
+                if u.ready and not u.ping_owned:
+                    u.cf.link_statistics.stop()
+                    u.ping_owned = True
+                    break
+
+    # --- the tick path ------------------------------------------------------------------------------
+
+    def read(self, t_s: float) -> SwarmSnapshot:
+        uavs = self._uavs
+        st = np.array([u.state for u in uavs], float).reshape(-1, 7)
+        ss = np.array([u.status for u in uavs], float).reshape(-1, 4)
+        info = ss[:, 2].astype(np.int64)
+        have_status = np.isfinite(ss[:, 3])
+        pos = _ro(st[:, 0:3].copy())
+        vel = _ro(st[:, 3:6].copy())
+        stamp = _ro(st[:, 6].copy())
+        vbat = _ro(ss[:, 0].copy())
+        flying = _ro(have_status & ((info >> SB_IS_FLYING) & 1).astype(bool))
+        locked = _ro(have_status & ((info >> SB_IS_LOCKED) & 1).astype(bool))
+        tumbled = _ro(have_status & ((info >> SB_IS_TUMBLED) & 1).astype(bool))
+        return SwarmSnapshot(t_s, self.names, pos, vel, stamp, vbat, flying, locked, tumbled)
+
+    def send(self, batch: SetpointBatch) -> None:
+        pos = batch.pos_m.tolist()
+        yaw = batch.yaw_deg.tolist()
+        by_name = self._by_name
+        try:
+            if batch.kind is SetpointKind.FULL_STATE:
+                vel = batch.vel_m_s.tolist()
+                acc = batch.acc_m_s2.tolist()
+                for j, name in enumerate(batch.names):
+                    u = by_name[name]
+                    if u.ready and not u.taken_over:
+                        u.cf.commander.send_full_state_setpoint(pos[j], vel[j], acc[j], quat_xyzw_from_yaw_deg(yaw[j]),
+                                                                0.0, 0.0, full_state_rates_arg_from_rad_s(0.0))
+                        u.setpoints_sent += 1
+            else:
+                for j, name in enumerate(batch.names):
+                    u = by_name[name]
+                    if u.ready and not u.taken_over:
+                        x, y, z = pos[j]
+                        u.cf.commander.send_position_setpoint(x, y, z, yaw[j])  # yaw in degrees
+                        u.setpoints_sent += 1
+        except struct.error as exc:
+            raise LinkError(f"setpoint for {name} does not fit cflib's packet ({exc}): pos {pos[j]} m") from None
+
+    # --- high-level commands ----------------------------------------------------------------------
+
+    def _ready(self, names: Iterable[str]) -> list[_Uav]:
+        return [self._by_name[n] for n in names if self._by_name[n].ready]
+
+    def takeoff(self, names: Iterable[str], height_m: float, duration_s: float) -> None:
+        for u in self._ready(names):
+            if u.taken_over:
+                continue
+            u.cf.commander.send_notify_setpoint_stop()  # harmless if it never streamed
+            u.cf.high_level_commander.takeoff(height_m, duration_s, yaw=hl_yaw_rad_from_deg(u.initial_yaw_deg))
+
+    def _land(self, u: _Uav, duration_s: float) -> None:
+        # Streaming → HL: notify-setpoint-stop, then an HL command at once (else the HL outputs motors-off).
+        u.cf.commander.send_notify_setpoint_stop()
+        u.cf.high_level_commander.land(u.initial_pos_m[2], duration_s, yaw=None)
+
+    def land(self, names: Iterable[str], duration_s: float) -> None:
+        for u in self._ready(names):
+            if not u.taken_over:
+                self._land(u, duration_s)
+
+    def stop(self, names: Iterable[str]) -> None:
+        for u in self._ready(names):
+            u.cf.commander.send_notify_setpoint_stop()
+            u.cf.high_level_commander.stop()
+
+    def emergency_stop(self, names: Iterable[str]) -> None:
+        for _ in range(EMERGENCY_STOP_REPEATS):
+            for u in self._ready(names):
+                u.cf.supervisor.send_emergency_stop()
+
+    def inject_fault(self, name: str, mode: FailMode) -> None:
+        u = self._by_name[name]
+        if mode is FailMode.LAND:
+            u.taken_over = True
+            if u.ready:
+                land_s = getattr(getattr(self._ctx.config, "mission", None), "land_duration_s", 2.5)
+                self._land(u, land_s)
+            log.info("%s: fault 'land': the driver took it over and lands it", name)
+            return
+        mock = self._ctx.shared.get("mock")
+        if mock is None or mock.uris.get(name) != u.uri:
+            raise NotSupportedError(f"fault {mode.value!r} on {name} ({u.uri}) needs the simulated Crazyflie "
+                                    f"(gs fly without radio URIs); a real one can only be made to land")
+        if mode is FailMode.MOTORS:
+            mock.set_fault(name, "motor_failure", True)
+        elif mode is FailMode.LINK:
+            mock.set_fault(name, "silent", True)
+        else:  # pragma: no cover - the enum is closed
+            raise NotSupportedError(f"fault mode {mode!r}")
+
+    def health(self) -> dict[str, dict[str, float]]:
+        now = self._clock.now()
+        out = {}
+        for u in self._uavs:
+            latency = u.cf.link_statistics.latency.latency if u.cf is not None and u.ping_owned else math.nan
+            out[u.name] = {
+                "connected": float(u.ready and u.lost is None),
+                "estimate_age_s": now - u.state[6],
+                "status_age_s": now - u.status[3],
+                "setpoints_sent": float(u.setpoints_sent),
+                "state_packets": float(u.state_rx),
+                "status_packets": float(u.status_rx),
+                "latency_p95_ms": float(latency),
+                "taken_over": float(u.taken_over),
+                "battery_v": float(u.status[0]),
+            }
+        return out
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._keepalive_stop.set()
+        if self._keepalive is not None:
+            self._keepalive.join(timeout=2.0)
+        cfs = [u.cf for u in self._uavs if u.ready]
+        for u in self._uavs:
+            u.ready = False
+        _close_links(cfs)
+
+
+def _close_links(cfs: list) -> None:
+    """Close links concurrently: each cflib close_link waits up to ~1 s for its threads."""
+    threads = [threading.Thread(target=_close_one, args=(cf,), name="gs-cflib-close", daemon=True) for cf in cfs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=3.0)
+
+
+def _close_one(cf) -> None:
+    try:
+        cf.link_statistics.stop()
+        cf.close_link()
+    except (OSError, RuntimeError, AttributeError) as exc:  # a link already torn down by cflib
+        log.debug("close_link: %s", exc)
+
+
+def _first_line(msg: str) -> str:
+    lines = [ln for ln in str(msg).splitlines() if ln.strip()]
+    return " ".join(lines[:2]) if lines else str(msg)
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+def open_cflib_swarm(uris: dict[str, str], ctx) -> CflibSwarmLink:
+    """The SwarmLink for `radio://`, `usb://`, `udp://` URIs. `mock://` (or `mock://NAME`) means the
+    MockServer in `ctx.shared["mock"]`: its udp:// URI for that UAV."""
+    resolved = {}
+    for name, uri in uris.items():
+        if uri.startswith("mock://"):
+            mock = ctx.shared.get("mock")
+            target = uri[len("mock://"):] or name
+            if mock is None or target not in mock.uris:
+                raise LinkError(f"uavs.{name}.uri: {uri!r} needs a running mock serving {target!r} "
+                                f"(gs fly starts one when no radio URIs are configured)")
+            uri = mock.uris[target]
+        resolved[name] = uri
+    return CflibSwarmLink(resolved, ctx)
