@@ -583,6 +583,8 @@ def build_config(data: Mapping, source: str = "<config>", sources: tuple[str, ..
 
 
 def _cross_checks(cfg: Config, source: str) -> None:
+    if cfg.version != CONFIG_VERSION:
+        raise ConfigError(f"{source}: version: {cfg.version!r} is not supported (this gs reads version {CONFIG_VERSION})")
     for name, u in cfg.uavs.items():
         if u.type not in cfg.uav_types:
             raise ConfigError(f"{source}: uavs.{name}.type: {u.type!r} is not one of {sorted(cfg.uav_types)}")

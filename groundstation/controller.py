@@ -28,6 +28,7 @@ import numpy as np
 from scipy.spatial.distance import cdist
 
 Z_UP = np.array([0.0, 0.0, 1.0])
+R_FLOOR_M = 0.01  # 1 cm: far inside a collision; keeps x_i·Σc - Σc·x_j well conditioned
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,9 @@ def pairwise_gradient(pos_m: np.ndarray, a: float) -> tuple[np.ndarray, float]:
     if m < 2:
         return np.zeros_like(pos_m), 0.0
     r = cdist(pos_m, pos_m)
+    # Coincident UAVs (e.g. one exactly above another in the planar potential) have no defined
+    # direction: floor the distance so the sum stays finite; the acceleration limit caps the rest.
+    np.maximum(r, R_FLOOR_M, out=r)
     np.fill_diagonal(r, np.inf)
     inv_r = 1.0 / r  # 0 on the diagonal
     coef = (1.0 - a * inv_r * inv_r) * inv_r  # (1 - a/r²)/r, the weight of (x_i - x_j)
@@ -136,7 +140,7 @@ def control_loop_reference(pos_m, vel_m_s, active, target_pos_m, target_vel_m_s,
             d = pos_m[i] - pos_m[j]
             if p.planar:
                 d = np.array([d[0], d[1], 0.0])
-            r = float(np.sqrt(d @ d))
+            r = max(float(np.sqrt(d @ d)), R_FLOOR_M)
             h += (1.0 - p.a / (r * r)) * d / r
         ui = (-p.k1 * ((pos_m[i] - tgt) + p.lam * (vel_m_s[i] - target_vel_m_s))
               + p.mass * np.asarray(target_acc_m_s2) - p.k2 * h)

@@ -1,0 +1,81 @@
+"""Config: one frozen, validated object; errors name the key, the value and the file."""
+
+import dataclasses
+
+import pytest
+
+from groundstation.config import load_config, parse_override
+from groundstation.errors import ConfigError
+from groundstation.types import FailMode
+
+
+def test_the_default_config_loads_into_frozen_objects():
+    cfg = load_config()
+    assert cfg.controller.lambda_ == 1.5 and cfg.scheduler.rate_hz == 20.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.controller.k1 = 3.0
+
+
+def test_an_unknown_key_names_itself_the_valid_keys_and_the_file(tmp_path):
+    f = tmp_path / "lab.yaml"
+    f.write_text("version: 1\ncontroller:\n  k3: 2.0\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(file=f)
+    msg = str(e.value)
+    assert "controller.k3" in msg and str(f) in msg and "k1" in msg and "lambda" in msg
+
+
+@pytest.mark.parametrize("override,needle", [
+    ("controller.k2=0", "controller.k2: 0 must be > 0"),
+    ("controller.k1=fast", "controller.k1: 'fast' must be a number"),
+    ("scheduler.rate_hz=.nan", "must be finite"),
+    ("failure.mode=explode", "failure.mode: 'explode' is not one of"),
+    ("mock.faults.loss=1.5", "mock.faults.loss: 1.5 must be between 0 and 1"),
+    ("uavs.cf1.initial_pos_m=[0, 0]", "must have 3 elements"),
+    ("uavs.cf2.initial_pos_m=[-0.6, -0.85, 0]", "starting positions must be >= safety.collision_distance_m"),
+    ("uav_types.cf21.battery_critical_v=3.9", "must be below battery_warn_v"),
+    ("version=2", "version"),
+])
+def test_a_bad_value_is_refused_with_its_key_and_value(override, needle):
+    with pytest.raises(ConfigError, match=None) as e:
+        load_config(overrides=[override])
+    assert needle in str(e.value)
+
+
+def test_set_values_are_parsed_as_yaml():
+    assert parse_override("a.b=[1, 2]") == (["a", "b"], [1, 2])
+    assert parse_override("x=true") == (["x"], True)
+    with pytest.raises(ConfigError):
+        parse_override("novalue")
+
+
+def test_layers_apply_in_order_and_a_scenario_replaces_the_fleet_whole():
+    cfg = load_config("matlab-s1", overrides=["controller.k1=2.0", "failure.mode=motors"])
+    assert cfg.uav_names == ("cf1", "cf2", "cf3")
+    assert cfg.controller.k1 == 2.0 and cfg.failure.mode is FailMode.MOTORS
+    assert cfg.sim.model == "ideal"
+
+
+def test_uavs_n_keeps_the_first_n_and_generates_the_rest_apart():
+    cfg = load_config(uavs=2)
+    assert cfg.uav_names == ("cf1", "cf2")
+    big = load_config(uavs=12)
+    assert len(big.uavs) == 12
+    pos = [u.initial_pos_m for u in big.uavs.values()]
+    import math
+    assert min(math.dist(p, q) for i, p in enumerate(pos) for q in pos[i + 1:]) >= 0.3
+
+
+def test_uav_defaults_apply_before_each_uav_own_keys(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("version: 1\nuav_defaults: {initial_yaw_deg: 90.0}\n"
+                 "uavs:\n  a: {initial_pos_m: [0, 0, 0]}\n  b: {initial_pos_m: [1, 0, 0], initial_yaw_deg: 10.0}\n")
+    cfg = load_config(file=f)
+    assert cfg.uavs["a"].initial_yaw_deg == 90.0 and cfg.uavs["b"].initial_yaw_deg == 10.0
+
+
+def test_yaml_tags_cannot_execute_code(tmp_path):
+    f = tmp_path / "evil.yaml"
+    f.write_text("version: 1\nname: !!python/object/apply:os.system ['echo pwned']\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(file=f)
