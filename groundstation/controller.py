@@ -71,12 +71,15 @@ def pairwise_gradient(pos_m: np.ndarray, a: float) -> tuple[np.ndarray, float]:
     # Coincident UAVs (e.g. one exactly above another in the planar potential) have no defined
     # direction: floor the distance so the sum stays finite; the acceleration limit caps the rest.
     np.maximum(r, R_FLOOR_M, out=r)
+    r_sum = float(r.sum()) - m * R_FLOOR_M  # the diagonal holds the floor, not a distance
     np.fill_diagonal(r, np.inf)
-    inv_r = 1.0 / r  # 0 on the diagonal
-    coef = (1.0 - a * inv_r * inv_r) * inv_r  # (1 - a/r²)/r, the weight of (x_i - x_j)
+    inv_r = np.reciprocal(r, out=r)  # in place (large N: fewer passes over N² memory); 0 on the diagonal
+    coef = inv_r * inv_r
+    coef *= -a
+    coef += 1.0
+    coef *= inv_r  # (1 - a/r²)/r, the weight of (x_i - x_j)
     h = pos_m * coef.sum(axis=1, keepdims=True) - coef @ pos_m
-    np.fill_diagonal(r, 0.0)
-    v_sum = float(r.sum() + a * inv_r.sum())
+    v_sum = r_sum + a * float(inv_r.sum())
     return h, v_sum
 
 
