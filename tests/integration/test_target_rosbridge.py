@@ -3,6 +3,7 @@
 input, frame transforms, stale data and the other timing faults."""
 
 import collections
+import logging
 import math
 import socket
 import time
@@ -106,14 +107,17 @@ def test_client_reconnects_and_resubscribes_after_the_server_drops_it(rig):
     assert server.stats()["connections"] >= 2
 
 
-def test_malformed_frames_are_counted_by_reason_and_the_stream_survives(rig):
+def test_malformed_frames_are_counted_by_reason_and_the_stream_survives(rig, caplog):
     server, client = rig(config(sim_noise="ideal"))
-    server.set_fault("malformed", len(MALFORMED_REASONS))
-    expected = collections.Counter(MALFORMED_REASONS)
+    caplog.set_level(logging.WARNING, logger="drivers.target.client")
+    server.set_fault("malformed", 3 * len(MALFORMED_REASONS))
+    expected = collections.Counter(MALFORMED_REASONS * 3)
     wait_for(lambda: all(drops(client).get(k, 0) >= n for k, n in expected.items()), what="every bad frame counted")
     n = client.health()["messages"]
     wait_for(lambda: client.health()["messages"] > n + 3, what="odometry after the bad frames")
     assert client.state(CLOCK.now()).valid
+    warnings = [r for r in caplog.records if "dropped a message" in r.getMessage()]
+    assert len(warnings) <= len(set(MALFORMED_REASONS))  # rate-limited: one per reason
 
 
 def test_a_rotated_odom_frame_gives_world_position_and_velocity(rig):
