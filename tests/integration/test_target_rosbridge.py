@@ -212,3 +212,14 @@ def test_the_ws_backend_opens_through_the_registry_and_is_a_target_source():
             assert source.state(CLOCK.now()).valid
         finally:
             source.close()
+
+
+def test_a_configured_stall_event_fires_relative_to_the_first_cmd_vel(rig):
+    cfg = config(sim_noise="ideal", sim_events="[{t_s: 0.3, fault: stall, value: 1.0}]")
+    server, client = rig(cfg)
+    time.sleep(0.5)  # no /cmd_vel yet: the event must not fire
+    assert client.state(CLOCK.now()).valid
+    client.start(CLOCK.now())
+    wait_for(lambda: not client.state(CLOCK.now()).valid, what="the scheduled stall")
+    assert server.stats()["fault_stall"] == 1
+    wait_for(lambda: client.state(CLOCK.now()).valid, what="odometry after the stall")
