@@ -1,0 +1,197 @@
+"""Encode → MCAP → decode of TickRecords reproduces the in-memory Trace exactly."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from groundstation.config import load_config
+from groundstation.errors import RecordingError
+from groundstation.logproto import classes, proto_text
+from groundstation.recording import log_info, open_recorder, read_log, tick_arrays_from_record
+from groundstation.synthetic_log import names_for, synthetic_records
+from groundstation.trace import Event, TickRecord, Trace
+from groundstation.types import SwarmSnapshot, TargetState, UavMode, frozen_array
+from pathlib import Path
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config()
+
+
+def record_both(path, cfg, items, names):
+    trace = Trace(names, cfg.controller.k1, cfg.controller.k2)
+    rec = open_recorder(path, cfg, names)
+    for it in items:
+        for r in (trace, rec):
+            (r.put if isinstance(it, TickRecord) else r.event)(it)
+    rec.close()
+    return trace.arrays()
+
+
+def assert_arrays_equal(a, b):
+    assert a.names == b.names
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype, f.name
+            assert x.shape == y.shape, f.name
+            if x.dtype.kind == "f":
+                assert np.array_equal(x, y, equal_nan=True), f.name
+            else:
+                assert np.array_equal(x, y), f.name
+        else:
+            assert x == y, f.name
+
+
+def test_a_log_reads_back_into_exactly_the_arrays_the_trace_built(tmp_path, cfg):
+    names = names_for(4)
+    want = record_both(tmp_path / "log.mcap", cfg, synthetic_records(4, 150), names)
+    got, config_dict, meta = read_log(tmp_path / "log.mcap")
+    assert_arrays_equal(got, want)
+    assert config_dict == cfg.to_dict()
+    assert meta["read"]["complete"] == "true"
+    assert meta["session"]["gs_version"]
+    assert meta["recording"]["ticks"] == "150"
+    assert [e.kind for e in got.events] == ["failure_detected", "landed"]
+    assert got.events[1].uav is None
+
+
+def test_a_log_without_ticks_reads_back_as_an_empty_trace(tmp_path, cfg):
+    names = names_for(2)
+    ev = Event(1.0, "connect_failed", "cf2", "no answer", "error")
+    want = record_both(tmp_path / "e.mcap", cfg, [ev], names)
+    got, _, _ = read_log(tmp_path / "e.mcap")
+    assert_arrays_equal(got, want)
+    assert got.events == (ev,)
+
+
+def test_the_log_has_foxglove_geometry_and_project_topics(tmp_path, cfg):
+    names = names_for(3)
+    record_both(tmp_path / "log.mcap", cfg, synthetic_records(3, 40), names)
+    info = log_info(tmp_path / "log.mcap")
+    assert info["/cf1/pose"]["schema"] == "foxglove.PoseInFrame"
+    assert info["/tf"]["schema"] == "foxglove.FrameTransforms"
+    assert info["/events"]["schema"] == "foxglove.Log"
+    assert info["/formation/scene"]["schema"] == "foxglove.SceneUpdate"
+    assert info["/gs/tick"] == {"schema": "gs.TickArrays", "messages": 40}
+    assert info["/cf2/status"]["schema"] == "gs.UavStatus"
+    assert info["/swarm/status"]["messages"] == 40
+    assert info["/gs/transition"]["messages"] >= 4  # initial modes and phase, then changes
+
+
+def test_log_times_are_recording_times_and_publish_times_measurement_times(tmp_path, cfg):
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    names = names_for(2)
+    recs = [r for r in synthetic_records(2, 30) if isinstance(r, TickRecord)]
+
+    class FakeClock:
+        t = 0.0
+
+        def now(self):
+            return self.t
+
+    clock = FakeClock()
+    rec = open_recorder(tmp_path / "t.mcap", cfg, names, clock=clock)
+    for r in recs:
+        clock.t = r.t_s + 0.010  # recorded 10 ms after the deadline
+        rec.put(r)
+    rec.close()
+    with open(tmp_path / "t.mcap", "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        rows = list(reader.iter_decoded_messages(topics=["/gs/tick", "/cf2/pose"]))
+    ticks = [(m, d) for _, c, m, d in rows if c.topic == "/gs/tick"]
+    poses = [(m, d) for _, c, m, d in rows if c.topic == "/cf2/pose"]
+    m0, d0 = ticks[0]
+    m1, _ = ticks[1]
+    assert m0.log_time - m0.publish_time == pytest.approx(10_000_000, abs=2)
+    assert m1.publish_time - m0.publish_time == pytest.approx(50_000_000, abs=2)
+    pm, pd = poses[0]
+    stamp_ns = pd.timestamp.seconds * 10**9 + pd.timestamp.nanos
+    assert stamp_ns == pm.publish_time
+    delay = recs[0].t_s - recs[0].snapshot.stamp_s[1]
+    assert (m0.publish_time - pm.publish_time) == pytest.approx(delay * 1e9, abs=2)
+
+
+def test_reading_something_that_is_not_a_log_raises_recording_error(tmp_path):
+    p = tmp_path / "x.mcap"
+    p.write_bytes(b"hello world, not mcap")
+    with pytest.raises(RecordingError, match="not an MCAP"):
+        read_log(p)
+    with pytest.raises(RecordingError, match="cannot open"):
+        read_log(tmp_path / "missing.mcap")
+
+
+def test_put_after_close_raises_recording_error(tmp_path, cfg):
+    rec = open_recorder(tmp_path / "c.mcap", cfg, names_for(1))
+    rec.close()
+    rec.close()  # idempotent
+    with pytest.raises(RecordingError, match="after close"):
+        rec.event(Event(0.0, "x", None, "y"))
+
+
+def test_the_shipped_proto_file_matches_the_runtime_spec():
+    shipped = Path(__file__).resolve().parents[2] / "groundstation" / "logproto" / "gs_log.proto"
+    assert shipped.read_text() == proto_text()
+
+
+def test_every_uav_mode_has_a_protobuf_enum_value():
+    from groundstation.logproto import UAV_MODES
+    assert {m.name for m in UavMode} <= set(UAV_MODES)
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64, min_value=-1e6, max_value=1e6)
+anyfloat = st.floats(width=64)
+
+
+@st.composite
+def tick_records(draw):
+    n = draw(st.integers(1, 4))
+    names = names_for(n)
+    arr = lambda shape, el=anyfloat: np.array(draw(st.lists(el, min_size=int(np.prod(shape)),
+                                                             max_size=int(np.prod(shape))))).reshape(shape)
+    flags = lambda: np.array(draw(st.lists(st.booleans(), min_size=n, max_size=n)), bool)
+    snap = SwarmSnapshot(draw(finite), names, frozen_array(arr((n, 3))), frozen_array(arr((n, 3))),
+                         frozen_array(arr((n,))), frozen_array(arr((n,))), frozen_array(flags(), bool),
+                         frozen_array(flags(), bool), frozen_array(flags(), bool))
+    tgt = TargetState(draw(finite), arr((3,)), arr((3,)), arr((3,)), draw(anyfloat), draw(st.booleans()),
+                      draw(st.text(max_size=5)))
+    r = TickRecord(tick=draw(st.integers(0, 2**40)), t_s=draw(finite), t_track_s=draw(anyfloat),
+                   phase=draw(st.sampled_from(["connect", "track", "land"])), snapshot=snap,
+                   modes=tuple(draw(st.lists(st.sampled_from(list(UavMode)), min_size=n, max_size=n))),
+                   active=flags(), target=tgt,
+                   true_pos_m=draw(st.one_of(st.none(), st.just(arr((n, 3))))),
+                   ctrl_pos_m=arr((n, 3)), ctrl_vel_m_s=arr((n, 3)),
+                   lateness_s=draw(anyfloat), work_s=draw(anyfloat))
+    return names, r
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(tick_records())
+def test_any_tick_record_round_trips_through_the_tick_message_bit_for_bit(rec):
+    names, r = rec
+    m = tick_arrays_from_record(r, names)
+    back = classes().TickArrays.FromString(m.SerializeToString())
+    assert back.tick == r.tick and back.phase == r.phase
+    assert np.frombuffer(back.est_pos_m, "<f8").reshape(-1, 3).tobytes() == np.asarray(r.snapshot.pos_m).tobytes()
+    assert np.frombuffer(back.stamp_s, "<f8").tobytes() == np.asarray(r.snapshot.stamp_s).tobytes()
+    assert (back.t_s == r.t_s) and (np.isnan(r.lateness_s) or back.lateness_s == r.lateness_s)
+    assert back.true_pos_m == (b"" if r.true_pos_m is None else r.true_pos_m.astype("<f8").tobytes())
+    assert back.target_reason == r.target.reason
+
+
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(tick_records(), min_size=1, max_size=4))
+def test_any_sequence_of_tick_records_reads_back_equal_to_the_trace(tmp_path_factory, cfg, recs):
+    n = len(recs[0][0])
+    items = [r for names, r in recs if len(names) == n]
+    path = tmp_path_factory.mktemp("hyp") / "h.mcap"
+    want = record_both(path, cfg, items, names_for(n))
+    got, _, _ = read_log(path)
+    assert_arrays_equal(got, want)
