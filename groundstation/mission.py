@@ -34,6 +34,8 @@ def _finite(a: np.ndarray) -> np.ndarray:
     return a if np.isfinite(a).all() else np.where(np.isfinite(a), a, 0.0)
 
 AIRBORNE_MODES = (UavMode.TAKING_OFF, UavMode.TRACKING, UavMode.HOLDING)
+_CODE = {m: k for k, m in enumerate(UavMode)}
+_MODE_TABLES: dict[tuple, np.ndarray] = {}
 ALTITUDE_REACHED_M = 0.07
 
 
@@ -63,6 +65,7 @@ class Mission:
         self.names = tuple(link.names)
         n = len(self.names)
         self.modes = [UavMode.IDLE] * n
+        self._codes = np.full(n, _CODE[UavMode.IDLE], int)
         self.params = ControlParams.from_config(config.controller)
         self.dt_s = 1.0 / config.scheduler.rate_hz
         self.reference: Reference | None = None
@@ -94,14 +97,16 @@ class Mission:
             return
         old = self.modes[i]
         self.modes[i] = mode
+        self._codes[i] = _CODE[mode]
         self._emit(t_s, "mode", self.names[i], f"{self.names[i]}: {old.value} -> {mode.value}"
                    + (f" ({why})" if why else ""))
 
     def _mask(self, *modes: UavMode) -> np.ndarray:
-        if len(modes) == 1:
-            m0 = modes[0]
-            return np.fromiter((m is m0 for m in self.modes), bool, len(self.modes))
-        return np.fromiter((m in modes for m in self.modes), bool, len(self.modes))
+        """Which UAVs are in any of `modes` (a table look-up on the mode codes: this runs every tick)."""
+        table = _MODE_TABLES.get(modes)
+        if table is None:
+            table = _MODE_TABLES[modes] = np.array([m in modes for m in UavMode], bool)
+        return table[self._codes]
 
     def _names(self, mask: np.ndarray) -> list[str]:
         return [self.names[i] for i in np.flatnonzero(mask)]
@@ -188,18 +193,17 @@ class Mission:
 
     def _supervise(self, snap: SwarmSnapshot, t_s: float) -> None:
         d = self.cfg.detection
-        modes = self.modes
-        watched = np.array([m in AIRBORNE_MODES or m is UavMode.LANDING for m in modes])
+        watched = self._mask(*AIRBORNE_MODES, UavMode.LANDING)
         if not watched.any():
             return
         age = snap.age_s
         stale = age > d.stale_s
         nonfinite = ~(np.isfinite(snap.pos_m).all(axis=1) & np.isfinite(snap.vel_m_s).all(axis=1))
         locked = snap.is_locked | snap.is_tumbled
-        flying_modes = np.array([m in (UavMode.TRACKING, UavMode.HOLDING) for m in modes])
+        flying_modes = self._mask(UavMode.TRACKING, UavMode.HOLDING)
         grounded = flying_modes & ~snap.is_flying
         low = flying_modes & (snap.pos_m[:, 2] < self.cfg.controller.altitude_m - d.altitude_drop_m)
-        landing = np.array([m is UavMode.LANDING for m in modes])
+        landing = self._mask(UavMode.LANDING)
         bad = watched & (stale | nonfinite | locked | grounded | low)
         bad &= ~landing | stale  # a landing UAV is only failed when we cannot hear it any more
         for i in np.flatnonzero(bad):

@@ -118,13 +118,14 @@ class Trace:
     events: list = field(default_factory=list)
 
     def put(self, r: TickRecord) -> None:
-        n = len(self.names)
-        nan3 = np.full((n, 3), np.nan)
+        self._rows.append(r)  # records are immutable: keep them, stack at the end (off the tick)
+
+    def _row(self, r: TickRecord, nan3: np.ndarray) -> tuple:
         s = r.snapshot
         sp_p = sp_v = sp_a = nan3
         if r.setpoints is not None and len(r.setpoints.names):
             sp_p, sp_v, sp_a = nan3.copy(), nan3.copy(), nan3.copy()
-            idx = [self.names.index(x) for x in r.setpoints.names]
+            idx = [self._index[x] for x in r.setpoints.names]
             sp_p[idx], sp_v[idx], sp_a[idx] = r.setpoints.pos_m, r.setpoints.vel_m_s, r.setpoints.acc_m_s2
         t = r.terms
         if t is not None:
@@ -133,7 +134,8 @@ class Trace:
         else:
             terms = (nan3, nan3, nan3, nan3, np.nan, nan3)
         tt = r.target_true
-        self._rows.append((
+        nan_t = np.full(3, np.nan)
+        return (
             r.t_s, r.t_track_s, r.phase, s.pos_m, s.vel_m_s, s.stamp_s, s.battery_v,
             r.true_pos_m if r.true_pos_m is not None else nan3,
             np.array([MODE_CODES[m] for m in r.modes]), np.array(r.active, bool),
@@ -141,11 +143,11 @@ class Trace:
             r.ctrl_vel_m_s if r.ctrl_vel_m_s is not None else nan3,
             *terms, sp_p, sp_v, sp_a,
             r.target.pos_m, r.target.vel_m_s, r.target.acc_m_s2, r.target.valid, r.target.age_s,
-            tt.pos_m if tt is not None else np.full(3, np.nan),
-            tt.vel_m_s if tt is not None else np.full(3, np.nan),
-            tt.acc_m_s2 if tt is not None else np.full(3, np.nan),
+            tt.pos_m if tt is not None else nan_t,
+            tt.vel_m_s if tt is not None else nan_t,
+            tt.acc_m_s2 if tt is not None else nan_t,
             r.lateness_s, r.work_s,
-        ))
+        )
 
     def event(self, e: Event) -> None:
         self.events.append(e)
@@ -154,8 +156,10 @@ class Trace:
         pass
 
     def arrays(self) -> TraceArrays:
-        cols = list(zip(*self._rows)) if self._rows else None
         n = len(self.names)
+        self._index = {x: i for i, x in enumerate(self.names)}
+        nan3 = np.full((n, 3), np.nan)
+        cols = list(zip(*(self._row(r, nan3) for r in self._rows))) if self._rows else None
         if cols is None:
             e3 = np.zeros((0, n, 3))
             e1 = np.zeros((0, n))
