@@ -41,6 +41,7 @@ import struct
 import tempfile
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Mapping
@@ -289,17 +290,18 @@ class CflibSwarmLink:
     # --- keepalive --------------------------------------------------------------------------------
 
     def _keepalive_loop(self) -> None:
+        # Take over cflib's per-link ping threads: stop() joins each (up to its 0.1 s sleep), so stop
+        # them side by side once, at start; each link keeps cflib's ping until its own stop returns.
+        ready = [u for u in self._uavs if u.ready]
+        with ThreadPoolExecutor(max_workers=min(16, max(1, len(ready))), thread_name_prefix="gs-ping-stop") as ex:
+            for u, _ in zip(ready, ex.map(lambda u: u.cf.link_statistics.stop(), ready)):
+                u.ping_owned = True
         while not self._keepalive_stop.wait(0.05):
             now = time.monotonic()
             for u in self._uavs:
                 if u.ready and u.ping_owned and now - u.last_ping_s >= KEEPALIVE_PERIOD_S and u.cf.link is not None:
                     u.cf.link_statistics.latency.ping()
                     u.last_ping_s = now
-            for u in self._uavs:  # take over one cflib 10 Hz ping thread per pass (stop() joins it)
-                if u.ready and not u.ping_owned:
-                    u.cf.link_statistics.stop()
-                    u.ping_owned = True
-                    break
 
     # --- the tick path ------------------------------------------------------------------------------
 

@@ -1,0 +1,245 @@
+"""Benchmark the cflib path: gs's driver vs a bare cflib loop, on the same simulated Crazyflies.
+
+    /tmp/venv/bin/python tools/bench_radio.py [--window-s 5] [--ladder 5,10,20,40] [--repeats 3]
+
+The simulated Crazyflies run in a child process (so the ground station's CPU is measured alone).
+Measured in one run, medians over `--repeats` where repeated:
+  * connect time of gs's driver (TOC cache warm) for 1/5/20 UAVs;
+  * for each N of the ladder, 20 Hz full-state setpoints + the 20 Hz state log (+ 5 Hz status):
+    gs (Scheduler on a RealClock, link.read + link.send per tick) beside a bare cflib loop (cflib
+    Swarm + CachedCfFactory, the same log blocks, the same setpoints from one thread with a bare
+    sleep loop, cflib's own 10 Hz ping left on): CPU per UAV, late ticks, tick lateness p50/p99,
+    slowest UAV's state rate, slowest UAV's setpoint rate as the Crazyflie received it;
+  * the largest N of the ladder holding 20 Hz with zero late ticks and >= 95 % of both rates.
+No asserts: this machine's scheduler is noisy, compare the columns rather than absolutes.
+This is a tool, so it may use cflib directly (the bare loop has to).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import multiprocessing as mp
+import statistics
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+RATE_HZ = 20.0
+DT_S = 1.0 / RATE_HZ
+
+
+def _serve(n_uavs: int, conn) -> None:
+    """Child process: serve n simulated Crazyflies; answer stats requests until told to stop."""
+    from drivers.simcf.mock import start_mock
+    from groundstation.config import load_config
+
+    cfg = load_config(uavs=n_uavs)
+    with start_mock(cfg, base_port=0) as mock:
+        conn.send(mock.uris)
+        while True:
+            msg = conn.recv()
+            if msg == "stop":
+                break
+            if msg == "setpoints":
+                conn.send({n: mock.stats(n)["setpoints"] for n in mock.names})
+            elif msg == "cpu":
+                conn.send(time.process_time())
+
+
+class MockProcess:
+    def __init__(self, n_uavs: int):
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_serve, args=(n_uavs, child), daemon=True)
+        self.proc.start()
+        if not self.conn.poll(60):
+            raise RuntimeError("the mock did not start")
+        self.uris = self.conn.recv()
+
+    def ask(self, msg):
+        self.conn.send(msg)
+        return self.conn.recv()
+
+    def stop(self):
+        self.conn.send("stop")
+        self.proc.join(5)
+
+
+def _hold(cfg, names):
+    pos = np.array([cfg.uavs[n].initial_pos_m for n in names], float)
+    pos[:, 2] = 0.3
+    return pos
+
+
+def _lateness_stats(late_s: list[float]) -> dict:
+    a = np.asarray(late_s) * 1e3
+    return {"late": int(np.sum(a > 0.5 * DT_S * 1e3)), "p50_ms": float(np.percentile(a, 50)),
+            "p99_ms": float(np.percentile(a, 99))}
+
+
+def run_gs(mock: MockProcess, cfg, names, window_s: float) -> dict:
+    from drivers.crazyflie import open_cflib_swarm
+    from groundstation.backends import RunContext
+    from groundstation.clock import RealClock
+    from groundstation.scheduler import Scheduler
+    from groundstation.types import SetpointBatch, SetpointKind
+
+    ctx = RunContext(cfg, RealClock())
+    link = open_cflib_swarm({n: mock.uris[n] for n in names}, ctx)
+    t0 = time.monotonic()
+    res = link.connect(20.0)
+    connect_s = time.monotonic() - t0
+    ok = [n for n, e in res.items() if e is None]
+    try:
+        hold = _hold(cfg, ok)
+        z = np.zeros_like(hold)
+        batch = SetpointBatch(tuple(ok), SetpointKind.FULL_STATE, hold, z, z)
+        time.sleep(1.0)  # warm-up: the keepalive takes over cflib's pings
+        sched = Scheduler(ctx.clock, RATE_HZ)
+        h0, sp0, cpu0, w0 = link.health(), mock.ask("setpoints"), time.process_time(), time.monotonic()
+        for _ in range(int(window_s * RATE_HZ)):
+            t = sched.wait_next()
+            link.read(t)
+            link.send(batch)
+            sched.done_tick()
+        cpu, wall = time.process_time() - cpu0, time.monotonic() - w0
+        h1, sp1 = link.health(), mock.ask("setpoints")
+    finally:
+        link.close()
+    state_hz = min((h1[n]["state_packets"] - h0[n]["state_packets"]) / wall for n in ok)
+    sp_hz = min((sp1[n] - sp0[n]) / wall for n in ok)
+    return {"connected": len(ok), "connect_s": connect_s, "cpu_pct_per_uav": 100 * cpu / wall / len(ok),
+            "state_hz_min": state_hz, "setpoint_hz_min": sp_hz, **_lateness_stats(sched.timing.lateness_s)}
+
+
+def run_bare(mock: MockProcess, cfg, names, window_s: float, cache_dir: str) -> dict:
+    from cflib.crazyflie.log import LogConfig
+    from cflib.crazyflie.swarm import CachedCfFactory, Swarm
+
+    from drivers.crazyflie import _init_cflib
+
+    _init_cflib()
+    uris = [mock.uris[n] for n in names]
+    counts = {u: 0 for u in uris}
+    swarm = Swarm(uris, factory=CachedCfFactory(rw_cache=cache_dir))
+    swarm.open_links()
+    scfs = []
+    lock = threading.Lock()
+
+    def setup(scf):
+        def on_state(ts, data, conf, uri=scf.cf.link_uri):
+            counts[uri] += 1
+        state = LogConfig("bare_state", 50)
+        for v in ("x", "y", "z", "vx", "vy", "vz"):
+            state.add_variable(f"stateEstimate.{v}", "float")
+        status = LogConfig("bare_status", 200)
+        status.add_variable("pm.vbat", "float")
+        status.add_variable("pm.state", "int8_t")
+        status.add_variable("supervisor.info", "uint16_t")
+        for conf in (state, status):
+            scf.cf.log.add_config(conf)
+        state.data_received_cb.add_callback(on_state)
+        state.start()
+        status.start()
+        with lock:
+            scfs.append(scf)
+
+    try:
+        swarm.parallel_safe(setup)
+        hold = _hold(cfg, names).tolist()
+        cfs = {scf.cf.link_uri: scf.cf for scf in scfs}
+        order = [cfs[u] for u in uris]
+        time.sleep(1.0)
+        c0, sp0, cpu0, w0 = dict(counts), mock.ask("setpoints"), time.process_time(), time.monotonic()
+        late = []
+        next_t = time.monotonic()
+        quat = (0.0, 0.0, 0.0, 1.0)
+        for _ in range(int(window_s * RATE_HZ)):
+            next_t += DT_S
+            left = next_t - time.monotonic()
+            if left > 0:
+                time.sleep(left)
+            late.append(time.monotonic() - next_t)
+            for cf, p in zip(order, hold):
+                cf.commander.send_full_state_setpoint(p, (0, 0, 0), (0, 0, 0), quat, 0, 0, 0)
+        cpu, wall = time.process_time() - cpu0, time.monotonic() - w0
+        sp1 = mock.ask("setpoints")
+        c1 = dict(counts)
+    finally:
+        swarm.close_links()
+    state_hz = min((c1[u] - c0[u]) / wall for u in uris)
+    sp_hz = min((sp1[n] - sp0[n]) / wall for n in names)
+    return {"connected": len(scfs), "cpu_pct_per_uav": 100 * cpu / wall / len(names), "state_hz_min": state_hz,
+            "setpoint_hz_min": sp_hz, **_lateness_stats(late)}
+
+
+def holds(r: dict) -> bool:
+    return r["late"] == 0 and r["state_hz_min"] >= 0.95 * RATE_HZ and r["setpoint_hz_min"] >= 0.95 * RATE_HZ
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--window-s", type=float, default=5.0, help="measurement window per run (issue: 60)")
+    ap.add_argument("--ladder", default="5,10,20,40", help="swarm sizes to try, ascending")
+    ap.add_argument("--repeats", type=int, default=3, help="repeats of each connect-time measurement")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.ERROR)
+    ladder = [int(x) for x in args.ladder.split(",")]
+    from drivers.crazyflie import toc_cache_dir
+    from groundstation.config import load_config
+
+    n_max = max(ladder + [20])
+    cfg = load_config(uavs=n_max)
+    names = cfg.uav_names
+    mock = MockProcess(n_max)
+    try:
+        print(f"simulated Crazyflies: {n_max} in a child process; window {args.window_s} s; rate {RATE_HZ} Hz")
+        print("\nconnect time, gs driver, TOC cache warm (median of %d):" % args.repeats)
+        print(f"{'N':>4} {'connect_s':>10}")
+        run_gs(mock, cfg, names[:1], 0.1)  # warm the TOC cache
+        for n in (1, 5, 20):
+            times = []
+            for _ in range(args.repeats):
+                from drivers.crazyflie import open_cflib_swarm
+                from groundstation.backends import RunContext
+                from groundstation.clock import RealClock
+
+                link = open_cflib_swarm({k: mock.uris[k] for k in names[:n]}, RunContext(cfg, RealClock()))
+                t0 = time.monotonic()
+                res = link.connect(20.0)
+                times.append(time.monotonic() - t0)
+                link.close()
+                if any(res.values()):
+                    print("  failures:", {k: v for k, v in res.items() if v})
+            print(f"{n:>4} {statistics.median(times):>10.3f}")
+
+        print("\n20 Hz setpoints + 20 Hz state: gs vs bare cflib (same run, same simulated Crazyflies)")
+        hdr = (f"{'N':>4} {'who':>5} {'cpu%/uav':>9} {'late':>5} {'lat_p50_ms':>10} {'lat_p99_ms':>10} "
+               f"{'state_hz_min':>12} {'sp_hz_min':>10} {'holds':>6}")
+        print(hdr)
+        best = {"gs": 0, "bare": 0}
+        for n in ladder:
+            rows = {"gs": run_gs(mock, cfg, names[:n], args.window_s),
+                    "bare": run_bare(mock, cfg, names[:n], args.window_s, toc_cache_dir())}
+            for who, r in rows.items():
+                ok = holds(r)
+                if ok:
+                    best[who] = max(best[who], n)
+                print(f"{n:>4} {who:>5} {r['cpu_pct_per_uav']:>9.2f} {r['late']:>5} {r['p50_ms']:>10.2f} "
+                      f"{r['p99_ms']:>10.2f} {r['state_hz_min']:>12.2f} {r['setpoint_hz_min']:>10.2f} "
+                      f"{'yes' if ok else 'no':>6}")
+        print(f"\nlargest N holding 20 Hz with zero late ticks (of {ladder}): gs {best['gs']}, bare cflib {best['bare']}")
+        print(f"mock server CPU over the whole run: {mock.ask('cpu'):.1f} s")
+    finally:
+        mock.stop()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
