@@ -71,6 +71,7 @@ failure:                     # a scripted failure (also --fail-at/--fail-uav/--f
 detection:                   # how the mission notices a failure from what it observes
   stale_s: 0.3               # state estimate older than this: link lost
   altitude_drop_m: 0.2       # tracking UAV this far below the formation altitude: failed
+  descent_m_s: 0.25          # ... or sinking faster than this (the formation holds its altitude)
   landed_z_m: 0.05           # below this a UAV counts as on the ground
 
 safety:

@@ -57,6 +57,18 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sim", help="run the mission in virtual time on the simulated world")
     _add_run_args(s, sim=True)
     s.set_defaults(func=cmd_sim)
+
+    f = sub.add_parser("fly", help="fly the mission in real time through cflib (the mock radio unless "
+                                   "radio:// URIs are configured)")
+    _add_run_args(f, sim=False)
+    f.set_defaults(func=cmd_fly)
+
+    m = sub.add_parser("mock", help="serve simulated Crazyflies and a simulated Turtlebot3 on loopback until Ctrl-C")
+    m.add_argument("--config", metavar="FILE", help="a YAML config file")
+    m.add_argument("--uavs", type=int, metavar="N", help="serve N Crazyflies")
+    m.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
+    m.add_argument("--no-robot", action="store_true", help="no simulated Turtlebot3")
+    m.set_defaults(func=cmd_mock, scenario=None)
     return p
 
 
@@ -131,6 +143,8 @@ def finish_run(d: Path, cfg, trace, result, extra: dict | None = None, quiet: bo
         "version": __version__,
         **(extra or {}),
     })
+    if result.timing:
+        summary.update({k: v for k, v in result.timing.items() if k.startswith("state_to_setpoint")})
     write_summary(d, summary)
     write_figures(arrays, d, cfg)
     if not quiet:
@@ -161,7 +175,8 @@ def run_sim(cfg, recorders=(), quiet=True):
     target = open_target(target_uri, ctx)
     trace = Trace(link.names, cfg.controller.k1, cfg.controller.k2)
     try:
-        result = Mission(cfg, link, target, clock, [trace, *recorders]).run()
+        result = Mission(cfg, link, target, clock, [trace, *recorders],
+                         uav_truth=link.true_positions, target_truth=target.true_state).run()
     finally:
         for r in recorders:
             r.close()
@@ -183,6 +198,157 @@ def cmd_sim(args) -> int:
     sim_s = trace.arrays().t_s[-1] - trace.arrays().t_s[0] if trace._rows else 0.0
     return finish_run(d, cfg, trace, result, {"wall_s": wall, "realtime_factor": sim_s / wall if wall > 0 else None},
                       quiet=args.quiet)
+
+
+# --- gs fly -------------------------------------------------------------------------------------
+
+class _Signals:
+    """First Ctrl-C / SIGTERM: land everyone (the mission's stop event). Second: emergency stop all."""
+
+    def __init__(self, stop_event, on_second):
+        import signal
+
+        self.stop_event = stop_event
+        self.on_second = on_second
+        self.count = 0
+        self._old = {sig: signal.signal(sig, self._handle) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def _handle(self, signum, frame):
+        self.count += 1
+        if self.count == 1:
+            print("gs: stop requested: landing every UAV (again to kill the motors)", file=sys.stderr)
+            self.stop_event.set()
+        else:
+            print("gs: second stop: emergency stop (motors off, latched)", file=sys.stderr)
+            self.on_second()
+
+    def restore(self):
+        import signal
+
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def run_fly(cfg, recorders=(), quiet=True, stop_event=None):
+    """Fly one mission in real time through cflib; simulated hardware is started for UAVs without a
+    URI and for a missing target source. Returns (MissionResult, Trace, extra summary fields)."""
+    import threading
+
+    from groundstation.backends import RunContext, open_swarm, open_target
+    from groundstation.clock import RealClock
+    from groundstation.mission import Mission
+    from groundstation.trace import Trace
+
+    clock = RealClock()
+    ctx = RunContext(cfg, clock)
+    stop_event = stop_event or threading.Event()
+    started = []  # simulated servers we started, stopped last
+    link = target = None
+    try:
+        need_mock = [n for n, u in cfg.uavs.items() if not u.uri]
+        uris = {n: (u.uri or f"mock://{n}") for n, u in cfg.uavs.items()}
+        mock = None
+        if need_mock:
+            from drivers.simcf.mock import start_mock
+
+            mock = start_mock(cfg, need_mock)
+            started.append(mock)
+            ctx.shared["mock"] = mock
+            if not quiet:
+                print(f"gs fly: simulated Crazyflies on {', '.join(mock.uris.values())}")
+        server = None
+        target_uri = cfg.target.source
+        if not target_uri:
+            from drivers.simtarget.server import start_rosbridge_sim
+
+            server = start_rosbridge_sim(cfg, port=0, drive="cmd_vel")
+            started.append(server)
+            target_uri = server.url
+            if not quiet:
+                print(f"gs fly: simulated Turtlebot3 (rosbridge) on {target_uri}")
+        link = open_swarm(uris, ctx)
+        target = open_target(target_uri, ctx)
+        if hasattr(target, "wait_ready"):
+            target.wait_ready(cfg.target.connect_timeout_s)
+        trace = Trace(link.names, cfg.controller.k1, cfg.controller.k2)
+        uav_truth = None
+        if mock is not None and len(need_mock) == len(cfg.uavs):
+            order = [mock.names.index(n) for n in link.names]
+            uav_truth = lambda: mock.true_positions()[order]  # noqa: E731
+        hooks = [mock.arm_events] if mock is not None else []
+        mission = Mission(cfg, link, target, clock, [trace, *recorders], stop_event=stop_event,
+                          uav_truth=uav_truth, target_truth=server.true_state if server else None,
+                          on_track_start=hooks)
+        signals = _Signals(stop_event, lambda: link.emergency_stop(link.names)) if threading.current_thread() is threading.main_thread() else None
+        try:
+            result = mission.run()
+        finally:
+            if signals:
+                signals.restore()
+        extra = {"timing": result.timing, "link_health": link.health()}
+        if hasattr(target, "health"):
+            extra["target_health"] = target.health()
+        return result, trace, extra
+    finally:
+        for r in recorders:
+            r.close()
+        if link is not None:
+            link.close()
+        if target is not None:
+            target.close()
+        for srv in reversed(started):
+            srv.stop()
+
+
+def cmd_fly(args) -> int:
+    cfg = load_run_config(args)
+    d = out_dir(args)
+    if not args.quiet:
+        print(f"gs fly: {cfg.name} with {len(cfg.uavs)} UAVs, {cfg.mission.duration_s:g} s tracking -> {d}/")
+    result, trace, extra = run_fly(cfg, quiet=args.quiet)
+    a = trace.arrays()
+    if len(a.lateness_s):
+        k = int(a.lateness_s.argmax())
+        extra["worst_tick"] = {"phase": str(a.phase[k]), "t_s": float(a.t_track_s[k]), "lateness_ms": float(a.lateness_s[k] * 1e3)}
+    return finish_run(d, cfg, trace, result, extra, quiet=args.quiet)
+
+
+# --- gs mock ------------------------------------------------------------------------------------
+
+def cmd_mock(args) -> int:
+    import threading
+
+    from drivers.simcf.mock import start_mock
+    from groundstation.config import load_config
+
+    cfg = load_config(file=args.config, overrides=args.set, uavs=args.uavs)
+    stop = threading.Event()
+    servers = []
+    try:
+        mock = start_mock(cfg)
+        servers.append(mock)
+        print("simulated Crazyflies (cflib URIs):")
+        for name, uri in mock.uris.items():
+            print(f"  {name}: {uri}")
+        if not args.no_robot:
+            from drivers.simtarget.server import start_rosbridge_sim
+
+            robot = start_rosbridge_sim(cfg)
+            servers.append(robot)
+            print(f"simulated Turtlebot3 (rosbridge v2): {robot.url}  (odometry on {cfg.target.topic})")
+        print("Ctrl-C to stop.", flush=True)
+        import signal
+
+        signal.signal(signal.SIGTERM, lambda *a: stop.set())
+        try:
+            while not stop.wait(0.5):
+                pass
+        except KeyboardInterrupt:
+            pass
+    finally:
+        for srv in reversed(servers):
+            srv.stop()
+    return EXIT_OK
 
 
 # --- entry point -------------------------------------------------------------------------------

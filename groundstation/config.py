@@ -115,6 +115,7 @@ class FailureConfig:
 class DetectionConfig:
     stale_s: float = _check(positive)
     altitude_drop_m: float = _check(positive)
+    descent_m_s: float = _check(positive)  # a tracking UAV sinking faster than this has failed
     landed_z_m: float = _check(positive)
 
 

@@ -14,12 +14,13 @@ from __future__ import annotations
 import logging
 import threading
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
 from groundstation.clock import Clock
 from groundstation.controller import ControlParams, ControlTerms, control
-from groundstation.interfaces import GroundTruth, SwarmLink, TargetSource
+from groundstation.interfaces import SwarmLink, TargetSource
 from groundstation.scheduler import Scheduler
 from groundstation.setpoints import (Reference, clamp_norm, hold_setpoints, measured_setpoints,
                                      reference_setpoints, step_reference)
@@ -55,7 +56,12 @@ class Mission:
     """One flight. `stop_event` set from outside (Ctrl-C) ends tracking early and lands everyone."""
 
     def __init__(self, config, link: SwarmLink, target: TargetSource, clock: Clock,
-                 recorders: list[Recorder] = (), stop_event: threading.Event | None = None):
+                 recorders: list[Recorder] = (), stop_event: threading.Event | None = None,
+                 uav_truth: Callable[[], np.ndarray] | None = None,
+                 target_truth: Callable[[float], TargetState] | None = None,
+                 on_track_start: list[Callable[[float], None]] = ()):
+        """`uav_truth` / `target_truth`: ground truth from a simulated world, for metrics only.
+        `on_track_start`: called with the clock time when tracking starts (e.g. arm timed faults)."""
         self.cfg = config
         self.link = link
         self.target = target
@@ -79,8 +85,10 @@ class Mission:
         self.connect_errors: dict[str, str] = {}
         self.target_stale_since: float | None = None
         self.tick = 0
-        self._true = link if isinstance(link, GroundTruth) else None
-        self._target_truth = getattr(target, "true_state", None)
+        self._uav_truth = uav_truth
+        self._target_truth = target_truth
+        self._on_track_start = list(on_track_start)
+        self.latency_s: list[float] = []  # state received -> setpoint handed to the link, per tick
         self._last_work_s = 0.0
 
     # --- helpers ------------------------------------------------------------------------------
@@ -140,6 +148,10 @@ class Mission:
             finally:
                 sched.done_tick()
         self.timing = sched.timing.summary()
+        if self.latency_s:
+            lat = np.asarray(self.latency_s) * 1e3
+            self.timing.update({"state_to_setpoint_ms_p50": float(np.percentile(lat, 50)),
+                                "state_to_setpoint_ms_p99": float(np.percentile(lat, 99))})
         completed = all(m in (UavMode.LANDED, UavMode.FAILED) for m in self.modes)
         return self._result(completed, None if completed else "not every UAV landed")
 
@@ -167,7 +179,7 @@ class Mission:
         rec = TickRecord(
             tick=self.tick, t_s=t_s, t_track_s=self._t_track(t_s), phase=phase, snapshot=snap,
             modes=tuple(self.modes), active=active, target=tgt,
-            true_pos_m=self._true.true_positions() if self._true is not None else None,
+            true_pos_m=self._uav_truth() if self._uav_truth is not None else None,
             target_true=self._target_truth(t_s) if self._target_truth is not None else None,
             ctrl_pos_m=ctrl_pos, ctrl_vel_m_s=ctrl_vel, terms=terms, setpoints=batch,
             lateness_s=sched.timing.lateness_s[-1], work_s=self._last_work_s)
@@ -202,7 +214,8 @@ class Mission:
         locked = snap.is_locked | snap.is_tumbled
         flying_modes = self._mask(UavMode.TRACKING, UavMode.HOLDING)
         grounded = flying_modes & ~snap.is_flying
-        low = flying_modes & (snap.pos_m[:, 2] < self.cfg.controller.altitude_m - d.altitude_drop_m)
+        low = flying_modes & ((snap.pos_m[:, 2] < self.cfg.controller.altitude_m - d.altitude_drop_m)
+                              | (snap.vel_m_s[:, 2] < -d.descent_m_s))
         landing = self._mask(UavMode.LANDING)
         bad = watched & (stale | nonfinite | locked | grounded | low)
         bad &= ~landing | stale  # a landing UAV is only failed when we cannot hear it any more
@@ -215,6 +228,8 @@ class Mission:
                 why = "supervisor reports locked/tumbled"
             elif grounded[i]:
                 why = "supervisor reports not flying"
+            elif snap.vel_m_s[i, 2] < -d.descent_m_s:
+                why = f"descending at {-snap.vel_m_s[i, 2]:.2f} m/s while it should hold the formation altitude"
             else:
                 why = f"altitude {snap.pos_m[i, 2]:.2f} m, {d.altitude_drop_m} m below the formation"
             self._fail(i, t_s, why)
@@ -256,6 +271,8 @@ class Mission:
             self.hold_pos = _finite(snap.pos_m).copy()
             self.t_track0 = t_s
             self.target.start(t_s)
+            for hook in self._on_track_start:
+                hook(t_s)
             self.phase, self.phase_t0 = "track", t_s
             self._emit(t_s, "phase", None, "track")
 
@@ -329,6 +346,8 @@ class Mission:
                                           c.setpoint, c.max_speed_m_s, c.position_gain_1_s)
             ctrl_pos, ctrl_vel = pos_meas, vel_meas
         self.link.send(batch)
+        if len(idx):
+            self.latency_s.append(self.clock.now() - float(np.max(snap.stamp_s[idx])))
         return terms, ctrl_pos, ctrl_vel, batch
 
     def _start_landing(self, t_s: float, why: str) -> None:

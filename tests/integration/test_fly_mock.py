@@ -1,0 +1,44 @@
+"""`gs fly` end to end: real cflib over loopback UDP to simulated Crazyflies, the target through the
+rosbridge client from the simulated Turtlebot3 server, in real time."""
+
+import json
+
+import pytest
+
+from groundstation.cli import main
+
+pytestmark = pytest.mark.integration
+
+
+def fly(tmp_path, *argv):
+    code = main(["fly", "--quiet", "--out", str(tmp_path), *argv])
+    return code, json.loads((tmp_path / "summary.json").read_text())
+
+
+def test_gs_fly_with_four_uavs_detects_the_failure_and_the_survivors_reform(tmp_path):
+    code, s = fly(tmp_path, "--uavs", "4", "--fail-at", "5", "--duration", "12")
+    assert code == 0
+    assert s["uavs"] == ["cf1", "cf2", "cf3", "cf4"] and s["completed"]
+    assert s["collisions"] == [] and s["min_separation_m"]["distance_m"] > 0.4
+    (f,) = s["failures"]
+    assert f["uav"] == "cf4" and f["t_fail_s"] == pytest.approx(5.0, abs=0.06)
+    assert 0 < f["t_detected_s"] - f["t_fail_s"] < 1.5
+    assert f["t_reconverged_s"] is not None
+    assert s["active_final"] == ["cf1", "cf2", "cf3"]
+    assert s["final_modes"] == {"cf1": "landed", "cf2": "landed", "cf3": "landed", "cf4": "failed"}
+    assert s["centroid_error_final_m"] < 0.1
+    assert s["ground_truth"] and s["target_estimate_error"]["pos_rms_m"] < 0.05
+    assert s["state_to_setpoint_ms_p50"] < 50
+    assert s["ticks"] > 12 * 20 and s["late_ticks"] <= 3
+    assert (tmp_path / "figures" / "xy_tracks.png").exists()
+
+
+@pytest.mark.parametrize("mode,max_detect_s", [("link", 0.6), ("motors", 0.5)])
+def test_gs_fly_detects_a_silent_link_and_a_motor_failure_by_itself(tmp_path, mode, max_detect_s):
+    code, s = fly(tmp_path, "--uavs", "3", "--fail-at", "3", "--fail-mode", mode, "--duration", "6")
+    (f,) = s["failures"]
+    assert f["uav"] == "cf3"
+    assert 0 < f["t_detected_s"] - f["t_fail_s"] <= max_detect_s
+    assert s["active_final"] == ["cf1", "cf2"]
+    assert s["collisions"] == []
+    assert code == 0
