@@ -516,6 +516,7 @@ class _Scan:
     attachments: dict
     complete: bool = False
     bad_chunks: int = 0
+    first_publish_ns: dict = None  # topic -> publish time of its first message
 
 
 def _prefixed_str(buf, off: int) -> tuple[str, int]:
@@ -548,7 +549,10 @@ def _scan_records(buf, start: int, end: int, scan: _Scan) -> None:
         if op == _OP_MESSAGE:
             topic = channels.get(struct.unpack_from("<H", buf, body)[0])
             if topic is not None:
-                payloads[topic].append(bytes(buf[body + 22:nxt]))
+                lst = payloads[topic]
+                if not lst:
+                    scan.first_publish_ns[topic] = _MSG.unpack_from(buf, body)[3]
+                lst.append(bytes(buf[body + 22:nxt]))
         elif op == _OP_CHANNEL:
             cid, _schema_id = struct.unpack_from("<HH", buf, body)
             topic, _ = _prefixed_str(buf, body + 4)
@@ -558,7 +562,7 @@ def _scan_records(buf, start: int, end: int, scan: _Scan) -> None:
 
 
 def _scan_file(path: Path, topics: Iterable[str]) -> _Scan:
-    scan = _Scan(frozenset(topics), {}, {t: [] for t in topics}, {}, {})
+    scan = _Scan(frozenset(topics), {}, {t: [] for t in topics}, {}, {}, first_publish_ns={})
     try:
         f = open(path, "rb")
     except OSError as exc:
@@ -697,6 +701,8 @@ def read_log(path: str | Path) -> tuple[TraceArrays, dict, dict]:
             empty.event(e)
         return empty.arrays(), config_dict, metadata
     a = _decode_ticks(ticks, len(names))
+    # the file's one clock: publish_time(tick) = offset + t_s (also for a crashed log without "recording")
+    metadata["read"]["epoch_offset_ns"] = str(scan.first_publish_ns[TICK_TOPIC] - int(round(a["t_s"][0] * 1e9)))
     logged_modes = json.loads(session["mode_codes"])
     try:
         remap = np.array([MODE_CODES[UavMode(v)] for v in logged_modes], dtype=np.int64)

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.config import build_config
+from groundstation.config import build_config, config_dir, deep_merge, read_yaml
+from groundstation.errors import ConfigError
 from groundstation.controller import ControlParams, control
 from groundstation.errors import RecordingError
 from groundstation.filtering import butterworth_lowpass
@@ -29,6 +30,21 @@ log = logging.getLogger(__name__)
 
 FILTERED_FIELDS = ("est_pos_m", "est_vel_m_s", "true_pos_m", "target_pos_m", "target_vel_m_s",
                    "target_true_pos_m", "target_true_vel_m_s")
+
+
+def config_from_log(config_dict: dict, source: str):
+    """The logged config as a Config; a log from an older gs whose config lacks keys added since
+    is completed with today's defaults (with a warning), so old logs stay replayable."""
+    try:
+        return build_config(config_dict, source)
+    except ConfigError as first:
+        merged = deep_merge(read_yaml(config_dir() / "default.yaml"), config_dict)
+        try:
+            cfg = build_config(merged, source + " + today's default.yaml")
+        except ConfigError:
+            raise first from None
+        log.warning("%s; completed the logged config with today's defaults", first)
+        return cfg
 
 
 def sample_rate_hz(arrays: TraceArrays, config) -> float:
@@ -94,11 +110,12 @@ def _clean(o):
 
 
 def run_replay(log_path, out_dir=None, *, filter: bool = True, recompute: bool = False,
-               rerun_mode: str | None = None, figures: bool = True) -> dict:
+               rerun_mode: str | None = None, rerun_wait: bool = False, figures: bool = True) -> dict:
     """Replay a log: read it, summarise (raw data), write summary.json and figures into `out_dir`
     (default: the log's folder), optionally re-run the controller and send the log to Rerun.
 
-    `rerun_mode`: None, "spawn", "rrd:FILE" or "web" (groundstation.viz.send_log_to_rerun).
+    `rerun_mode`: None, "spawn", "rrd:FILE" or "web" (groundstation.viz.send_log_to_rerun); with
+    "web", `rerun_wait=True` serves the viewer until Ctrl-C (the CLI), else it is stopped on return.
     Returns the summary dict, with a `replay` section (log, completeness, filter, timings, figures,
     recompute result).
     """
@@ -108,7 +125,7 @@ def run_replay(log_path, out_dir=None, *, filter: bool = True, recompute: bool =
     log_path = Path(log_path)
     out = Path(out_dir) if out_dir is not None else log_path.parent
     arrays, config_dict, metadata = read_log(log_path)
-    cfg = build_config(config_dict, f"{log_path} (config.yaml)")
+    cfg = config_from_log(config_dict, f"{log_path} (config.yaml)")
     t_read = time.perf_counter()
     summary = summarize(arrays, cfg)
     rc = cfg.replay
@@ -139,7 +156,13 @@ def run_replay(log_path, out_dir=None, *, filter: bool = True, recompute: bool =
         info["recompute"] = recompute_controller(arrays, read_controller_terms(log_path), cfg)
     if rerun_mode:
         from groundstation.viz import send_log_to_rerun
-        info["rerun"] = send_log_to_rerun(log_path, arrays, rerun_mode)
+        offset = metadata["read"].get("epoch_offset_ns")
+        sent = send_log_to_rerun(log_path, arrays, rerun_mode, out_dir=out, wait=rerun_wait,
+                                 epoch_offset_ns=int(offset) if offset else None)
+        viewer = sent.pop("_viewer", None)
+        if viewer is not None:
+            viewer.close()
+        info["rerun"] = sent
     info["timing_s"] = {"read": t_read - t0, "figures": t_done_fig - t_fig, "total": time.perf_counter() - t0}
     summary = {**summary, "scenario": cfg.name, "replay": info}
     out.mkdir(parents=True, exist_ok=True)
