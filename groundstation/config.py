@@ -16,6 +16,7 @@ import dataclasses
 import enum
 import math
 import os
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -29,6 +30,47 @@ from groundstation.types import FailMode, SetpointKind
 
 CONFIG_VERSION = 1
 REPLACED_WHOLE = frozenset({"uavs"})
+
+
+class Origin(str):
+    """The layers a config came from (its str), plus which layer set each key (for error messages)."""
+
+    def __new__(cls, text: str, keys: Mapping[str, str] | None = None):
+        obj = super().__new__(cls, text)
+        obj.keys = dict(keys or {})
+        return obj
+
+    def of(self, path: str) -> str:
+        """The file (or --set) that set `path`, or the closest enclosing key that was set."""
+        path = re.sub(r"\[\d+\]", "", path).strip(".")
+        parts = path.split(".")
+        for k in range(len(parts), 0, -1):
+            hit = self.keys.get(".".join(parts[:k]))
+            if hit:
+                return hit
+        # A section nobody set directly: the latest layer that set anything below it.
+        below = [v for k, v in self.keys.items() if k.startswith(path + ".")]
+        return below[-1] if below else str(self)
+
+
+def _of(source, path: str) -> str:
+    return source.of(path) if isinstance(source, Origin) else str(source)
+
+
+def _leaves(data, prefix=""):
+    if isinstance(data, Mapping) and data:
+        for k, v in data.items():
+            yield from _leaves(v, f"{prefix}.{k}" if prefix else str(k))
+    else:
+        yield prefix
+
+
+def _record(keys: dict, data: Mapping, origin: str) -> None:
+    for top in REPLACED_WHOLE & set(data):
+        for k in [k for k in keys if k == top or k.startswith(top + ".")]:
+            del keys[k]
+    for leaf in _leaves(data):
+        keys[leaf] = origin
 
 
 def config_dir() -> Path:
@@ -349,7 +391,7 @@ def _type_name(tp) -> str:
 def _convert(tp, value, path: str, source: str):
     """Convert a YAML value to the annotated type, or raise ConfigError naming key/value/file."""
     def bad(msg):
-        return ConfigError(f"{source}: {path}: {value!r} {msg}")
+        return ConfigError(f"{_of(source, path)}: {path}: {value!r} {msg}")
 
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
@@ -400,7 +442,7 @@ def _convert(tp, value, path: str, source: str):
 
 def _build(cls, data, path: str, source: str):
     if not isinstance(data, Mapping):
-        raise ConfigError(f"{source}: {path or '<top>'}: {data!r} must be a mapping")
+        raise ConfigError(f"{_of(source, path)}: {path or '<top>'}: {data!r} must be a mapping")
     hints = typing.get_type_hints(cls)
     fields = [f for f in dataclasses.fields(cls) if f.name != "sources"]
     valid = {_yaml_key(f): f for f in fields}
@@ -408,21 +450,21 @@ def _build(cls, data, path: str, source: str):
     if unknown:
         where = f"{path}." if path else ""
         raise ConfigError(
-            f"{source}: unknown key {where}{unknown[0]!s} (valid keys here: {', '.join(sorted(valid))})")
+            f"{_of(source, where + str(unknown[0]))}: unknown key {where}{unknown[0]!s} (valid keys here: {', '.join(sorted(valid))})")
     kwargs = {}
     for key, f in valid.items():
         sub = f"{path}.{key}" if path else key
         if key not in data:
-            raise ConfigError(f"{source}: missing key {sub}")
+            raise ConfigError(f"{_of(source, sub)}: missing key {sub}")
         value = _convert(hints[f.name], data[key], sub, source)
         check = f.metadata.get("check")
         if check is not None and value is not None:
             msg = check(value)
             if msg:
-                raise ConfigError(f"{source}: {sub}: {data[key]!r} {msg}")
+                raise ConfigError(f"{_of(source, sub)}: {sub}: {data[key]!r} {msg}")
         choices = f.metadata.get("choices")
         if choices and value not in choices:
-            raise ConfigError(f"{source}: {sub}: {value!r} is not one of {list(choices)}")
+            raise ConfigError(f"{_of(source, sub)}: {sub}: {value!r} is not one of {list(choices)}")
         kwargs[f.name] = value
     return cls(**kwargs)
 
@@ -537,17 +579,24 @@ def load_config(scenario: str | None = None, file: str | Path | None = None,
     """Build the one Config a run uses from the layers described in the module docstring."""
     default = config_dir() / "default.yaml"
     sources = [str(default)]
+    keys: dict[str, str] = {}
     data = read_yaml(default)
+    _record(keys, data, str(default))
     if scenario:
         path = scenario_path(scenario)
-        data = deep_merge(data, read_yaml(path))
+        layer = read_yaml(path)
+        data = deep_merge(data, layer)
+        _record(keys, layer, str(path))
         sources.append(str(path))
     if file:
-        data = deep_merge(data, read_yaml(Path(file)))
+        layer = read_yaml(Path(file))
+        data = deep_merge(data, layer)
+        _record(keys, layer, str(file))
         sources.append(str(file))
     for text in overrides:
         parts, value = parse_override(text)
         data = apply_override(data, parts, value)
+        _record(keys, _nest(parts, value), f"--set {text}")
     if overrides:
         sources.append("--set")
     if uavs is not None:
@@ -556,25 +605,32 @@ def load_config(scenario: str | None = None, file: str | Path | None = None,
         spacing = data.get("swarm", {}).get("grid_spacing_m", 0.6)
         start = data.get("target", {}).get("start_pos_m", [0.0, 0.0])
         data["uavs"] = generate_uavs(data.get("uavs") or {}, uavs, spacing, start)
-    return build_config(data, " + ".join(sources), tuple(sources))
+    return build_config(data, Origin(" + ".join(sources), keys), tuple(sources))
+
+
+def _nest(parts: list[str], value) -> dict:
+    out = value
+    for p in reversed(parts):
+        out = {p: out}
+    return out
 
 
 def build_config(data: Mapping, source: str = "<config>", sources: tuple[str, ...] = ()) -> Config:
     data = dict(data)
     raw_uavs = data.get("uavs")
     if not isinstance(raw_uavs, Mapping) or not raw_uavs:
-        raise ConfigError(f"{source}: uavs: {raw_uavs!r} must be a non-empty mapping of UAV name → settings")
+        raise ConfigError(f"{_of(source, 'uavs')}: uavs: {raw_uavs!r} must be a non-empty mapping of UAV name → settings")
     defaults = data.get("uav_defaults") or {}
     if not isinstance(defaults, Mapping):
-        raise ConfigError(f"{source}: uav_defaults: {defaults!r} must be a mapping")
+        raise ConfigError(f"{_of(source, 'uav_defaults')}: uav_defaults: {defaults!r} must be a mapping")
     merged = {}
     for name, spec in raw_uavs.items():
         if not isinstance(name, str) or not name.isidentifier():
-            raise ConfigError(f"{source}: uavs: {name!r} is not a valid UAV name (letters, digits, _)")
+            raise ConfigError(f"{_of(source, 'uavs')}: uavs: {name!r} is not a valid UAV name (letters, digits, _)")
         if spec is None:
             spec = {}
         if not isinstance(spec, Mapping):
-            raise ConfigError(f"{source}: uavs.{name}: {spec!r} must be a mapping")
+            raise ConfigError(f"{_of(source, f'uavs.{name}')}: uavs.{name}: {spec!r} must be a mapping")
         merged[name] = {"name": name, **defaults, **spec}
     data["uavs"] = merged
     cfg = _build(Config, data, "", source)
@@ -585,35 +641,35 @@ def build_config(data: Mapping, source: str = "<config>", sources: tuple[str, ..
 
 def _cross_checks(cfg: Config, source: str) -> None:
     if cfg.version != CONFIG_VERSION:
-        raise ConfigError(f"{source}: version: {cfg.version!r} is not supported (this gs reads version {CONFIG_VERSION})")
+        raise ConfigError(f"{_of(source, 'version')}: version: {cfg.version!r} is not supported (this gs reads version {CONFIG_VERSION})")
     for name, u in cfg.uavs.items():
         if u.type not in cfg.uav_types:
-            raise ConfigError(f"{source}: uavs.{name}.type: {u.type!r} is not one of {sorted(cfg.uav_types)}")
+            raise ConfigError(f"{_of(source, f'uavs.{name}.type')}: uavs.{name}.type: {u.type!r} is not one of {sorted(cfg.uav_types)}")
     for tname, t in cfg.uav_types.items():
         if t.battery_critical_v >= t.battery_warn_v:
-            raise ConfigError(f"{source}: uav_types.{tname}.battery_critical_v: {t.battery_critical_v!r} "
+            raise ConfigError(f"{_of(source, f'uav_types.{tname}.battery_critical_v')}: uav_types.{tname}.battery_critical_v: {t.battery_critical_v!r} "
                               f"must be below battery_warn_v ({t.battery_warn_v})")
     f = cfg.failure
     if f.uav is not None and f.uav not in cfg.uavs:
-        raise ConfigError(f"{source}: failure.uav: {f.uav!r} is not one of {list(cfg.uavs)}")
+        raise ConfigError(f"{_of(source, 'failure.uav')}: failure.uav: {f.uav!r} is not one of {list(cfg.uavs)}")
     if f.at_s is not None and f.at_s < 0:
-        raise ConfigError(f"{source}: failure.at_s: {f.at_s!r} must be >= 0")
+        raise ConfigError(f"{_of(source, 'failure.at_s')}: failure.at_s: {f.at_s!r} must be >= 0")
     pos = [(n, u.initial_pos_m) for n, u in cfg.uavs.items()]
     for i, (ni, pi) in enumerate(pos):
         for nj, pj in pos[i + 1:]:
             d = math.dist(pi, pj)
             if d < cfg.safety.collision_distance_m:
-                raise ConfigError(f"{source}: uavs.{nj}.initial_pos_m: {list(pj)!r} is {d:.2f} m from {ni}; "
+                raise ConfigError(f"{_of(source, f'uavs.{nj}.initial_pos_m')}: uavs.{nj}.initial_pos_m: {list(pj)!r} is {d:.2f} m from {ni}; "
                                   f"starting positions must be >= safety.collision_distance_m "
                                   f"({cfg.safety.collision_distance_m}) apart")
     _check_mock(cfg.mock, cfg, source)
     if cfg.sim.watchdog_cutoff_s <= cfg.sim.watchdog_level_s:
-        raise ConfigError(f"{source}: sim.watchdog_cutoff_s: {cfg.sim.watchdog_cutoff_s!r} must exceed "
+        raise ConfigError(f"{_of(source, 'sim.watchdog_cutoff_s')}: sim.watchdog_cutoff_s: {cfg.sim.watchdog_cutoff_s!r} must exceed "
                           f"sim.watchdog_level_s ({cfg.sim.watchdog_level_s})")
     from groundstation.profiles import resolve_profile  # local: profiles imports config's error only
     resolve_profile(cfg.target, source)
     if cfg.target.stale_land_s <= cfg.target.stale_hold_s:
-        raise ConfigError(f"{source}: target.stale_land_s: {cfg.target.stale_land_s!r} must exceed "
+        raise ConfigError(f"{_of(source, 'target.stale_land_s')}: target.stale_land_s: {cfg.target.stale_land_s!r} must exceed "
                           f"target.stale_hold_s ({cfg.target.stale_hold_s})")
 
 
@@ -622,25 +678,25 @@ def _check_mock(m: MockConfig, cfg: Config, source: str) -> None:
     hints = typing.get_type_hints(FaultsConfig)
     for name, spec in m.uavs.items():
         if not isinstance(spec, Mapping) or set(spec) - {"faults"}:
-            raise ConfigError(f"{source}: mock.uavs.{name}: {spec!r} must be a mapping with one key, faults")
+            raise ConfigError(f"{_of(source, f'mock.uavs.{name}')}: mock.uavs.{name}: {spec!r} must be a mapping with one key, faults")
         faults = spec.get("faults") or {}
         if not isinstance(faults, Mapping):
-            raise ConfigError(f"{source}: mock.uavs.{name}.faults: {faults!r} must be a mapping")
+            raise ConfigError(f"{_of(source, f'mock.uavs.{name}.faults')}: mock.uavs.{name}.faults: {faults!r} must be a mapping")
         for k, v in faults.items():
             if k not in fault_keys:
-                raise ConfigError(f"{source}: unknown key mock.uavs.{name}.faults.{k} "
+                raise ConfigError(f"{_of(source, f'mock.uavs.{name}.faults.{k}')}: unknown key mock.uavs.{name}.faults.{k} "
                                   f"(valid keys here: {', '.join(sorted(fault_keys))})")
             value = _convert(hints[k], v, f"mock.uavs.{name}.faults.{k}", source)
             check = fault_keys[k].metadata.get("check")
             if check and check(value):
-                raise ConfigError(f"{source}: mock.uavs.{name}.faults.{k}: {v!r} {check(value)}")
+                raise ConfigError(f"{_of(source, f'mock.uavs.{name}.faults.{k}')}: mock.uavs.{name}.faults.{k}: {v!r} {check(value)}")
     for i, ev in enumerate(m.events):
         where = f"mock.events[{i}]"
         if ev.fault not in fault_keys:
-            raise ConfigError(f"{source}: {where}.fault: {ev.fault!r} is not one of {sorted(fault_keys)}")
+            raise ConfigError(f"{_of(source, where)}: {where}.fault: {ev.fault!r} is not one of {sorted(fault_keys)}")
         if ev.uav is not None and ev.uav not in cfg.uavs and not ev.uav.startswith("cf"):
-            raise ConfigError(f"{source}: {where}.uav: {ev.uav!r} is not one of {list(cfg.uavs)}")
+            raise ConfigError(f"{_of(source, where)}: {where}.uav: {ev.uav!r} is not one of {list(cfg.uavs)}")
         value = _convert(hints[ev.fault], ev.value, f"{where}.value", source)
         check = fault_keys[ev.fault].metadata.get("check")
         if check and check(value):
-            raise ConfigError(f"{source}: {where}.value: {ev.value!r} {check(value)}")
+            raise ConfigError(f"{_of(source, where)}: {where}.value: {ev.value!r} {check(value)}")

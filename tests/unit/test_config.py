@@ -79,3 +79,20 @@ def test_yaml_tags_cannot_execute_code(tmp_path):
     f.write_text("version: 1\nname: !!python/object/apply:os.system ['echo pwned']\n")
     with pytest.raises(ConfigError, match="not valid YAML"):
         load_config(file=f)
+
+
+def test_an_error_names_the_layer_that_set_the_bad_key(tmp_path):
+    f = tmp_path / "mine.yaml"
+    f.write_text("version: 1\ncontroller: {k2: -3}\n")
+    with pytest.raises(ConfigError) as e:
+        load_config("lab-s2", file=f)
+    assert str(e.value).startswith(f"{f}: controller.k2: -3")
+    with pytest.raises(ConfigError) as e:
+        load_config("lab-s2", overrides=["scheduler.rate_hz=0"])
+    assert str(e.value).startswith("--set scheduler.rate_hz=0: scheduler.rate_hz: 0")
+
+
+def test_the_lab_example_config_flies_radio_uris_over_rosbridge():
+    cfg = load_config(file="config/lab-example.yaml")
+    assert all(u.uri.startswith("radio://0/80/2M/") for u in cfg.uavs.values())
+    assert cfg.target.source.startswith("ws://")
