@@ -93,6 +93,8 @@ def test_an_error_names_the_layer_that_set_the_bad_key(tmp_path):
 
 
 def test_the_lab_example_config_flies_radio_uris_over_rosbridge():
-    cfg = load_config(file="config/lab-example.yaml")
+    from groundstation.config import config_dir
+
+    cfg = load_config(file=config_dir() / "lab-example.yaml")
     assert all(u.uri.startswith("radio://0/80/2M/") for u in cfg.uavs.values())
     assert cfg.target.source.startswith("ws://")
