@@ -171,7 +171,7 @@ def tick_arrays_from_record(r: TickRecord, names: tuple[str, ...], msg_cls=None)
 class McapRecorder:
     """A `Recorder` writing one MCAP file; see the module docstring. Use `open_recorder`."""
 
-    def __init__(self, path: Path, config, names: Sequence[str], clock=None):
+    def __init__(self, path: Path, config, names: Sequence[str], clock=None, threaded: bool = True):
         rc = config.recording
         self.path = Path(path)
         self.names = tuple(names)
@@ -205,8 +205,12 @@ class McapRecorder:
         except (OSError, ValueError) as exc:
             self._file.close()
             raise RecordingError(f"{self.path}: cannot start the log: {exc}") from exc
-        self._thread = threading.Thread(target=self._run, name=f"mcap-writer:{self.path.name}", daemon=True)
-        self._thread.start()
+        self._threaded = threaded
+        self._next_flush = time.monotonic() + self._flush_interval_s
+        self._thread = None
+        if threaded:
+            self._thread = threading.Thread(target=self._run, name=f"mcap-writer:{self.path.name}", daemon=True)
+            self._thread.start()
         atexit.register(self.close)
         log.info("recording to %s", self.path)
 
@@ -277,8 +281,9 @@ class McapRecorder:
             return
         self._closed = True
         atexit.unregister(self.close)
-        self._queue.put(_STOP)
-        self._thread.join()
+        if self._thread is not None:
+            self._queue.put(_STOP)
+            self._thread.join()
         try:
             self._writer.add_metadata("recording", {
                 "ticks": str(self.written_ticks), "events": str(self.written_events),
@@ -308,6 +313,13 @@ class McapRecorder:
     def _enqueue(self, item) -> None:
         if self._closed:
             raise RecordingError(f"{self.path}: put after close")
+        if not self._threaded:  # inline (benchmarks, tools): write now, flush on the same schedule
+            if self._error is None:
+                self._write(item)
+                if time.monotonic() >= self._next_flush:
+                    self._writer.flush()
+                    self._next_flush = time.monotonic() + self._flush_interval_s
+            return
         try:
             self._queue.put_nowait(item)
         except queue.Full:
@@ -492,10 +504,12 @@ class McapRecorder:
             self._add("/formation/scene", scene, log_ns, pub)
 
 
-def open_recorder(path: str | Path, config, names: Iterable[str], *, clock=None) -> McapRecorder:
+def open_recorder(path: str | Path, config, names: Iterable[str], *, clock=None,
+                  threaded: bool = True) -> McapRecorder:
     """Start writing `path` (parents created). `config`: the run's Config; `names`: the UAVs in
-    snapshot order; `clock`: the mission's Clock, for log times (optional, see module docstring)."""
-    return McapRecorder(Path(path), config, tuple(names), clock)
+    snapshot order; `clock`: the mission's Clock, for log times (optional, see module docstring);
+    `threaded=False` writes inside put/event (benchmarks and tools, not the 20 Hz loop)."""
+    return McapRecorder(Path(path), config, tuple(names), clock, threaded)
 
 
 # --- reader --------------------------------------------------------------------------------------

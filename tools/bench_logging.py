@@ -1,0 +1,155 @@
+"""Benchmark the flight log: write cost per tick, replay time of a one-hour log, file size.
+
+    python tools/bench_logging.py [--uavs 10] [--hours 1.0] [--paced-ticks 600] [--rate-hz 100]
+
+Prints one table; asserts nothing. Measures:
+* `put()` on the tick thread (what the 20 Hz loop pays), median and p99;
+* the tick thread's work per tick (controller + setpoint-like work + recorder calls) in a loop paced
+  at --rate-hz, with only the in-memory Trace vs with Trace + MCAP recorder (its writer thread
+  competes for the GIL), median and p99;
+* the writer thread's encode + write CPU per tick (single-threaded, measured directly);
+* a synthetic --hours log of --uavs UAVs at 20 Hz: write time, file size (MB per hour), and
+  `gs replay` time split into read, summary, post-filter and figures (goal: <= 10 s per hour).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from groundstation.config import load_config  # noqa: E402
+from groundstation.controller import ControlParams, control  # noqa: E402
+from groundstation.recording import open_recorder, read_log  # noqa: E402
+from groundstation.synthetic_log import names_for, synthetic_records  # noqa: E402
+from groundstation.trace import TickRecord, Trace  # noqa: E402
+
+
+def pct(x, q):
+    return float(np.percentile(np.asarray(x) * 1e3, q))
+
+
+def records(n_uav, n_ticks):
+    return [r for r in synthetic_records(n_uav, n_ticks, fail_at_tick=10**9) if isinstance(r, TickRecord)]
+
+
+def paced_loop(cfg, recs, rate_hz, with_recorder, tmp):
+    names = recs[0].snapshot.names
+    params = ControlParams.from_config(cfg.controller)
+    trace = Trace(names, cfg.controller.k1, cfg.controller.k2)
+    rec = open_recorder(tmp / f"paced_{with_recorder}.mcap", cfg, names) if with_recorder else None
+    work, puts = [], []
+    dt = 1.0 / rate_hz
+    t0 = time.monotonic()
+    for k, r in enumerate(recs):
+        deadline = t0 + k * dt
+        while time.monotonic() < deadline:
+            time.sleep(max(0.0, deadline - time.monotonic() - 0.0003))
+        a = time.perf_counter()
+        control(r.ctrl_pos_m, r.ctrl_vel_m_s, r.active, r.target.pos_m, r.target.vel_m_s, r.target.acc_m_s2,
+                params)
+        trace.put(r)
+        if rec is not None:
+            b = time.perf_counter()
+            rec.put(r)
+            puts.append(time.perf_counter() - b)
+        work.append(time.perf_counter() - a)
+    if rec is not None:
+        rec.close()
+    return work, puts
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--uavs", type=int, default=10)
+    ap.add_argument("--hours", type=float, default=1.0)
+    ap.add_argument("--paced-ticks", type=int, default=600)
+    ap.add_argument("--rate-hz", type=float, default=100.0, help="pace of the with/without loop")
+    ap.add_argument("--keep", action="store_true", help="keep the generated logs and figures")
+    args = ap.parse_args(argv)
+    cfg = load_config(overrides=["scheduler.rate_hz=20"], uavs=args.uavs)
+    names = names_for(args.uavs)
+    cfg_names = tuple(cfg.uavs)
+    rows = []
+    tmp = Path(tempfile.mkdtemp(prefix="bench_logging_"))
+
+    if cfg_names != names:
+        raise SystemExit(f"config UAV names {cfg_names} differ from the synthetic ones {names}")
+    recs = records(args.uavs, args.paced_ticks)
+    w0, _ = paced_loop(cfg, recs, args.rate_hz, False, tmp)
+    w1, puts = paced_loop(cfg, recs, args.rate_hz, True, tmp)
+    rows += [
+        ("put() on the tick thread", f"median {pct(puts, 50):.3f} ms, p99 {pct(puts, 99):.3f} ms"),
+        (f"tick work without recording ({args.rate_hz:g} Hz loop)", f"median {pct(w0, 50):.3f} ms, p99 {pct(w0, 99):.3f} ms"),
+        (f"tick work with recording ({args.rate_hz:g} Hz loop)", f"median {pct(w1, 50):.3f} ms, p99 {pct(w1, 99):.3f} ms"),
+    ]
+
+    # writer-thread cost, measured single-threaded: encode + write of one tick (all topics)
+    rec = open_recorder(tmp / "direct.mcap", cfg, cfg_names, threaded=False)
+    c0 = time.thread_time()
+    for r in recs:
+        rec.put(r)
+    c1 = time.thread_time()
+    rec.close()
+    rows.append(("writer encode+write CPU per tick", f"{(c1 - c0) / len(recs) * 1e3:.3f} ms "
+                                                      f"({(c1 - c0) / len(recs) * 20 * 100:.1f} % of a core at 20 Hz)"))
+
+    # one synthetic hour
+    n_ticks = int(args.hours * 3600 * 20)
+    path = tmp / "hour.mcap"
+    rec = open_recorder(path, cfg, cfg_names, threaded=False)
+    t0 = time.perf_counter()
+    for item in synthetic_records(args.uavs, n_ticks, fail_at_tick=n_ticks // 2):
+        (rec.put if isinstance(item, TickRecord) else rec.event)(item)
+    rec.close()
+    t_write = time.perf_counter() - t0
+    size_mb = path.stat().st_size / 1e6
+    rows.append((f"write {args.hours:g} h x {args.uavs} UAVs (synthetic, incl. generation)", f"{t_write:.1f} s"))
+    rows.append(("file size", f"{size_mb:.0f} MB ({size_mb / args.hours:.0f} MB per hour)"))
+
+    from groundstation.figures import write_figures
+    from groundstation.metrics import summarize
+    from groundstation.replay import filtered_arrays, run_replay
+    from groundstation.replay_figures import write_replay_figures
+
+    t0 = time.perf_counter()
+    arrays, _, _ = read_log(path)
+    t1 = time.perf_counter()
+    summarize(arrays, cfg)
+    t2 = time.perf_counter()
+    filt = filtered_arrays(arrays, 20.0, cfg.replay.cutoff_hz, cfg.replay.filter_order)
+    t3 = time.perf_counter()
+    out = tmp / "replay"
+    write_figures(filt, out, cfg)
+    t4 = time.perf_counter()
+    write_replay_figures(filt, out, cfg, raw=arrays)
+    t5 = time.perf_counter()
+    rows += [(f"replay: read_log ({len(arrays.t_s)} ticks)", f"{t1 - t0:.2f} s"),
+             ("replay: metrics.summarize", f"{t2 - t1:.2f} s"),
+             ("replay: Butterworth post-filter", f"{t3 - t2:.2f} s"),
+             ("replay: paper figures (figures.write_figures)", f"{t4 - t3:.2f} s"),
+             ("replay: replay figures", f"{t5 - t4:.2f} s")]
+    t0 = time.perf_counter()
+    run_replay(path, out)
+    rows.append((f"gs replay end to end (run_replay, {args.hours:g} h)", f"{time.perf_counter() - t0:.2f} s"))
+
+    w = max(len(a) for a, _ in rows)
+    print(f"{'measure':<{w}}  value")
+    print(f"{'-' * w}  {'-' * 40}")
+    for a, b in rows:
+        print(f"{a:<{w}}  {b}")
+    if args.keep:
+        print(f"(files in {tmp})")
+    else:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
