@@ -119,11 +119,29 @@ class _Clock:
         return min(max(0, self.offset_ns + int(round(ns))), _U64_MAX)
 
 
+def _check_shapes(r: TickRecord, n: int) -> None:
+    """Refuse a malformed record before any of it is written (the log stays decodable)."""
+    s = r.snapshot
+    want = {"snapshot.pos_m": (s.pos_m, (n, 3)), "snapshot.vel_m_s": (s.vel_m_s, (n, 3)),
+            "snapshot.stamp_s": (s.stamp_s, (n,)), "snapshot.battery_v": (s.battery_v, (n,)),
+            "active": (r.active, (n,)), "true_pos_m": (r.true_pos_m, (n, 3)),
+            "ctrl_pos_m": (r.ctrl_pos_m, (n, 3)), "ctrl_vel_m_s": (r.ctrl_vel_m_s, (n, 3)),
+            "target.pos_m": (r.target.pos_m, (3,))}
+    if r.terms is not None:
+        want["terms.u_m_s2"] = (r.terms.u_m_s2, (n, 3))
+    for name, (a, shape) in want.items():
+        if a is not None and np.shape(a) != shape:
+            raise RecordingError(f"tick {r.tick}: {name} has shape {np.shape(a)}, expected {shape}")
+    if len(r.modes) != n:
+        raise RecordingError(f"tick {r.tick}: {len(r.modes)} modes for {n} UAVs")
+
+
 def tick_arrays_from_record(r: TickRecord, names: tuple[str, ...], msg_cls=None):
     """Encode one TickRecord as `gs.TickArrays` (the replay's source of truth)."""
     m = (msg_cls or _gs_classes().TickArrays)()
     n = len(names)
     s = r.snapshot
+    _check_shapes(r, n)
     m.tick, m.t_s, m.t_track_s, m.phase, m.n_uav = int(r.tick), r.t_s, r.t_track_s, r.phase, n
     m.snapshot_t_s = s.t_s
     m.est_pos_m, m.est_vel_m_s = _f64(s.pos_m), _f64(s.vel_m_s)
