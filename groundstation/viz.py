@@ -25,6 +25,7 @@ import logging
 import os
 import queue
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -119,15 +120,32 @@ class WebViewer:
             self.close()
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
+        """Stop the viewer: its whole process group (the `rerun` entry point is a Python wrapper
+        around the real binary, which would outlive a plain terminate)."""
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                break
             try:
                 self.proc.wait(timeout=5)
+                if not _group_alive(self.proc.pid):
+                    break
             except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=5)
+                continue
+            time.sleep(0.2)
         if self.proc.stderr:
             self.proc.stderr.close()
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _recording(recording_id: str):

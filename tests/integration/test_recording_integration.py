@@ -161,3 +161,4 @@ def test_the_web_viewer_binds_to_loopback_only(rerun_env):
     finally:
         viewer.close()
     assert viewer.proc.returncode is not None
+    assert _listening(viewer.web_port) == [] and _listening(viewer.grpc_port) == []  # nothing left behind
