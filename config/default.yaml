@@ -77,6 +77,23 @@ detection:                   # how the mission notices a failure from what it ob
 safety:
   collision_distance_m: 0.15 # pairs closer than this count as a collision
   min_separation_m: 0.3      # pairs closer than this raise a separation event
+  collision_response: hold   # estimates closer than collision_distance_m: hold (freeze in place) | land_all
+  max_step_m: 0.15           # largest change of a position setpoint in one tick (3 m/s at 20 Hz); 0: off
+  estimate_jump_m: 0.3       # an estimate jumping more than this in one tick: estimator fault, that UAV lands
+  battery_debounce_s: 2.0    # below uav_types.<type>.battery_critical_v this long: land, leave the formation
+  fence:                     # every setpoint is clamped into this box (world frame)
+    min_m: [-4.0, -4.0, 0.2] # z: the Flow deck's useful floor
+    max_m: [8.0, 5.0, 1.5]   # z: a ceiling the Flow deck still ranges well
+    margin_m: 0.3            # an estimate this far outside: that UAV lands and is failed
+    auto_grow: true          # grow x-y to hold every starting position (generated fleets)
+
+preflight:                   # checked before takeoff; a failing UAV is refused unless forced
+  enabled: true
+  min_protocol_version: 4    # CRTP platform protocol (cflib needs >= 4; firmware 2024+ reports 6+)
+  require_flow_deck: true    # deck.bcFlow2 must be 1
+  max_kalman_var_m2: 0.001   # estimator converged: kalman.varPX/PY/PZ below this
+  timeout_s: 5.0             # wait this long for the checks to pass
+  force: []                  # UAVs flown despite failing checks, e.g. [cf3]
 
 metrics:                     # what "converged" means in summary.json
   centroid_tol_m: 0.1        # formation centre within this of the target (x-y)
@@ -165,6 +182,9 @@ mock:                        # simulated Crazyflies served over CRTP (gs mock; g
     motor_failure: false
     drift_m_s: 0.0           # extra xy estimator drift speed [m/s] while flying (fixed random direction per UAV)
     land: false              # the UAV lands by itself (ignores streamed setpoints from then on)
+    flow_deck_missing: false # deck.bcFlow2 reads 0: the pre-flight check refuses takeoff
+    estimate_nan: false      # the state estimate turns NaN (estimator failure)
+    flyaway_m_s: 0.0         # the UAV ignores setpoints and flies off at this speed (a Flow-deck flyaway)
   uavs: {}                   # per-UAV overrides, e.g. {cf2: {faults: {loss: 0.2}}}
   events: []                 # timed faults, e.g. [{t_s: 10, uav: cf2, fault: silent, value: true}]
 

@@ -28,6 +28,7 @@ class SimWorld:
         self.config = config
         self.clock = clock
         rng = np.random.default_rng(config.sim.seed)
+        self.rng = np.random.default_rng(config.sim.seed + 7919)  # faults' own stream
         self.names = names
         self.initial_pos_m = np.array([config.uavs[n].initial_pos_m for n in names], float)
         self.fleet = CrazyflieFleet(self.initial_pos_m, config.sim, rng, t0_s=clock.now())
@@ -80,6 +81,14 @@ class SimSwarmLink:
         self.sent = np.zeros(n, int)
         self.local_frame = not world.config.sim.world_frame_reset
         self.frame_offset = world.initial_pos_m[self._idx] if self.local_frame else np.zeros((n, 3))
+        self.flow_deck = np.ones(n, bool)
+        mock = world.config.mock
+        for name in names:
+            for key, value in vars(mock.faults_for(name)).items():
+                if value:
+                    self.set_fault(name, key, value)
+        self._events = sorted(mock.events, key=lambda e: e.t_s)
+        self._events_t0: float | None = None
 
     def connect(self, timeout_s: float) -> dict[str, str | None]:
         out = {}
@@ -94,8 +103,69 @@ class SimSwarmLink:
             out[name] = None
         return out
 
+    def arm_events(self, t0_s: float) -> None:
+        """Timed faults (`mock.events`) count from t0_s (the mission calls this when tracking starts)."""
+        self._events_t0 = t0_s
+
+    def _fire_events(self, t_s: float) -> None:
+        while self._events and self._events_t0 is not None and t_s >= self._events_t0 + self._events[0].t_s:
+            ev = self._events.pop(0)
+            for name in ([ev.uav] if ev.uav else self.names):
+                if name in self._k:
+                    self.set_fault(name, ev.fault, ev.value)
+
+    def set_fault(self, name: str, key: str, value) -> None:
+        """Any `mock.faults` key, at once (the same keys the CRTP mock takes)."""
+        k = self._k[name]
+        i = self._idx[k]
+        f = self.world.fleet
+        t = self.world.t_s
+        if key == "silent":
+            self.silent[k] = bool(value)
+        elif key == "refuse":
+            self.refused[k] = bool(value)
+        elif key == "motor_failure" and value:
+            f.fail_motors(i)
+        elif key == "land" and value:
+            f.fail_land(i, t)
+        elif key == "battery_drain_v_per_min":
+            f.extra_drain_rate_v_per_min[i] = float(value)
+        elif key == "drift_m_s":
+            ang = self.world.rng.uniform(0, 2 * np.pi)
+            f.drift_vel[i] = (float(value) * np.cos(ang), float(value) * np.sin(ang), 0.0)
+        elif key == "flyaway_m_s":
+            if value:
+                ang = self.world.rng.uniform(0, 2 * np.pi)
+                f.fly_away(i, t, (float(value) * np.cos(ang), float(value) * np.sin(ang), 0.0))
+        elif key == "flow_deck_missing":
+            self.flow_deck[k] = not value
+        elif key == "estimate_nan":
+            f.est_nan[i] = bool(value)
+        elif key in ("loss", "latency_ms"):
+            if value:
+                raise NotSupportedError(f"sim://: fault {key!r} needs a radio link (gs fly uses the CRTP mock)")
+        else:
+            raise NotSupportedError(f"sim://: unknown fault {key!r}")
+
+    def preflight_info(self, names) -> dict[str, dict]:
+        f = self.world.fleet
+        var = f.kalman_var_m2()
+        out = {}
+        for n in names:
+            k = self._k[n]
+            i = self._idx[k]
+            if not self.connected[k] or self.silent[k]:
+                out[n] = {"connected": False}
+                continue
+            out[n] = {"connected": True, "protocol_version": 12, "flow_deck": bool(self.flow_deck[k]),
+                      "battery_v": float(f.battery_v[i]), "kalman_var_m2": var[i].tolist(),
+                      "can_fly": bool(not f.locked[i] and not f.motor_failed[i]
+                                      and f.battery_v[i] > f.cfg.battery_empty_v)}
+        return out
+
     def read(self, t_s: float) -> SwarmSnapshot:
         self.world.sync()
+        self._fire_events(t_s)
         f = self.world.fleet
         pos, vel = f.estimate()
         alive = self.connected & ~self.silent
@@ -156,14 +226,8 @@ class SimSwarmLink:
         k = self._k[name]
         i = self._idx[k]
         t = self.world.sync()
-        if mode is FailMode.LAND:
-            self.world.fleet.fail_land(i, t)
-        elif mode is FailMode.MOTORS:
-            self.world.fleet.fail_motors(i)
-        elif mode is FailMode.LINK:
-            self.silent[k] = True
-        else:  # pragma: no cover - enum is closed
-            raise NotSupportedError(f"fault mode {mode!r}")
+        key = {FailMode.LAND: "land", FailMode.MOTORS: "motor_failure", FailMode.LINK: "silent"}[mode]
+        self.set_fault(name, key, True)
 
     def refuse(self, name: str) -> None:
         """Fault injection: this UAV's link will refuse to connect."""

@@ -176,7 +176,8 @@ def run_sim(cfg, recorders=(), quiet=True):
     trace = Trace(link.names, cfg.controller.k1, cfg.controller.k2)
     try:
         result = Mission(cfg, link, target, clock, [trace, *recorders],
-                         uav_truth=link.true_positions, target_truth=target.true_state).run()
+                         uav_truth=link.true_positions, target_truth=target.true_state,
+                         on_track_start=[link.arm_events]).run()
     finally:
         for r in recorders:
             r.close()

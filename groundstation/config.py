@@ -162,9 +162,32 @@ class DetectionConfig:
 
 
 @dataclass(frozen=True)
+class FenceConfig:
+    min_m: tuple[float, ...] = _check(vec3)  # box corner [x, y, z]; z: the lowest setpoint allowed
+    max_m: tuple[float, ...] = _check(vec3)
+    margin_m: float = _check(nonneg)  # an estimate this far outside the box: that UAV lands, failed
+    auto_grow: bool  # grow x-y to hold every starting position (with a 1 m border)
+
+
+@dataclass(frozen=True)
 class SafetyConfig:
     collision_distance_m: float = _check(positive)
     min_separation_m: float = _check(positive)
+    collision_response: str = field(metadata={"choices": ("hold", "land_all")})
+    max_step_m: float = _check(nonneg)  # largest change of a UAV's position setpoint per tick (0: off)
+    estimate_jump_m: float = _check(positive)  # an estimate moving more than this in one tick: estimator fault
+    battery_debounce_s: float = _check(nonneg)  # below battery_critical_v this long: land, leave the formation
+    fence: FenceConfig
+
+
+@dataclass(frozen=True)
+class PreflightConfig:
+    enabled: bool
+    min_protocol_version: int = _check(nonneg)
+    require_flow_deck: bool
+    max_kalman_var_m2: float = _check(positive)  # cflib's reset_estimator waits for < 1e-3
+    timeout_s: float = _check(positive)  # how long to wait for the estimator to converge
+    force: tuple[str, ...]  # UAVs flown even when a check fails (named in the log)
 
 
 @dataclass(frozen=True)
@@ -210,6 +233,9 @@ class FaultsConfig:
     motor_failure: bool  # motors stop: the UAV drops
     drift_m_s: float = _check(nonneg)  # extra xy estimator drift speed
     land: bool  # the UAV lands by itself and ignores streamed setpoints from then on
+    flow_deck_missing: bool  # deck.bcFlow2 reads 0 (pre-flight check fails)
+    estimate_nan: bool  # the state estimate turns NaN (estimator failure)
+    flyaway_m_s: float = _check(nonneg)  # the UAV ignores setpoints and flies off at this speed (0: off)
 
 
 @dataclass(frozen=True)
@@ -358,6 +384,7 @@ class Config:
     failure: FailureConfig
     detection: DetectionConfig
     safety: SafetyConfig
+    preflight: PreflightConfig
     metrics: MetricsConfig
     sim: SimConfig
     target: TargetConfig
@@ -649,6 +676,15 @@ def _cross_checks(cfg: Config, source: str) -> None:
         if t.battery_critical_v >= t.battery_warn_v:
             raise ConfigError(f"{_of(source, f'uav_types.{tname}.battery_critical_v')}: uav_types.{tname}.battery_critical_v: {t.battery_critical_v!r} "
                               f"must be below battery_warn_v ({t.battery_warn_v})")
+    fz = cfg.safety.fence
+    if any(a >= b for a, b in zip(fz.min_m, fz.max_m)):
+        raise ConfigError(f"{_of(source, 'safety.fence')}: safety.fence: min_m {list(fz.min_m)} must be below max_m {list(fz.max_m)}")
+    if not fz.min_m[2] < cfg.controller.altitude_m < fz.max_m[2]:
+        raise ConfigError(f"{_of(source, 'controller.altitude_m')}: controller.altitude_m: {cfg.controller.altitude_m!r} "
+                          f"must lie inside the fence's z range ({fz.min_m[2]}, {fz.max_m[2]})")
+    for name in cfg.preflight.force:
+        if name not in cfg.uavs:
+            raise ConfigError(f"{_of(source, 'preflight.force')}: preflight.force: {name!r} is not one of {list(cfg.uavs)}")
     f = cfg.failure
     if f.uav is not None and f.uav not in cfg.uavs:
         raise ConfigError(f"{_of(source, 'failure.uav')}: failure.uav: {f.uav!r} is not one of {list(cfg.uavs)}")

@@ -12,6 +12,7 @@ mission has to notice them the same way it would notice a real one.
 from __future__ import annotations
 
 import logging
+import queue
 import threading
 from dataclasses import dataclass, field
 from typing import Callable
@@ -21,6 +22,7 @@ import numpy as np
 from groundstation.clock import Clock
 from groundstation.controller import ControlParams, ControlTerms, control
 from groundstation.interfaces import SwarmLink, TargetSource
+from groundstation.safety import Fence, close_pairs, limit_setpoints, preflight_checks
 from groundstation.scheduler import Scheduler
 from groundstation.setpoints import (Reference, clamp_norm, hold_setpoints, measured_setpoints,
                                      reference_setpoints, step_reference)
@@ -28,6 +30,12 @@ from groundstation.trace import Event, Recorder, TickRecord
 from groundstation.types import FailMode, SetpointBatch, SwarmSnapshot, TargetState, UavMode
 
 log = logging.getLogger(__name__)
+
+
+def _concat(a: SetpointBatch, b: SetpointBatch) -> SetpointBatch:
+    return SetpointBatch(a.names + b.names, a.kind, np.concatenate([a.pos_m, b.pos_m]),
+                         np.concatenate([a.vel_m_s, b.vel_m_s]), np.concatenate([a.acc_m_s2, b.acc_m_s2]),
+                         np.concatenate([a.yaw_deg, b.yaw_deg]))
 
 
 def _finite(a: np.ndarray) -> np.ndarray:
@@ -90,6 +98,18 @@ class Mission:
         self._on_track_start = list(on_track_start)
         self.latency_s: list[float] = []  # state received -> setpoint handed to the link, per tick
         self._last_work_s = 0.0
+        init = np.array([config.uavs[nm].initial_pos_m for nm in self.names], float)
+        self.fence = Fence.from_config(config.safety.fence, init, config.controller.altitude_m)
+        self.prev_sp = np.full((n, 3), np.nan)  # last position setpoint sent, per UAV
+        self.limited = np.zeros(n, bool)  # a safety limit touched this UAV's last setpoint
+        self.operator_hold = np.zeros(n, bool)
+        self.last_pos = np.full((n, 3), np.nan)
+        self.low_battery_since = np.full(n, np.nan)
+        self.close_pairs: set[tuple[int, int]] = set()
+        self.requests: queue.Queue = queue.Queue()
+        self.preflight_report: dict[str, list] = {}
+        self.land_t0 = -np.inf
+        self.stop_at = np.full(n, np.inf)  # motors off at this time for UAVs that cannot confirm a landing
 
     # --- helpers ------------------------------------------------------------------------------
 
@@ -121,6 +141,78 @@ class Mission:
 
     def _t_track(self, t_s: float) -> float:
         return t_s - self.t_track0 if self.t_track0 is not None else float("nan")
+
+    def request(self, command: str, uav: str | None = None) -> None:
+        """Operator control, from any thread: `land`, `hold`, `resume` or `kill` one UAV or all
+        (uav None). Applied at the start of the next tick. `kill` is an emergency stop (latched)."""
+        if command not in ("land", "hold", "resume", "kill"):
+            raise ValueError(f"unknown operator command {command!r} (land, hold, resume, kill)")
+        if uav is not None and uav not in self.names:
+            raise ValueError(f"unknown UAV {uav!r} (one of {list(self.names)})")
+        self.requests.put((command, uav))
+
+    def _operator(self, snap: SwarmSnapshot, t_s: float) -> None:
+        while True:
+            try:
+                command, uav = self.requests.get_nowait()
+            except queue.Empty:
+                return
+            who = [self.names.index(uav)] if uav else list(range(len(self.names)))
+            label = uav or "all"
+            self._emit(t_s, "operator", uav, f"operator: {command} {label}", "warning")
+            if command == "kill":
+                names = [self.names[i] for i in who]
+                self.link.emergency_stop(names)
+                for i in who:
+                    if self.modes[i] not in (UavMode.LANDED, UavMode.IDLE) or uav:
+                        self._fail(i, t_s, "operator kill (emergency stop, latched)", land=False)
+                if not uav:
+                    self.phase = "done"
+                    self._emit(t_s, "phase", None, "done (operator kill)")
+            elif command == "land":
+                if not uav:
+                    self.stop_event.set()
+                    if self.phase in ("preflight", "takeoff"):
+                        self._start_landing(t_s, "operator land")
+                    continue
+                i = who[0]
+                if self.modes[i] in AIRBORNE_MODES:
+                    self.link.land([self.names[i]], self.cfg.mission.land_duration_s)
+                    self._set_mode(i, UavMode.LANDING, t_s, "operator land")
+            elif command == "hold":
+                for i in who:
+                    if self.modes[i] is UavMode.TRACKING:
+                        self.hold_pos[i] = _finite(snap.pos_m[i])
+                        self.operator_hold[i] = True
+                        self._set_mode(i, UavMode.HOLDING, t_s, "operator hold")
+            elif command == "resume":
+                for i in who:
+                    if self.modes[i] is UavMode.HOLDING and self.operator_hold[i]:
+                        self.operator_hold[i] = False
+                        self._set_mode(i, UavMode.TRACKING, t_s, "operator resume")
+                        if self.reference is not None:
+                            self.reference = self.reference.reseed(
+                                np.arange(len(self.names)) == i, _finite(snap.pos_m), _finite(snap.vel_m_s))
+
+    def _send(self, batch: SetpointBatch, t_s: float) -> SetpointBatch:
+        """The one place setpoints leave: safety limits (fence, step, speed), then the link."""
+        if not len(batch.names):
+            return batch
+        idx = np.array([self.names.index(nm) for nm in batch.names]) if batch.names != self.names \
+            else np.arange(len(self.names))
+        batch, lim = limit_setpoints(batch, self.prev_sp[idx], self.fence, self.cfg.safety.max_step_m,
+                                     self.cfg.controller.max_speed_m_s)
+        now_lim = np.zeros(len(self.names), bool)
+        if lim.any:
+            now_lim[idx] = lim.fence | lim.step | lim.speed
+            for k in np.flatnonzero(now_lim[idx] & ~self.limited[idx]):
+                why = [w for w, m in (("fence", lim.fence), ("step", lim.step), ("speed", lim.speed)) if m[k]]
+                self._emit(t_s, "limit", batch.names[k], f"{batch.names[k]}: setpoint limited ({', '.join(why)})",
+                           "warning")
+        self.limited = now_lim
+        self.prev_sp[idx] = batch.pos_m
+        self.link.send(batch)
+        return batch
 
     # --- the run ------------------------------------------------------------------------------
 
@@ -164,7 +256,9 @@ class Mission:
     def _tick(self, t_s: float, sched: Scheduler) -> None:
         snap = self.link.read(t_s)
         tgt = self.target.state(t_s)
+        self._operator(snap, t_s)
         self._supervise(snap, t_s)
+        self._touchdowns(snap, t_s)
         terms = ctrl_pos = ctrl_vel = batch = None
         phase = self.phase
         if phase == "preflight":
@@ -175,6 +269,7 @@ class Mission:
             terms, ctrl_pos, ctrl_vel, batch = self._track(snap, tgt, t_s)
         elif phase == "land":
             self._land(snap, t_s)
+        self.last_pos = snap.pos_m
         active = self._mask(UavMode.TRACKING, UavMode.HOLDING)
         rec = TickRecord(
             tick=self.tick, t_s=t_s, t_track_s=self._t_track(t_s), phase=phase, snapshot=snap,
@@ -190,7 +285,7 @@ class Mission:
 
     # --- supervision --------------------------------------------------------------------------
 
-    def _fail(self, i: int, t_s: float, why: str) -> None:
+    def _fail(self, i: int, t_s: float, why: str, land: bool = True) -> None:
         name = self.names[i]
         was = self.modes[i]
         self._set_mode(i, UavMode.FAILED, t_s, why)
@@ -201,7 +296,11 @@ class Mission:
         rec["mode_when_failed"] = was.value
         self._emit(t_s, "failure_detected", name, f"{name} failed: {why}", "error")
         # Whatever went wrong, a UAV we no longer steer must come down: hand it to the HL lander.
-        self.link.land([name], self.cfg.mission.land_duration_s)
+        # If we cannot watch it land (no valid estimate), cut its motors once the landing is due
+        # to be over, so it cannot hover on indefinitely.
+        if land:
+            self.link.land([name], self.cfg.mission.land_duration_s)
+            self.stop_at[i] = t_s + self.cfg.mission.land_timeout_s
 
     def _supervise(self, snap: SwarmSnapshot, t_s: float) -> None:
         d = self.cfg.detection
@@ -217,13 +316,26 @@ class Mission:
         low = flying_modes & ((snap.pos_m[:, 2] < self.cfg.controller.altitude_m - d.altitude_drop_m)
                               | (snap.vel_m_s[:, 2] < -d.descent_m_s))
         landing = self._mask(UavMode.LANDING)
-        bad = watched & (stale | nonfinite | locked | grounded | low)
+        airborne = self._mask(*AIRBORNE_MODES)
+        fence = airborne & self.fence.breached(snap.pos_m)
+        with np.errstate(invalid="ignore"):
+            jump = airborne & (np.linalg.norm(snap.pos_m - self.last_pos, axis=1) > self.cfg.safety.estimate_jump_m)
+        battery = self._battery(snap, t_s, airborne)
+        bad = watched & (stale | nonfinite | locked | grounded | low | fence | jump | battery)
         bad &= ~landing | stale  # a landing UAV is only failed when we cannot hear it any more
         for i in np.flatnonzero(bad):
             if stale[i]:
                 why = f"state estimate {age[i]:.2f} s old (link lost)"
             elif nonfinite[i]:
                 why = "state estimate is not finite"
+            elif jump[i]:
+                why = (f"state estimate jumped {np.linalg.norm(snap.pos_m[i] - self.last_pos[i]):.2f} m in one tick"
+                       " (estimator fault)")
+            elif fence[i]:
+                why = f"estimate {np.round(snap.pos_m[i], 2).tolist()} left the fence (+{self.fence.margin_m} m margin)"
+            elif battery[i]:
+                why = (f"battery {snap.battery_v[i]:.2f} V below critical "
+                       f"{self.cfg.uav_type(self.names[i]).battery_critical_v} V for {self.cfg.safety.battery_debounce_s} s")
             elif locked[i]:
                 why = "supervisor reports locked/tumbled"
             elif grounded[i]:
@@ -234,24 +346,108 @@ class Mission:
                 why = f"altitude {snap.pos_m[i, 2]:.2f} m, {d.altitude_drop_m} m below the formation"
             self._fail(i, t_s, why)
 
+        self._separation(snap, t_s)
+
+    def _battery(self, snap: SwarmSnapshot, t_s: float, airborne: np.ndarray) -> np.ndarray:
+        crit = np.array([self.cfg.uav_type(nm).battery_critical_v for nm in self.names])
+        with np.errstate(invalid="ignore"):
+            low = airborne & (snap.battery_v < crit)
+        self.low_battery_since = np.where(low, np.where(np.isnan(self.low_battery_since), t_s, self.low_battery_since),
+                                          np.nan)
+        return low & (t_s - self.low_battery_since >= self.cfg.safety.battery_debounce_s - 1e-9)
+
+    def _separation(self, snap: SwarmSnapshot, t_s: float) -> None:
+        sc = self.cfg.safety
+        airborne = self._mask(*AIRBORNE_MODES, UavMode.LANDING)
+        pairs = close_pairs(snap.pos_m, airborne, sc.min_separation_m)
+        now = {(i, j) for i, j, _ in pairs}
+        for i, j, d in pairs:
+            if (i, j) not in self.close_pairs:
+                self._emit(t_s, "separation", None, f"{self.names[i]}-{self.names[j]} {d:.2f} m apart "
+                           f"(below {sc.min_separation_m} m)", "warning")
+        self.close_pairs = now
+        collide = [(i, j, d) for i, j, d in pairs if d < sc.collision_distance_m]
+        if collide and self.phase == "track":
+            i, j, d = collide[0]
+            self._emit(t_s, "collision_risk", None, f"{self.names[i]}-{self.names[j]} {d:.2f} m apart: "
+                       f"{sc.collision_response}", "error")
+            if sc.collision_response == "land_all":
+                self._start_landing(t_s, "collision risk")
+            else:
+                for k in np.flatnonzero(self._mask(UavMode.TRACKING)):
+                    self.hold_pos[k] = _finite(snap.pos_m[k])
+                    self.operator_hold[k] = True
+                    self._set_mode(k, UavMode.HOLDING, t_s, "collision risk")
+
+    def _touchdowns(self, snap: SwarmSnapshot, t_s: float) -> None:
+        """A landing UAV on the floor (or no longer flying) is landed; its motors are stopped.
+        A failed UAV is stopped once down, or when its landing is overdue."""
+        down = (snap.pos_m[:, 2] < self.cfg.detection.landed_z_m) | ~snap.is_flying
+        pending = np.isfinite(self.stop_at)
+        if pending.any():
+            due = pending & self._mask(UavMode.FAILED) & ((down & np.isfinite(snap.pos_m[:, 2])) | (t_s >= self.stop_at))
+            for i in np.flatnonzero(due):
+                self.link.stop([self.names[i]])
+                if t_s >= self.stop_at[i]:
+                    self._emit(t_s, "stopped", self.names[i], f"{self.names[i]}: motors stopped (landing not confirmed)",
+                               "warning")
+                self.stop_at[i] = np.inf
+        landing = self._mask(UavMode.LANDING)
+        if not landing.any():
+            return
+        for i in np.flatnonzero(landing & down & (t_s - self.land_t0 >= 0.5)):
+            self._set_mode(i, UavMode.LANDED, t_s)
+            self._emit(t_s, "landed", self.names[i], f"{self.names[i]} landed")
+            self.link.stop([self.names[i]])
+
     # --- phases -------------------------------------------------------------------------------
 
     def _preflight(self, snap: SwarmSnapshot, t_s: float) -> None:
         idle = self._mask(UavMode.IDLE)
         fresh = snap.age_s <= self.cfg.detection.stale_s
         waited = t_s - self.phase_t0
-        if np.all(fresh[idle]) or waited > self.cfg.mission.connect_timeout_s:
-            for i in np.flatnonzero(idle & ~fresh):
-                self._fail(i, t_s, "no state estimate before takeoff")
-            go = self._mask(UavMode.IDLE)
-            if not go.any():
-                self.phase = "done"
-                return
-            self.link.takeoff(self._names(go), self.cfg.controller.altitude_m, self.cfg.mission.takeoff_duration_s)
-            for i in np.flatnonzero(go):
-                self._set_mode(i, UavMode.TAKING_OFF, t_s)
-            self.phase, self.phase_t0 = "takeoff", t_s
-            self._emit(t_s, "phase", None, "takeoff")
+        p = self.cfg.preflight
+        report = self._checks(snap, idle) if p.enabled else {}
+        passed = np.array([all(c.ok for c in report.get(nm, [])) for nm in self.names])
+        ready = fresh & (passed | ~np.array([p.enabled] * len(self.names)))
+        timeout = max(self.cfg.mission.connect_timeout_s if not p.enabled else p.timeout_s, 0.0)
+        if not (np.all(ready[idle]) or waited > timeout):
+            return
+        self.preflight_report = {nm: [vars(c) for c in cs] for nm, cs in report.items()}
+        for i in np.flatnonzero(idle):
+            nm = self.names[i]
+            failed = [c for c in report.get(nm, []) if not c.ok]
+            for c in report.get(nm, []):
+                self._emit(t_s, "preflight", nm, f"{nm}: {'pass' if c.ok else 'FAIL'} {c.name}: {c.detail}",
+                           "info" if c.ok else "error")
+            if not fresh[i]:
+                self._fail(i, t_s, "no state estimate before takeoff", land=False)
+            elif failed and nm in p.force:
+                self._emit(t_s, "preflight_forced", nm, f"{nm}: flying despite failed checks "
+                           f"({', '.join(c.name for c in failed)}): forced by preflight.force", "warning")
+            elif failed:
+                self._fail(i, t_s, "pre-flight check failed: " + "; ".join(f"{c.name} ({c.detail})" for c in failed),
+                           land=False)
+        go = self._mask(UavMode.IDLE)
+        if not go.any():
+            self._emit(t_s, "phase", None, "done (no UAV may take off)")
+            self.phase = "done"
+            return
+        self.link.takeoff(self._names(go), self.cfg.controller.altitude_m, self.cfg.mission.takeoff_duration_s)
+        for i in np.flatnonzero(go):
+            self._set_mode(i, UavMode.TAKING_OFF, t_s)
+        self.phase, self.phase_t0 = "takeoff", t_s
+        self._emit(t_s, "phase", None, "takeoff")
+
+    def _checks(self, snap: SwarmSnapshot, idle: np.ndarray) -> dict:
+        names = self._names(idle)
+        info = self.link.preflight_info(names) if hasattr(self.link, "preflight_info") else {}
+        out = {}
+        for nm in names:
+            i = self.names.index(nm)
+            facts = {"connected": True, "battery_v": float(snap.battery_v[i]), **info.get(nm, {})}
+            out[nm] = preflight_checks(facts, self.cfg, self.cfg.uav_type(nm))
+        return out
 
     def _takeoff(self, snap: SwarmSnapshot, t_s: float) -> None:
         m = self.cfg.mission
@@ -297,7 +493,8 @@ class Mission:
             return None, None, None, None
         flying = self._mask(UavMode.TRACKING, UavMode.HOLDING)
         if not flying.any():
-            self._start_landing(t_s, "no UAV left tracking")
+            if not self._mask(UavMode.LANDING).any():
+                self._start_landing(t_s, "no UAV left tracking")
             return None, None, None, None
         # Target freshness: hold after stale_hold_s, land after stale_land_s.
         tc = self.cfg.target
@@ -305,7 +502,7 @@ class Mission:
         if stale:
             if self.target_stale_since is None:
                 self.target_stale_since = t_s
-                self.hold_pos = np.where(flying[:, None], _finite(snap.pos_m), self.hold_pos)
+                self.hold_pos = np.where((flying & ~self.operator_hold)[:, None], _finite(snap.pos_m), self.hold_pos)
                 for i in np.flatnonzero(flying):
                     self._set_mode(i, UavMode.HOLDING, t_s, "target stale")
                 self._emit(t_s, "target_stale", None, f"target data {tgt.age_s:.2f} s old: holding", "warning")
@@ -314,16 +511,17 @@ class Mission:
                 self._start_landing(t_s, "target lost")
                 return None, None, None, None
             idx = np.flatnonzero(flying)
-            batch = hold_setpoints(self.names, self.hold_pos, idx, c.setpoint)
-            self.link.send(batch)
+            batch = self._send(hold_setpoints(self.names, self.hold_pos, idx, c.setpoint), t_s)
             return None, None, None, batch
         if self.target_stale_since is not None:
             self.target_stale_since = None
-            for i in np.flatnonzero(self._mask(UavMode.HOLDING)):
+            for i in np.flatnonzero(self._mask(UavMode.HOLDING) & ~self.operator_hold):
                 self._set_mode(i, UavMode.TRACKING, t_s, "target back")
             self._emit(t_s, "target_fresh", None, "target data fresh again: tracking")
             self.reference = Reference.seeded(_finite(snap.pos_m), _finite(snap.vel_m_s))
         active = self._mask(UavMode.TRACKING)
+        held = self._mask(UavMode.HOLDING)  # operator holds: obstacles in the sum, not commanded
+        in_sum = active | held
         idx = np.flatnonzero(active)
         pos_meas = _finite(snap.pos_m)
         vel_meas = _finite(snap.vel_m_s)
@@ -336,16 +534,20 @@ class Mission:
                            f"{self.names[i]}: {dev[i]:.2f} m from its reference", "warning")
             if bad.any() and c.reseed_on_deviation:
                 ref = ref.reseed(bad, pos_meas, vel_meas)
-            terms = control(ref.pos_m, ref.vel_m_s, active, tgt.pos_m, tgt.vel_m_s, tgt.acc_m_s2, self.params)
+            if held.any():
+                ref = ref.reseed(held, self.hold_pos, np.zeros_like(vel_meas))
+            terms = control(ref.pos_m, ref.vel_m_s, in_sum, tgt.pos_m, tgt.vel_m_s, tgt.acc_m_s2, self.params)
             self.reference, acc, _ = step_reference(ref, terms.u_m_s2, active, self.dt_s, c.max_speed_m_s)
             batch = reference_setpoints(self.names, ref, acc, idx, c.setpoint, c.position_gain_1_s)
             ctrl_pos, ctrl_vel = ref.pos_m, ref.vel_m_s
         else:
-            terms = control(pos_meas, vel_meas, active, tgt.pos_m, tgt.vel_m_s, tgt.acc_m_s2, self.params)
+            terms = control(pos_meas, vel_meas, in_sum, tgt.pos_m, tgt.vel_m_s, tgt.acc_m_s2, self.params)
             batch, _ = measured_setpoints(self.names, pos_meas, vel_meas, terms.u_m_s2, idx, self.dt_s,
                                           c.setpoint, c.max_speed_m_s, c.position_gain_1_s)
             ctrl_pos, ctrl_vel = pos_meas, vel_meas
-        self.link.send(batch)
+        if held.any():
+            batch = _concat(batch, hold_setpoints(self.names, self.hold_pos, np.flatnonzero(held), c.setpoint))
+        batch = self._send(batch, t_s)
         if len(idx):
             self.latency_s.append(self.clock.now() - float(np.max(snap.stamp_s[idx])))
         return terms, ctrl_pos, ctrl_vel, batch
@@ -356,28 +558,20 @@ class Mission:
             self.link.land(self._names(airborne), self.cfg.mission.land_duration_s)
         for i in np.flatnonzero(airborne):
             self._set_mode(i, UavMode.LANDING, t_s, why)
+        self.land_t0 = t_s
         self.phase, self.phase_t0 = "land", t_s
         self._emit(t_s, "phase", None, f"land ({why})")
 
     def _land(self, snap: SwarmSnapshot, t_s: float) -> None:
-        m = self.cfg.mission
-        d = self.cfg.detection
         elapsed = t_s - self.phase_t0
-        down = (snap.pos_m[:, 2] < d.landed_z_m) | ~snap.is_flying
-        landing = self._mask(UavMode.LANDING)
-        for i in np.flatnonzero(landing & down & (elapsed >= 0.5)):
-            self._set_mode(i, UavMode.LANDED, t_s)
-            self._emit(t_s, "landed", self.names[i], f"{self.names[i]} landed")
-        timed_out = elapsed > m.land_timeout_s
+        timed_out = elapsed > self.cfg.mission.land_timeout_s
         if timed_out:
             for i in np.flatnonzero(self._mask(UavMode.LANDING)):
                 self._emit(t_s, "land_timeout", self.names[i], f"{self.names[i]} did not land in time", "error")
-        failed_up = self._mask(UavMode.FAILED) & ~down
-        if not self._mask(UavMode.LANDING).any() and (not failed_up.any() or timed_out):
-            self.link.stop(self._names(~self._mask(UavMode.IDLE)))  # motors off on the ground
+        down = (snap.pos_m[:, 2] < self.cfg.detection.landed_z_m) | ~snap.is_flying
+        failed_up = self._mask(UavMode.FAILED) & ~down & (snap.age_s <= self.cfg.detection.stale_s)
+        if not self._mask(UavMode.LANDING).any() and (not failed_up.any() or timed_out) or timed_out:
+            # Motors off for everything on the floor we can still reach (HL stop).
+            self.link.stop(self._names(self._mask(UavMode.LANDED, UavMode.FAILED) & down))
             self.phase = "done"
-            self._emit(t_s, "phase", None, "done")
-        elif timed_out:
-            self.link.stop(self._names(self._mask(UavMode.LANDED, UavMode.FAILED)))
-            self.phase = "done"
-            self._emit(t_s, "phase", None, "done (land timeout)")
+            self._emit(t_s, "phase", None, "done" + (" (land timeout)" if timed_out else ""))

@@ -92,9 +92,13 @@ class CrazyflieFleet:
         # Estimator.
         self.est_origin = np.zeros((n, 3))  # estimate = true - origin (+ drift)
         self.drift = np.zeros((n, 3))
+        self.est_reset_t = np.full(n, -np.inf)  # variance converges after a reset (kalman.varPX/PY/PZ)
+        self.est_nan = np.zeros(n, bool)  # estimator failure: the estimate turns NaN
+        self.drift_vel = np.zeros((n, 3))  # a steady extra drift [m/s] (fault)
         # Battery.
         self.flight_time_s = np.zeros(n)
         self.extra_drain_v = np.zeros(n)
+        self.extra_drain_rate_v_per_min = np.zeros(n)  # fault: extra drain while the motors run
         self.battery_v = np.full(n, cfg.battery_full_v)
         self.ctrl_target = p0.copy()  # what the controller is aiming at (ctrltarget.x/y/z)
 
@@ -196,9 +200,16 @@ class CrazyflieFleet:
         self.motors_on[i] = False
         self.locked[i] = True
 
+    def kalman_var_m2(self) -> np.ndarray:
+        """(N, 3) position variances: large after a reset, settling within about a second."""
+        age = np.maximum(self.t_s - self.est_reset_t, 0.0)
+        var = 1e-5 + 1e-2 * np.exp(-age / 0.15)
+        return np.repeat(var[:, None], 3, axis=1)
+
     def reset_estimator(self, i: int, initial_pos_m=None) -> None:
         """kalman.resetEstimation: world frame if initial_pos_m (kalman.initialX/Y/Z) is given."""
         self.drift[i] = 0.0
+        self.est_reset_t[i] = self.t_s
         if initial_pos_m is None:
             self.est_origin[i] = self.pos[i]
         else:
@@ -223,6 +234,15 @@ class CrazyflieFleet:
         self.hl_T[i] = duration_s
         self.hl_landing[i] = True
 
+    def fly_away(self, i: int, t: float, vel_m_s) -> None:
+        """Fault: the UAV ignores streamed setpoints and flies off at vel_m_s (a Flow-deck flyaway)."""
+        self.fault_landing[i] = True  # streamed setpoints are ignored from now on
+        self.source[i] = _LOW
+        self.sp_kind[i] = _VEL
+        self.sp_vel[i] = vel_m_s
+        self.sp_pos[i] = self.pos[i]
+        self.sp_time[i] = np.inf  # no watchdog: the fault keeps commanding it
+
     def drain_battery(self, i: int, volts: float) -> None:
         self.extra_drain_v[i] += volts
 
@@ -235,6 +255,9 @@ class CrazyflieFleet:
         """(pos, vel) estimates of all UAVs in their estimator frames."""
         pos = self.pos - self.est_origin + self.drift
         vel = self.vel.copy()
+        if self.est_nan.any():
+            pos[self.est_nan] = np.nan
+            vel[self.est_nan] = np.nan
         if noise and not self.ideal:
             c = self.cfg
             pos = pos + self.rng.normal(0.0, c.est_noise_pos_m, pos.shape) if c.est_noise_pos_m else pos
@@ -296,6 +319,8 @@ class CrazyflieFleet:
         if dt_total <= 0:
             return
         c = self.cfg
+        if self.drift_vel.any():
+            self.drift += np.where(self.motors_on[:, None], self.drift_vel * dt_total, 0.0)
         if not self.ideal and c.est_drift_m_sqrt_s > 0:
             flying = self.motors_on[:, None]
             step = self.rng.normal(0.0, c.est_drift_m_sqrt_s * np.sqrt(dt_total), (self.n, 3))
@@ -311,6 +336,7 @@ class CrazyflieFleet:
         self.t_s = t_s
         on = self.motors_on
         self.flight_time_s[on] += dt_total
+        self.extra_drain_v[on] += self.extra_drain_rate_v_per_min[on] * dt_total / 60.0
         self.battery_v = (c.battery_full_v - c.battery_drain_v_per_min * self.flight_time_s / 60.0
                           - self.extra_drain_v)
         empty = self.battery_v <= c.battery_empty_v

@@ -1,0 +1,141 @@
+"""The safety layer: what every outgoing setpoint passes through, and the checks behind it.
+
+Pure functions and small frozen types; the mission calls them once per tick.
+
+* `Fence` — a box (config `safety.fence`). Every outgoing setpoint is clamped into it; a UAV whose
+  *estimate* leaves the fence by more than `margin_m` is failed and landed.
+* `limit_setpoints` — the one place where setpoints are limited: fence clamp, commanded speed and
+  per-tick position step (`safety.max_step_m`). Reports which UAVs were limited and why.
+* `close_pairs` — pairs closer than a distance (separation monitor).
+* `preflight_checks` — pass/fail checks before takeoff from what the link reports.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from groundstation.types import SetpointBatch
+
+
+@dataclass(frozen=True)
+class Fence:
+    min_m: np.ndarray  # (3,)
+    max_m: np.ndarray  # (3,)
+    margin_m: float
+
+    @staticmethod
+    def from_config(f, initial_pos_m: np.ndarray | None = None, altitude_m: float | None = None) -> "Fence":
+        lo, hi = np.array(f.min_m, float), np.array(f.max_m, float)
+        if f.auto_grow and initial_pos_m is not None and len(initial_pos_m):
+            # Generated fleets: the arena grows to hold every start position with a 1 m border.
+            lo[:2] = np.minimum(lo[:2], initial_pos_m[:, :2].min(axis=0) - 1.0)
+            hi[:2] = np.maximum(hi[:2], initial_pos_m[:, :2].max(axis=0) + 1.0)
+        if altitude_m is not None:
+            hi[2] = max(hi[2], altitude_m + 0.3)
+        return Fence(lo, hi, float(f.margin_m))
+
+    def clamp(self, pos_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        out = np.clip(pos_m, self.min_m, self.max_m)
+        return out, np.any(out != pos_m, axis=1)
+
+    def breached(self, pos_m: np.ndarray) -> np.ndarray:
+        """Rows whose position is outside the fence by more than the margin (NaN rows: False)."""
+        with np.errstate(invalid="ignore"):
+            out = np.any((pos_m < self.min_m - self.margin_m) | (pos_m > self.max_m + self.margin_m), axis=1)
+        return out & np.isfinite(pos_m).all(axis=1)
+
+
+@dataclass(frozen=True)
+class Limited:
+    """Which UAVs of a batch a limit touched this tick."""
+
+    fence: np.ndarray  # (M,) bool
+    step: np.ndarray
+    speed: np.ndarray
+
+    @property
+    def any(self) -> bool:
+        return bool(self.fence.any() or self.step.any() or self.speed.any())
+
+
+def limit_setpoints(batch: SetpointBatch, prev_pos_m: np.ndarray | None, fence: Fence,
+                    max_step_m: float, max_speed_m_s: float) -> tuple[SetpointBatch, Limited]:
+    """Clamp a batch: per-tick position step (vs `prev_pos_m`, rows aligned with the batch; NaN
+    rows: no previous setpoint), commanded speed, then the fence (last, so nothing leaves it)."""
+    pos = np.array(batch.pos_m, float)
+    vel = np.array(batch.vel_m_s, float)
+    acc = np.array(batch.acc_m_s2, float)
+    m = len(pos)
+    step_lim = np.zeros(m, bool)
+    if prev_pos_m is not None and max_step_m > 0 and m:
+        d = pos - prev_pos_m
+        norm = np.linalg.norm(d, axis=1)
+        with np.errstate(invalid="ignore"):
+            step_lim = np.isfinite(norm) & (norm > max_step_m)
+        if step_lim.any():
+            pos[step_lim] = prev_pos_m[step_lim] + d[step_lim] * (max_step_m / norm[step_lim])[:, None]
+    speed_lim = np.zeros(m, bool)
+    if max_speed_m_s > 0 and m:
+        sp = np.linalg.norm(vel, axis=1)
+        speed_lim = sp > max_speed_m_s * (1 + 1e-9)
+        if speed_lim.any():
+            vel[speed_lim] *= (max_speed_m_s / sp[speed_lim])[:, None]
+    pos, fence_lim = fence.clamp(pos)
+    if fence_lim.any():
+        # At the wall: no velocity or acceleration feedforward pushing through it.
+        out_lo = pos <= fence.min_m
+        out_hi = pos >= fence.max_m
+        vel = np.where((out_lo & (vel < 0)) | (out_hi & (vel > 0)), 0.0, vel)
+        acc = np.where((out_lo & (acc < 0)) | (out_hi & (acc > 0)), 0.0, acc)
+    limited = Limited(fence_lim, step_lim, speed_lim)
+    if not limited.any:
+        return batch, limited
+    return SetpointBatch(batch.names, batch.kind, pos, vel, acc, batch.yaw_deg), limited
+
+
+def close_pairs(pos_m: np.ndarray, mask: np.ndarray, distance_m: float) -> list[tuple[int, int, float]]:
+    """Pairs (i, j, r) among `mask` with r < distance_m (3-D distance on the given positions)."""
+    idx = np.flatnonzero(mask & np.isfinite(pos_m).all(axis=1))
+    if len(idx) < 2:
+        return []
+    p = pos_m[idx]
+    d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
+    iu, ju = np.triu_indices(len(idx), 1)
+    close = d[iu, ju] < distance_m
+    return [(int(idx[a]), int(idx[b]), float(d[a, b])) for a, b in zip(iu[close], ju[close])]
+
+
+@dataclass(frozen=True)
+class Check:
+    name: str
+    ok: bool
+    detail: str
+
+
+def preflight_checks(info: dict, cfg, uav_type) -> list[Check]:
+    """Pass/fail checks for one UAV from what its link reports (`SwarmLink.preflight_info`).
+
+    Keys understood (a missing key is a failed check, except where the link cannot know):
+    connected, protocol_version, flow_deck, battery_v, kalman_var_m2 ([x, y, z] variances),
+    can_fly, estimate_age_s.
+    """
+    p = cfg.preflight
+    checks = [Check("link up", bool(info.get("connected")), "connected" if info.get("connected") else "no link")]
+    pv = info.get("protocol_version")
+    checks.append(Check("protocol version", pv is not None and pv >= p.min_protocol_version,
+                        f"{pv} (need >= {p.min_protocol_version})"))
+    if p.require_flow_deck:
+        fd = info.get("flow_deck")
+        checks.append(Check("Flow deck", fd is True, "deck.bcFlow2 = 1" if fd else f"deck.bcFlow2 = {fd}"))
+    vb = info.get("battery_v")
+    checks.append(Check("battery", vb is not None and np.isfinite(vb) and vb >= uav_type.battery_warn_v,
+                        f"{vb:.2f} V (warning below {uav_type.battery_warn_v} V)" if vb is not None else "unknown"))
+    var = info.get("kalman_var_m2")
+    ok_var = var is not None and np.all(np.isfinite(var)) and float(np.max(var)) <= p.max_kalman_var_m2
+    checks.append(Check("estimator converged", bool(ok_var),
+                        f"max variance {float(np.max(var)):.2e} m² (limit {p.max_kalman_var_m2:.0e})" if var is not None else "unknown"))
+    cf = info.get("can_fly")
+    checks.append(Check("supervisor can fly", cf is True, "can fly" if cf else f"can_fly = {cf}"))
+    return checks
