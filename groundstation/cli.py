@@ -46,6 +46,8 @@ def _add_run_args(p: argparse.ArgumentParser, *, sim: bool) -> None:
                    help="override any config key (dotted path, YAML value); repeatable")
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<UTC time>/)")
     p.add_argument("--quiet", action="store_true", help="no live terminal status")
+    p.add_argument("--viz", nargs="?", const="spawn", metavar="MODE",
+                   help="Rerun live view: spawn (default), rrd:FILE, or web (served on 127.0.0.1)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,6 +71,18 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     m.add_argument("--no-robot", action="store_true", help="no simulated Turtlebot3")
     m.set_defaults(func=cmd_mock, scenario=None)
+
+    r = sub.add_parser("replay", help="read a flight log: print and write its summary and figures")
+    r.add_argument("log", metavar="LOG", help="a log.mcap written by gs sim / gs fly (also one cut short by a crash)")
+    r.add_argument("--out", metavar="DIR", help="where summary.json and figures/ go (default: next to the log)")
+    r.add_argument("--no-filter", action="store_true", help="plot raw data (default: the paper's Butterworth low-pass)")
+    r.add_argument("--recompute", action="store_true",
+                   help="re-run the controller on the logged inputs and report the largest difference")
+    r.add_argument("--rerun", action="store_true", help="send the log to a Rerun viewer (spawned; an .rrd without a display)")
+    r.add_argument("--rrd", metavar="FILE", help="with --rerun: write a Rerun recording instead")
+    r.add_argument("--web", action="store_true", help="with --rerun: serve the Rerun web viewer on 127.0.0.1")
+    r.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    r.set_defaults(func=cmd_replay)
     return p
 
 
@@ -128,6 +142,42 @@ def _print_summary(s: dict, stream=sys.stdout) -> None:
     print("\n".join(lines), file=stream)
 
 
+def run_recorders(args, cfg, d: Path, style: str):
+    """The recorders a CLI run adds to its in-memory trace: the log, the live view, the status."""
+    def make(names, clock):
+        out = []
+        if cfg.recording.enabled:
+            from groundstation.recording import open_recorder
+
+            out.append(open_recorder(d / "log.mcap", cfg, names, clock=clock))
+        if args.viz:
+            from groundstation.viz import open_live_view
+
+            view = open_live_view(names, args.viz, out_dir=d, rate_hz=cfg.scheduler.rate_hz)
+            url = getattr(view, "sink", {}).get("url")
+            if url and not args.quiet:
+                print(f"gs: Rerun web viewer on {url}")
+            out.append(view)
+        if not args.quiet:
+            from groundstation.status import open_status
+
+            out.append(open_status(names, style=style, stream=sys.stderr, duration_s=cfg.mission.duration_s))
+        return out
+    return make
+
+
+def _close_all(recorders) -> list[str]:
+    """Close every recorder; a failing one must not hide the run's result (its error is returned)."""
+    errors = []
+    for r in recorders:
+        try:
+            r.close()
+        except GsError as exc:
+            errors.append(f"{type(r).__name__}: {exc}")
+            log.error("closing %s: %s", type(r).__name__, exc)
+    return errors
+
+
 def finish_run(d: Path, cfg, trace, result, extra: dict | None = None, quiet: bool = False) -> int:
     from groundstation.figures import write_figures
     from groundstation.metrics import summarize
@@ -140,7 +190,10 @@ def finish_run(d: Path, cfg, trace, result, extra: dict | None = None, quiet: bo
         "aborted_reason": result.aborted_reason,
         "connect_errors": result.connect_errors,
         "final_modes": {k: v.value for k, v in result.final_modes.items()},
+        "preflight": result.preflight,
         "version": __version__,
+        "log": str(d / "log.mcap") if cfg.recording.enabled else None,
+        "recording_errors": getattr(result, "recording_errors", []),
         **(extra or {}),
     })
     if result.timing:
@@ -150,7 +203,7 @@ def finish_run(d: Path, cfg, trace, result, extra: dict | None = None, quiet: bo
     if not quiet:
         _print_summary(summary)
         print(f"wrote {d / 'summary.json'} and {d / 'figures'}/")
-    safe = result.completed and not summary["collisions"]
+    safe = result.completed and not summary["collisions"] and not summary["recording_errors"]
     return EXIT_OK if safe else EXIT_UNSAFE
 
 
@@ -161,8 +214,9 @@ def sim_uris(cfg) -> tuple[dict[str, str], str]:
     return uris, cfg.target.source or "sim://turtlebot"
 
 
-def run_sim(cfg, recorders=(), quiet=True):
-    """Run one mission in virtual time; returns (MissionResult, Trace). Used by `gs sim` and tests."""
+def run_sim(cfg, recorders=(), make_recorders=None):
+    """Run one mission in virtual time; returns (MissionResult, Trace). Used by `gs sim` and tests.
+    `make_recorders(names, clock)` adds recorders once the link's names are known."""
     from groundstation.backends import RunContext, open_swarm, open_target
     from groundstation.clock import VirtualClock
     from groundstation.mission import Mission
@@ -174,15 +228,16 @@ def run_sim(cfg, recorders=(), quiet=True):
     link = open_swarm(uris, ctx)
     target = open_target(target_uri, ctx)
     trace = Trace(link.names, cfg.controller.k1, cfg.controller.k2)
+    recorders = list(recorders) + (make_recorders(link.names, clock) if make_recorders else [])
     try:
         result = Mission(cfg, link, target, clock, [trace, *recorders],
                          uav_truth=link.true_positions, target_truth=target.true_state,
                          on_track_start=[link.arm_events]).run()
     finally:
-        for r in recorders:
-            r.close()
+        errors = _close_all(recorders)
         link.close()
         target.close()
+    result.recording_errors = errors
     return result, trace
 
 
@@ -194,7 +249,7 @@ def cmd_sim(args) -> int:
     if not args.quiet:
         print(f"gs sim: {cfg.name} with {len(cfg.uavs)} UAVs, {cfg.mission.duration_s:g} s tracking -> {d}/")
     wall0 = time.perf_counter()
-    result, trace = run_sim(cfg)
+    result, trace = run_sim(cfg, make_recorders=run_recorders(args, cfg, d, "progress"))
     wall = time.perf_counter() - wall0
     sim_s = trace.arrays().t_s[-1] - trace.arrays().t_s[0] if trace._rows else 0.0
     return finish_run(d, cfg, trace, result, {"wall_s": wall, "realtime_factor": sim_s / wall if wall > 0 else None},
@@ -230,7 +285,7 @@ class _Signals:
             signal.signal(sig, old)
 
 
-def run_fly(cfg, recorders=(), quiet=True, stop_event=None):
+def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None):
     """Fly one mission in real time through cflib; simulated hardware is started for UAVs without a
     URI and for a missing target source. Returns (MissionResult, Trace, extra summary fields)."""
     import threading
@@ -272,6 +327,7 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None):
         if hasattr(target, "wait_ready"):
             target.wait_ready(cfg.target.connect_timeout_s)
         trace = Trace(link.names, cfg.controller.k1, cfg.controller.k2)
+        recorders = list(recorders) + (make_recorders(link.names, clock) if make_recorders else [])
         uav_truth = None
         if mock is not None and len(need_mock) == len(cfg.uavs):
             order = [mock.names.index(n) for n in link.names]
@@ -286,13 +342,14 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None):
         finally:
             if signals:
                 signals.restore()
+        result.recording_errors = _close_all(recorders)
+        recorders = []
         extra = {"timing": result.timing, "link_health": link.health()}
         if hasattr(target, "health"):
             extra["target_health"] = target.health()
         return result, trace, extra
     finally:
-        for r in recorders:
-            r.close()
+        _close_all(recorders)
         if link is not None:
             link.close()
         if target is not None:
@@ -306,7 +363,7 @@ def cmd_fly(args) -> int:
     d = out_dir(args)
     if not args.quiet:
         print(f"gs fly: {cfg.name} with {len(cfg.uavs)} UAVs, {cfg.mission.duration_s:g} s tracking -> {d}/")
-    result, trace, extra = run_fly(cfg, quiet=args.quiet)
+    result, trace, extra = run_fly(cfg, quiet=args.quiet, make_recorders=run_recorders(args, cfg, d, "table"))
     a = trace.arrays()
     if len(a.lateness_s):
         k = int(a.lateness_s.argmax())
@@ -349,6 +406,30 @@ def cmd_mock(args) -> int:
     finally:
         for srv in reversed(servers):
             srv.stop()
+    return EXIT_OK
+
+
+# --- gs replay ----------------------------------------------------------------------------------
+
+def cmd_replay(args) -> int:
+    from groundstation.replay import run_replay
+
+    mode = None
+    if args.rerun or args.rrd or args.web:
+        mode = f"rrd:{args.rrd}" if args.rrd else ("web" if args.web else "spawn")
+    s = run_replay(args.log, args.out, filter=not args.no_filter, recompute=args.recompute, rerun_mode=mode,
+                   rerun_wait=bool(args.web))
+    if not args.quiet:
+        _print_summary(s)
+        rp = s.get("replay", {})
+        if not rp.get("complete", True):
+            print(f"log: cut short (no summary section) — read up to its last complete chunk", file=sys.stdout)
+        if args.recompute and rp.get("recompute"):
+            rc = rp["recompute"]
+            print(f"recompute: largest |u - logged u| = {rc.get('max_abs_diff_u_m_s2')} m/s² "
+                  f"({'reproduced' if rc.get('reproduced') else 'NOT reproduced'})")
+        where = Path(args.out) if args.out else Path(args.log).parent
+        print(f"wrote {where / 'summary.json'} and {where / 'figures'}/")
     return EXIT_OK
 
 

@@ -58,6 +58,8 @@ class MissionResult:
     events: list[Event] = field(default_factory=list)
     t_track0_s: float = float("nan")
     timing: dict = field(default_factory=dict)
+    preflight: dict = field(default_factory=dict)  # name -> [{name, ok, detail}, ...]
+    recording_errors: list[str] = field(default_factory=list)
 
 
 class Mission:
@@ -251,7 +253,7 @@ class Mission:
         return MissionResult(completed, reason, self.connect_errors,
                              dict(zip(self.names, self.modes)), list(self.failures.values()), self.events,
                              self.t_track0 if self.t_track0 is not None else float("nan"),
-                             getattr(self, "timing", {}))
+                             getattr(self, "timing", {}), self.preflight_report)
 
     def _tick(self, t_s: float, sched: Scheduler) -> None:
         snap = self.link.read(t_s)
