@@ -63,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     f = sub.add_parser("fly", help="fly the mission in real time through cflib (the mock radio unless "
                                    "radio:// URIs are configured)")
     _add_run_args(f, sim=False)
+    f.add_argument("--console", action="store_true",
+                   help="read operator commands from stdin even when it is not a terminal "
+                        "(land|hold|resume|kill [UAV|all])")
     f.set_defaults(func=cmd_fly)
 
     m = sub.add_parser("mock", help="serve simulated Crazyflies and a simulated Turtlebot3 on loopback until Ctrl-C")
@@ -259,24 +262,28 @@ def cmd_sim(args) -> int:
 # --- gs fly -------------------------------------------------------------------------------------
 
 class _Signals:
-    """First Ctrl-C / SIGTERM: land everyone (the mission's stop event). Second: emergency stop all."""
+    """First Ctrl-C / SIGTERM: land every UAV (the mission lands them and ends cleanly).
+    A second one: emergency stop every UAV (motors off, latched), at once from the handler."""
 
-    def __init__(self, stop_event, on_second):
+    def __init__(self, mission, link):
         import signal
 
-        self.stop_event = stop_event
-        self.on_second = on_second
-        self.count = 0
+        self.mission = mission
+        self.link = link
+        self.received: list[str] = []
         self._old = {sig: signal.signal(sig, self._handle) for sig in (signal.SIGINT, signal.SIGTERM)}
 
     def _handle(self, signum, frame):
-        self.count += 1
-        if self.count == 1:
-            print("gs: stop requested: landing every UAV (again to kill the motors)", file=sys.stderr)
-            self.stop_event.set()
+        import signal
+
+        self.received.append(signal.Signals(signum).name)
+        if len(self.received) == 1:
+            print(f"gs: {self.received[0]}: landing every UAV (again to kill the motors)", file=sys.stderr)
+            self.mission.request("land")
         else:
             print("gs: second stop: emergency stop (motors off, latched)", file=sys.stderr)
-            self.on_second()
+            self.link.emergency_stop(self.link.names)
+            self.mission.request("kill")
 
     def restore(self):
         import signal
@@ -285,7 +292,32 @@ class _Signals:
             signal.signal(sig, old)
 
 
-def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None):
+class _Console:
+    """Operator commands typed on stdin while flying: `land|hold|resume|kill [UAV|all]`."""
+
+    HELP = "operator commands: land|hold|resume|kill [UAV|all]  (e.g. 'hold cf2', 'land all')"
+
+    def __init__(self, mission, stream):
+        import threading
+
+        self.mission = mission
+        self.stream = stream
+        self.thread = threading.Thread(target=self._run, name="gs-console", daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        for line in self.stream:
+            words = line.split()
+            if not words:
+                continue
+            cmd, who = words[0].lower(), (words[1] if len(words) > 1 else "all")
+            try:
+                self.mission.request(cmd, None if who == "all" else who)
+            except ValueError as exc:
+                print(f"gs: {exc}; {self.HELP}", file=sys.stderr)
+
+
+def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None, console=None):
     """Fly one mission in real time through cflib; simulated hardware is started for UAVs without a
     URI and for a missing target source. Returns (MissionResult, Trace, extra summary fields)."""
     import threading
@@ -336,12 +368,17 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None)
         mission = Mission(cfg, link, target, clock, [trace, *recorders], stop_event=stop_event,
                           uav_truth=uav_truth, target_truth=server.true_state if server else None,
                           on_track_start=hooks)
-        signals = _Signals(stop_event, lambda: link.emergency_stop(link.names)) if threading.current_thread() is threading.main_thread() else None
+        signals = _Signals(mission, link) if threading.current_thread() is threading.main_thread() else None
+        if console is not None:
+            _Console(mission, console)
+            if not quiet:
+                print(f"gs fly: {_Console.HELP}", file=sys.stderr)
         try:
             result = mission.run()
         finally:
             if signals:
                 signals.restore()
+        result.signals = signals.received if signals else []
         result.recording_errors = _close_all(recorders)
         recorders = []
         extra = {"timing": result.timing, "link_health": link.health()}
@@ -363,12 +400,18 @@ def cmd_fly(args) -> int:
     d = out_dir(args)
     if not args.quiet:
         print(f"gs fly: {cfg.name} with {len(cfg.uavs)} UAVs, {cfg.mission.duration_s:g} s tracking -> {d}/")
-    result, trace, extra = run_fly(cfg, quiet=args.quiet, make_recorders=run_recorders(args, cfg, d, "table"))
+    console = sys.stdin if (args.console or (sys.stdin is not None and sys.stdin.isatty())) else None
+    result, trace, extra = run_fly(cfg, quiet=args.quiet, make_recorders=run_recorders(args, cfg, d, "table"),
+                                   console=console)
     a = trace.arrays()
     if len(a.lateness_s):
         k = int(a.lateness_s.argmax())
         extra["worst_tick"] = {"phase": str(a.phase[k]), "t_s": float(a.t_track_s[k]), "lateness_ms": float(a.lateness_s[k] * 1e3)}
-    return finish_run(d, cfg, trace, result, extra, quiet=args.quiet)
+    extra["signals"] = result.signals
+    code = finish_run(d, cfg, trace, result, extra, quiet=args.quiet)
+    if result.signals and code == EXIT_OK:  # landed cleanly, but on request: say so
+        return 128 + {"SIGINT": 2, "SIGTERM": 15}.get(result.signals[0], 0)
+    return code
 
 
 # --- gs mock ------------------------------------------------------------------------------------

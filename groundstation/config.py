@@ -252,7 +252,7 @@ class MockEventConfig:
 @dataclass(frozen=True)
 class MockConfig:
     host: str
-    base_port: int = _check(positive)  # UAV k listens on base_port + k (19850 upwards)
+    base_port: int = _check(nonneg)  # UAV k listens on base_port + k (19850 upwards); 0: free ports
     faults: FaultsConfig
     uavs: Mapping[str, Any]  # name -> {faults: {...partial FaultsConfig...}}
     events: tuple[MockEventConfig, ...]

@@ -60,6 +60,7 @@ class MissionResult:
     timing: dict = field(default_factory=dict)
     preflight: dict = field(default_factory=dict)  # name -> [{name, ok, detail}, ...]
     recording_errors: list[str] = field(default_factory=list)
+    signals: list[str] = field(default_factory=list)  # SIGINT/SIGTERM received during the run (gs fly)
 
 
 class Mission:

@@ -11,7 +11,7 @@ pytestmark = pytest.mark.integration
 
 
 def fly(tmp_path, *argv):
-    code = main(["fly", "--quiet", "--out", str(tmp_path), *argv])
+    code = main(["fly", "--quiet", "--out", str(tmp_path), "--set", "mock.base_port=0", *argv])
     return code, json.loads((tmp_path / "summary.json").read_text())
 
 

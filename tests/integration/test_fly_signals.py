@@ -1,0 +1,82 @@
+"""Ctrl-C, SIGTERM and operator commands during a real-time `gs fly` on the mock: every UAV lands,
+the links close and the log is complete."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from groundstation.recording import read_log
+
+pytestmark = pytest.mark.integration
+
+
+def start_fly(tmp_path, *extra, stdin=subprocess.DEVNULL):
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen(
+        [sys.executable, "-m", "groundstation.cli", "fly", "--uavs", "3", "--duration", "30", "--out", str(tmp_path),
+         "--set", "mock.base_port=0", *extra],
+        stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def wait_for(proc, needle, timeout_s=40.0):
+    """Read the process's stderr (status lines and events) until `needle` appears."""
+    seen = []
+    found = threading.Event()
+
+    def pump():
+        for line in proc.stderr:
+            seen.append(line)
+            if needle in line:
+                found.set()
+
+    t = threading.Thread(target=pump, daemon=True)
+    t.start()
+    assert found.wait(timeout_s), "".join(seen[-20:])
+    return seen
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_stop_signal_during_tracking_lands_every_uav_and_closes_the_log(tmp_path, sig, code):
+    proc = start_fly(tmp_path)
+    try:
+        wait_for(proc, "phase: track")
+        time.sleep(1.0)  # a second of tracking
+        proc.send_signal(sig)
+        assert proc.wait(timeout=40) == code
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["signals"] == [signal.Signals(sig).name]
+    assert s["final_modes"] == {"cf1": "landed", "cf2": "landed", "cf3": "landed"}
+    assert s["duration_s"] < 10
+    arrays, _, meta = read_log(tmp_path / "log.mcap")
+    assert arrays.phase[-1] == "land" and len(arrays.t_s) == s["ticks"]
+    assert any(e.kind == "operator" for e in arrays.events)
+
+
+def test_operator_commands_on_the_console_hold_one_uav_and_land_all(tmp_path):
+    proc = start_fly(tmp_path, "--console", stdin=subprocess.PIPE)
+    try:
+        wait_for(proc, "phase: track")
+        proc.stdin.write("hold cf2\n")
+        proc.stdin.flush()
+        time.sleep(1.0)
+        proc.stdin.write("land all\n")
+        proc.stdin.flush()
+        assert proc.wait(timeout=40) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    s = json.loads((tmp_path / "summary.json").read_text())
+    arrays, _, _ = read_log(tmp_path / "log.mcap")
+    ops = [e.message for e in arrays.events if e.kind == "operator"]
+    assert ops == ["operator: hold cf2", "operator: land all"]
+    assert any("cf2: tracking -> holding" in e.message for e in arrays.events)
+    assert all(m == "landed" for m in s["final_modes"].values())
