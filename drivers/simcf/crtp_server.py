@@ -25,7 +25,17 @@ Faults (FaultsConfig keys), per UAV, at start from config or any time with `set_
 request/response traffic (TOC, params, commands) is acknowledged and retried on a real radio and is
 never lost here. `latency_ms` delays both ways. `silent` drops everything. `refuse` closes the
 port (cflib gets ECONNREFUSED). `battery_drain_v_per_min`, `motor_failure`, `drift_m_s` (xy, fixed
-random direction per UAV) and `land` (the UAV lands by itself) act on the model.
+random direction per UAV), `land` (the UAV lands by itself) and `estimate_nan` (stateEstimate.*
+turn NaN) act on the model; `flow_deck_missing` makes the read-only param deck.bcFlow2 read 0
+(cflib reads every param once at connect, so set it before connecting).
+
+Logged status follows the model: `kalman.varPX/PY/PZ` are `CrazyflieFleet.kalman_var_m2()` (large
+after kalman.resetEstimation, settled within about a second); `ctrltarget.x/y/z` is the position
+the simulated controller is following, in the estimator frame; `ctrltarget.roll/pitch` the
+attitude setpoint of the last legacy RPYT packet (0 under position control), which a zero-thrust
+RPYT setpoint still sets while the motors stay off (what `gs bench` uses for its round trip);
+`pm.state` 0 / 3 (below pm.lowVoltage) / 4 (below pm.criticalLowVoltage); `supervisor.info` can
+fly unless locked, tumbled, with failed motors or an empty battery.
 """
 
 from __future__ import annotations
@@ -67,10 +77,11 @@ VBAT_NOISE_V = 0.004
 STREAMED_IN = {(crtp.PORT_GENERIC, 0), (crtp.PORT_COMMANDER, 0), (crtp.PORT_LINK, crtp.CH_LINK_ECHO)}
 STREAMED_OUT = {(crtp.PORT_LOG, crtp.CH_LOG_DATA), (crtp.PORT_LINK, crtp.CH_LINK_ECHO)}
 FAULT_KEYS = tuple(f.name for f in dataclasses.fields(FaultsConfig))
-NO_FAULTS = FaultsConfig(**{k: (False if k in ("silent", "refuse", "motor_failure", "land") else 0.0)
-                            for k in FAULT_KEYS})
+BOOL_FAULTS = frozenset(f.name for f in dataclasses.fields(FaultsConfig) if f.type in (bool, "bool"))
+NO_FAULTS = FaultsConfig(**{k: (False if k in BOOL_FAULTS else 0.0) for k in FAULT_KEYS})
 LINK_SOURCE_REPLY = crtp.LINK_SOURCE_MAGIC.ljust(crtp.MAX_PAYLOAD, b"\0")
 
+_BC_FLOW2 = PARAM_INDEX["deck.bcFlow2"]
 _INT_LIMITS = {1: (0, 255), 2: (0, 65535), 3: (0, 2**32 - 1), 4: (-128, 127), 5: (-32768, 32767),
                6: (-2**31, 2**31 - 1)}
 
@@ -113,6 +124,7 @@ class _Uav:
     dropped: int = 0
     setpoints: int = 0
     last_setpoint: Any = None
+    ctrl_rp_deg: tuple[float, float] = (0.0, 0.0)  # attitude setpoint (ctrltarget.roll/pitch)
 
     def param(self, full_name: str) -> float:
         return self.params[PARAM_INDEX[full_name]]
@@ -142,6 +154,9 @@ class CrtpServer:
             self.uavs.append(u)
             self.fleet.reset_estimator(k, (0.0, 0.0, 0.0))  # like a real CF at boot: local frame
             u.reset_s = t0
+        for u in self.uavs:
+            if u.faults["estimate_nan"]:
+                self.fleet.est_nan[u.index] = True
         self._events = sorted(((float(e.t_s), i, e) for i, e in enumerate(events)), key=lambda x: x[:2])
         self._events_t0_s = t0
         self._delayed: list = []
@@ -261,6 +276,8 @@ class CrtpServer:
             self.fleet.fail_motors(i)
         elif key == "land" and value and not old:
             self.fleet.fail_land(i, now)
+        elif key == "estimate_nan":
+            self.fleet.est_nan[i] = bool(value)
 
     def _run_events(self, now: float) -> None:
         while self._events and self._events_t0_s + self._events[0][0] <= now:
@@ -470,6 +487,8 @@ class CrtpServer:
             if idx < len(PARAMS):
                 d = PARAMS[idx]
                 value = u.params[idx]
+                if idx == _BC_FLOW2 and u.faults["flow_deck_missing"]:
+                    value = 0  # the deck driver found no Flow deck at boot
                 raw = struct.pack(d.code, value if d.code[1] in "fed" else int(value))
                 self._reply(u, crtp.PORT_PARAM, 1, p[:2] + b"\x00" + raw, now)
             else:
@@ -515,6 +534,7 @@ class CrtpServer:
             return
         u.setpoints += 1
         u.last_setpoint = sp
+        u.ctrl_rp_deg = (0.0, 0.0)  # position/velocity control: no attitude setpoint
         if isinstance(sp, crtp.PositionSetpoint):
             f.set_position(i, now, self._true_from_est(i, sp.pos_m), sp.yaw_deg)
         elif isinstance(sp, crtp.FullStateSetpoint):
@@ -533,10 +553,14 @@ class CrtpServer:
 
     def _on_legacy_commander(self, u, ch, p, now):
         if len(p) >= 14:
-            _, _, _, thrust = struct.unpack_from("<fffH", p)
+            roll, pitch, _, thrust = struct.unpack_from("<fffH", p)
             if thrust == 0:  # e.g. cflib's close_link: a zero-thrust setpoint stops the motors
                 self.fleet.stop_setpoint(u.index, now)
                 u.last_setpoint = "rpyt_zero_thrust"
+                u.setpoints += 1
+                # The firmware still hands roll/pitch to the controller (ctrltarget.roll/pitch);
+                # thrust 0 makes the PID output nothing. cflib sends pitch negated.
+                u.ctrl_rp_deg = (roll, pitch)
 
     def _on_hl(self, u, ch, p, now):
         cmd = crtp.decode_hl(p)
@@ -644,7 +668,8 @@ class CrtpServer:
         bits |= (~locked).astype(int) << crtp.SB_CAN_BE_ARMED
         bits |= (~locked).astype(int) << crtp.SB_IS_ARMED  # auto-arming platform (CF 2.1)
         bits |= 1 << crtp.SB_AUTO_ARM
-        bits |= (~locked & ~f.tumbled[idx] & ~f.motor_failed[idx]).astype(int) << crtp.SB_CAN_FLY
+        powered = f.battery_v[idx] > self.sim_cfg.battery_empty_v
+        bits |= (~locked & ~f.tumbled[idx] & ~f.motor_failed[idx] & powered).astype(int) << crtp.SB_CAN_FLY
         bits |= f.is_flying[idx].astype(int) << crtp.SB_IS_FLYING
         bits |= f.tumbled[idx].astype(int) << crtp.SB_IS_TUMBLED
         bits |= locked.astype(int) << crtp.SB_IS_LOCKED
@@ -667,13 +692,12 @@ class CrtpServer:
         thrust = np.where(on, HOVER_THRUST_PWM * (9.81 + acc[:, 2]) / 9.81 + rng.normal(0, 300, n), 0.0)
         vbat = f.battery_v - np.where(on, BATTERY_SAG_V, 0.0) + rng.normal(0.0, VBAT_NOISE_V, n)
         low_v = np.array([u.param("pm.lowVoltage") for u in self.uavs])
-        pm_state = np.where(vbat < low_v, 3, 0)
+        crit_v = np.array([u.param("pm.criticalLowVoltage") for u in self.uavs])
+        pm_state = np.where(vbat < crit_v, 4, np.where(vbat < low_v, 3, 0))  # 4 shutdown, 3 low power, 0 battery
         level = np.clip((vbat - 3.0) / 1.2 * 100.0, 0, 100)
         ctrl = f.ctrl_target - f.est_origin + f.drift
-        since_reset = now - np.array([u.reset_s for u in self.uavs])
-        conv = np.exp(-np.maximum(since_reset, 0.0) / 0.25)
-        var_xy = 1e-4 + 1.0 * conv
-        var_z = 5e-5 + 0.1 * conv
+        var = f.kalman_var_m2()  # large right after kalman.resetEstimation, settled within ~1 s
+        rp = np.array([u.ctrl_rp_deg for u in self.uavs], float).reshape(n, 2)
         zrange = np.maximum(z_true + rng.normal(0.0, 0.002, n), 0.0) * 1000.0
         squal = np.where(z_true > 0.08, 110 + rng.normal(0, 8, n), rng.uniform(0, 20, n))
         hz = np.maximum(z_true, 0.1)
@@ -682,18 +706,18 @@ class CrtpServer:
         cols = [pos[:, 0], pos[:, 1], pos[:, 2], vel[:, 0], vel[:, 1], vel[:, 2], yaw, roll, pitch,
                 pos[:, 0] * 1000, pos[:, 1] * 1000, pos[:, 2] * 1000,
                 roll, pitch, yaw, thrust, vbat, pm_state, level, ctrl[:, 0], ctrl[:, 1], ctrl[:, 2],
-                var_xy, var_xy, var_z, zrange, squal, flow[:, 0], flow[:, 1],
+                rp[:, 0], rp[:, 1], var[:, 0], var[:, 1], var[:, 2], zrange, squal, flow[:, 0], flow[:, 1],
                 self._supervisor_bits(np.arange(n))]
         values = np.column_stack(cols).astype(float)
         for j, v in enumerate(LOG_VARS):
             lim = _INT_LIMITS.get(v.type_id)
-            if lim is not None:
-                values[:, j] = np.clip(np.round(values[:, j]), *lim)
+            if lim is not None:  # an integer of a NaN estimate: 0 (firmware: undefined)
+                values[:, j] = np.clip(np.round(np.nan_to_num(values[:, j], nan=0.0)), *lim)
         return values
 
 
 def _coerce_fault(key: str, value):
-    if key in ("silent", "refuse", "motor_failure", "land"):
+    if key in BOOL_FAULTS:
         if not isinstance(value, (bool, np.bool_)):
             raise ConfigError(f"mock: fault {key}: {value!r} must be true or false")
         return bool(value)

@@ -72,6 +72,8 @@ LOG_VARS: tuple[LogVar, ...] = (
     LogVar("ctrltarget", "x", FLOAT),
     LogVar("ctrltarget", "y", FLOAT),
     LogVar("ctrltarget", "z", FLOAT),
+    LogVar("ctrltarget", "roll", FLOAT),  # degrees: the attitude setpoint (0 under position control)
+    LogVar("ctrltarget", "pitch", FLOAT),
     LogVar("kalman", "varPX", FLOAT),
     LogVar("kalman", "varPY", FLOAT),
     LogVar("kalman", "varPZ", FLOAT),
