@@ -9,6 +9,8 @@ drivers, plus `GroundTruth` for metrics.
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import math
 from typing import Iterable
 
@@ -37,15 +39,32 @@ class SimWorld:
                                 loop=tc.loop, t0_s=clock.now())
         self.robot.profile_running = False  # starts when the mission starts tracking
         self.t_s = clock.now()
+        self.pending: list = []  # (t_deliver, seq, apply) for delayed commands
+        self._seq = itertools.count()
         self._listening = hasattr(clock, "add_listener")
         if self._listening:
             clock.add_listener(self.advance_to)
 
     def advance_to(self, t_s: float) -> None:
         if t_s > self.t_s:
+            # Deliver delayed commands (link latency) at their own time within the step.
+            while self.pending and self.pending[0][0] <= t_s:
+                t_d, _, apply = heapq.heappop(self.pending)
+                if t_d > self.t_s:
+                    self.fleet.step_to(t_d)
+                    self.robot.step_to(t_d)
+                    self.t_s = t_d
+                apply(self.t_s)
             self.fleet.step_to(t_s)
             self.robot.step_to(t_s)
             self.t_s = t_s
+
+    def deliver(self, t_s: float, apply) -> None:
+        """Run `apply(t)` when the world reaches t_s (a command in flight on a slow link)."""
+        if t_s <= self.t_s:
+            apply(self.t_s)
+        else:
+            heapq.heappush(self.pending, (t_s, next(self._seq), apply))
 
     def sync(self) -> float:
         """Bring the world to the clock's time when the clock does not drive it."""
@@ -78,10 +97,17 @@ class SimSwarmLink:
         self.last_stamp = np.full(n, -np.inf)
         self.last_pos = np.full((n, 3), np.nan)
         self.last_vel = np.full((n, 3), np.nan)
+        self.last_battery = np.full(n, np.nan)
+        self.last_flying = np.zeros(n, bool)
+        self.last_locked = np.zeros(n, bool)
+        self.last_tumbled = np.zeros(n, bool)
         self.sent = np.zeros(n, int)
         self.local_frame = not world.config.sim.world_frame_reset
         self.frame_offset = world.initial_pos_m[self._idx] if self.local_frame else np.zeros((n, 3))
         self.flow_deck = np.ones(n, bool)
+        self.loss = np.zeros(n)  # probability a packet (setpoint or state sample) is lost
+        self.latency_s = np.zeros(n)  # one-way delay of setpoints and of state samples
+        self._hist: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, pos, vel) for delayed state
         mock = world.config.mock
         for name in names:
             for key, value in vars(mock.faults_for(name)).items():
@@ -141,9 +167,10 @@ class SimSwarmLink:
             self.flow_deck[k] = not value
         elif key == "estimate_nan":
             f.est_nan[i] = bool(value)
-        elif key in ("loss", "latency_ms"):
-            if value:
-                raise NotSupportedError(f"sim://: fault {key!r} needs a radio link (gs fly uses the CRTP mock)")
+        elif key == "loss":
+            self.loss[k] = float(value)
+        elif key == "latency_ms":
+            self.latency_s[k] = float(value) / 1000.0
         else:
             raise NotSupportedError(f"sim://: unknown fault {key!r}")
 
@@ -170,14 +197,47 @@ class SimSwarmLink:
         pos, vel = f.estimate()
         alive = self.connected & ~self.silent
         idx = self._idx
+        if self.latency_s.any():
+            pos, vel = self._delayed(t_s, pos, vel)
+        if self.loss.any():
+            alive = alive & (self.world.rng.random(len(self.names)) >= self.loss)
         self.last_pos[alive] = pos[idx][alive] + self.frame_offset[alive]
         self.last_vel[alive] = vel[idx][alive]
         self.last_stamp[alive] = t_s
+        # Status as last heard: a lost or silent link shows old values (and an old stamp), not zeros.
+        self.last_battery[alive] = f.battery_v[idx][alive]
+        self.last_flying[alive] = f.is_flying[idx][alive]
+        self.last_locked[alive] = f.locked[idx][alive]
+        self.last_tumbled[alive] = f.tumbled[idx][alive]
         arr = lambda a: _ro(a.copy())  # noqa: E731
-        flying = np.where(alive, f.is_flying[idx], False)
         return SwarmSnapshot(t_s, self.names, arr(self.last_pos), arr(self.last_vel), arr(self.last_stamp),
-                             _ro(np.where(alive, f.battery_v[idx], np.nan)), _ro(flying),
-                             _ro(f.locked[idx].copy()), _ro(f.tumbled[idx].copy()))
+                             arr(self.last_battery), arr(self.last_flying), arr(self.last_locked),
+                             arr(self.last_tumbled))
+
+    def _delayed(self, t_s: float, pos: np.ndarray, vel: np.ndarray):
+        """The estimate as measured latency_s ago (linear between the two bracketing samples)."""
+        self._hist.append((t_s, pos, vel))
+        horizon = t_s - float(self.latency_s.max()) - 1.0
+        while len(self._hist) > 2 and self._hist[1][0] < horizon:
+            self._hist.pop(0)
+        ts = np.array([h[0] for h in self._hist])
+        P = np.stack([h[1] for h in self._hist])
+        V = np.stack([h[2] for h in self._hist])
+        out_p, out_v = pos.copy(), vel.copy()
+        for k, i in enumerate(self._idx):
+            if self.latency_s[k] <= 0:
+                continue
+            tq = t_s - self.latency_s[k]
+            j = int(np.searchsorted(ts, tq))
+            if j == 0:
+                out_p[i], out_v[i] = P[0, i], V[0, i]
+            elif j >= len(ts):
+                out_p[i], out_v[i] = P[-1, i], V[-1, i]
+            else:
+                w = (tq - ts[j - 1]) / (ts[j] - ts[j - 1])
+                out_p[i] = P[j - 1, i] + w * (P[j, i] - P[j - 1, i])
+                out_v[i] = V[j - 1, i] + w * (V[j, i] - V[j - 1, i])
+        return out_p, out_v
 
     def _targets(self, names: Iterable[str]) -> list[tuple[int, int]]:
         out = []
@@ -193,13 +253,28 @@ class SimSwarmLink:
         if len(ks) == 0:
             return
         ok = self.connected[ks] & ~self.silent[ks]
+        if self.loss.any():
+            ok &= self.world.rng.random(len(ks)) >= self.loss[ks]
         ks_ok = ks[ok]
         pos = batch.pos_m[ok] - self.frame_offset[ks_ok]
-        if batch.kind is SetpointKind.FULL_STATE:
-            self.world.fleet.set_full_state_batch(self._idx[ks_ok], t, pos, batch.vel_m_s[ok], batch.acc_m_s2[ok])
-        else:
-            self.world.fleet.set_position_batch(self._idx[ks_ok], t, pos)
+        vel, acc = batch.vel_m_s[ok], batch.acc_m_s2[ok]
         self.sent[ks_ok] += 1
+        fleet = self.world.fleet
+        if not self.latency_s[ks_ok].any():
+            self._apply(fleet, batch.kind, self._idx[ks_ok], t, pos, vel, acc)
+            return
+        for delay in np.unique(self.latency_s[ks_ok]):
+            m = self.latency_s[ks_ok] == delay
+            idx = self._idx[ks_ok][m]
+            args = (pos[m], vel[m], acc[m])
+            self.world.deliver(t + delay, lambda tt, idx=idx, args=args: self._apply(fleet, batch.kind, idx, tt, *args))
+
+    @staticmethod
+    def _apply(fleet, kind, idx, t, pos, vel, acc):
+        if kind is SetpointKind.FULL_STATE:
+            fleet.set_full_state_batch(idx, t, pos, vel, acc)
+        else:
+            fleet.set_position_batch(idx, t, pos)
 
     def takeoff(self, names, height_m: float, duration_s: float) -> None:
         t = self.world.sync()
