@@ -8,7 +8,8 @@ read ("fully connected") → estimator in the WORLD frame: `kalman.initialX/Y/Z`
 `uavs.<name>.initial_pos_m`, `kalman.initialYaw` = `initial_yaw_deg` in radians, then
 `kalman.resetEstimation` 1 → 0, and we wait for the echo of the last write → two log blocks
 (`stateEstimate.x/y/z/vx/vy/vz`, 6 floats = 24 of the 26 bytes a block may carry, every 50 ms;
-`pm.vbat`, `pm.state`, `supervisor.info` every 200 ms) → the first state sample. A UAV that fails any
+`pm.vbat`, `pm.state`, `supervisor.info`, `kalman.varPX/PY/PZ`, 19 bytes, every 200 ms, so the
+20 Hz path stays one 24-byte packet) → the first state sample. A UAV that fails any
 step or misses the deadline is reported (name → reason) and closed in the background; it never
 blocks the others. Because the estimate is put in the world frame at reset, nothing downstream
 converts frames; a UAV must stand still at its configured start when `connect` runs.
@@ -24,6 +25,21 @@ cflib's CPU per link); one keepalive thread for the whole swarm pings every UAV 
 which keeps the firmware's 1 s "host connected" timer alive between streaming phases and still
 measures the latency. cflib does not notice a silent UDP peer, so `gs` itself watches the age of
 each estimate (`SwarmSnapshot.stamp_s`, and `health()["estimate_age_s"]`).
+
+Pre-flight facts (`preflight_info`) come from what connecting already read and the status
+mailbox, so the mission may ask every tick: protocol version (cflib's platform query at connect),
+Flow deck (the param `deck.bcFlow2`, read once at connect, as the firmware sets it at boot),
+battery, Kalman variances, the supervisor's can-fly bit, the estimate's age.
+
+Bench measurements (`bench_probe`, for `gs bench`) run on the caller's thread with the motors
+off: echo packets (15/0, header 0xB5, so cflib's own latency callback ignores them), zero-thrust
+legacy RPYT setpoints whose roll angle encodes a sequence number, read back through a temporary
+100 Hz log block (`ctrltarget.roll`, `stabilizer.thrust`). Thrust 0 is what cflib's `close_link`
+sends and what the firmware's PID turns into zero output (it zeroes the attitude terms when the
+thrust setpoint is 0), yet the roll setpoint still reaches `ctrltarget`. A position setpoint
+would not do: the position controller never commands less than its minimum thrust, so the
+propellers would spin. If the UAV nevertheless reports thrust or flying, the probe stops at once
+and sends the stop setpoint.
 
 Takeover for `inject_fault(name, LAND)` (works on real hardware): the driver drops the mission's
 setpoints for that UAV from then on and lands it (notify-setpoint-stop, then HL land). `MOTORS`
@@ -57,15 +73,21 @@ STATE_LOG_PERIOD_MS = 50  # 20 Hz state estimate
 STATUS_LOG_PERIOD_MS = 200  # 5 Hz battery and supervisor state
 STATE_VARS = (("stateEstimate.x", "float"), ("stateEstimate.y", "float"), ("stateEstimate.z", "float"),
               ("stateEstimate.vx", "float"), ("stateEstimate.vy", "float"), ("stateEstimate.vz", "float"))
-STATUS_VARS = (("pm.vbat", "float"), ("pm.state", "int8_t"), ("supervisor.info", "uint16_t"))
+STATUS_VARS = (("pm.vbat", "float"), ("pm.state", "int8_t"), ("supervisor.info", "uint16_t"),
+               ("kalman.varPX", "float"), ("kalman.varPY", "float"), ("kalman.varPZ", "float"))  # 19 of 26 bytes
+BENCH_VARS = (("ctrltarget.roll", "float"), ("stabilizer.thrust", "float"))
+BENCH_LOG_PERIOD_MS = 10  # the round trip's resolution
+BENCH_ECHO_HEADER = 0xB5  # cflib's latency ping uses 0x00 with the same '<Bd' layout
+BENCH_ROLL0_DEG, BENCH_ROLL_STEP_DEG, BENCH_ROLL_CODES = 0.5, 0.01, 400  # 0.50 .. 4.49 deg, thrust 0
 KEEPALIVE_PERIOD_S = 0.25
 ESTIMATOR_RESET_TIMEOUT_S = 3.0
 EMERGENCY_STOP_REPEATS = 3  # unacknowledged: repeat against packet loss
 # supervisor.info bits (firmware supervisor.h)
 SB_IS_FLYING, SB_IS_TUMBLED, SB_IS_LOCKED, SB_CAN_FLY = 4, 5, 6, 3
+LINKCTRL_PORT, ECHO_CHANNEL = 15, 0
 
 _NAN_STATE = (math.nan,) * 6 + (-math.inf,)
-_NAN_STATUS = (math.nan, -1, 0, -math.inf)
+_NAN_STATUS = (math.nan, -1, 0, math.nan, math.nan, math.nan, -math.inf)  # vbat, pm.state, info, var xyz, stamp
 _cflib_lock = threading.Lock()
 _cflib_ready = False
 
@@ -121,7 +143,7 @@ class _Uav:
     initial_yaw_deg: float
     cf: object = None
     state: tuple = _NAN_STATE  # mailbox: x, y, z, vx, vy, vz, stamp_s
-    status: tuple = _NAN_STATUS  # mailbox: vbat, pm.state, supervisor.info, stamp_s
+    status: tuple = _NAN_STATUS  # mailbox: vbat, pm.state, supervisor.info, kalman var x/y/z, stamp_s
     fully_connected: threading.Event = field(default_factory=threading.Event)
     first_state: threading.Event = field(default_factory=threading.Event)
     reset_acked: threading.Event = field(default_factory=threading.Event)
@@ -136,6 +158,8 @@ class _Uav:
     state_rx: int = 0
     status_rx: int = 0
     log_configs: list = field(default_factory=list)
+    probe: object = None  # the running bench probe's _ProbeState, written by cflib callbacks
+    echo_cb: object = None
 
 
 class CflibSwarmLink:
@@ -257,7 +281,9 @@ class CflibSwarmLink:
             u.first_state.set()
 
         def on_status(ts, data, conf, u=u):
-            u.status = (data.get("pm.vbat", math.nan), data.get("pm.state", -1), data.get("supervisor.info", 0),
+            g = data.get
+            u.status = (g("pm.vbat", math.nan), g("pm.state", -1), g("supervisor.info", 0),
+                        g("kalman.varPX", math.nan), g("kalman.varPY", math.nan), g("kalman.varPZ", math.nan),
                         clock_now())
             u.status_rx += 1
 
@@ -308,9 +334,9 @@ class CflibSwarmLink:
     def read(self, t_s: float) -> SwarmSnapshot:
         uavs = self._uavs
         st = np.array([u.state for u in uavs], float).reshape(-1, 7)
-        ss = np.array([u.status for u in uavs], float).reshape(-1, 4)
+        ss = np.array([u.status for u in uavs], float).reshape(-1, 7)
         info = ss[:, 2].astype(np.int64)
-        have_status = np.isfinite(ss[:, 3])
+        have_status = np.isfinite(ss[:, 6])
         pos = _ro(st[:, 0:3].copy())
         vel = _ro(st[:, 3:6].copy())
         stamp = _ro(st[:, 6].copy())
@@ -396,6 +422,193 @@ class CflibSwarmLink:
         else:  # pragma: no cover - the enum is closed
             raise NotSupportedError(f"fault mode {mode!r}")
 
+    # --- pre-flight facts and bench measurements ------------------------------------------------
+
+    def preflight_info(self, names: Iterable[str]) -> dict[str, dict]:
+        """Facts for `groundstation.safety.preflight_checks`, per UAV; never blocks (see module doc)."""
+        now = self._clock.now()
+        out: dict[str, dict] = {}
+        for name in names:
+            u = self._by_name[name]
+            if not u.ready or u.lost is not None:
+                out[name] = {"connected": False, "reason": u.lost or u.error or "not connected"}
+                continue
+            vbat, _, info, vx, vy, vz, status_stamp = u.status
+            have_status = math.isfinite(status_stamp)
+            out[name] = {
+                "connected": True,
+                "protocol_version": u.cf.platform.get_protocol_version(),
+                "flow_deck": _flow_deck_present(u.cf),
+                "battery_v": float(vbat) if have_status else None,
+                "kalman_var_m2": [float(vx), float(vy), float(vz)] if have_status else None,
+                "can_fly": bool((int(info) >> SB_CAN_FLY) & 1) if have_status else None,
+                "estimate_age_s": now - u.state[6],
+            }
+        return out
+
+    def bench_probe(self, names: Iterable[str], duration_s: float, echo_hz: float = 50.0,
+                    setpoint_hz: float = 20.0, answer_timeout_s: float = 0.5,
+                    start_timeout_s: float = 2.0) -> dict[str, dict]:
+        """Measure each UAV's link for `duration_s`, motors off (module docstring): raw numbers per UAV.
+
+        Keys: window_s; echo_sent, echo_rtt_s (one per answered echo); setpoints_sent,
+        setpoints_seen, roundtrip_s (send → first ctrltarget.roll sample with that value),
+        ctrl_samples, ctrl_mismatches (samples after the first match with a value never sent);
+        log_received / log_expected (every log block of this UAV during the window: the state
+        and status blocks and the probe's own); state_rate_hz; max_thrust, flying_seen;
+        aborted (None, or why the probe stopped early); error (a UAV that could not be probed).
+        """
+        _init_cflib()
+        from cflib.crazyflie.log import LogConfig
+        from cflib.crtp.crtpstack import CRTPPacket
+
+        uavs = self._ready(names)
+        out: dict[str, dict] = {n: {"error": "not connected"} for n in names if not self._by_name[n].ready}
+        states: list[_ProbeState] = []
+        for u in uavs:
+            st = _ProbeState(u)
+            if self._start_probe_block(u, st, LogConfig):
+                states.append(st)
+            else:
+                out[u.name] = {"error": st.error}
+        deadline = time.monotonic() + start_timeout_s
+        for st in states:
+            if not st.started.wait(max(0.0, deadline - time.monotonic())):
+                st.error = st.error or "the bench log block did not start"
+        for st in [s for s in states if s.error]:
+            out[st.u.name] = {"error": st.error}
+        states = [s for s in states if not s.error]
+        clock = self._clock
+        t0 = clock.now()
+        for st in states:
+            st.begin(t0)
+        echo_dt, sp_dt = 1.0 / echo_hz, 1.0 / setpoint_hz
+        k_echo = k_sp = 0
+        aborted = None
+        t_end = t0 + duration_s
+        while True:
+            t_echo, t_sp = t0 + k_echo * echo_dt, t0 + k_sp * sp_dt
+            t_next = min(t_echo, t_sp)
+            if t_next >= t_end:
+                break
+            clock.sleep_until(t_next)
+            unsafe = [s for s in states if s.unsafe]
+            if unsafe:
+                aborted = "motors reported running: " + ", ".join(
+                    f"{s.u.name} (thrust {s.max_thrust:g}{', flying' if s.flying_seen else ''})" for s in unsafe)
+                log.error("bench: %s; stopping every UAV", aborted)
+                for s in states:
+                    s.u.cf.commander.send_stop_setpoint()
+                break
+            if t_echo <= t_sp:
+                for st in states:
+                    pk = CRTPPacket()
+                    pk.set_header(LINKCTRL_PORT, ECHO_CHANNEL)
+                    pk.data = struct.pack("<Bd", BENCH_ECHO_HEADER, float(k_echo))
+                    st.echo_sent_s[k_echo] = clock.now()
+                    st.u.cf.send_packet(pk)
+                k_echo += 1
+            else:
+                roll = _bench_roll_deg(k_sp)
+                for st in states:
+                    st.roll_sent_s[roll] = clock.now()
+                    st.sent_values.add(roll)
+                    st.seen_values.discard(roll)  # the codes wrap after BENCH_ROLL_CODES setpoints
+                    st.u.cf.commander.send_setpoint(roll, 0.0, 0.0, 0)  # thrust 0: motors off
+                    st.setpoints_sent += 1
+                k_sp += 1
+        t_stop = clock.now()
+        for st in states:
+            st.close(t_stop)
+        # Late answers to requests sent in the window still count, up to the answer timeout.
+        if aborted is None:
+            clock.sleep_until(t_stop + answer_timeout_s)
+        window_s = t_stop - t0
+        for st in states:
+            u = st.u
+            self._stop_probe_block(u, st)
+            expected = window_s * (1000.0 / STATE_LOG_PERIOD_MS + 1000.0 / STATUS_LOG_PERIOD_MS
+                                   + (1000.0 / BENCH_LOG_PERIOD_MS if st.has_ctrl else 0.0))
+            rtts = [st.echo_rx_s[k] - st.echo_sent_s[k] for k in st.echo_rx_s
+                    if k in st.echo_sent_s and st.echo_rx_s[k] - st.echo_sent_s[k] <= answer_timeout_s]
+            out[u.name] = {
+                "window_s": window_s,
+                "echo_sent": len(st.echo_sent_s),
+                "echo_rtt_s": sorted(rtts),
+                "setpoints_sent": st.setpoints_sent,
+                "setpoints_seen": len(st.roundtrip_s),
+                "roundtrip_s": sorted(st.roundtrip_s),
+                "ctrl_samples": st.ctrl_samples,
+                "ctrl_mismatches": st.ctrl_mismatches,
+                "has_ctrltarget": st.has_ctrl,
+                "log_received": (st.state_rx_end - st.state_rx0) + (st.status_rx_end - st.status_rx0) + st.ctrl_in_window,
+                "log_expected": expected,
+                "state_rate_hz": (st.state_rx_end - st.state_rx0) / window_s if window_s > 0 else math.nan,
+                "max_thrust": st.max_thrust,
+                "flying_seen": st.flying_seen,
+                "aborted": aborted,
+                "error": None,
+            }
+        return out
+
+    def _start_probe_block(self, u: _Uav, st: "_ProbeState", LogConfig) -> bool:
+        from cflib.crtp.crtpstack import CRTPPort
+
+        if u.echo_cb is None:
+            def on_echo(pk, u=u):
+                p = u.probe
+                if p is None or len(pk.data) != 9:
+                    return
+                header, seq = struct.unpack("<Bd", pk.data)
+                if header == BENCH_ECHO_HEADER:
+                    p.echo_rx_s.setdefault(int(seq), self._clock.now())
+
+            u.echo_cb = on_echo
+            u.cf.add_header_callback(on_echo, CRTPPort.LINKCTRL, ECHO_CHANNEL)
+        toc = u.cf.log.toc
+        conf = LogConfig(name="gs_bench", period_in_ms=BENCH_LOG_PERIOD_MS)
+        for v, fetch_as in BENCH_VARS:
+            if toc.get_element_by_complete_name(v) is not None:
+                conf.add_variable(v, fetch_as)
+        st.has_ctrl = any(v.name == "ctrltarget.roll" for v in conf.variables)
+        if not conf.variables:
+            st.started.set()
+            return True
+        clock_now = self._clock.now
+
+        def on_data(ts, data, conf, st=st):
+            st.on_ctrl(clock_now(), data.get("ctrltarget.roll"), data.get("stabilizer.thrust", 0.0))
+
+        def on_started(conf, started, st=st):
+            if started:
+                st.started.set()
+
+        def on_error(conf, msg, st=st):
+            st.error = f"bench log block: {msg}"
+            st.started.set()
+
+        try:
+            u.cf.log.add_config(conf)
+            conf.data_received_cb.add_callback(on_data)
+            conf.started_cb.add_callback(on_started)
+            conf.error_cb.add_callback(on_error)
+            u.probe = st
+            conf.start()
+        except (KeyError, AttributeError) as exc:
+            st.error = f"bench log block: {exc}"
+            u.probe = None
+            return False
+        st.conf = conf
+        return True
+
+    def _stop_probe_block(self, u: _Uav, st: "_ProbeState") -> None:
+        u.probe = None
+        if st.conf is not None and u.cf.link is not None:
+            try:
+                st.conf.delete()
+            except (KeyError, AttributeError) as exc:
+                log.debug("%s: bench log block delete: %s", u.name, exc)
+
     def health(self) -> dict[str, dict[str, float]]:
         now = self._clock.now()
         out = {}
@@ -404,7 +617,7 @@ class CflibSwarmLink:
             out[u.name] = {
                 "connected": float(u.ready and u.lost is None),
                 "estimate_age_s": now - u.state[6],
-                "status_age_s": now - u.status[3],
+                "status_age_s": now - u.status[6],
                 "setpoints_sent": float(u.setpoints_sent),
                 "state_packets": float(u.state_rx),
                 "status_packets": float(u.status_rx),
@@ -442,6 +655,85 @@ def _close_one(cf) -> None:
         cf.close_link()
     except (OSError, RuntimeError, AttributeError) as exc:  # a link already torn down by cflib
         log.debug("close_link: %s", exc)
+
+
+def _flow_deck_present(cf) -> bool | None:
+    """deck.bcFlow2 == 1, from the values cflib read at connect; False if the firmware has no such param."""
+    try:
+        return int(float(cf.param.get_value("deck.bcFlow2", timeout=0.1))) == 1
+    except KeyError:
+        return False
+    except (ValueError, TypeError) as exc:
+        log.warning("deck.bcFlow2: unreadable value (%s)", exc)
+        return None
+
+
+def _bench_roll_deg(k: int) -> float:
+    """The roll angle coding bench setpoint k, as the float32 the Crazyflie logs back."""
+    v = BENCH_ROLL0_DEG + (k % BENCH_ROLL_CODES) * BENCH_ROLL_STEP_DEG
+    return struct.unpack("<f", struct.pack("<f", v))[0]
+
+
+class _ProbeState:
+    """One UAV's bench probe; `on_ctrl` and the echo callback run on cflib's threads (append only)."""
+
+    def __init__(self, u: _Uav):
+        self.u = u
+        self.started = threading.Event()
+        self.error: str | None = None
+        self.conf = None
+        self.has_ctrl = False
+        self.t0 = math.inf
+        self.t_stop = math.inf
+        self.echo_sent_s: dict[int, float] = {}
+        self.echo_rx_s: dict[int, float] = {}
+        self.roll_sent_s: dict[float, float] = {}
+        self.sent_values: set[float] = set()
+        self.seen_values: set[float] = set()
+        self.roundtrip_s: list[float] = []
+        self.setpoints_sent = 0
+        self.ctrl_samples = 0
+        self.ctrl_in_window = 0
+        self.ctrl_mismatches = 0
+        self.matched_once = False
+        self.max_thrust = 0.0
+        self.flying_seen = False
+        self.state_rx0 = self.status_rx0 = self.state_rx_end = self.status_rx_end = 0
+
+    @property
+    def unsafe(self) -> bool:
+        return self.max_thrust > 0.0 or self.flying_seen
+
+    def begin(self, t0: float) -> None:
+        self.t0 = t0
+        self.state_rx0, self.status_rx0 = self.u.state_rx, self.u.status_rx
+
+    def close(self, t_stop: float) -> None:
+        self.t_stop = t_stop
+        self.state_rx_end, self.status_rx_end = self.u.state_rx, self.u.status_rx
+        info = int(self.u.status[2])
+        self.flying_seen |= bool((info >> SB_IS_FLYING) & 1)
+
+    def on_ctrl(self, t: float, roll, thrust) -> None:
+        if t < self.t0:
+            return
+        if t <= self.t_stop:
+            self.ctrl_in_window += 1
+        if thrust is not None and math.isfinite(thrust):
+            self.max_thrust = max(self.max_thrust, float(thrust))
+        if (int(self.u.status[2]) >> SB_IS_FLYING) & 1:
+            self.flying_seen = True
+        if roll is None:
+            return
+        self.ctrl_samples += 1
+        sent = self.roll_sent_s.get(roll)
+        if sent is not None:
+            self.matched_once = True
+            if roll not in self.seen_values:
+                self.seen_values.add(roll)
+                self.roundtrip_s.append(t - sent)
+        elif self.matched_once and roll not in self.sent_values:
+            self.ctrl_mismatches += 1
 
 
 def _first_line(msg: str) -> str:
