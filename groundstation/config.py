@@ -191,6 +191,24 @@ class PreflightConfig:
 
 
 @dataclass(frozen=True)
+class BenchConfig:
+    """`gs bench`: what it measures (motors off) and the thresholds a UAV must meet."""
+
+    duration_s: float = _check(positive)  # measuring window when --duration is not given
+    echo_rate_hz: float = _check(positive)  # echo requests per UAV per second
+    setpoint_rate_hz: float = _check(positive)  # zero-thrust round-trip setpoints per UAV per second
+    answer_timeout_s: float = _check(positive)  # an echo unanswered this long counts as lost
+    max_latency_ms: float = _check(positive)  # echo round trip, median
+    max_latency_p99_ms: float = _check(positive)
+    min_echo_ratio: float = _check(probability)  # echo answers / requests
+    min_log_rate_ratio: float = _check(probability)  # log packets received / expected
+    max_roundtrip_ms: float = _check(positive)  # setpoint sent -> read back in ctrltarget, median
+    max_roundtrip_p99_ms: float = _check(positive)
+    min_setpoint_seen_ratio: float = _check(probability)  # setpoints read back / sent
+    preflight: bool  # also require the pre-flight checks (link, protocol, Flow deck, battery, estimator, can fly)
+
+
+@dataclass(frozen=True)
 class MetricsConfig:
     centroid_tol_m: float = _check(positive)
     rate_tol_m_s: float = _check(positive)
@@ -385,6 +403,7 @@ class Config:
     detection: DetectionConfig
     safety: SafetyConfig
     preflight: PreflightConfig
+    bench: BenchConfig
     metrics: MetricsConfig
     sim: SimConfig
     target: TargetConfig
