@@ -317,9 +317,35 @@ class _Console:
                 print(f"gs: {exc}; {self.HELP}", file=sys.stderr)
 
 
-def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None, console=None):
+class LoggedTrace:
+    """The run's arrays read back from its log after the flight, so a long real-time flight keeps
+    no per-tick history in memory (the log on disk is the history)."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self._arrays = None
+
+    def put(self, r):  # the recorder writing the log is separate; nothing kept here
+        pass
+
+    def event(self, e):
+        pass
+
+    def close(self):
+        pass
+
+    def arrays(self):
+        if self._arrays is None:
+            from groundstation.recording import read_log
+
+            self._arrays = read_log(self.path)[0]
+        return self._arrays
+
+
+def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None, console=None, log_path=None):
     """Fly one mission in real time through cflib; simulated hardware is started for UAVs without a
-    URI and for a missing target source. Returns (MissionResult, Trace, extra summary fields)."""
+    URI and for a missing target source. Returns (MissionResult, trace, extra summary fields); the
+    trace is read back from `log_path` when the run is recorded there, else kept in memory."""
     import threading
 
     from groundstation.backends import RunContext, open_swarm, open_target
@@ -358,7 +384,7 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None,
         target = open_target(target_uri, ctx)
         if hasattr(target, "wait_ready"):
             target.wait_ready(cfg.target.connect_timeout_s)
-        trace = Trace(link.names, cfg.controller.k1, cfg.controller.k2)
+        trace = LoggedTrace(log_path) if log_path else Trace(link.names, cfg.controller.k1, cfg.controller.k2)
         recorders = list(recorders) + (make_recorders(link.names, clock) if make_recorders else [])
         uav_truth = None
         if mock is not None and len(need_mock) == len(cfg.uavs):
@@ -402,7 +428,7 @@ def cmd_fly(args) -> int:
         print(f"gs fly: {cfg.name} with {len(cfg.uavs)} UAVs, {cfg.mission.duration_s:g} s tracking -> {d}/")
     console = sys.stdin if (args.console or (sys.stdin is not None and sys.stdin.isatty())) else None
     result, trace, extra = run_fly(cfg, quiet=args.quiet, make_recorders=run_recorders(args, cfg, d, "table"),
-                                   console=console)
+                                   console=console, log_path=d / "log.mcap" if cfg.recording.enabled else None)
     a = trace.arrays()
     if len(a.lateness_s):
         k = int(a.lateness_s.argmax())
