@@ -75,6 +75,16 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--no-robot", action="store_true", help="no simulated Turtlebot3")
     m.set_defaults(func=cmd_mock, scenario=None)
 
+    b = sub.add_parser("bench", help="check a swarm on the bench with motors off (link, logging, setpoint "
+                                     "round trip, battery, deck, estimator)")
+    b.add_argument("--config", metavar="FILE", help="a YAML config file (radio:// URIs for real Crazyflies)")
+    b.add_argument("--uavs", type=int, metavar="N", help="check N UAVs")
+    b.add_argument("--duration", type=float, metavar="S", help="measuring window [s] (default bench.duration_s)")
+    b.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
+    b.add_argument("--out", metavar="DIR", help="where bench.json goes (default: runs/<UTC time>/)")
+    b.add_argument("--quiet", action="store_true", help="only the FAIL lines")
+    b.set_defaults(func=cmd_bench, scenario=None)
+
     r = sub.add_parser("replay", help="read a flight log: print and write its summary and figures")
     r.add_argument("log", metavar="LOG", help="a log.mcap written by gs sim / gs fly (also one cut short by a crash)")
     r.add_argument("--out", metavar="DIR", help="where summary.json and figures/ go (default: next to the log)")
@@ -344,56 +354,52 @@ class LoggedTrace:
 
 def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None, console=None, log_path=None):
     """Fly one mission in real time through cflib; simulated hardware is started for UAVs without a
-    URI and for a missing target source. Returns (MissionResult, trace, extra summary fields); the
-    trace is read back from `log_path` when the run is recorded there, else kept in memory."""
+    URI (groundstation.hardware.cflib_uris) and for a missing target source. Returns
+    (MissionResult, trace, extra summary fields); the trace is read back from `log_path` when the
+    run is recorded there, else kept in memory."""
+    import contextlib
     import threading
 
     from groundstation.backends import RunContext, open_swarm, open_target
     from groundstation.clock import RealClock
+    from groundstation.hardware import cflib_uris, simulated_names
     from groundstation.mission import Mission
     from groundstation.trace import Trace
 
     clock = RealClock()
     ctx = RunContext(cfg, clock)
-    stop_event = stop_event or threading.Event()
-    started = []  # simulated servers we started, stopped last
-    link = target = None
-    try:
-        need_mock = [n for n, u in cfg.uavs.items() if not u.uri]
-        uris = {n: (u.uri or f"mock://{n}") for n, u in cfg.uavs.items()}
-        mock = None
-        if need_mock:
-            from drivers.simcf.mock import start_mock
-
-            mock = start_mock(cfg, need_mock)
-            started.append(mock)
-            ctx.shared["mock"] = mock
-            if not quiet:
-                print(f"gs fly: simulated Crazyflies on {', '.join(mock.uris.values())}")
+    recorders = list(recorders)
+    with contextlib.ExitStack() as stack:  # closed in reverse: recorders, target, link, then the simulators
+        uris = stack.enter_context(cflib_uris(cfg, ctx))
+        mock = ctx.shared.get("mock")
+        if mock is not None and not quiet:
+            print(f"gs fly: simulated Crazyflies on {', '.join(mock.uris.values())}")
         server = None
         target_uri = cfg.target.source
         if not target_uri:
             from drivers.simtarget.server import start_rosbridge_sim
 
-            server = start_rosbridge_sim(cfg, port=0, drive="cmd_vel")
-            started.append(server)
+            server = stack.enter_context(start_rosbridge_sim(cfg, port=0, drive="cmd_vel"))
             target_uri = server.url
             if not quiet:
                 print(f"gs fly: simulated Turtlebot3 (rosbridge) on {target_uri}")
         link = open_swarm(uris, ctx)
+        stack.callback(link.close)
         target = open_target(target_uri, ctx)
+        stack.callback(target.close)
         if hasattr(target, "wait_ready"):
             target.wait_ready(cfg.target.connect_timeout_s)
         trace = LoggedTrace(log_path) if log_path else Trace(link.names, cfg.controller.k1, cfg.controller.k2)
-        recorders = list(recorders) + (make_recorders(link.names, clock) if make_recorders else [])
+        recorders += make_recorders(link.names, clock) if make_recorders else []
+        closed = []
+        stack.callback(lambda: closed or _close_all(recorders))
         uav_truth = None
-        if mock is not None and len(need_mock) == len(cfg.uavs):
+        if mock is not None and len(simulated_names(cfg)) == len(cfg.uavs):
             order = [mock.names.index(n) for n in link.names]
             uav_truth = lambda: mock.true_positions()[order]  # noqa: E731
-        hooks = [mock.arm_events] if mock is not None else []
         mission = Mission(cfg, link, target, clock, [trace, *recorders], stop_event=stop_event,
                           uav_truth=uav_truth, target_truth=server.true_state if server else None,
-                          on_track_start=hooks)
+                          on_track_start=[mock.arm_events] if mock is not None else [])
         signals = _Signals(mission, link) if threading.current_thread() is threading.main_thread() else None
         if console is not None:
             _Console(mission, console)
@@ -405,20 +411,12 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None,
             if signals:
                 signals.restore()
         result.signals = signals.received if signals else []
-        result.recording_errors = _close_all(recorders)
-        recorders = []
+        result.recording_errors = _close_all(recorders)  # before reading the log back
+        closed.append(True)
         extra = {"timing": result.timing, "link_health": link.health()}
         if hasattr(target, "health"):
             extra["target_health"] = target.health()
         return result, trace, extra
-    finally:
-        _close_all(recorders)
-        if link is not None:
-            link.close()
-        if target is not None:
-            target.close()
-        for srv in reversed(started):
-            srv.stop()
 
 
 def cmd_fly(args) -> int:
@@ -476,6 +474,16 @@ def cmd_mock(args) -> int:
         for srv in reversed(servers):
             srv.stop()
     return EXIT_OK
+
+
+# --- gs bench -----------------------------------------------------------------------------------
+
+def cmd_bench(args) -> int:
+    from groundstation.bench import run_bench
+    from groundstation.config import load_config
+
+    cfg = load_config(file=args.config, overrides=args.set, uavs=args.uavs)
+    return run_bench(cfg, args.duration, out_dir(args), quiet=args.quiet)
 
 
 # --- gs replay ----------------------------------------------------------------------------------

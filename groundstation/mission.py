@@ -112,6 +112,8 @@ class Mission:
         self.requests: queue.Queue = queue.Queue()
         self.preflight_report: dict[str, list] = {}
         self.land_t0 = -np.inf
+        self._crit_v = np.array([config.uav_type(nm).battery_critical_v for nm in self.names])
+        self._jump2 = config.safety.estimate_jump_m ** 2
         self.stop_at = np.full(n, np.inf)  # motors off at this time for UAVs that cannot confirm a landing
 
     # --- helpers ------------------------------------------------------------------------------
@@ -321,8 +323,8 @@ class Mission:
         landing = self._mask(UavMode.LANDING)
         airborne = self._mask(*AIRBORNE_MODES)
         fence = airborne & self.fence.breached(snap.pos_m)
-        with np.errstate(invalid="ignore"):
-            jump = airborne & (np.linalg.norm(snap.pos_m - self.last_pos, axis=1) > self.cfg.safety.estimate_jump_m)
+        step = snap.pos_m - self.last_pos  # NaN rows compare False below: no warning, no failure
+        jump = airborne & (np.einsum("ij,ij->i", step, step) > self._jump2)
         battery = self._battery(snap, t_s, airborne)
         bad = watched & (stale | nonfinite | locked | grounded | low | fence | jump | battery)
         bad &= ~landing | stale  # a landing UAV is only failed when we cannot hear it any more
@@ -352,9 +354,9 @@ class Mission:
         self._separation(snap, t_s)
 
     def _battery(self, snap: SwarmSnapshot, t_s: float, airborne: np.ndarray) -> np.ndarray:
-        crit = np.array([self.cfg.uav_type(nm).battery_critical_v for nm in self.names])
-        with np.errstate(invalid="ignore"):
-            low = airborne & (snap.battery_v < crit)
+        low = airborne & (snap.battery_v < self._crit_v)
+        if not low.any() and np.isnan(self.low_battery_since).all():
+            return low
         self.low_battery_since = np.where(low, np.where(np.isnan(self.low_battery_since), t_s, self.low_battery_since),
                                           np.nan)
         return low & (t_s - self.low_battery_since >= self.cfg.safety.battery_debounce_s - 1e-9)

@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.distance import cdist
 
 from groundstation.types import SetpointBatch
 
@@ -41,10 +42,9 @@ class Fence:
         return out, np.any(out != pos_m, axis=1)
 
     def breached(self, pos_m: np.ndarray) -> np.ndarray:
-        """Rows whose position is outside the fence by more than the margin (NaN rows: False)."""
-        with np.errstate(invalid="ignore"):
-            out = np.any((pos_m < self.min_m - self.margin_m) | (pos_m > self.max_m + self.margin_m), axis=1)
-        return out & np.isfinite(pos_m).all(axis=1)
+        """Rows whose position is outside the fence by more than the margin (NaN rows: False,
+        since comparisons with NaN are false)."""
+        return ((pos_m < self.min_m - self.margin_m) | (pos_m > self.max_m + self.margin_m)).any(axis=1)
 
 
 @dataclass(frozen=True)
@@ -101,10 +101,11 @@ def close_pairs(pos_m: np.ndarray, mask: np.ndarray, distance_m: float) -> list[
     if len(idx) < 2:
         return []
     p = pos_m[idx]
-    d = np.linalg.norm(p[:, None, :] - p[None, :, :], axis=2)
-    iu, ju = np.triu_indices(len(idx), 1)
-    close = d[iu, ju] < distance_m
-    return [(int(idx[a]), int(idx[b]), float(d[a, b])) for a, b in zip(iu[close], ju[close])]
+    d2 = cdist(p, p, "sqeuclidean")
+    np.fill_diagonal(d2, np.inf)
+    a, b = np.nonzero(d2 < distance_m * distance_m)
+    keep = a < b
+    return [(int(idx[i]), int(idx[j]), float(np.sqrt(d2[i, j]))) for i, j in zip(a[keep], b[keep])]
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,31 @@
+"""`gs bench` from the command line: exit 0 on a clean mock, 1 naming the UAV and the threshold."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+pytestmark = pytest.mark.integration
+
+
+def bench(tmp_path, *sets):
+    argv = [sys.executable, "-m", "groundstation.cli", "bench", "--uavs", "2", "--duration", "2", "--out",
+            str(tmp_path), "--set", "mock.base_port=0"]
+    for s in sets:
+        argv += ["--set", s]
+    return subprocess.run(argv, capture_output=True, text=True, timeout=90)
+
+
+def test_gs_bench_passes_on_a_clean_mock_and_writes_bench_json(tmp_path):
+    p = bench(tmp_path)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "every UAV passed" in p.stdout
+    report = json.loads((tmp_path / "bench.json").read_text())
+    assert set(report["uavs"]) == {"cf1", "cf2"}
+
+
+def test_gs_bench_fails_with_30_ms_extra_latency_naming_the_uav_and_threshold(tmp_path):
+    p = bench(tmp_path, "mock.faults.latency_ms=30")
+    assert p.returncode == 1
+    assert "FAIL cf1:" in p.stdout and "bench.max_latency_ms" in p.stdout
