@@ -42,3 +42,21 @@ def test_gs_fly_detects_a_silent_link_and_a_motor_failure_by_itself(tmp_path, mo
     assert s["active_final"] == ["cf1", "cf2"]
     assert s["collisions"] == []
     assert code == 0
+
+
+def test_stale_odometry_in_gs_fly_holds_the_formation_then_lands_it(tmp_path):
+    """The simulated Turtlebot3 stops publishing /odom 3 s into tracking (a stall): after
+    target.stale_hold_s the UAVs hold in place, after target.stale_land_s they land."""
+    from groundstation.recording import read_log
+
+    code, s = fly(tmp_path, "--uavs", "3", "--duration", "20",
+                  "--set", "target.sim_server.events=[{t_s: 3, fault: stall, value: 10}]")
+    arrays, _, _ = read_log(tmp_path / "log.mcap")
+    ev = {e.kind: e for e in reversed(arrays.events)}
+    assert "target_stale" in ev and "target_lost" in ev
+    hold_to_land = ev["target_lost"].t_s - ev["target_stale"].t_s
+    assert hold_to_land == pytest.approx(3.0 - 0.5, abs=0.15)  # stale_land_s - stale_hold_s
+    holding = [e for e in arrays.events if e.kind == "mode" and "-> holding" in e.message]
+    assert len(holding) == 3
+    assert s["final_modes"] == {"cf1": "landed", "cf2": "landed", "cf3": "landed"}
+    assert s["duration_s"] < 10 and s["collisions"] == []

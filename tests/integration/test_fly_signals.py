@@ -9,6 +9,7 @@ import sys
 import threading
 import time
 
+import numpy as np
 import pytest
 
 from groundstation.recording import read_log
@@ -80,3 +81,21 @@ def test_operator_commands_on_the_console_hold_one_uav_and_land_all(tmp_path):
     assert ops == ["operator: hold cf2", "operator: land all"]
     assert any("cf2: tracking -> holding" in e.message for e in arrays.events)
     assert all(m == "landed" for m in s["final_modes"].values())
+
+
+def test_a_sigkilled_gs_fly_leaves_a_log_that_reads_up_to_its_last_flush(tmp_path):
+    proc = start_fly(tmp_path)
+    try:
+        wait_for(proc, "phase: track")
+        time.sleep(2.5)
+        killed_at = time.monotonic()
+        proc.kill()
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    arrays, _, meta = read_log(tmp_path / "log.mcap")
+    track = arrays.phase == "track"
+    assert track.sum() >= 20  # at least ~1 s of the 2.5 s of tracking survived the kill
+    assert arrays.t_s[-1] - arrays.t_s[np.flatnonzero(track)[0]] >= 1.0
+    assert not (tmp_path / "summary.json").exists()
