@@ -109,6 +109,9 @@ bench:                       # gs bench: link and setpoint checks on the bench, 
   min_setpoint_seen_ratio: 0.9  # setpoints read back / sent (as the receive rate)
   preflight: true            # also require the pre-flight checks (preflight: section)
 
+radio:                       # gs fly prints the expected packets per Crazyradio before takeoff
+  budget_packets_per_s: 300.0  # up + down per Crazyradio on cflib 0.1.34 (no inline mode); over it: a warning
+
 metrics:                     # what "converged" means in summary.json
   centroid_tol_m: 0.1        # formation centre within this of the target (x-y)
   rate_tol_m_s: 0.05         # every pairwise distance changing slower than this

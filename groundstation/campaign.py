@@ -637,7 +637,9 @@ def campaign_report(rows: Sequence[Mapping], params: Sequence[RunParams], base: 
             for n in sorted({r["n_uavs"] for r in ok})}
     return {
         **meta,
-        "ranges": {k: list(v) if isinstance(v, tuple) else v for k, v in RANGES.items()},
+        "ranges": {**{k: list(v) if isinstance(v, tuple) else v for k, v in RANGES.items()},
+                   "v_m_s": [0.0, cfg0.target.max_speed_m_s],
+                   "omega_rad_s": [-cfg0.target.max_omega_rad_s, cfg0.target.max_omega_rad_s]},
         "collision_distance_m": cfg0.safety.collision_distance_m,
         "errors": [{"index": r["index"], "error": r["error"]} for r in rows if r.get("error")],
         "collisions": {"runs_with_collision": len(coll_runs),

@@ -209,6 +209,13 @@ class BenchConfig:
 
 
 @dataclass(frozen=True)
+class RadioConfig:
+    """Packet budget per Crazyradio (groundstation.radio_budget; printed by gs fly before takeoff)."""
+
+    budget_packets_per_s: float = _check(positive)  # up + down packets one Crazyradio carries with cflib
+
+
+@dataclass(frozen=True)
 class MetricsConfig:
     centroid_tol_m: float = _check(positive)
     rate_tol_m_s: float = _check(positive)
@@ -404,6 +411,7 @@ class Config:
     safety: SafetyConfig
     preflight: PreflightConfig
     bench: BenchConfig
+    radio: RadioConfig
     metrics: MetricsConfig
     sim: SimConfig
     target: TargetConfig
