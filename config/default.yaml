@@ -212,6 +212,7 @@ recording:                   # the flight log DIR/log.mcap (MCAP, protobuf; open
   flush_interval_s: 1.0      # [s] ... or after this long: a killed run loses at most this much
   queue_max_records: 1200    # [records] writer-thread backlog (60 s at 20 Hz); beyond it records are dropped, never the tick delayed
   viewer_topics: true        # also write Foxglove poses, /tf, scene and per-UAV status (false: only what gs replay needs)
+  viewer_rate_hz: 10.0       # [Hz] ... at most this often: smooth in 3-D; every tick's data is in /gs/tick regardless
 
 replay:
   filter_order: 4            # Butterworth low-pass order (zero phase: applied forward and back)

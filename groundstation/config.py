@@ -297,6 +297,7 @@ class RecordingConfig:
     flush_interval_s: float = _check(positive)  # close the open chunk at least this often (crash loss bound)
     queue_max_records: int = _check(positive)  # ticks + events buffered for the writer thread
     viewer_topics: bool  # also write Foxglove geometry and per-UAV status topics
+    viewer_rate_hz: float = _check(positive)  # ... at most this often (mission time)
 
 
 @dataclass(frozen=True)

@@ -44,6 +44,7 @@ import io
 import json
 import logging
 import mmap
+import math
 import queue
 import struct
 import threading
@@ -195,6 +196,10 @@ class McapRecorder:
         self.names = tuple(names)
         self._clock_src = clock
         self._viewer = rc.viewer_topics
+        # Viewer topics at most every `viewer_period_s` of mission time: 3-D views need ~10 Hz, and
+        # each tick's full data is in /gs/tick anyway (gs replay --rerun plots it at full rate).
+        self._viewer_period_s = 1.0 / rc.viewer_rate_hz
+        self._viewer_next_s = -math.inf
         self._flush_interval_s = rc.flush_interval_s
         self._queue: queue.Queue = queue.Queue(maxsize=rc.queue_max_records)
         self._closed = False
@@ -408,7 +413,8 @@ class McapRecorder:
         pub = clk.ns(r.t_s)
         self._add(TICK_TOPIC, tick_arrays_from_record(r, self.names, self._gs.TickArrays), log_ns, pub)
         self._write_transitions(r, log_ns, pub)
-        if self._viewer:
+        if self._viewer and r.t_s >= self._viewer_next_s - 1e-9:
+            self._viewer_next_s = max(self._viewer_next_s, r.t_s) + self._viewer_period_s
             self._write_viewer(r, log_ns, pub, clk)
 
     def _write_transitions(self, r: TickRecord, log_ns: int, pub: int) -> None:

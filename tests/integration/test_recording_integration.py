@@ -67,7 +67,7 @@ def test_a_sigkilled_writer_leaves_a_log_read_up_to_the_last_flush(tmp_path):
 def test_the_log_converts_with_the_rerun_cli_into_entities_with_poses(tmp_path, rerun_env):
     from rerun.chunk import RrdReader
 
-    cfg = load_config()
+    cfg = load_config(overrides=["recording.viewer_rate_hz=20"])  # a pose every tick
     path = tmp_path / "log.mcap"
     with open_recorder(path, cfg, names_for(3)) as rec:
         for item in synthetic_records(3, 60):

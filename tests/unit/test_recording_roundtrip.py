@@ -20,7 +20,7 @@ from pathlib import Path
 
 @pytest.fixture(scope="module")
 def cfg():
-    return load_config()
+    return load_config(overrides=["recording.viewer_rate_hz=20"])  # viewer topics every tick
 
 
 def record_both(path, cfg, items, names):
@@ -82,6 +82,15 @@ def test_the_log_has_foxglove_geometry_and_project_topics(tmp_path, cfg):
     assert info["/cf2/status"]["schema"] == "gs.UavStatus"
     assert info["/swarm/status"]["messages"] == 40
     assert info["/gs/transition"]["messages"] >= 4  # initial modes and phase, then changes
+
+
+def test_viewer_topics_are_written_at_most_at_their_rate_while_every_tick_is_kept(tmp_path):
+    cfg10 = load_config(overrides=["recording.viewer_rate_hz=5"])
+    names = names_for(2)
+    record_both(tmp_path / "log.mcap", cfg10, synthetic_records(2, 40), names)  # 2 s at 20 Hz
+    info = log_info(tmp_path / "log.mcap")
+    assert info["/gs/tick"]["messages"] == 40
+    assert info["/swarm/status"]["messages"] == 10
 
 
 def test_log_times_are_recording_times_and_publish_times_measurement_times(tmp_path, cfg):
