@@ -155,14 +155,16 @@ def _print_summary(s: dict, stream=sys.stdout) -> None:
     print("\n".join(lines), file=stream)
 
 
-def run_recorders(args, cfg, d: Path, style: str):
-    """The recorders a CLI run adds to its in-memory trace: the log, the live view, the status."""
+def run_recorders(args, cfg, d: Path, style: str, realtime: bool):
+    """The recorders a CLI run adds to its in-memory trace: the log, the live view, the status.
+    In real time the log is written on its own thread (the tick never waits on the disk); in
+    virtual time nothing waits, so it is written inline and no record can be dropped."""
     def make(names, clock):
         out = []
         if cfg.recording.enabled:
             from groundstation.recording import open_recorder
 
-            out.append(open_recorder(d / "log.mcap", cfg, names, clock=clock))
+            out.append(open_recorder(d / "log.mcap", cfg, names, clock=clock, threaded=realtime))
         if args.viz:
             from groundstation.viz import open_live_view
 
@@ -262,7 +264,7 @@ def cmd_sim(args) -> int:
     if not args.quiet:
         print(f"gs sim: {cfg.name} with {len(cfg.uavs)} UAVs, {cfg.mission.duration_s:g} s tracking -> {d}/")
     wall0 = time.perf_counter()
-    result, trace = run_sim(cfg, make_recorders=run_recorders(args, cfg, d, "progress"))
+    result, trace = run_sim(cfg, make_recorders=run_recorders(args, cfg, d, "progress", realtime=False))
     wall = time.perf_counter() - wall0
     sim_s = trace.arrays().t_s[-1] - trace.arrays().t_s[0] if trace._rows else 0.0
     return finish_run(d, cfg, trace, result, {"wall_s": wall, "realtime_factor": sim_s / wall if wall > 0 else None},
@@ -425,7 +427,7 @@ def cmd_fly(args) -> int:
     if not args.quiet:
         print(f"gs fly: {cfg.name} with {len(cfg.uavs)} UAVs, {cfg.mission.duration_s:g} s tracking -> {d}/")
     console = sys.stdin if (args.console or (sys.stdin is not None and sys.stdin.isatty())) else None
-    result, trace, extra = run_fly(cfg, quiet=args.quiet, make_recorders=run_recorders(args, cfg, d, "table"),
+    result, trace, extra = run_fly(cfg, quiet=args.quiet, make_recorders=run_recorders(args, cfg, d, "table", realtime=True),
                                    console=console, log_path=d / "log.mcap" if cfg.recording.enabled else None)
     a = trace.arrays()
     if len(a.lateness_s):
