@@ -80,6 +80,7 @@ BENCH_LOG_PERIOD_MS = 10  # the round trip's resolution
 BENCH_ECHO_HEADER = 0xB5  # cflib's latency ping uses 0x00 with the same '<Bd' layout
 BENCH_ROLL0_DEG, BENCH_ROLL_STEP_DEG, BENCH_ROLL_CODES = 0.5, 0.01, 400  # 0.50 .. 4.49 deg, thrust 0
 KEEPALIVE_PERIOD_S = 0.25
+LATENCY_RING_TICKS = 1200  # state-to-setpoint latencies kept for latency_stats(): 60 s at 20 Hz, fixed memory
 ESTIMATOR_RESET_TIMEOUT_S = 3.0
 EMERGENCY_STOP_REPEATS = 3  # unacknowledged: repeat against packet loss
 # supervisor.info bits (firmware supervisor.h)
@@ -180,6 +181,10 @@ class CflibSwarmLink:
         self._keepalive_stop = threading.Event()
         self._keepalive: threading.Thread | None = None
         self._closed = False
+        self._index = {u.name: i for i, u in enumerate(self._uavs)}
+        self._read_stamps: np.ndarray | None = None  # state stamps of the last read(), for latency_stats
+        self._latency_ring = np.full((LATENCY_RING_TICKS, len(self._uavs)), np.nan)
+        self._latency_ticks = 0
 
     # --- connect --------------------------------------------------------------------------------
 
@@ -340,6 +345,7 @@ class CflibSwarmLink:
         pos = _ro(st[:, 0:3].copy())
         vel = _ro(st[:, 3:6].copy())
         stamp = _ro(st[:, 6].copy())
+        self._read_stamps = stamp
         vbat = _ro(ss[:, 0].copy())
         flying = _ro(have_status & ((info >> SB_IS_FLYING) & 1).astype(bool))
         locked = _ro(have_status & ((info >> SB_IS_LOCKED) & 1).astype(bool))
@@ -350,6 +356,7 @@ class CflibSwarmLink:
         pos = batch.pos_m.tolist()
         yaw = batch.yaw_deg.tolist()
         by_name = self._by_name
+        sent: list[int] = []
         try:
             if batch.kind is SetpointKind.FULL_STATE:
                 vel = batch.vel_m_s.tolist()
@@ -360,6 +367,7 @@ class CflibSwarmLink:
                         u.cf.commander.send_full_state_setpoint(pos[j], vel[j], acc[j], quat_xyzw_from_yaw_deg(yaw[j]),
                                                                 0.0, 0.0, full_state_rates_arg_from_rad_s(0.0))
                         u.setpoints_sent += 1
+                        sent.append(j)
             else:
                 for j, name in enumerate(batch.names):
                     u = by_name[name]
@@ -367,8 +375,30 @@ class CflibSwarmLink:
                         x, y, z = pos[j]
                         u.cf.commander.send_position_setpoint(x, y, z, yaw[j])  # yaw in degrees
                         u.setpoints_sent += 1
+                        sent.append(j)
         except struct.error as exc:
             raise LinkError(f"setpoint for {name} does not fit cflib's packet ({exc}): pos {pos[j]} m") from None
+        if sent and self._read_stamps is not None:
+            # state received (stamp of the snapshot's estimate) -> every setpoint of this tick handed to cflib
+            idx = [self._index[batch.names[j]] for j in sent]
+            row = self._latency_ring[self._latency_ticks % LATENCY_RING_TICKS]
+            row.fill(np.nan)
+            row[idx] = self._clock.now() - self._read_stamps[idx]
+            self._latency_ticks += 1
+
+    def latency_stats(self) -> dict[str, float]:
+        """State-to-setpoint latency inside gs over the last LATENCY_RING_TICKS sends: the age of the
+        estimate each setpoint was computed from when the tick's last setpoint was handed to cflib."""
+        ring = self._latency_ring[:min(self._latency_ticks, LATENCY_RING_TICKS)]
+        lat = ring[np.isfinite(ring)]
+        if not len(lat):
+            return {"samples": 0, "p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan}
+        p50, p99 = np.percentile(lat, [50, 99]) * 1e3
+        return {"samples": int(len(lat)), "p50_ms": float(p50), "p99_ms": float(p99), "max_ms": float(lat.max() * 1e3)}
+
+    def reset_latency_stats(self) -> None:
+        self._latency_ring.fill(np.nan)
+        self._latency_ticks = 0
 
     # --- high-level commands ----------------------------------------------------------------------
 

@@ -95,6 +95,19 @@ class Base:
     def config(self, extra: Sequence[str] = ()) -> Config:
         return load_config(scenario=self.scenario, file=self.file, overrides=[*self.overrides, *extra])
 
+    def snapshot(self) -> dict:
+        """The merged YAML layers (default → scenario → file) as plain data, read once. Workers build
+        every run from this, not from the files: a config file edited while a long campaign runs
+        (or missing on a remote Dask worker) cannot change or break its runs."""
+        from groundstation.config import config_dir, deep_merge, read_yaml, scenario_path
+
+        data = read_yaml(config_dir() / "default.yaml")
+        if self.scenario:
+            data = deep_merge(data, read_yaml(scenario_path(self.scenario)))
+        if self.file:
+            data = deep_merge(data, read_yaml(Path(self.file)))
+        return data
+
     def cli_args(self) -> list[str]:
         out = []
         if self.scenario:
@@ -294,6 +307,17 @@ def reproduce_commands(p: RunParams, base: "Base | Mapping | None" = None) -> di
 
 # --- one run ---------------------------------------------------------------------------------------
 
+def config_from_snapshot(data: Mapping, overrides: Sequence[str]) -> Config:
+    """A Config from `Base.snapshot()` data plus `--set` overrides, exactly as load_config layers them."""
+    from groundstation.config import apply_override, build_config, parse_override
+
+    d = dict(data)
+    for text in overrides:
+        parts, value = parse_override(text)
+        d = apply_override(d, parts, value)
+    return build_config(d, "<campaign snapshot> + --set", ("<campaign snapshot>", "--set"))
+
+
 def _quiet_worker() -> None:
     """Worker processes: the mission's per-event warnings of thousands of runs help nobody; the rows
     carry the outcome. (Only ever called inside a worker process.)"""
@@ -313,7 +337,9 @@ def execute_run(task: Mapping) -> dict:
     row = {**p.row(), **{k: None for k in OUTCOME_COLUMNS}, **task.get("tags", {})}
     t0 = time.perf_counter()
     try:
-        cfg = Base.of(task["base"]).config(p.overrides())
+        b = Base.of(task["base"])
+        ov = [*b.overrides, *p.overrides()]
+        cfg = config_from_snapshot(task["snapshot"], ov) if task.get("snapshot") is not None else b.config(p.overrides())
         result, trace = run_sim(cfg)
         s = summarize(trace.arrays(), cfg)
     except Exception as exc:  # noqa: BLE001 - recorded in the row, counted in the report
@@ -369,8 +395,8 @@ def tracking_error(a) -> tuple[float | None, float | None]:
     return float(np.sqrt(np.mean(e ** 2))), float(np.percentile(e, 95))
 
 
-def _task(p: RunParams, base: Base, quiet: bool, tags: Mapping | None = None) -> dict:
-    return {"params": p, "base": base, "quiet": quiet, "tags": dict(tags or {})}
+def _task(p: RunParams, base: Base, quiet: bool, tags: Mapping | None = None, snapshot: Mapping | None = None) -> dict:
+    return {"params": p, "base": base, "quiet": quiet, "tags": dict(tags or {}), "snapshot": snapshot}
 
 
 # --- execution -------------------------------------------------------------------------------------
@@ -586,7 +612,8 @@ def run_campaign(runs: int, seed: int = 1, jobs: int | None = None, out_dir: str
     out = Path(out_dir)
     cfg0 = b.config()
     params = [draw_run(seed, i, duration_s, b, _cfg=cfg0) for i in range(runs)]
-    tasks = [_task(p, b, quiet=executor != "serial") for p in params]
+    snap = b.snapshot()
+    tasks = [_task(p, b, quiet=executor != "serial", snapshot=snap) for p in params]
     jobs = int(jobs or os.cpu_count() or 1)
     log.info("campaign: %d runs, seed %d, %g s tracking, %d jobs on %s -> %s", runs, seed, duration_s, jobs,
              executor, out)
@@ -803,6 +830,7 @@ def run_break_map(out_dir: str | Path = "campaign", panels=DEFAULT_PANELS, seeds
     out = Path(out_dir)
     cfg0 = b.config()
     draws = [draw_run(seed, s, duration_s, b, _cfg=cfg0) for s in range(seeds)]
+    snap = b.snapshot()
     tasks, cells = [], []
     for pi, ((kx, xs), (ky, ys)) in enumerate(panels):
         for xv in xs:
@@ -812,7 +840,7 @@ def run_break_map(out_dir: str | Path = "campaign", panels=DEFAULT_PANELS, seeds
                 for p in draws:
                     pp = dataclasses.replace(p, extra=extra)
                     tasks.append(_task(pp, b, quiet=executor != "serial",
-                                       tags={"panel": pi, "x_key": kx, "x": xv, "y_key": ky, "y": yv}))
+                                       tags={"panel": pi, "x_key": kx, "x": xv, "y_key": ky, "y": yv}, snapshot=snap))
                 cells.append((pi, xv, yv))
     wall0 = time.perf_counter()
     rows = execute(tasks, jobs, executor, progress, "break-map")

@@ -36,6 +36,9 @@ def cflib_uris(cfg, ctx) -> Iterator[dict[str, str]]:
     from drivers.simcf.mock import start_mock
 
     mock = start_mock(cfg, need)
+    # Timed `mock.events` count from tracking start (the mission calls arm_events then); until
+    # then they wait, or a `t_s: 3` event would fire during connect or takeoff.
+    mock.arm_events(float("inf"))
     ctx.shared["mock"] = mock
     log.info("simulated Crazyflies: %s", ", ".join(f"{n} {u}" for n, u in mock.uris.items()))
     try:

@@ -71,6 +71,60 @@ class MockProcess:
         self.proc.join(5)
 
 
+def _sleep_loop(window_s: float, conn) -> None:
+    """Child process: a bare 20 Hz sleep loop (no work), its lateness per tick, for comparison."""
+    late = []
+    next_t = time.monotonic()
+    for _ in range(int(window_s * RATE_HZ)):
+        next_t += DT_S
+        left = next_t - time.monotonic()
+        if left > 0:
+            time.sleep(left)
+        late.append(time.monotonic() - next_t)
+    conn.send(late)
+
+
+class SleepLoopProcess:
+    """A bare sleep loop measured alongside a run (same machine, same time, its own process)."""
+
+    def __init__(self, window_s: float):
+        ctx = mp.get_context("fork")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_sleep_loop, args=(window_s, child), daemon=True)
+        self.proc.start()
+        self.window_s = window_s
+
+    def result(self) -> list[float]:
+        if not self.conn.poll(self.window_s + 10.0):
+            raise RuntimeError("the sleep loop did not report")
+        late = self.conn.recv()
+        self.proc.join(2)
+        return late
+
+
+def compare(n_uavs: int, window_s: float, mock: "MockProcess | None" = None) -> dict:
+    """gs vs bare cflib on the same `n_uavs` simulated Crazyflies (a child process), one after the other."""
+    from drivers.crazyflie import toc_cache_dir
+    from groundstation.config import load_config
+
+    logging.getLogger("cflib").setLevel(logging.ERROR)
+    cfg = load_config(uavs=n_uavs)
+    names = cfg.uav_names
+    own = mock is None
+    mock = mock or MockProcess(n_uavs)
+    try:
+        run_gs(mock, cfg, names[:1], 0.1)  # warm the TOC cache
+        cpu0 = mock.ask("cpu")
+        gs = run_gs(mock, cfg, names, window_s)
+        cpu1 = mock.ask("cpu")
+        bare = run_bare(mock, cfg, names, window_s, toc_cache_dir())
+    finally:
+        if own:
+            mock.stop()
+    gs["mock_cpu_s"] = cpu1 - cpu0
+    return {"n": n_uavs, "window_s": window_s, "gs": gs, "bare": bare}
+
+
 def _hold(cfg, names):
     pos = np.array([cfg.uavs[n].initial_pos_m for n in names], float)
     pos[:, 2] = 0.3
@@ -90,8 +144,11 @@ def run_gs(mock: MockProcess, cfg, names, window_s: float) -> dict:
     from groundstation.scheduler import Scheduler
     from groundstation.types import SetpointBatch, SetpointKind
 
+    from groundstation.controller import ControlParams, control
+
     ctx = RunContext(cfg, RealClock())
     link = open_cflib_swarm({n: mock.uris[n] for n in names}, ctx)
+    params = ControlParams.from_config(cfg.controller)
     t0 = time.monotonic()
     res = link.connect(20.0)
     connect_s = time.monotonic() - t0
@@ -102,27 +159,38 @@ def run_gs(mock: MockProcess, cfg, names, window_s: float) -> dict:
         batch = SetpointBatch(tuple(ok), SetpointKind.FULL_STATE, hold, z, z)
         time.sleep(1.0)  # warm-up: the keepalive takes over cflib's pings
         sched = Scheduler(ctx.clock, RATE_HZ)
+        active = np.ones(len(ok), bool)
+        target = np.zeros(3)
+        threads = threading.active_count()
+        sleeper = SleepLoopProcess(window_s)
+        link.reset_latency_stats()
         h0, sp0, cpu0, w0 = link.health(), mock.ask("setpoints"), time.process_time(), time.monotonic()
         for _ in range(int(window_s * RATE_HZ)):
             t = sched.wait_next()
-            link.read(t)
+            snap = link.read(t)
+            control(snap.pos_m, snap.vel_m_s, active, target, target, target, params)  # the tick's maths
             link.send(batch)
             sched.done_tick()
         cpu, wall = time.process_time() - cpu0, time.monotonic() - w0
         h1, sp1 = link.health(), mock.ask("setpoints")
+        latency = link.latency_stats()
+        sleep_late = sleeper.result()
     finally:
         link.close()
     state_hz = min((h1[n]["state_packets"] - h0[n]["state_packets"]) / wall for n in ok)
     sp_hz = min((sp1[n] - sp0[n]) / wall for n in ok)
     return {"connected": len(ok), "connect_s": connect_s, "cpu_pct_per_uav": 100 * cpu / wall / len(ok),
-            "state_hz_min": state_hz, "setpoint_hz_min": sp_hz, **_lateness_stats(sched.timing.lateness_s)}
+            "cpu_pct": 100 * cpu / wall, "threads": threads, "threads_per_uav": (threads - 1) / len(ok),
+            "state_hz_min": state_hz, "setpoint_hz_min": sp_hz, **_lateness_stats(sched.timing.lateness_s),
+            "latency_p50_ms": latency["p50_ms"], "latency_p99_ms": latency["p99_ms"],
+            "sleep_loop": _lateness_stats(sleep_late)}
 
 
 def run_bare(mock: MockProcess, cfg, names, window_s: float, cache_dir: str) -> dict:
     from cflib.crazyflie.log import LogConfig
     from cflib.crazyflie.swarm import CachedCfFactory, Swarm
 
-    from drivers.crazyflie import _init_cflib
+    from drivers.crazyflie import _close_links, _init_cflib
 
     _init_cflib()
     uris = [mock.uris[n] for n in names]
@@ -156,6 +224,8 @@ def run_bare(mock: MockProcess, cfg, names, window_s: float, cache_dir: str) -> 
         cfs = {scf.cf.link_uri: scf.cf for scf in scfs}
         order = [cfs[u] for u in uris]
         time.sleep(1.0)
+        threads = threading.active_count()
+        sleeper = SleepLoopProcess(window_s)
         c0, sp0, cpu0, w0 = dict(counts), mock.ask("setpoints"), time.process_time(), time.monotonic()
         late = []
         next_t = time.monotonic()
@@ -171,12 +241,14 @@ def run_bare(mock: MockProcess, cfg, names, window_s: float, cache_dir: str) -> 
         cpu, wall = time.process_time() - cpu0, time.monotonic() - w0
         sp1 = mock.ask("setpoints")
         c1 = dict(counts)
+        sleep_late = sleeper.result()
     finally:
-        swarm.close_links()
+        _close_links([scf.cf for scf in swarm._cfs.values()])  # side by side: Swarm closes one by one (~1 s each)
     state_hz = min((c1[u] - c0[u]) / wall for u in uris)
     sp_hz = min((sp1[n] - sp0[n]) / wall for n in names)
-    return {"connected": len(scfs), "cpu_pct_per_uav": 100 * cpu / wall / len(names), "state_hz_min": state_hz,
-            "setpoint_hz_min": sp_hz, **_lateness_stats(late)}
+    return {"connected": len(scfs), "cpu_pct_per_uav": 100 * cpu / wall / len(names), "cpu_pct": 100 * cpu / wall,
+            "threads": threads, "threads_per_uav": (threads - 1) / len(names), "state_hz_min": state_hz,
+            "setpoint_hz_min": sp_hz, **_lateness_stats(late), "sleep_loop": _lateness_stats(sleep_late)}
 
 
 def holds(r: dict) -> bool:

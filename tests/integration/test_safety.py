@@ -124,9 +124,8 @@ def test_a_nan_estimate_fails_that_uav_and_its_motors_are_stopped_when_its_landi
 
 
 def test_an_estimate_jump_is_an_estimator_fault():
-    cfg, m, result, a, s = run([])
-    world = None  # the jump: move cf1's estimate 0.5 m in one tick through the fleet's drift
-    cfg, m2, result, a, s = run([], at=[At(5.0, lambda mi: mi.link.world.fleet.add_drift(0, [0.5, 0, 0]))])
+    # The jump: cf1's estimate moves 0.5 m in one tick (through the fleet's drift offset).
+    cfg, m, result, a, s = run([], at=[At(5.0, lambda mi: mi.link.world.fleet.add_drift(0, [0.5, 0, 0]))])
     (f,) = s["failures"]
     assert f["uav"] == "cf1" and "jumped" in f["reason"]
 
@@ -144,7 +143,6 @@ def test_operator_land_and_kill_for_one_uav_or_all(command, uav, expect):
         others = [n for n in cfg.uav_names if n != uav]
         assert s["active_final"] == others
     else:
-        t_op = kinds(m, "operator")[0].t_s - a.t_s[0]
         assert s["duration_s"] < 6.0  # tracking ended at the operator's command
         assert all(mo is UavMode.LANDED for mo in result.final_modes.values())
     if command == "kill":

@@ -26,10 +26,6 @@ def test_ticks_fall_on_absolute_deadlines_without_drift():
     assert s.timing.late_ticks == 0
 
 
-class SlowOnce(VirtualClock):
-    pass
-
-
 def test_a_slow_tick_is_counted_and_missed_deadlines_are_skipped_not_burst():
     clock = VirtualClock()
     s = Scheduler(clock, 20.0)
