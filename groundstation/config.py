@@ -548,13 +548,43 @@ def deep_merge(base: dict, overlay: Mapping) -> dict:
     return out
 
 
+class _DuplicateKey(Exception):
+    def __init__(self, key, line: int):
+        super().__init__(key, line)
+        self.key, self.line = key, line
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """`yaml.SafeLoader` that refuses a mapping with the same key twice (safe_load keeps the last
+    one silently, so `cf2:` written twice would fly one UAV nobody meant)."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen = set()
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue  # `<<:` merges may be overridden by explicit keys
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    if key in seen:
+                        raise _DuplicateKey(key, key_node.start_mark.line + 1)
+                    seen.add(key)
+                except TypeError:  # unhashable: SafeLoader reports it below
+                    pass
+        return super().construct_mapping(node, deep=deep)
+
+
 def read_yaml(path: Path) -> dict:
     try:
         text = Path(path).read_text()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not valid YAML: not UTF-8 text ({exc.reason})") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+    except _DuplicateKey as exc:
+        raise ConfigError(f"{path}: duplicate key {exc.key!r} (line {exc.line}); each key may appear once") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML: {exc}") from None
     if data is None:
@@ -694,6 +724,43 @@ def build_config(data: Mapping, source: str = "<config>", sources: tuple[str, ..
     return cfg
 
 
+def ring_radius_m(n_uavs: int, k1: float, k2: float, a: float) -> float:
+    """Radius of the paper's equilibrium ring (eq. 14) for N UAVs evenly around a still target:
+    k1 R² = (k2 / 2) Σ_j (a / r_j² - 1) r_j with r_j = 2 R sin(π j / N). Both sides are monotonic
+    in R, so the root is unique; 0 for a single UAV."""
+    if n_uavs < 2:
+        return 0.0
+    chords = [2 * math.sin(math.pi * j / n_uavs) for j in range(1, n_uavs)]
+
+    def f(r):
+        return k1 * r * r - 0.5 * k2 * sum((a / (c * r) ** 2 - 1) * c * r for c in chords)
+
+    lo, hi = 1e-9, 1.0
+    while f(hi) < 0:
+        hi *= 2
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if f(mid) < 0 else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def _check_ring_fits_fence(cfg: Config, source: str) -> None:
+    """The equilibrium ring must fit inside the fence's x-y extent (as grown by `auto_grow`, like
+    safety.Fence does), or the fence would clamp the formation into itself."""
+    c, fz = cfg.controller, cfg.safety.fence
+    radius = ring_radius_m(len(cfg.uavs), c.k1, c.k2, c.a)
+    lo, hi = list(fz.min_m[:2]), list(fz.max_m[:2])
+    if fz.auto_grow and cfg.uavs:
+        for ax in (0, 1):
+            lo[ax] = min(lo[ax], min(u.initial_pos_m[ax] for u in cfg.uavs.values()) - 1.0)
+            hi[ax] = max(hi[ax], max(u.initial_pos_m[ax] for u in cfg.uavs.values()) + 1.0)
+    extent = min(h - l for l, h in zip(lo, hi))
+    if 2 * radius >= extent:
+        raise ConfigError(f"{_of(source, 'safety.fence')}: safety.fence: x-y extent {extent:.2f} m is smaller than the "
+                          f"formation: {len(cfg.uavs)} UAVs settle on a ring of radius {radius:.2f} m "
+                          f"(controller.k1 {c.k1}, k2 {c.k2}, a {c.a}); widen the fence or lower controller.a")
+
+
 def _cross_checks(cfg: Config, source: str) -> None:
     if cfg.version != CONFIG_VERSION:
         raise ConfigError(f"{_of(source, 'version')}: version: {cfg.version!r} is not supported (this gs reads version {CONFIG_VERSION})")
@@ -710,6 +777,7 @@ def _cross_checks(cfg: Config, source: str) -> None:
     if not fz.min_m[2] < cfg.controller.altitude_m < fz.max_m[2]:
         raise ConfigError(f"{_of(source, 'controller.altitude_m')}: controller.altitude_m: {cfg.controller.altitude_m!r} "
                           f"must lie inside the fence's z range ({fz.min_m[2]}, {fz.max_m[2]})")
+    _check_ring_fits_fence(cfg, source)
     for name in cfg.preflight.force:
         if name not in cfg.uavs:
             raise ConfigError(f"{_of(source, 'preflight.force')}: preflight.force: {name!r} is not one of {list(cfg.uavs)}")
