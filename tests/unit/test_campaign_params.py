@@ -141,3 +141,21 @@ def test_the_progress_bar_on_a_plain_stream_is_rate_limited_and_ends_with_the_to
     lines = buf.getvalue().splitlines()
     assert 1 <= len(lines) <= 2
     assert "500/500" in lines[-1]
+
+
+def test_runs_build_from_the_snapshot_taken_at_start_not_from_files_edited_later(tmp_path, monkeypatch):
+    # Regression: an engineer added a key to config/default.yaml while a 1,000-run campaign ran; the
+    # workers (older config.py) then refused every later run. Workers now build from a snapshot.
+    import dataclasses
+    import shutil
+
+    from groundstation.config import config_dir
+
+    shutil.copytree(config_dir(), tmp_path / "config")
+    monkeypatch.setenv("GS_CONFIG_DIR", str(tmp_path / "config"))
+    p = DRAWS[1]
+    snap = c.Base().snapshot()
+    (tmp_path / "config" / "default.yaml").write_text("version: 1\nnot_a_key: 1\n")
+    cfg = c.config_from_snapshot(snap, p.overrides())
+    monkeypatch.delenv("GS_CONFIG_DIR")
+    assert dataclasses.replace(cfg, sources=()) == dataclasses.replace(load_config(overrides=p.overrides()), sources=())
