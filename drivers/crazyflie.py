@@ -21,9 +21,10 @@ carry yaw in degrees; the high-level commander takes radians; full-state body ra
 rad/s because cflib packs `int(rate*1000)` and the firmware decodes milliradians/s (we send 0).
 
 Link health: cflib's 10 Hz latency ping thread per link is stopped after connecting (half of
-cflib's CPU per link); one keepalive thread for the whole swarm pings every UAV at 4 Hz instead,
-which keeps the firmware's 1 s "host connected" timer alive between streaming phases and still
-measures the latency. cflib does not notice a silent UDP peer, so `gs` itself watches the age of
+cflib's CPU per link); one keepalive thread for the whole swarm sends every UAV an echo at 4 Hz
+instead, which keeps the firmware's 1 s "host connected" timer alive between streaming phases and
+still measures the latency: our own echo header and callback (cflib's is removed, it ran
+np.percentile on every answer), the p95 of the last round trips computed when `health()` asks. cflib does not notice a silent UDP peer, so `gs` itself watches the age of
 each estimate (`SwarmSnapshot.stamp_s`, and `health()["estimate_age_s"]`).
 
 Pre-flight facts (`preflight_info`) come from what connecting already read and the status
@@ -57,6 +58,7 @@ import struct
 import tempfile
 import threading
 import time
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -78,6 +80,8 @@ STATUS_VARS = (("pm.vbat", "float"), ("pm.state", "int8_t"), ("supervisor.info",
 BENCH_VARS = (("ctrltarget.roll", "float"), ("stabilizer.thrust", "float"))
 BENCH_LOG_PERIOD_MS = 10  # the round trip's resolution
 BENCH_ECHO_HEADER = 0xB5  # cflib's latency ping uses 0x00 with the same '<Bd' layout
+KEEPALIVE_ECHO_HEADER = 0xB4  # the keepalive's echo (monotonic send time), answered by our callback
+KEEPALIVE_RTT_SAMPLES = 100  # round trips kept per UAV for health()["latency_p95_ms"] (cflib keeps 100)
 BENCH_ROLL0_DEG, BENCH_ROLL_STEP_DEG, BENCH_ROLL_CODES = 0.5, 0.01, 400  # 0.50 .. 4.49 deg, thrust 0
 KEEPALIVE_PERIOD_S = 0.25
 LATENCY_RING_TICKS = 1200  # state-to-setpoint latencies kept for latency_stats(): 60 s at 20 Hz, fixed memory
@@ -161,6 +165,7 @@ class _Uav:
     log_configs: list = field(default_factory=list)
     probe: object = None  # the running bench probe's _ProbeState, written by cflib callbacks
     echo_cb: object = None
+    echo_rtt_s: deque = field(default_factory=lambda: deque(maxlen=KEEPALIVE_RTT_SAMPLES))
 
 
 class CflibSwarmLink:
@@ -324,15 +329,35 @@ class CflibSwarmLink:
         # Take over cflib's per-link ping threads: stop() joins each (up to its 0.1 s sleep), so stop
         # them side by side once, at start; each link keeps cflib's ping until its own stop returns.
         ready = [u for u in self._uavs if u.ready]
+        from cflib.crtp.crtpstack import CRTPPacket, CRTPPort
+
         with ThreadPoolExecutor(max_workers=min(16, max(1, len(ready))), thread_name_prefix="gs-ping-stop") as ex:
             for u, _ in zip(ready, ex.map(lambda u: u.cf.link_statistics.stop(), ready)):
+                self._own_echo(u, CRTPPort)
                 u.ping_owned = True
         while not self._keepalive_stop.wait(0.05):
             now = time.monotonic()
             for u in self._uavs:
                 if u.ready and u.ping_owned and now - u.last_ping_s >= KEEPALIVE_PERIOD_S and u.cf.link is not None:
-                    u.cf.link_statistics.latency.ping()
+                    pk = CRTPPacket()
+                    pk.set_header(LINKCTRL_PORT, ECHO_CHANNEL)
+                    pk.data = struct.pack("<Bd", KEEPALIVE_ECHO_HEADER, now)
+                    u.cf.send_packet(pk)
                     u.last_ping_s = now
+
+    def _own_echo(self, u: _Uav, CRTPPort) -> None:
+        """Answer the keepalive's echoes ourselves: cflib's Latency callback runs np.percentile over its
+        last 100 pings on every answer (400 answers/s at 100 UAVs); we keep the round trips and compute
+        the p95 only when health() asks."""
+        lat = u.cf.link_statistics.latency
+        u.cf.remove_header_callback(lat._ping_response, CRTPPort.LINKCTRL, ECHO_CHANNEL)
+
+        def on_echo(pk, u=u):
+            data = pk.data
+            if len(data) == 9 and data[0] == KEEPALIVE_ECHO_HEADER:
+                u.echo_rtt_s.append(time.monotonic() - struct.unpack_from("<d", data, 1)[0])
+
+        u.cf.add_header_callback(on_echo, CRTPPort.LINKCTRL, ECHO_CHANNEL)
 
     # --- the tick path ------------------------------------------------------------------------------
 
@@ -643,7 +668,8 @@ class CflibSwarmLink:
         now = self._clock.now()
         out = {}
         for u in self._uavs:
-            latency = u.cf.link_statistics.latency.latency if u.cf is not None and u.ping_owned else math.nan
+            rtts = list(u.echo_rtt_s)
+            latency = float(np.percentile(rtts, 95)) * 1e3 if rtts else math.nan
             out[u.name] = {
                 "connected": float(u.ready and u.lost is None),
                 "estimate_age_s": now - u.state[6],

@@ -66,6 +66,41 @@ def paced_loop(cfg, recs, rate_hz, with_recorder, tmp):
     return work, puts
 
 
+def replay_hour(cfg, uavs: int, hours: float, tmp: Path) -> dict:
+    """Write a synthetic `hours` x `uavs` log (20 Hz), then time `gs replay`'s steps and run_replay end to end."""
+    from groundstation.figures import write_figures
+    from groundstation.metrics import summarize
+    from groundstation.replay import filtered_arrays, run_replay
+    from groundstation.replay_figures import write_replay_figures
+
+    n_ticks = int(hours * 3600 * 20)
+    path = tmp / "hour.mcap"
+    rec = open_recorder(path, cfg, tuple(cfg.uavs), threaded=False)
+    t0 = time.perf_counter()
+    for item in synthetic_records(uavs, n_ticks, fail_at_tick=n_ticks // 2):
+        (rec.put if isinstance(item, TickRecord) else rec.event)(item)
+    rec.close()
+    out = {"write_s": time.perf_counter() - t0, "size_mb": path.stat().st_size / 1e6}
+    t0 = time.perf_counter()
+    arrays, _, _ = read_log(path)
+    t1 = time.perf_counter()
+    summarize(arrays, cfg)
+    t2 = time.perf_counter()
+    filt = filtered_arrays(arrays, 20.0, cfg.replay.cutoff_hz, cfg.replay.filter_order)
+    t3 = time.perf_counter()
+    fig_dir = tmp / "replay"
+    write_figures(filt, fig_dir, cfg)
+    t4 = time.perf_counter()
+    write_replay_figures(filt, fig_dir, cfg, raw=arrays)
+    t5 = time.perf_counter()
+    out.update(ticks=len(arrays.t_s), read_s=t1 - t0, summarize_s=t2 - t1, filter_s=t3 - t2, figures_s=t4 - t3,
+               replay_figures_s=t5 - t4)
+    t0 = time.perf_counter()
+    run_replay(path, fig_dir)
+    out["run_replay_s"] = time.perf_counter() - t0
+    return out
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--uavs", type=int, default=10)
@@ -101,44 +136,15 @@ def main(argv=None) -> None:
     rows.append(("writer encode+write CPU per tick", f"{(c1 - c0) / len(recs) * 1e3:.3f} ms "
                                                       f"({(c1 - c0) / len(recs) * 20 * 100:.1f} % of a core at 20 Hz)"))
 
-    # one synthetic hour
-    n_ticks = int(args.hours * 3600 * 20)
-    path = tmp / "hour.mcap"
-    rec = open_recorder(path, cfg, cfg_names, threaded=False)
-    t0 = time.perf_counter()
-    for item in synthetic_records(args.uavs, n_ticks, fail_at_tick=n_ticks // 2):
-        (rec.put if isinstance(item, TickRecord) else rec.event)(item)
-    rec.close()
-    t_write = time.perf_counter() - t0
-    size_mb = path.stat().st_size / 1e6
-    rows.append((f"write {args.hours:g} h x {args.uavs} UAVs (synthetic, incl. generation)", f"{t_write:.1f} s"))
-    rows.append(("file size", f"{size_mb:.0f} MB ({size_mb / args.hours:.0f} MB per hour)"))
-
-    from groundstation.figures import write_figures
-    from groundstation.metrics import summarize
-    from groundstation.replay import filtered_arrays, run_replay
-    from groundstation.replay_figures import write_replay_figures
-
-    t0 = time.perf_counter()
-    arrays, _, _ = read_log(path)
-    t1 = time.perf_counter()
-    summarize(arrays, cfg)
-    t2 = time.perf_counter()
-    filt = filtered_arrays(arrays, 20.0, cfg.replay.cutoff_hz, cfg.replay.filter_order)
-    t3 = time.perf_counter()
-    out = tmp / "replay"
-    write_figures(filt, out, cfg)
-    t4 = time.perf_counter()
-    write_replay_figures(filt, out, cfg, raw=arrays)
-    t5 = time.perf_counter()
-    rows += [(f"replay: read_log ({len(arrays.t_s)} ticks)", f"{t1 - t0:.2f} s"),
-             ("replay: metrics.summarize", f"{t2 - t1:.2f} s"),
-             ("replay: Butterworth post-filter", f"{t3 - t2:.2f} s"),
-             ("replay: paper figures (figures.write_figures)", f"{t4 - t3:.2f} s"),
-             ("replay: replay figures", f"{t5 - t4:.2f} s")]
-    t0 = time.perf_counter()
-    run_replay(path, out)
-    rows.append((f"gs replay end to end (run_replay, {args.hours:g} h)", f"{time.perf_counter() - t0:.2f} s"))
+    r = replay_hour(cfg, args.uavs, args.hours, tmp)
+    rows += [(f"write {args.hours:g} h x {args.uavs} UAVs (synthetic, incl. generation)", f"{r['write_s']:.1f} s"),
+             ("file size", f"{r['size_mb']:.0f} MB ({r['size_mb'] / args.hours:.0f} MB per hour)"),
+             (f"replay: read_log ({r['ticks']} ticks)", f"{r['read_s']:.2f} s"),
+             ("replay: metrics.summarize", f"{r['summarize_s']:.2f} s"),
+             ("replay: Butterworth post-filter", f"{r['filter_s']:.2f} s"),
+             ("replay: paper figures (figures.write_figures)", f"{r['figures_s']:.2f} s"),
+             ("replay: replay figures", f"{r['replay_figures_s']:.2f} s"),
+             (f"gs replay end to end (run_replay, {args.hours:g} h)", f"{r['run_replay_s']:.2f} s")]
 
     w = max(len(a) for a, _ in rows)
     print(f"{'measure':<{w}}  value")

@@ -1,0 +1,23 @@
+"""`gs fly` at scale: 100 UAVs on the default mock (generated starting grid, auto-grown fence), real
+cflib over loopback UDP, a few seconds of tracking. Marked slow: see the module's timing note in the
+issue-7 report (about 25-30 s wall on the 2-core machine when idle, more under a campaign's load)."""
+
+import json
+
+import pytest
+
+from groundstation.cli import main
+
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
+
+
+def test_gs_fly_with_100_generated_uavs_connects_takes_off_tracks_and_lands_them_all(tmp_path):
+    code = main(["fly", "--quiet", "--uavs", "100", "--duration", "3", "--out", str(tmp_path),
+                 "--set", "mock.base_port=0"])
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["completed"] and s["connect_errors"] == {}
+    assert len(s["uavs"]) == 100
+    assert set(s["final_modes"].values()) == {"landed"}
+    assert s["failures"] == []
+    assert s["ticks"] > 3 * 20
+    assert code in (0, 1)  # 1: a collision (lead's controller at N=100, see the issue-7 report)
