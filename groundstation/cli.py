@@ -28,7 +28,9 @@ EXIT_OK, EXIT_UNSAFE, EXIT_USAGE = 0, 1, 2
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2 (argparse's own convention too)
-        self.exit(EXIT_USAGE, f"gs: error: {message}\n")
+        # An argument may contain a newline or another control character: escape it, keep one line.
+        one_line = "".join(c if c.isprintable() else repr(c)[1:-1] for c in message)
+        self.exit(EXIT_USAGE, f"gs: error: {one_line}\n")
 
 
 def _add_run_args(p: argparse.ArgumentParser, *, sim: bool) -> None:

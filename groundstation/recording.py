@@ -609,12 +609,20 @@ def _scan_file(path: Path, topics: Iterable[str]) -> _Scan:
         size = path.stat().st_size
         if size < len(_MAGIC) or f.read(len(_MAGIC)) != _MAGIC:
             raise RecordingError(f"{path}: not an MCAP file")
+        error = None
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
             buf = memoryview(mm)
             try:
                 _walk(buf, size, scan, path)
+            except RecordingError as exc:
+                error = str(exc)
+            except Exception as exc:  # noqa: BLE001 - corrupt bytes can break any parser; ends here
+                # (leaving the except block frees the traceback, whose frames hold views of the map)
+                error = f"{path}: corrupt log ({type(exc).__name__}: {exc})"
             finally:
                 buf.release()
+    if error:
+        raise RecordingError(error)
     return scan
 
 
@@ -719,6 +727,15 @@ def read_log(path: str | Path) -> tuple[TraceArrays, dict, dict]:
     {complete: "true"/"false", bad_chunks: "0"}.
     """
     path = Path(path)
+    try:
+        return _read_log(path)
+    except RecordingError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a corrupt record that passed the scan (no CRC)
+        raise RecordingError(f"{path}: corrupt log ({type(exc).__name__}: {exc})") from None
+
+
+def _read_log(path: Path) -> tuple[TraceArrays, dict, dict]:
     scan = _scan_file(path, (TICK_TOPIC, EVENT_TOPIC))
     session = scan.metadata.get("session")
     if session is None or session.get("format") != FORMAT:

@@ -56,7 +56,10 @@ def _num(node: Any, key: str, where: str) -> float:
         return math.nan
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise MessageError("bad_msg", f"{where}.{key} = {v!r} is not a number")
-    return float(v)
+    try:
+        return float(v)
+    except OverflowError:  # a JSON integer beyond float range
+        raise MessageError("not_finite", f"{where}.{key} is too large for a float") from None
 
 
 def _get(node: Any, key: str, where: str) -> Any:
@@ -76,8 +79,8 @@ def stamp_s_from_ros(stamp: Any) -> float:
     else:
         raise MessageError("bad_stamp", f"stamp {stamp!r} has neither sec/nanosec nor secs/nsecs")
     for v in (sec, nsec):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise MessageError("bad_stamp", f"stamp {stamp!r} has a non-numeric field")
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (-1e18 < v < 1e18):  # also NaN
+            raise MessageError("bad_stamp", f"stamp {str(stamp)[:80]} has a non-numeric or out-of-range field")
     return float(sec) + float(nsec) * 1e-9
 
 
