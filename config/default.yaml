@@ -190,6 +190,7 @@ target:
 mock:                        # simulated Crazyflies served over CRTP (gs mock; gs fly without radio URIs)
   host: 127.0.0.1            # loopback only unless you mean it
   base_port: 19850           # UAV k (0-based) listens on udp://host:base_port+k; 0: any free ports
+  process_min_uavs: 20       # this many simulated UAVs or more run in a child process (off gs's GIL); 0: always
   faults:                    # for every simulated UAV
     loss: 0.0                # probability a packet is dropped (each way)
     latency_ms: 0.0          # extra one-way latency

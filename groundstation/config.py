@@ -281,6 +281,7 @@ class MockConfig:
     faults: FaultsConfig
     uavs: Mapping[str, Any]  # name -> {faults: {...partial FaultsConfig...}}
     events: tuple[MockEventConfig, ...]
+    process_min_uavs: int = _check(nonneg)  # this many simulated UAVs or more: served from a child process
 
     def faults_for(self, name: str) -> FaultsConfig:
         over = (self.uavs.get(name) or {}).get("faults") or {}

@@ -7,7 +7,8 @@ A UAV with `uavs.<name>.uri` in the config is that URI (`radio://`, `udp://`, ..
 without one gets a simulated Crazyflie served over CRTP on loopback (`start_mock`), named
 `mock://<name>` so the cflib driver resolves it through `ctx.shared["mock"]`, which is set here
 (the driver also injects `motors` and `link` faults through it). The simulated Crazyflies are
-stopped when the block ends. The same code path serves real and simulated hardware: nothing
+stopped when the block ends; from `mock.process_min_uavs` simulated UAVs on they are served from a
+child process, so their per-packet work does not compete with the tick for the GIL. The same code path serves real and simulated hardware: nothing
 downstream asks which one it has. Used by `gs bench`; `gs fly` follows the same pattern.
 """
 
@@ -35,12 +36,14 @@ def cflib_uris(cfg, ctx) -> Iterator[dict[str, str]]:
         return
     from drivers.simcf.mock import start_mock
 
-    mock = start_mock(cfg, need)
+    process = len(need) >= cfg.mock.process_min_uavs
+    mock = start_mock(cfg, need, process=process)
     # Timed `mock.events` count from tracking start (the mission calls arm_events then); until
     # then they wait, or a `t_s: 3` event would fire during connect or takeoff.
     mock.arm_events(float("inf"))
     ctx.shared["mock"] = mock
-    log.info("simulated Crazyflies: %s", ", ".join(f"{n} {u}" for n, u in mock.uris.items()))
+    log.info("simulated Crazyflies%s: %s", " (child process)" if process else "",
+             ", ".join(f"{n} {u}" for n, u in mock.uris.items()))
     try:
         yield uris
     finally:

@@ -52,7 +52,10 @@ CPU_RATIO_MAX = 1.2
 MEMORY_SLOPE_MAX_MB_MIN = 1.0
 
 
-class BenchError(RuntimeError):
+from groundstation.errors import GsError  # noqa: E402
+
+
+class BenchError(GsError):
     """A benchmark could not run (not a goal missed: that is a verdict)."""
 
 
@@ -88,6 +91,7 @@ def section_sim(quick: bool) -> list[dict]:
     import bench_core
 
     s2, big = bench_core.bench_sim(quick)
+    logging.disable(logging.NOTSET)  # bench_core silences warnings for its runs
     out = [_row("sim", "gs sim matlab-s2 >= 200x real time", f"{s2['realtime_factor']:.0f}x "
                 f"({s2['simulated_s']:.0f} s in {s2['wall_s']:.2f} s)", s2["realtime_factor"] >= 200,
                 s2["realtime_factor"] / 200, **s2)]
@@ -183,22 +187,20 @@ def _f(v) -> str:
 
 def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
     """Run `gs fly` in a child process, sample its RSS every second; slope over the tracking window."""
-    import psutil
-
     out_dir = Path(tempfile.mkdtemp(prefix="bench_fly_"))
     cmd = [sys.executable, "-m", "groundstation.cli", "fly", "--uavs", str(n_uavs), "--duration", f"{duration_s:g}",
            "--quiet", "--out", str(out_dir / "run")]
     t0 = time.monotonic()
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    ps = psutil.Process(proc.pid)
     samples: list[tuple[float, float]] = []
+    child_samples: list[float] = []
     try:
         while proc.poll() is None:
-            try:
-                rss = ps.memory_info().rss + sum(c.memory_info().rss for c in ps.children(recursive=True))
-            except psutil.Error:
+            rss, children = _tree_rss_mb(proc.pid)
+            if rss is None:
                 break
-            samples.append((time.monotonic() - t0, rss / 1e6))
+            samples.append((time.monotonic() - t0, rss))
+            child_samples.append(children)
             time.sleep(1.0)
         _, err = proc.communicate(timeout=duration_s + 300)
     except subprocess.TimeoutExpired:
@@ -222,8 +224,32 @@ def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
             "slope_mb_min": slope, "fit_window_s": [lo, hi], "peak_rss_mb": float(rss.max()),
             "peak_flight_rss_mb": float(rss[t <= hi].max()), "rss_at_warmup_mb": float(rss[sel][0]) if sel.any() else None,
             "rss_at_end_mb": float(rss[sel][-1]) if sel.any() else None,
+            "peak_child_rss_mb": max(child_samples) if child_samples else None,
             "landed": sum(1 for m in modes.values() if m == "landed"), "summary": summary,
             "stderr_tail": (err or "").strip().splitlines()[-5:]}
+
+
+def _rss_mb(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1e3
+    except OSError:
+        return None
+    return None
+
+
+def _tree_rss_mb(pid: int) -> tuple[float | None, float]:
+    """RSS of gs fly (the ground station) in MB, and of its children (a simulated fleet's process)."""
+    own = _rss_mb(pid)
+    children = 0.0
+    try:
+        kids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        kids = []
+    for k in kids:
+        children += _rss_mb(int(k)) or 0.0
+    return own, children
 
 
 # --- the table -------------------------------------------------------------------------------------
@@ -269,7 +295,7 @@ def run(sections, quick: bool) -> dict:
         print(f"[bench] {name} ... (load {before})", file=sys.stderr, flush=True)
         try:
             got = fns[name](quick)
-        except (BenchError, RuntimeError, OSError) as exc:
+        except (GsError, RuntimeError, OSError) as exc:
             log.error("section %s failed: %s", name, exc)
             got = [_row(name, f"{name}: the benchmark runs", f"failed: {exc}", False)]
         walls[name] = time.monotonic() - t0
