@@ -122,6 +122,7 @@ class _Uav:
     rx: int = 0
     tx: int = 0
     dropped: int = 0
+    rejected: int = 0  # packets for no known port, or that a handler could not decode
     setpoints: int = 0
     last_setpoint: Any = None
     ctrl_rp_deg: tuple[float, float] = (0.0, 0.0)  # attitude setpoint (ctrltarget.roll/pitch)
@@ -256,7 +257,7 @@ class CrtpServer:
             u = self.uavs[self._k[name]]
             i = u.index
             f = self.fleet
-            return {"rx": u.rx, "tx": u.tx, "dropped": u.dropped, "setpoints": u.setpoints,
+            return {"rx": u.rx, "tx": u.tx, "dropped": u.dropped, "rejected": u.rejected, "setpoints": u.setpoints,
                     "log_blocks_running": sum(b.running for b in u.blocks.values()),
                     "last_setpoint": u.last_setpoint, "motors_on": bool(f.motors_on[i]),
                     "locked": bool(f.locked[i]), "leveled": bool(f.leveled[i]),
@@ -382,9 +383,14 @@ class CrtpServer:
         p = data[1:]
         handler = _HANDLERS.get(port)
         if handler is None:
+            u.rejected += 1
             log.debug("mock %s: ignoring port %d ch %d", u.name, port, ch)
             return
-        handler(self, u, ch, p, now)
+        try:
+            handler(self, u, ch, p, now)
+        except (struct.error, IndexError, ValueError, KeyError) as exc:  # a malformed packet never stops the server
+            u.rejected += 1
+            log.debug("mock %s: malformed packet port %d ch %d (%s): %s", u.name, port, ch, exc, bytes(data[:32]).hex())
 
     def _on_link(self, u, ch, p, now):
         if ch == crtp.CH_LINK_ECHO:

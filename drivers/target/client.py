@@ -239,8 +239,8 @@ class RosbridgeClient:
             return
         try:
             obj = json.loads(frame)
-        except ValueError as exc:
-            self.count_drop("bad_json", f"{exc}: {frame[:80]!r}")
+        except (ValueError, RecursionError) as exc:  # RecursionError: nesting too deep for the parser
+            self.count_drop("bad_json", f"{type(exc).__name__}: {str(exc)[:80]}: {frame[:80]!r}")
             return
         if not isinstance(obj, dict):
             self.count_drop("bad_json", f"a JSON {type(obj).__name__}, not an object: {frame[:80]!r}")
