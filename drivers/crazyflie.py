@@ -203,13 +203,7 @@ class CflibSwarmLink:
             u.cf = Crazyflie(rw_cache=cache)
             self._attach_link_callbacks(u)
             u.cf.open_link(u.uri)
-        self._wait_all(deadline, lambda u: u.fully_connected, "TOC and param download")
-        for u in self._live():
-            self._start_estimator_reset(u)
-        self._wait_all(deadline, lambda u: u.reset_acked, "estimator reset (kalman.resetEstimation echo)")
-        for u in self._live():
-            self._start_logging(u)
-        self._wait_all(deadline, lambda u: u.first_state, "first state estimate")
+        self._bring_up(deadline)
         result = {}
         failed = []
         for u in self._uavs:
@@ -231,14 +225,35 @@ class CflibSwarmLink:
     def _live(self) -> list[_Uav]:
         return [u for u in self._uavs if u.error is None]
 
-    def _wait_all(self, deadline: float, event_of, step: str) -> None:
-        for u in self._live():
+    def _bring_up(self, deadline: float) -> None:
+        """Move every UAV through TOC/param download → estimator reset → logging on its own: a UAV
+        that never answers holds up nobody but itself, and fails at the deadline."""
+        stage = {u.name: "TOC and param download" for u in self._uavs}
+        pending = list(self._uavs)
+        while pending:
+            for u in list(pending):
+                if u.error is None and u.lost is not None:
+                    u.error = u.lost
+                if u.error is not None:
+                    pending.remove(u)
+                    continue
+                if stage[u.name] == "TOC and param download" and u.fully_connected.is_set():
+                    self._start_estimator_reset(u)
+                    stage[u.name] = "estimator reset (kalman.resetEstimation echo)"
+                if stage[u.name].startswith("estimator reset") and u.reset_acked.is_set():
+                    self._start_logging(u)
+                    stage[u.name] = "first state estimate"
+                if stage[u.name] == "first state estimate" and u.first_state.is_set():
+                    pending.remove(u)
+            if not pending:
+                break
             left = deadline - time.monotonic()
-            ev = event_of(u)
-            if not ev.wait(max(0.0, left)) and u.error is None:
-                u.error = f"no answer during {step} before the connect timeout"
-            if u.error is None and u.lost is not None:
-                u.error = u.lost
+            if left <= 0:
+                for u in pending:
+                    if u.error is None:
+                        u.error = f"no answer during {stage[u.name]} before the connect timeout"
+                break
+            time.sleep(min(0.01, left))  # connect only; callbacks set the events
 
     def _attach_link_callbacks(self, u: _Uav) -> None:
         cf = u.cf

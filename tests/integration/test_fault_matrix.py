@@ -187,9 +187,6 @@ def test_a_link_refused_mid_track_is_detected_as_a_lost_link(tmp_path, matrix, r
             "cf3 failed; cf1, cf2 re-formed and landed; exit 0", ev.message, "`failure_detected` cf3")
 
 
-@pytest.mark.xfail(strict=True, reason="BUG drivers/crazyflie.py connect(): the connect stages are sequential for the "
-                   "whole fleet (TOC for all, then estimator reset for all, then logging), so a UAV that never answers "
-                   "uses up mission.connect_timeout_s in stage 1 and every other UAV then fails its estimator reset")
 def test_a_uav_that_never_answers_fails_at_the_connect_timeout_and_the_others_fly(tmp_path, matrix, request):
     r = fly(tmp_path, "--set", "mock.uavs={cf3: {faults: {silent: true}}}", duration=4.0)
     _, ev = r.first("connect_failed", "cf3")
@@ -198,8 +195,7 @@ def test_a_uav_that_never_answers_fails_at_the_connect_timeout_and_the_others_fl
     add_row(matrix, request, "one UAV never connects", "`mock.uavs.cf3.faults.silent` from the start",
             "`mission.connect_timeout_s` (10 s)",
             "cf3 failed, never took off; cf1, cf2 flew; exit 0" if ok else
-            f"**BUG (xfail)**: cf1, cf2 also failed to connect ({r.s['connect_errors'].get('cf1')}); nothing flew; "
-            f"exit {r.code}", ev.message if ev else "n/a", "`connect_failed` for every UAV; summary `connect_errors`")
+            f"cf1, cf2 also failed to connect ({r.s['connect_errors'].get('cf1')}); nothing flew; exit {r.code}", ev.message if ev else "n/a", "`connect_failed` for cf3; summary `connect_errors`")
     assert "cf3" in r.s["connect_errors"]
     assert ok and r.code == 0
     assert np.nanmax(r.a.true_pos_m[:, 2, 2]) < 0.01
