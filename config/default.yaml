@@ -81,6 +81,13 @@ safety:
   max_step_m: 0.15           # largest change of a position setpoint in one tick (3 m/s at 20 Hz); 0: off
   estimate_jump_m: 0.3       # an estimate jumping more than this in one tick: estimator fault, that UAV lands
   battery_debounce_s: 2.0    # below uav_types.<type>.battery_critical_v this long: land, leave the formation
+  # The paper drops a failed UAV from the sum at once. But a UAV that lands, falls or loses its link
+  # is still in the air for a while (a silent one hovers until the firmware watchdog cuts its motors
+  # at 2 s): the survivors re-form *around* it. It pushes them away (the repulsive side of the same
+  # potential) until it is seen on the floor, or, if it cannot be heard, for lost_obstacle_s after
+  # its last sample (watchdog 2 s + about 0.3 s fall from 0.5 m + margin).
+  avoid_failed_uavs: true
+  lost_obstacle_s: 2.6
   fence:                     # every setpoint is clamped into this box (world frame)
     min_m: [-4.0, -4.0, 0.2] # z: the Flow deck's useful floor
     max_m: [8.0, 5.0, 1.5]   # z: a ceiling the Flow deck still ranges well

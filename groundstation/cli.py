@@ -60,6 +60,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("sim", help="run the mission in virtual time on the simulated world")
     _add_run_args(s, sim=True)
+    mc = s.add_argument_group("Monte Carlo (randomized campaigns; groundstation/campaign.py)")
+    mc.add_argument("--monte-carlo", type=int, metavar="RUNS",
+                    help="fly RUNS randomized missions in parallel; writes runs.csv, report.md/json, figures")
+    mc.add_argument("--monte-carlo-run", metavar="SEED:INDEX", help="fly one campaign run again, exactly")
+    mc.add_argument("--break-map", action="store_true", help="sweep gains/limits/latency: where does it break?")
+    mc.add_argument("--jobs", type=int, metavar="J", help="worker processes (default: the CPU count)")
+    mc.add_argument("--executor", metavar="E", help="process (default), serial, dask, or dask://HOST:PORT")
     s.set_defaults(func=cmd_sim)
 
     f = sub.add_parser("fly", help="fly the mission in real time through cflib (the mock radio unless "
@@ -258,10 +265,44 @@ def run_sim(cfg, recorders=(), make_recorders=None):
     return result, trace
 
 
+def cmd_campaign(args) -> int:
+    from groundstation import campaign
+    from groundstation.errors import ConfigError
+
+    clash = [f for f, v in (("--uavs", args.uavs), ("--fail-at", args.fail_at), ("--fail-uav", args.fail_uav),
+                            ("--fail-mode", args.fail_mode)) if v is not None]
+    if clash:
+        raise ConfigError(f"{', '.join(clash)}: not with --monte-carlo/--break-map (each run draws its own)")
+    base = {"scenario": args.scenario, "file": args.config, "overrides": list(args.set)}
+    d = out_dir(args)
+    common = dict(seed=args.seed if args.seed is not None else 1, jobs=args.jobs, base=base,
+                  executor=args.executor or "process", progress=None if args.quiet else sys.stderr)
+    if args.break_map:
+        campaign.run_break_map(d, seeds=3, duration_s=args.duration or 40.0, **common)
+        if not args.quiet:
+            print(f"wrote the break map to {d}/")
+        return EXIT_OK
+    rep = campaign.run_campaign(args.monte_carlo, out_dir=d,
+                                duration_s=args.duration if args.duration is not None else campaign.DEFAULT_DURATION_S,
+                                **common)
+    if not args.quiet:
+        print(f"{args.monte_carlo} runs: {rep['collisions']['runs_with_collision']} with a collision; "
+              f"wrote {d}/report.md, runs.csv, figures/")
+    return EXIT_OK if rep["collisions"]["runs_with_collision"] == 0 and not rep["errors"] else EXIT_UNSAFE
+
+
 def cmd_sim(args) -> int:
     import time
 
-    cfg = load_run_config(args)
+    if args.monte_carlo is not None or args.break_map:
+        return cmd_campaign(args)
+    if args.monte_carlo_run:
+        from groundstation import campaign
+
+        base = {"scenario": args.scenario, "file": args.config, "overrides": list(args.set)}
+        cfg = campaign.monte_carlo_run_config(args.monte_carlo_run, args.duration, base)
+    else:
+        cfg = load_run_config(args)
     d = out_dir(args)
     if not args.quiet:
         print(f"gs sim: {cfg.name} with {len(cfg.uavs)} UAVs, {cfg.mission.duration_s:g} s tracking -> {d}/")

@@ -177,6 +177,8 @@ class SafetyConfig:
     max_step_m: float = _check(nonneg)  # largest change of a UAV's position setpoint per tick (0: off)
     estimate_jump_m: float = _check(positive)  # an estimate moving more than this in one tick: estimator fault
     battery_debounce_s: float = _check(nonneg)  # below battery_critical_v this long: land, leave the formation
+    avoid_failed_uavs: bool  # failed/landing UAVs still in the air stay obstacles for the formation
+    lost_obstacle_s: float = _check(nonneg)  # a UAV we cannot hear stays an obstacle this long after its last sample
     fence: FenceConfig
 
 

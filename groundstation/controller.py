@@ -83,10 +83,30 @@ def pairwise_gradient(pos_m: np.ndarray, a: float) -> tuple[np.ndarray, float]:
     return h, v_sum
 
 
+def obstacle_gradient(pos_m: np.ndarray, obstacles_m: np.ndarray, a: float) -> tuple[np.ndarray, float]:
+    """Repulsion of UAVs (M, d) from fixed obstacles (K, d): the same potential V = r + a/r, but only
+    its repulsive side (r < √a; V shifted to 0 at √a), so an obstacle pushes away and never pulls."""
+    r = cdist(pos_m, obstacles_m)
+    np.maximum(r, R_FLOOR_M, out=r)
+    close = r < np.sqrt(a)
+    if not close.any():
+        return np.zeros_like(pos_m), 0.0
+    inv_r = np.where(close, 1.0 / r, 0.0)
+    coef = (1.0 - a * inv_r * inv_r) * inv_r  # ≤ 0 where close, 0 elsewhere
+    h = pos_m * coef.sum(axis=1, keepdims=True) - coef @ obstacles_m
+    v = float(np.sum(np.where(close, r + a * inv_r - 2.0 * np.sqrt(a), 0.0)))
+    return h, v
+
+
 def control(pos_m: np.ndarray, vel_m_s: np.ndarray, active: np.ndarray,
             target_pos_m: np.ndarray, target_vel_m_s: np.ndarray, target_acc_m_s2: np.ndarray,
-            p: ControlParams) -> ControlTerms:
-    """Eq. 3 for every active UAV; see the module docstring."""
+            p: ControlParams, obstacles_m: np.ndarray | None = None) -> ControlTerms:
+    """Eq. 3 for every active UAV; see the module docstring.
+
+    `obstacles_m` (K, 3): UAVs no longer in the formation but maybe still in the air (a failed UAV
+    until it is down). They are not in the paper's sum (the formation re-forms without them), but
+    the active UAVs are pushed away from them by the repulsive side of the same potential; the
+    avoidance term includes that push, `h` (and the equilibrium residual) does not."""
     n = len(pos_m)
     active = np.asarray(active, bool)
     everyone = bool(active.all())
@@ -108,6 +128,12 @@ def control(pos_m: np.ndarray, vel_m_s: np.ndarray, active: np.ndarray,
     ff_a = np.empty_like(x)
     ff_a[:] = p.mass * np.asarray(target_acc_m_s2, float)
     av_a = -p.k2 * h
+    v_obs = 0.0
+    if obstacles_m is not None and len(obstacles_m) and len(x):
+        dims = 2 if p.planar else 3
+        h_obs, v_obs = obstacle_gradient(x[:, :dims], np.asarray(obstacles_m, float)[:, :dims], p.a)
+        av_a = av_a.copy()
+        av_a[:, :dims] -= p.k2 * h_obs
     u_a = pd_a + ff_a + av_a
     lim = np.zeros(len(x), bool)
     if p.max_accel_m_s2 > 0 and len(x):
@@ -115,7 +141,7 @@ def control(pos_m: np.ndarray, vel_m_s: np.ndarray, active: np.ndarray,
         lim = norm > p.max_accel_m_s2
         if lim.any():
             u_a[lim] *= (p.max_accel_m_s2 / norm[lim])[:, None]
-    lyap = (0.5 * p.k2 * v_sum + 0.5 * p.mass * float(np.einsum("ij,ij->", e_dot, e_dot))
+    lyap = (0.5 * p.k2 * v_sum + p.k2 * v_obs + 0.5 * p.mass * float(np.einsum("ij,ij->", e_dot, e_dot))
             + 0.5 * p.k1 * float(np.einsum("ij,ij->", e, e))) if len(x) else 0.0
     if everyone:
         return ControlTerms(u_a, pd_a, ff_a, av_a, h, e, lyap, lim)

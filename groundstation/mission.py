@@ -541,12 +541,14 @@ class Mission:
                 ref = ref.reseed(bad, pos_meas, vel_meas)
             if held.any():
                 ref = ref.reseed(held, self.hold_pos, np.zeros_like(vel_meas))
-            terms = control(ref.pos_m, ref.vel_m_s, in_sum, tgt.pos_m, tgt.vel_m_s, tgt.acc_m_s2, self.params)
+            terms = control(ref.pos_m, ref.vel_m_s, in_sum, tgt.pos_m, tgt.vel_m_s, tgt.acc_m_s2, self.params,
+                            self._obstacles(snap, t_s))
             self.reference, acc, _ = step_reference(ref, terms.u_m_s2, active, self.dt_s, c.max_speed_m_s)
             batch = reference_setpoints(self.names, ref, acc, idx, c.setpoint, c.position_gain_1_s)
             ctrl_pos, ctrl_vel = ref.pos_m, ref.vel_m_s
         else:
-            terms = control(pos_meas, vel_meas, in_sum, tgt.pos_m, tgt.vel_m_s, tgt.acc_m_s2, self.params)
+            terms = control(pos_meas, vel_meas, in_sum, tgt.pos_m, tgt.vel_m_s, tgt.acc_m_s2, self.params,
+                            self._obstacles(snap, t_s))
             batch, _ = measured_setpoints(self.names, pos_meas, vel_meas, terms.u_m_s2, idx, self.dt_s,
                                           c.setpoint, c.max_speed_m_s, c.position_gain_1_s)
             ctrl_pos, ctrl_vel = pos_meas, vel_meas
@@ -556,6 +558,21 @@ class Mission:
         if len(idx):
             self.latency_s.append(self.clock.now() - float(np.max(snap.stamp_s[idx])))
         return terms, ctrl_pos, ctrl_vel, batch
+
+    def _obstacles(self, snap: SwarmSnapshot, t_s: float) -> np.ndarray | None:
+        """UAVs out of the formation that may still be in the air: where the survivors must not go."""
+        sc = self.cfg.safety
+        if not sc.avoid_failed_uavs:
+            return None
+        out_of_formation = self._mask(UavMode.FAILED, UavMode.LANDING)
+        if not out_of_formation.any():
+            return None
+        pos = snap.pos_m
+        heard = snap.age_s <= self.cfg.detection.stale_s
+        up = np.isfinite(pos).all(axis=1) & (pos[:, 2] > self.cfg.detection.landed_z_m)
+        recent = snap.age_s <= sc.lost_obstacle_s
+        keep = out_of_formation & up & (heard | recent)
+        return pos[keep] if keep.any() else None
 
     def _start_landing(self, t_s: float, why: str) -> None:
         airborne = self._mask(*AIRBORNE_MODES)

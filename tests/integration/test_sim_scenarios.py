@@ -138,3 +138,18 @@ def test_bad_input_prints_one_line_naming_the_problem_and_exits_2(argv, needle, 
     assert p.returncode == 2
     lines = [x for x in p.stderr.splitlines() if x.strip()]
     assert len(lines) == 1 and needle in lines[0], p.stderr
+
+
+def test_a_silent_uav_still_hovering_is_avoided_until_its_watchdog_cuts_it():
+    """Regression (Monte Carlo run 1:528): the survivors dropped a link-lost UAV from their sum at
+    once and re-formed through the spot where its firmware kept it hovering for 2 s: 0.03 m apart."""
+    from groundstation import campaign
+
+    cfg = campaign.monte_carlo_run_config("1:528", None, {"scenario": None, "file": None, "overrides": []})
+    result, trace = run_sim(cfg)
+    s = summarize(trace.arrays(), cfg)
+    assert s["collisions"] == [] and s["min_separation_m"]["distance_m"] > 0.15
+    cfg_paper = campaign.monte_carlo_run_config("1:528", None, {"scenario": None, "file": None,
+                                                                "overrides": ["safety.avoid_failed_uavs=false"]})
+    result, trace = run_sim(cfg_paper)
+    assert summarize(trace.arrays(), cfg_paper)["collisions"]  # the paper's rule alone collides here

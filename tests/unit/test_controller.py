@@ -112,3 +112,31 @@ def test_the_controller_is_at_rest_on_the_analytic_ring(n):
     t = control(p, np.zeros_like(p), np.ones(n, bool), np.zeros(3), np.zeros(3), np.zeros(3), PARAMS)
     assert np.allclose(t.u_m_s2, 0.0, atol=1e-9)
     assert equilibrium_residual(t, np.ones(n, bool), PARAMS) < 1e-9
+
+
+@given(positions(1, 5), positions(1, 3), st.floats(0.3, 2.0))
+def test_an_obstacle_only_pushes_away_and_only_within_sqrt_a(p, obs, a):
+    from groundstation.controller import obstacle_gradient
+
+    assume(well_separated(np.vstack([p, obs]), 0.05))
+    h, v = obstacle_gradient(p, obs, a)
+    d = np.linalg.norm(p[:, None] - obs[None], axis=2)
+    far = (d >= np.sqrt(a)).all(axis=1)
+    assert np.allclose(h[far], 0.0)
+    # The push has no component towards any obstacle closer than sqrt(a) when it is the only one.
+    for i in range(len(p)):
+        close = np.flatnonzero(d[i] < np.sqrt(a))
+        if len(close) == 1:
+            towards = obs[close[0]] - p[i]
+            assert -h[i] @ towards <= 1e-9  # acceleration -k2 h points away
+    assert v >= 0.0
+
+
+def test_obstacles_change_the_push_but_not_the_formation_terms():
+    p = np.array([[0.0, 0.0, 0.5], [0.8, 0.0, 0.5]])
+    obs = np.array([[0.4, 0.3, 0.5]])
+    args = (p, np.zeros_like(p), np.ones(2, bool), np.zeros(3), np.zeros(3), np.zeros(3), PARAMS)
+    free, pushed = control(*args), control(*args, obstacles_m=obs)
+    assert np.allclose(free.h, pushed.h)  # h and the equilibrium residual: the formation only
+    assert pushed.avoidance_m_s2[0, 1] < free.avoidance_m_s2[0, 1]  # pushed away from y = 0.3
+    assert pushed.lyapunov > free.lyapunov
