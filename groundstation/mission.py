@@ -80,6 +80,7 @@ class Mission:
         self.recorders = list(recorders)
         self.stop_event = stop_event or threading.Event()
         self.names = tuple(link.names)
+        self._index = {nm: i for i, nm in enumerate(self.names)}
         n = len(self.names)
         self.modes = [UavMode.IDLE] * n
         self._codes = np.full(n, _CODE[UavMode.IDLE], int)
@@ -203,8 +204,7 @@ class Mission:
         """The one place setpoints leave: safety limits (fence, step, speed), then the link."""
         if not len(batch.names):
             return batch
-        idx = np.array([self.names.index(nm) for nm in batch.names]) if batch.names != self.names \
-            else np.arange(len(self.names))
+        idx = np.fromiter((self._index[nm] for nm in batch.names), int, len(batch.names))
         batch, lim = limit_setpoints(batch, self.prev_sp[idx], self.fence, self.cfg.safety.max_step_m,
                                      self.cfg.controller.max_speed_m_s)
         now_lim = np.zeros(len(self.names), bool)

@@ -63,27 +63,29 @@ class Limited:
 def limit_setpoints(batch: SetpointBatch, prev_pos_m: np.ndarray | None, fence: Fence,
                     max_step_m: float, max_speed_m_s: float) -> tuple[SetpointBatch, Limited]:
     """Clamp a batch: per-tick position step (vs `prev_pos_m`, rows aligned with the batch; NaN
-    rows: no previous setpoint), commanded speed, then the fence (last, so nothing leaves it)."""
-    pos = np.array(batch.pos_m, float)
-    vel = np.array(batch.vel_m_s, float)
-    acc = np.array(batch.acc_m_s2, float)
+    rows: no previous setpoint), commanded speed, then the fence (last, so nothing leaves it).
+    Returns the batch itself when no limit acts (the common case: this runs every tick)."""
+    pos, vel, acc = batch.pos_m, batch.vel_m_s, batch.acc_m_s2
     m = len(pos)
-    step_lim = np.zeros(m, bool)
+    none = np.zeros(m, bool)
+    step_lim = speed_lim = none
     if prev_pos_m is not None and max_step_m > 0 and m:
         d = pos - prev_pos_m
-        norm = np.linalg.norm(d, axis=1)
-        with np.errstate(invalid="ignore"):
-            step_lim = np.isfinite(norm) & (norm > max_step_m)
+        d2 = np.einsum("ij,ij->i", d, d)  # NaN rows (no previous setpoint) compare False
+        step_lim = d2 > max_step_m * max_step_m
         if step_lim.any():
-            pos[step_lim] = prev_pos_m[step_lim] + d[step_lim] * (max_step_m / norm[step_lim])[:, None]
-    speed_lim = np.zeros(m, bool)
+            pos = pos.copy()
+            norm = np.sqrt(d2[step_lim])
+            pos[step_lim] = prev_pos_m[step_lim] + d[step_lim] * (max_step_m / norm)[:, None]
     if max_speed_m_s > 0 and m:
-        sp = np.linalg.norm(vel, axis=1)
-        speed_lim = sp > max_speed_m_s * (1 + 1e-9)
+        sp2 = np.einsum("ij,ij->i", vel, vel)
+        speed_lim = sp2 > (max_speed_m_s * (1 + 1e-9)) ** 2
         if speed_lim.any():
-            vel[speed_lim] *= (max_speed_m_s / sp[speed_lim])[:, None]
-    pos, fence_lim = fence.clamp(pos)
+            vel = vel.copy()
+            vel[speed_lim] *= (max_speed_m_s / np.sqrt(sp2[speed_lim]))[:, None]
+    fence_lim = ((pos < fence.min_m) | (pos > fence.max_m)).any(axis=1)
     if fence_lim.any():
+        pos = np.clip(pos, fence.min_m, fence.max_m)
         # At the wall: no velocity or acceleration feedforward pushing through it.
         out_lo = pos <= fence.min_m
         out_hi = pos >= fence.max_m
