@@ -84,6 +84,7 @@ KEEPALIVE_ECHO_HEADER = 0xB4  # the keepalive's echo (monotonic send time), answ
 KEEPALIVE_RTT_SAMPLES = 100  # round trips kept per UAV for health()["latency_p95_ms"] (cflib keeps 100)
 BENCH_ROLL0_DEG, BENCH_ROLL_STEP_DEG, BENCH_ROLL_CODES = 0.5, 0.01, 400  # 0.50 .. 4.49 deg, thrust 0
 KEEPALIVE_PERIOD_S = 0.25
+KEEPALIVE_SLICE_S = 0.01  # the keepalive wakes this often and pings the next UAVs in turn
 LATENCY_RING_TICKS = 1200  # state-to-setpoint latencies kept for latency_stats(): 60 s at 20 Hz, fixed memory
 ESTIMATOR_RESET_TIMEOUT_S = 3.0
 EMERGENCY_STOP_REPEATS = 3  # unacknowledged: repeat against packet loss
@@ -350,10 +351,17 @@ class CflibSwarmLink:
             for u, _ in zip(ready, ex.map(lambda u: u.cf.link_statistics.stop(), ready)):
                 self._own_echo(u, CRTPPort)
                 u.ping_owned = True
-        while not self._keepalive_stop.wait(0.05):
+        # Round robin in small slices: a few echoes every KEEPALIVE_SLICE_S rather than a burst for every
+        # UAV, so the thread never holds the GIL long when the tick wakes.
+        uavs = self._uavs
+        per_slice = max(1, math.ceil(len(uavs) * KEEPALIVE_SLICE_S / KEEPALIVE_PERIOD_S))
+        k = 0
+        while not self._keepalive_stop.wait(KEEPALIVE_SLICE_S):
             now = time.monotonic()
-            for u in self._uavs:
-                if u.ready and u.ping_owned and now - u.last_ping_s >= KEEPALIVE_PERIOD_S and u.cf.link is not None:
+            for _ in range(per_slice):
+                u = uavs[k]
+                k = (k + 1) % len(uavs)
+                if u.ready and u.ping_owned and u.cf.link is not None:
                     pk = CRTPPacket()
                     pk.set_header(LINKCTRL_PORT, ECHO_CHANNEL)
                     pk.data = struct.pack("<Bd", KEEPALIVE_ECHO_HEADER, now)

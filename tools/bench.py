@@ -191,7 +191,9 @@ def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
     cmd = [sys.executable, "-m", "groundstation.cli", "fly", "--uavs", str(n_uavs), "--duration", f"{duration_s:g}",
            "--quiet", "--out", str(out_dir / "run")]
     t0 = time.monotonic()
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    err_path = out_dir / "stderr.txt"  # a file, not a pipe: gs fly's warnings would fill a pipe and block it
+    err_file = open(err_path, "w")
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err_file, text=True)
     samples: list[tuple[float, float]] = []
     child_samples: list[float] = []
     try:
@@ -202,10 +204,14 @@ def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
             samples.append((time.monotonic() - t0, rss))
             child_samples.append(children)
             time.sleep(1.0)
-        _, err = proc.communicate(timeout=duration_s + 300)
+        proc.wait(timeout=duration_s + 300)
     except subprocess.TimeoutExpired:
         proc.kill()
         raise BenchError(f"gs fly did not finish within {duration_s + 300:.0f} s") from None
+    finally:
+        err_file.close()
+    err = err_path.read_text(errors="replace")
+    warnings = sum(1 for line in err.splitlines() if line.startswith("WARNING"))
     summary_path = out_dir / "run" / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
     shutil.rmtree(out_dir, ignore_errors=True)
@@ -226,7 +232,7 @@ def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
             "rss_at_end_mb": float(rss[sel][-1]) if sel.any() else None,
             "peak_child_rss_mb": max(child_samples) if child_samples else None,
             "landed": sum(1 for m in modes.values() if m == "landed"), "summary": summary,
-            "stderr_tail": (err or "").strip().splitlines()[-5:]}
+            "stderr_warnings": warnings, "stderr_tail": (err or "").strip().splitlines()[-5:]}
 
 
 def _rss_mb(pid: int) -> float | None:

@@ -67,7 +67,7 @@ def bench_sim(quick: bool):
         over = [f"mission.duration_s={dur}"] if dur else []
         cfg = load_config(scen, overrides=over, uavs=uavs)
         walls = []
-        for _ in range(1 if quick else reps):
+        for _ in range(1 if quick and uavs else reps):  # matlab-s2 is short: always its repeats
             t = time.perf_counter()
             _, trace = run_sim(cfg)
             walls.append(time.perf_counter() - t)
