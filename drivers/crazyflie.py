@@ -361,7 +361,8 @@ class CflibSwarmLink:
             for _ in range(per_slice):
                 u = uavs[k]
                 k = (k + 1) % len(uavs)
-                if u.ready and u.ping_owned and u.cf.link is not None:
+                if (u.ready and u.ping_owned and now - u.last_ping_s >= KEEPALIVE_PERIOD_S - KEEPALIVE_SLICE_S
+                        and u.cf.link is not None):
                     pk = CRTPPacket()
                     pk.set_header(LINKCTRL_PORT, ECHO_CHANNEL)
                     pk.data = struct.pack("<Bd", KEEPALIVE_ECHO_HEADER, now)

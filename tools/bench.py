@@ -232,6 +232,7 @@ def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
             "rss_at_end_mb": float(rss[sel][-1]) if sel.any() else None,
             "peak_child_rss_mb": max(child_samples) if child_samples else None,
             "landed": sum(1 for m in modes.values() if m == "landed"), "summary": summary,
+            "rss_series_mb": [[round(a, 1), round(b, 1)] for a, b in samples[::5]],
             "stderr_warnings": warnings, "stderr_tail": (err or "").strip().splitlines()[-5:]}
 
 

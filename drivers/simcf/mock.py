@@ -19,8 +19,10 @@ mission may ask every tick. `.server` (the CrtpServer object) exists only in pro
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing as mp
+import sys
 import threading
 import time
 from typing import Sequence
@@ -102,6 +104,22 @@ def start_mock(config, names: Sequence[str] | None = None, base_port: int | None
     return MockServer(server.start())
 
 
+@contextlib.contextmanager
+def _main_not_reimported():
+    """Spawn re-runs a script's __main__ in the child unless it is guarded; the child needs nothing
+    from it (its target lives here), so hide the script's path while the child starts."""
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    if main is None or path is None or getattr(main, "__spec__", None) is not None:
+        yield
+        return
+    del main.__file__
+    try:
+        yield
+    finally:
+        main.__file__ = path
+
+
 def _serve_child(config_dict, names, base_port, conn, truth) -> None:
     """The child process of MockProcess: a MockServer, answering the parent's commands."""
     from groundstation.config import build_config
@@ -161,7 +179,8 @@ class MockProcess:
         self._lock = threading.Lock()
         self._proc = ctx.Process(target=_serve_child, args=(config.to_dict(), self.names, base_port, child, self._truth),
                                  name="simcf-mock", daemon=True)
-        self._proc.start()
+        with _main_not_reimported():
+            self._proc.start()
         child.close()
         if not self._conn.poll(CHILD_START_TIMEOUT_S):
             self._proc.kill()
