@@ -188,8 +188,10 @@ def _f(v) -> str:
 def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
     """Run `gs fly` in a child process, sample its RSS every second; slope over the tracking window."""
     out_dir = Path(tempfile.mkdtemp(prefix="bench_fly_"))
+    # A simulated pack lasts about 7 minutes (sim.battery_drain_v_per_min 0.1 from 4.15 V to the 3.3 V
+    # critical level): a 10-minute memory run needs batteries that last.
     cmd = [sys.executable, "-m", "groundstation.cli", "fly", "--uavs", str(n_uavs), "--duration", f"{duration_s:g}",
-           "--quiet", "--out", str(out_dir / "run")]
+           "--quiet", "--out", str(out_dir / "run"), "--set", "sim.battery_drain_v_per_min=0.01"]
     t0 = time.monotonic()
     err_path = out_dir / "stderr.txt"  # a file, not a pipe: gs fly's warnings would fill a pipe and block it
     err_file = open(err_path, "w")
@@ -223,6 +225,11 @@ def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
     # Tracking starts some seconds after launch (connect, preflight, takeoff); fit from warm-up to the
     # nominal end of tracking, before landing and the read-back of the log for the summary.
     lo, hi = warmup_s, min(duration_s, t[-1])
+    # ... and stop before the post-flight read-back (the summary reads the whole log: RSS jumps)
+    base = float(np.median(rss[(t >= lo) & (t <= hi)])) if np.any((t >= lo) & (t <= hi)) else float(rss[-1])
+    jump = np.nonzero((t > lo) & (rss > base + 100.0))[0]
+    if len(jump):
+        hi = min(hi, float(t[jump[0]]) - 2.0)
     sel = (t >= lo) & (t <= hi)
     slope = float(np.polyfit(t[sel], rss[sel], 1)[0] * 60.0) if sel.sum() >= 3 else float("nan")
     modes = (summary or {}).get("final_modes") or {}
