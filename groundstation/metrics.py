@@ -82,17 +82,24 @@ def summarize(a: TraceArrays, config) -> dict:
     if pairs and len(t):
         ii = np.array([p[0] for p in pairs])
         jj = np.array([p[1] for p in pairs])
-        d = np.linalg.norm(pos[:, ii] - pos[:, jj], axis=2)  # (K, P)
-        both = in_air[:, ii] & in_air[:, jj] & np.isfinite(d)
-        dm = np.where(both, d, np.inf)
-        if np.isfinite(dm).any():
+        best = (np.inf, 0, 0)
+        first_close: dict[int, tuple[float, float]] = {}  # pair -> (t of first contact, closest distance)
+        for ks in _chunks(len(t), len(pairs)):  # bounded memory: K x P gets large for 100 UAVs
+            d = np.linalg.norm(pos[ks, ii] - pos[ks, jj], axis=2)  # (k, P)
+            dm = np.where(in_air[ks, ii] & in_air[ks, jj] & np.isfinite(d), d, np.inf)
             k, p = np.unravel_index(np.argmin(dm), dm.shape)
-            min_sep = {"distance_m": float(dm[k, p]), "pair": [names[ii[p]], names[jj[p]]], "t_s": float(t[k])}
-        for p in range(len(pairs)):
-            close = np.flatnonzero(dm[:, p] < cd)
-            if len(close):
-                collisions.append({"pair": [names[ii[p]], names[jj[p]]], "t_s": float(t[close[0]]),
-                                   "distance_m": float(dm[close, p].min())})
+            if dm[k, p] < best[0]:
+                best = (float(dm[k, p]), int(p), int(ks.start + k))
+            for p in np.flatnonzero((dm < cd).any(axis=0)):
+                col = dm[:, p]
+                close = np.flatnonzero(col < cd)
+                t_first, dmin = first_close.get(int(p), (float(t[ks.start + close[0]]), np.inf))
+                first_close[int(p)] = (t_first, min(dmin, float(col[close].min())))
+        if np.isfinite(best[0]):
+            _, p, k = best
+            min_sep = {"distance_m": best[0], "pair": [names[ii[p]], names[jj[p]]], "t_s": float(t[k])}
+        for p, (t_first, dmin) in sorted(first_close.items()):
+            collisions.append({"pair": [names[ii[p]], names[jj[p]]], "t_s": t_first, "distance_m": dmin})
 
     # --- tracking ---
     cen_err = _centroid_error(a, pos, tgt_pos)
@@ -172,6 +179,12 @@ def _f(x):
     return x if np.isfinite(x) else None
 
 
+def _chunks(k: int, pairs: int, budget: int = 2_000_000):
+    """Slices over k ticks so that one (ticks x pairs) array stays under `budget` elements."""
+    step = max(1, budget // max(pairs, 1))
+    return [slice(s, min(s + step, k)) for s in range(0, k, step)]
+
+
 def _pair_rate(a: TraceArrays, pos: np.ndarray) -> np.ndarray:
     """max_ij |d r_ij / dt| among active UAVs per tick (inf where the active set just changed)."""
     k_n = len(a.t_s)
@@ -184,12 +197,15 @@ def _pair_rate(a: TraceArrays, pos: np.ndarray) -> np.ndarray:
     pairs = _pairs(n)
     ii = np.array([p[0] for p in pairs])
     jj = np.array([p[1] for p in pairs])
-    d = np.linalg.norm(pos[:, ii] - pos[:, jj], axis=2)
-    both = a.active[:, ii] & a.active[:, jj]
-    dd = np.abs(np.diff(d, axis=0)) / np.diff(a.t_s)[:, None]
     same = np.all(a.active[1:] == a.active[:-1], axis=1)
-    val = np.where(both[1:], dd, 0.0).max(axis=1)
-    out[1:] = np.where(same, val, np.inf)
+    dt = np.diff(a.t_s)
+    for ks in _chunks(k_n - 1, len(pairs)):
+        kk = slice(ks.start, ks.stop + 1)  # one tick of overlap for the difference
+        d = np.linalg.norm(pos[kk, ii] - pos[kk, jj], axis=2)
+        both = a.active[ks.start + 1:ks.stop + 1, ii] & a.active[ks.start + 1:ks.stop + 1, jj]
+        dd = np.abs(np.diff(d, axis=0)) / dt[ks, None]
+        val = np.where(both, dd, 0.0).max(axis=1)
+        out[ks.start + 1:ks.stop + 1] = np.where(same[ks], val, np.inf)
     # Smooth over ~0.5 s so estimate noise does not flicker the flag.
     w = max(1, int(round(0.5 / max(float(np.median(np.diff(a.t_s))), 1e-6))))
     if w > 1:
