@@ -1,6 +1,6 @@
-"""`gs fly` at scale: 100 UAVs on the default mock (generated starting grid, auto-grown fence), real
-cflib over loopback UDP, a few seconds of tracking. Marked slow: see the module's timing note in the
-issue-7 report (about 25-30 s wall on the 2-core machine when idle, more under a campaign's load)."""
+"""`gs fly` at scale: 100 UAVs on the default mock (generated starting grid, auto-grown fence, the
+simulated fleet in a child process), real cflib over loopback UDP, 3 s of tracking. About 12 s wall
+on the 2-core machine, so it runs by default (issue 7: only if under 60 s)."""
 
 import json
 
@@ -8,7 +8,7 @@ import pytest
 
 from groundstation.cli import main
 
-pytestmark = [pytest.mark.integration, pytest.mark.slow]
+pytestmark = pytest.mark.integration
 
 
 def test_gs_fly_with_100_generated_uavs_connects_takes_off_tracks_and_lands_them_all(tmp_path):
