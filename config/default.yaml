@@ -40,6 +40,13 @@ controller:
   # literally in 3-D (false) tips 4+ UAVs out of the flat ring into a stacked shape (a tetrahedron
   # for 4), putting Crazyflies in each other's downwash; the guarantees hold in the plane as well.
   planar: true
+  # neighbour_radius_m: 0 sums every pair, as the paper does. The pairwise term's cohesive part
+  # (the 1 in 1 - a/r^2) then grows with the number of UAVs: past ~10 UAVs it packs the formation
+  # below the collision distance (100 UAVs: 0.08 m). A radius [m] makes each pair fade out smoothly
+  # from 0.6x to 1x of it (sum of h_i still 0), so large swarms keep a lattice spacing.
+  # auto: every pair (the paper) for up to 8 UAVs, where the formation keeps >= 0.5 m spacing and
+  # the Monte Carlo campaign was flown; 1.5 m x sqrt(a / 1 m^2) beyond (100 UAVs: >= 0.25 m).
+  neighbour_radius_m: auto
   # Limits: applied per UAV to the commanded acceleration (norm clamp) and to the velocity the
   # setpoint asks for (norm clamp). They are the one place where the paper's guarantee can weaken:
   # a clamped repulsion is weaker than the proof assumes. 0 disables a limit.

@@ -123,6 +123,7 @@ class ControllerConfig:
     max_speed_m_s: float = _check(nonneg)  # 0 disables the limit
     max_accel_m_s2: float = _check(nonneg)  # 0 disables the limit
     planar: bool  # potential on x-y distances, z a PD loop to the altitude (see controller.py)
+    neighbour_radius_m: Any = _check(lambda v: None if v == "auto" or (isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0) else "must be a number >= 0 or auto")  # see controller.py
     feedback: str = field(metadata={"choices": ("reference", "measured")})
     setpoint: SetpointKind
     position_gain_1_s: float = _check(positive)  # the firmware's xy position P gain, for `measured`

@@ -41,11 +41,23 @@ class ControlParams:
     altitude_m: float = 0.5
     max_accel_m_s2: float = 0.0  # 0: no limit
     planar: bool = True  # the potential acts in x-y; z is a plain PD loop to the formation altitude
+    neighbour_radius_m: float = 0.0  # 0: every pair (the paper); else pairs fade out smoothly towards it
 
     @staticmethod
-    def from_config(c) -> "ControlParams":
+    def from_config(c, n_uavs: int = 0) -> "ControlParams":
         return ControlParams(k1=c.k1, k2=c.k2, lam=c.lambda_, a=c.a, mass=c.mass,
-                             altitude_m=c.altitude_m, max_accel_m_s2=c.max_accel_m_s2, planar=c.planar)
+                             altitude_m=c.altitude_m, max_accel_m_s2=c.max_accel_m_s2, planar=c.planar,
+                             neighbour_radius_m=resolve_neighbour_radius(c.neighbour_radius_m, c.a, n_uavs))
+
+
+AUTO_ALL_PAIRS_UP_TO = 8  # the paper's scale: the formation keeps >= 0.5 m spacing with the defaults
+
+
+def resolve_neighbour_radius(value, a: float, n_uavs: int) -> float:
+    """`controller.neighbour_radius_m`: a number, or `auto` (every pair up to 8 UAVs, else 1.5 m·√a)."""
+    if value == "auto":
+        return 0.0 if n_uavs <= AUTO_ALL_PAIRS_UP_TO else 1.5 * float(np.sqrt(a))
+    return float(value)
 
 
 @dataclass(frozen=True)
@@ -62,8 +74,17 @@ class ControlTerms:
     accel_limited: np.ndarray  # (N,) bool
 
 
-def pairwise_gradient(pos_m: np.ndarray, a: float) -> tuple[np.ndarray, float]:
-    """h_i = Σ_{j≠i} (1 - a/r_ij²) p_ij for positions (M, 3), and Σ_i Σ_{j≠i} V_ij (V = r + a/r)."""
+def neighbour_taper(r: np.ndarray, radius_m: float) -> np.ndarray:
+    """Weight of a pair at distance r: 1 up to 0.6·radius, then a smoothstep down to 0 at radius."""
+    x = np.clip((radius_m - r) / (0.4 * radius_m), 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def pairwise_gradient(pos_m: np.ndarray, a: float, radius_m: float = 0.0) -> tuple[np.ndarray, float]:
+    """h_i = Σ_{j≠i} (1 - a/r_ij²) p_ij for positions (M, 3), and Σ_i Σ_{j≠i} V_ij (V = r + a/r).
+
+    With `radius_m` > 0 each pair's term is weighted by `neighbour_taper` (the sum stays pairwise
+    antisymmetric, so Σ h_i = 0 still holds; V is then only reported for the untapered pairs)."""
     m = len(pos_m)
     if m < 2:
         return np.zeros_like(pos_m), 0.0
@@ -78,6 +99,8 @@ def pairwise_gradient(pos_m: np.ndarray, a: float) -> tuple[np.ndarray, float]:
     coef *= -a
     coef += 1.0
     coef *= inv_r  # (1 - a/r²)/r, the weight of (x_i - x_j)
+    if radius_m > 0:
+        coef *= neighbour_taper(1.0 / np.where(inv_r > 0, inv_r, np.inf), radius_m)
     h = pos_m * coef.sum(axis=1, keepdims=True) - coef @ pos_m
     v_sum = r_sum + a * float(inv_r.sum())
     return h, v_sum
@@ -119,11 +142,11 @@ def control(pos_m: np.ndarray, vel_m_s: np.ndarray, active: np.ndarray,
     e = x - tgt
     e_dot = v - np.asarray(target_vel_m_s, float)
     if p.planar:
-        h2, v_sum = pairwise_gradient(x[:, :2], p.a)
+        h2, v_sum = pairwise_gradient(x[:, :2], p.a, p.neighbour_radius_m)
         h = np.zeros_like(x)
         h[:, :2] = h2
     else:
-        h, v_sum = pairwise_gradient(x, p.a)
+        h, v_sum = pairwise_gradient(x, p.a, p.neighbour_radius_m)
     pd_a = -p.k1 * (e + p.lam * e_dot)
     ff_a = np.empty_like(x)
     ff_a[:] = p.mass * np.asarray(target_acc_m_s2, float)

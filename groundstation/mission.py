@@ -32,6 +32,18 @@ from groundstation.types import FailMode, SetpointBatch, SwarmSnapshot, TargetSt
 log = logging.getLogger(__name__)
 
 
+def failed_obstacles(pos_m: np.ndarray, age_s: np.ndarray, out_of_formation: np.ndarray, cfg) -> np.ndarray | None:
+    """Positions of UAVs out of the formation (failed, landing) that may still be in the air:
+    seen above the floor and heard recently, or unheard for less than safety.lost_obstacle_s
+    (a silent Crazyflie hovers until its watchdog cuts it). Pure: `gs replay --recompute` uses it."""
+    sc = cfg.safety
+    if not sc.avoid_failed_uavs or not out_of_formation.any():
+        return None
+    up = np.isfinite(pos_m).all(axis=1) & (pos_m[:, 2] > cfg.detection.landed_z_m)
+    keep = out_of_formation & up & (age_s <= max(sc.lost_obstacle_s, cfg.detection.stale_s))
+    return pos_m[keep] if keep.any() else None
+
+
 def _concat(a: SetpointBatch, b: SetpointBatch) -> SetpointBatch:
     return SetpointBatch(a.names + b.names, a.kind, np.concatenate([a.pos_m, b.pos_m]),
                          np.concatenate([a.vel_m_s, b.vel_m_s]), np.concatenate([a.acc_m_s2, b.acc_m_s2]),
@@ -84,7 +96,7 @@ class Mission:
         n = len(self.names)
         self.modes = [UavMode.IDLE] * n
         self._codes = np.full(n, _CODE[UavMode.IDLE], int)
-        self.params = ControlParams.from_config(config.controller)
+        self.params = ControlParams.from_config(config.controller, len(self.names))
         self.dt_s = 1.0 / config.scheduler.rate_hz
         self.reference: Reference | None = None
         self.hold_pos = np.zeros((n, 3))
@@ -561,18 +573,7 @@ class Mission:
 
     def _obstacles(self, snap: SwarmSnapshot, t_s: float) -> np.ndarray | None:
         """UAVs out of the formation that may still be in the air: where the survivors must not go."""
-        sc = self.cfg.safety
-        if not sc.avoid_failed_uavs:
-            return None
-        out_of_formation = self._mask(UavMode.FAILED, UavMode.LANDING)
-        if not out_of_formation.any():
-            return None
-        pos = snap.pos_m
-        heard = snap.age_s <= self.cfg.detection.stale_s
-        up = np.isfinite(pos).all(axis=1) & (pos[:, 2] > self.cfg.detection.landed_z_m)
-        recent = snap.age_s <= sc.lost_obstacle_s
-        keep = out_of_formation & up & (heard | recent)
-        return pos[keep] if keep.any() else None
+        return failed_obstacles(snap.pos_m, snap.age_s, self._mask(UavMode.FAILED, UavMode.LANDING), self.cfg)
 
     def _start_landing(self, t_s: float, why: str) -> None:
         airborne = self._mask(*AIRBORNE_MODES)

@@ -61,14 +61,21 @@ def filtered_arrays(arrays: TraceArrays, fs_hz: float, cutoff_hz: float, order: 
 
 def recompute_controller(arrays: TraceArrays, terms: dict, config) -> dict:
     """Re-run `controller.control` on the logged controller inputs; largest differences to the log."""
-    params = ControlParams.from_config(config.controller)
+    params = ControlParams.from_config(config.controller, len(arrays.names))
     has = terms["has_terms"]
     worst = {"u_m_s2": 0.0, "pd_m_s2": 0.0, "ff_m_s2": 0.0, "avoid_m_s2": 0.0, "h": 0.0, "e_m": 0.0,
              "lyapunov": 0.0}
     worst_tick = None
+    from groundstation.mission import failed_obstacles
+    from groundstation.trace import MODE_CODES
+    from groundstation.types import UavMode
+
+    out_codes = np.array([MODE_CODES[UavMode.FAILED], MODE_CODES[UavMode.LANDING]])
     for k in np.flatnonzero(has):
+        obstacles = failed_obstacles(arrays.est_pos_m[k], arrays.t_s[k] - arrays.stamp_s[k],
+                                     np.isin(arrays.mode[k], out_codes), config)
         t = control(arrays.ctrl_pos_m[k], arrays.ctrl_vel_m_s[k], arrays.active[k], arrays.target_pos_m[k],
-                    arrays.target_vel_m_s[k], arrays.target_acc_m_s2[k], params)
+                    arrays.target_vel_m_s[k], arrays.target_acc_m_s2[k], params, obstacles)
         got = {"u_m_s2": t.u_m_s2, "pd_m_s2": t.pd_m_s2, "ff_m_s2": t.feedforward_m_s2,
                "avoid_m_s2": t.avoidance_m_s2, "h": t.h, "e_m": t.e_m, "lyapunov": t.lyapunov}
         logged = {"u_m_s2": arrays.u_m_s2[k], "pd_m_s2": arrays.pd_m_s2[k], "ff_m_s2": arrays.ff_m_s2[k],

@@ -42,7 +42,7 @@ def records(n_uav, n_ticks):
 
 def paced_loop(cfg, recs, rate_hz, with_recorder, tmp):
     names = recs[0].snapshot.names
-    params = ControlParams.from_config(cfg.controller)
+    params = ControlParams.from_config(cfg.controller, len(names))
     trace = Trace(names, cfg.controller.k1, cfg.controller.k2)
     rec = open_recorder(tmp / f"paced_{with_recorder}.mcap", cfg, names) if with_recorder else None
     work, puts = [], []

@@ -148,7 +148,7 @@ def run_gs(mock: MockProcess, cfg, names, window_s: float) -> dict:
 
     ctx = RunContext(cfg, RealClock())
     link = open_cflib_swarm({n: mock.uris[n] for n in names}, ctx)
-    params = ControlParams.from_config(cfg.controller)
+    params = ControlParams.from_config(cfg.controller, len(names))
     t0 = time.monotonic()
     res = link.connect(20.0)
     connect_s = time.monotonic() - t0

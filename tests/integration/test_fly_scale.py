@@ -20,4 +20,5 @@ def test_gs_fly_with_100_generated_uavs_connects_takes_off_tracks_and_lands_them
     assert set(s["final_modes"].values()) == {"landed"}
     assert s["failures"] == []
     assert s["ticks"] > 3 * 20
-    assert code in (0, 1)  # 1: a collision (lead's controller at N=100, see the issue-7 report)
+    assert s["collisions"] == []  # controller.neighbour_radius_m: auto (all pairs packed 100 UAVs to 0.08 m)
+    assert code == 0

@@ -153,3 +153,22 @@ def test_a_silent_uav_still_hovering_is_avoided_until_its_watchdog_cuts_it():
                                                                 "overrides": ["safety.avoid_failed_uavs=false"]})
     result, trace = run_sim(cfg_paper)
     assert summarize(trace.arrays(), cfg_paper)["collisions"]  # the paper's rule alone collides here
+
+
+def test_a_hundred_uavs_keep_their_distance_with_the_auto_neighbour_radius():
+    """All pairs (the paper's sum) pack 100 UAVs to 0.08 m; `auto` fades pairs beyond 1.5 m."""
+    cfg, result, s, _ = fly(None, ["mission.duration_s=15", "sim.model=ideal"], uavs=100)
+    assert s["collisions"] == [] and s["min_separation_m"]["distance_m"] > 0.2
+    assert result.completed
+
+
+def test_replay_recompute_reproduces_a_run_with_failed_uavs_as_obstacles(tmp_path):
+    from groundstation import campaign
+    from groundstation.recording import open_recorder
+    from groundstation.replay import run_replay
+
+    cfg = campaign.monte_carlo_run_config("1:528", 25.0, {"scenario": None, "file": None, "overrides": []})
+    run_sim(cfg, make_recorders=lambda names, clock: [open_recorder(tmp_path / "log.mcap", cfg, names, clock=clock,
+                                                                    threaded=False)])
+    rep = run_replay(tmp_path / "log.mcap", tmp_path / "r", recompute=True, figures=False)
+    assert rep["replay"]["recompute"]["reproduced"]

@@ -140,3 +140,22 @@ def test_obstacles_change_the_push_but_not_the_formation_terms():
     assert np.allclose(free.h, pushed.h)  # h and the equilibrium residual: the formation only
     assert pushed.avoidance_m_s2[0, 1] < free.avoidance_m_s2[0, 1]  # pushed away from y = 0.3
     assert pushed.lyapunov > free.lyapunov
+
+
+@given(positions(2, 8), st.floats(0.5, 3.0))
+def test_the_neighbour_taper_keeps_the_pairwise_terms_equal_and_opposite(p, radius):
+    assume(well_separated(p))
+    h, _ = pairwise_gradient(p, 1.0, radius)
+    assert np.allclose(h.sum(axis=0), 0.0, atol=1e-9 * max(1.0, np.abs(h).max()) * len(p))
+    far = np.linalg.norm(p[:, None] - p[None], axis=2) + np.eye(len(p)) * 1e9
+    isolated = (far >= radius).all(axis=1)
+    assert np.allclose(h[isolated], 0.0)
+
+
+def test_auto_neighbour_radius_is_the_paper_up_to_eight_uavs():
+    from groundstation.controller import resolve_neighbour_radius
+
+    assert resolve_neighbour_radius("auto", 1.0, 8) == 0.0
+    assert resolve_neighbour_radius("auto", 1.0, 9) == pytest.approx(1.5)
+    assert resolve_neighbour_radius("auto", 0.25, 100) == pytest.approx(0.75)
+    assert resolve_neighbour_radius(2.0, 1.0, 3) == 2.0
