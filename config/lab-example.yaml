@@ -31,7 +31,7 @@ mission:
   duration_s: 40.0
 
 target:
-  source: "ws://192.168.1.50:9090"   # the Turtlebot3's rosbridge (change to your robot's address)
+  source: "ws://turtlebot3.local:9090"   # the Turtlebot3's rosbridge: its hostname or address on your lab network
   topic: /odom
   odom_origin_in_world: [0.0, 0.0, 0.0]   # where the robot's odom frame sits in the world [x_m, y_m, yaw_deg]
   drive: cmd_vel             # gs drives the robot along target.profile over /cmd_vel, as the paper's lab did

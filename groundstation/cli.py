@@ -12,6 +12,7 @@ Errors a user can cause (bad scenario, key or value) print one line and exit 2.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime as _dt
 import json
 import logging
@@ -465,8 +466,16 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None,
 
 
 def cmd_fly(args) -> int:
+    from groundstation.radio_budget import budget, format_budget
+    from groundstation.radio_budget import warnings as budget_warnings
+
     cfg = load_run_config(args)
     d = out_dir(args)
+    rows = budget(cfg)  # the expected packet budget per radio, before anything takes off
+    if not args.quiet:
+        print(format_budget(rows))
+    for w in budget_warnings(rows):
+        log.warning("radio budget: %s", w)
     if not args.quiet:
         print(f"gs fly: {cfg.name} with {len(cfg.uavs)} UAVs, {cfg.mission.duration_s:g} s tracking -> {d}/")
     console = sys.stdin if (args.console or (sys.stdin is not None and sys.stdin.isatty())) else None
@@ -477,6 +486,7 @@ def cmd_fly(args) -> int:
         k = int(a.lateness_s.argmax())
         extra["worst_tick"] = {"phase": str(a.phase[k]), "t_s": float(a.t_track_s[k]), "lateness_ms": float(a.lateness_s[k] * 1e3)}
     extra["signals"] = result.signals
+    extra["radio_budget"] = [dataclasses.asdict(r) for r in rows]
     code = finish_run(d, cfg, trace, result, extra, quiet=args.quiet)
     if result.signals and code == EXIT_OK:  # landed cleanly, but on request: say so
         return 128 + {"SIGINT": 2, "SIGTERM": 15}.get(result.signals[0], 0)

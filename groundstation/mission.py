@@ -122,6 +122,7 @@ class Mission:
         self.last_pos = np.full((n, 3), np.nan)
         self.low_battery_since = np.full(n, np.nan)
         self.close_pairs: set[tuple[int, int]] = set()
+        self.collision_pairs: set[tuple[int, int]] = set()
         self.requests: queue.Queue = queue.Queue()
         self.preflight_report: dict[str, list] = {}
         self.land_t0 = -np.inf
@@ -384,8 +385,10 @@ class Mission:
                            f"(below {sc.min_separation_m} m)", "warning")
         self.close_pairs = now
         collide = [(i, j, d) for i, j, d in pairs if d < sc.collision_distance_m]
-        if collide and self.phase == "track":
-            i, j, d = collide[0]
+        new_risk = {(i, j) for i, j, _ in collide} - self.collision_pairs
+        self.collision_pairs = {(i, j) for i, j, _ in collide}
+        if new_risk and self.phase == "track":  # act (and say so) once per pair entering the zone
+            i, j, d = next(c for c in collide if (c[0], c[1]) in new_risk)
             self._emit(t_s, "collision_risk", None, f"{self.names[i]}-{self.names[j]} {d:.2f} m apart: "
                        f"{sc.collision_response}", "error")
             if sc.collision_response == "land_all":
