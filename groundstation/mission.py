@@ -58,6 +58,7 @@ AIRBORNE_MODES = (UavMode.TAKING_OFF, UavMode.TRACKING, UavMode.HOLDING)
 _CODE = {m: k for k, m in enumerate(UavMode)}
 _MODE_TABLES: dict[tuple, np.ndarray] = {}
 ALTITUDE_REACHED_M = 0.07
+SEPARATION_HYSTERESIS = 1.2  # a close pair is cleared only 20 % beyond safety.min_separation_m
 
 
 @dataclass
@@ -377,13 +378,18 @@ class Mission:
     def _separation(self, snap: SwarmSnapshot, t_s: float) -> None:
         sc = self.cfg.safety
         airborne = self._mask(*AIRBORNE_MODES, UavMode.LANDING)
-        pairs = close_pairs(snap.pos_m, airborne, sc.min_separation_m)
-        now = {(i, j) for i, j, _ in pairs}
-        for i, j, d in pairs:
-            if (i, j) not in self.close_pairs:
-                self._emit(t_s, "separation", None, f"{self.names[i]}-{self.names[j]} {d:.2f} m apart "
-                           f"(below {sc.min_separation_m} m)", "warning")
+        # A pair is "close" below min_separation_m and stays so until it is 20 % beyond it again
+        # (hysteresis), so estimate noise around the threshold does not flood the log with events.
+        watch = close_pairs(snap.pos_m, airborne, sc.min_separation_m * SEPARATION_HYSTERESIS)
+        now = set()
+        for i, j, d in watch:
+            if (i, j) in self.close_pairs or d < sc.min_separation_m:
+                now.add((i, j))
+                if (i, j) not in self.close_pairs:
+                    self._emit(t_s, "separation", None, f"{self.names[i]}-{self.names[j]} {d:.2f} m apart "
+                               f"(below {sc.min_separation_m} m)", "warning")
         self.close_pairs = now
+        pairs = [(i, j, d) for i, j, d in watch if d < sc.min_separation_m]
         collide = [(i, j, d) for i, j, d in pairs if d < sc.collision_distance_m]
         new_risk = {(i, j) for i, j, _ in collide} - self.collision_pairs
         self.collision_pairs = {(i, j) for i, j, _ in collide}
