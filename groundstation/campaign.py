@@ -572,12 +572,7 @@ def rebuild_report(out_dir: str | Path, base: "Base | Mapping | None" = None, wo
     meta.update(runs=len(rows), seed=rows[0]["seed"], duration_s=rows[0]["duration_s"],
                 base={"scenario": b.scenario, "file": b.file, "overrides": list(b.overrides)})
     report = campaign_report(rows, params, b, cfg0, meta, worst)
-    (out / "figures").mkdir(parents=True, exist_ok=True)
-    plot_min_separation(rows, out / "figures" / "min_separation.png", cfg0.safety.collision_distance_m,
-                        cfg0.safety.min_separation_m)
-    (out / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
-    (out / "report.md").write_text(report_markdown(report))
-    return report
+    return _write_report(out, rows, report, cfg0)
 
 
 def write_csv(path: Path, rows: Iterable[Mapping], columns: Sequence[str]) -> Path:
@@ -598,6 +593,16 @@ def _stats(values) -> dict | None:
     return {"n": int(len(x)), "min": float(x.min()), "p1": float(q[0]), "p5": float(q[1]),
             "median": float(q[2]), "mean": float(x.mean()), "p95": float(q[3]), "p99": float(q[4]),
             "max": float(x.max())}
+
+
+def _write_report(out: Path, rows: list[dict], report: dict, cfg0) -> dict:
+    """report.json, report.md and the separation figure, for a campaign run or rebuilt from its CSV."""
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    plot_min_separation(rows, out / "figures" / "min_separation.png", cfg0.safety.collision_distance_m,
+                        cfg0.safety.min_separation_m)
+    (out / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
+    (out / "report.md").write_text(report_markdown(report))
+    return report
 
 
 def run_campaign(runs: int, seed: int = 1, jobs: int | None = None, out_dir: str | Path = "campaign",
@@ -625,12 +630,7 @@ def run_campaign(runs: int, seed: int = 1, jobs: int | None = None, out_dir: str
         "runs": runs, "seed": seed, "duration_s": duration_s, "jobs": jobs, "executor": executor,
         "wall_s": round(wall, 1), "commit": _git_commit(), "base": {"scenario": b.scenario, "file": b.file,
                                                                    "overrides": list(b.overrides)}}, worst)
-    (out / "figures").mkdir(parents=True, exist_ok=True)
-    plot_min_separation(rows, out / "figures" / "min_separation.png", cfg0.safety.collision_distance_m,
-                        cfg0.safety.min_separation_m)
-    (out / "report.json").write_text(json.dumps(report, indent=2, default=str) + "\n")
-    (out / "report.md").write_text(report_markdown(report))
-    return report
+    return _write_report(out, rows, report, cfg0)
 
 
 def campaign_report(rows: Sequence[Mapping], params: Sequence[RunParams], base: Base, cfg0: Config,
