@@ -11,6 +11,7 @@ mission has to notice them the same way it would notice a real one.
 
 from __future__ import annotations
 
+import collections
 import logging
 import queue
 import threading
@@ -58,7 +59,8 @@ AIRBORNE_MODES = (UavMode.TAKING_OFF, UavMode.TRACKING, UavMode.HOLDING)
 _CODE = {m: k for k, m in enumerate(UavMode)}
 _MODE_TABLES: dict[tuple, np.ndarray] = {}
 ALTITUDE_REACHED_M = 0.07
-SEPARATION_HYSTERESIS = 1.2  # a close pair is cleared only 20 % beyond safety.min_separation_m
+SEPARATION_HYSTERESIS = 1.2
+EVENTS_KEPT = 10_000  # events held in memory for MissionResult (the log keeps all of them)  # a close pair is cleared only 20 % beyond safety.min_separation_m
 
 
 @dataclass
@@ -104,7 +106,9 @@ class Mission:
         self.phase = "connect"
         self.phase_t0 = 0.0
         self.t_track0: float | None = None
-        self.events: list[Event] = []
+        # The latest events, for the run's result; the log and the recorders get every one. Bounded,
+        # so a long flight with a noisy alarm (100 UAVs near the separation threshold) stays flat.
+        self.events: collections.deque[Event] = collections.deque(maxlen=EVENTS_KEPT)
         self.failures: dict[str, dict] = {}
         self.fault_injected = False
         self.connect_errors: dict[str, str] = {}
@@ -268,7 +272,7 @@ class Mission:
 
     def _result(self, completed: bool, reason: str | None) -> MissionResult:
         return MissionResult(completed, reason, self.connect_errors,
-                             dict(zip(self.names, self.modes)), list(self.failures.values()), self.events,
+                             dict(zip(self.names, self.modes)), list(self.failures.values()), list(self.events),
                              self.t_track0 if self.t_track0 is not None else float("nan"),
                              getattr(self, "timing", {}), self.preflight_report)
 
