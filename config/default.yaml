@@ -33,7 +33,11 @@ controller:
   k1: 1.0                    # [1/s^2] pull of each UAV to the point above the target
   k2: 1.0                    # [m/s^2] weight of the pairwise potential V = r + a/r
   lambda: 1.5                # [s] derivative weight: damping k1*lambda = 1.5 /s (zeta 0.75 alone)
-  a: 1.0                     # [m^2] potential constant: V's minimum for an isolated pair is at 1 m
+  # a [m^2]: the potential constant; V's minimum for an isolated pair is at sqrt(a) m. auto: the
+  # paper's 1 m^2 up to 25 UAVs, then N / 25 m^2, because the formation packs tighter as N grows:
+  # with a = 1, 100 UAVs reached the 0.15 m collision distance within 2 minutes; with auto (4 m^2)
+  # the closest pair stayed >= 0.53 m (gs sim --uavs 100 --duration 120). A number fixes it.
+  a: auto
   mass: 1.0                  # the paper's m (normalised, as in its analysis)
   altitude_m: 0.5            # formation altitude above the target (Flow deck: keep 0.3..1.5 m)
   # planar: the potential acts on x-y distances and z is a PD loop to the altitude. The paper read

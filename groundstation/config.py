@@ -117,7 +117,9 @@ class ControllerConfig:
     k1: float = _check(positive)
     k2: float = _check(positive)
     lambda_: float = _key("lambda", check=positive)
-    a: float = _check(positive)
+    # a number, or `auto` (resolved when the config is built, from the number of UAVs: auto_a_m2)
+    a: Any = _check(lambda v: None if v == "auto" or (isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0)
+                      else "must be a number > 0 or auto")
     mass: float = _check(positive)
     altitude_m: float = _check(positive)
     max_speed_m_s: float = _check(nonneg)  # 0 disables the limit
@@ -724,8 +726,21 @@ def build_config(data: Mapping, source: str = "<config>", sources: tuple[str, ..
     data["uavs"] = merged
     cfg = _build(Config, data, "", source)
     cfg = dataclasses.replace(cfg, sources=sources)
+    a_m2 = auto_a_m2(len(cfg.uavs)) if cfg.controller.a == "auto" else float(cfg.controller.a)
+    cfg = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, a=a_m2))  # a number from here on
     _cross_checks(cfg, source)
     return cfg
+
+
+AUTO_A_UAVS_PER_M2 = 25  # `controller.a: auto`: the paper's 1 m² up to 25 UAVs, then N / 25 m²
+
+
+def auto_a_m2(n_uavs: int) -> float:
+    """`controller.a: auto`. The formation's spacing shrinks as N grows (every UAV is pulled to the
+    target, the neighbours push back), and grows with √a. Measured (`gs sim --uavs N --duration
+    120`, default world): a = max(1, N / 25) m² keeps the closest pair at 0.52-0.54 m over the run
+    for N = 25, 49 and 100, where a = 1 m² lets 100 UAVs pack to the collision distance."""
+    return max(1.0, n_uavs / AUTO_A_UAVS_PER_M2)
 
 
 def ring_radius_m(n_uavs: int, k1: float, k2: float, a: float) -> float:
