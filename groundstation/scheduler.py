@@ -6,6 +6,7 @@ for the next one ahead (counted in `skipped`), so a slow moment never becomes a 
 
 from __future__ import annotations
 
+from array import array
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -13,12 +14,17 @@ import numpy as np
 from groundstation.clock import Clock
 
 
+def _series() -> array:
+    return array("d")
+
+
 @dataclass
 class TickTiming:
-    """Per-tick lateness (wake time minus deadline) and work time, for summaries and logs."""
+    """Per-tick lateness (wake time minus deadline) and work time, for summaries and logs. Packed
+    doubles (8 bytes a tick, 0.6 MB per series for an hour at 20 Hz), not lists of float objects."""
 
-    lateness_s: list[float] = field(default_factory=list)
-    work_s: list[float] = field(default_factory=list)
+    lateness_s: array = field(default_factory=_series)
+    work_s: array = field(default_factory=_series)
     late_ticks: int = 0
     skipped: int = 0
 
