@@ -38,11 +38,11 @@ def failed_obstacles(pos_m: np.ndarray, age_s: np.ndarray, out_of_formation: np.
     seen above the floor and heard recently, or unheard for less than safety.lost_obstacle_s
     (a silent Crazyflie hovers until its watchdog cuts it). Pure: `gs replay --recompute` uses it."""
     sc = cfg.safety
-    if not sc.avoid_failed_uavs or not out_of_formation.any():
+    if not sc.avoid_failed_uavs or not np.count_nonzero(out_of_formation):
         return None
     up = np.isfinite(pos_m).all(axis=1) & (pos_m[:, 2] > cfg.detection.landed_z_m)
     keep = out_of_formation & up & (age_s <= max(sc.lost_obstacle_s, cfg.detection.stale_s))
-    return pos_m[keep] if keep.any() else None
+    return pos_m[keep] if np.count_nonzero(keep) else None
 
 
 def _concat(a: SetpointBatch, b: SetpointBatch) -> SetpointBatch:
@@ -53,7 +53,8 @@ def _concat(a: SetpointBatch, b: SetpointBatch) -> SetpointBatch:
 
 def _finite(a: np.ndarray) -> np.ndarray:
     """`a` with non-finite entries (UAVs never heard from) set to 0."""
-    return a if np.isfinite(a).all() else np.where(np.isfinite(a), a, 0.0)
+    ok = np.isfinite(a)
+    return a if np.count_nonzero(ok) == ok.size else np.where(ok, a, 0.0)
 
 AIRBORNE_MODES = (UavMode.TAKING_OFF, UavMode.TRACKING, UavMode.HOLDING)
 _CODE = {m: k for k, m in enumerate(UavMode)}
@@ -328,7 +329,7 @@ class Mission:
     def _supervise(self, snap: SwarmSnapshot, t_s: float) -> None:
         d = self.cfg.detection
         watched = self._mask(*AIRBORNE_MODES, UavMode.LANDING)
-        if not watched.any():
+        if not np.count_nonzero(watched):
             return
         age = snap.age_s
         stale = age > d.stale_s
@@ -346,7 +347,7 @@ class Mission:
         battery = self._battery(snap, t_s, airborne)
         bad = watched & (stale | nonfinite | locked | grounded | low | fence | jump | battery)
         bad &= ~landing | stale  # a landing UAV is only failed when we cannot hear it any more
-        for i in np.flatnonzero(bad):
+        for i in bad.nonzero()[0]:
             if stale[i]:
                 why = f"state estimate {age[i]:.2f} s old (link lost)"
             elif nonfinite[i]:
@@ -373,7 +374,7 @@ class Mission:
 
     def _battery(self, snap: SwarmSnapshot, t_s: float, airborne: np.ndarray) -> np.ndarray:
         low = airborne & (snap.battery_v < self._crit_v)
-        if not low.any() and np.isnan(self.low_battery_since).all():
+        if not np.count_nonzero(low) and np.count_nonzero(np.isnan(self.low_battery_since)) == len(low):
             return low
         self.low_battery_since = np.where(low, np.where(np.isnan(self.low_battery_since), t_s, self.low_battery_since),
                                           np.nan)
@@ -412,9 +413,12 @@ class Mission:
     def _touchdowns(self, snap: SwarmSnapshot, t_s: float) -> None:
         """A landing UAV on the floor (or no longer flying) is landed; its motors are stopped.
         A failed UAV is stopped once down, or when its landing is overdue."""
-        down = (snap.pos_m[:, 2] < self.cfg.detection.landed_z_m) | ~snap.is_flying
         pending = np.isfinite(self.stop_at)
-        if pending.any():
+        landing = self._mask(UavMode.LANDING)
+        if not (np.count_nonzero(pending) or np.count_nonzero(landing)):
+            return
+        down = (snap.pos_m[:, 2] < self.cfg.detection.landed_z_m) | ~snap.is_flying
+        if np.count_nonzero(pending):
             due = pending & self._mask(UavMode.FAILED) & ((down & np.isfinite(snap.pos_m[:, 2])) | (t_s >= self.stop_at))
             for i in np.flatnonzero(due):
                 self.link.stop([self.names[i]])
@@ -422,9 +426,6 @@ class Mission:
                     self._emit(t_s, "stopped", self.names[i], f"{self.names[i]}: motors stopped (landing not confirmed)",
                                "warning")
                 self.stop_at[i] = np.inf
-        landing = self._mask(UavMode.LANDING)
-        if not landing.any():
-            return
         for i in np.flatnonzero(landing & down & (t_s - self.land_t0 >= 0.5)):
             self._set_mode(i, UavMode.LANDED, t_s)
             self._emit(t_s, "landed", self.names[i], f"{self.names[i]} landed")
@@ -522,8 +523,8 @@ class Mission:
             self._start_landing(t_s, "operator stop" if self.stop_event.is_set() else "mission complete")
             return None, None, None, None
         flying = self._mask(UavMode.TRACKING, UavMode.HOLDING)
-        if not flying.any():
-            if not self._mask(UavMode.LANDING).any():
+        if not np.count_nonzero(flying):
+            if not np.count_nonzero(self._mask(UavMode.LANDING)):
                 self._start_landing(t_s, "no UAV left tracking")
             return None, None, None, None
         # Target freshness: hold after stale_hold_s, land after stale_land_s.
@@ -551,20 +552,23 @@ class Mission:
             self.reference = Reference.seeded(_finite(snap.pos_m), _finite(snap.vel_m_s))
         active = self._mask(UavMode.TRACKING)
         held = self._mask(UavMode.HOLDING)  # operator holds: obstacles in the sum, not commanded
+        any_held = bool(np.count_nonzero(held))
         in_sum = active | held
-        idx = np.flatnonzero(active)
+        idx = active.nonzero()[0]
         pos_meas = _finite(snap.pos_m)
         vel_meas = _finite(snap.vel_m_s)
         if c.feedback == "reference":
             ref = self.reference
-            dev = np.linalg.norm(ref.pos_m - pos_meas, axis=1)
+            d = ref.pos_m - pos_meas
+            dev = np.sqrt((d * d).sum(axis=1))  # np.linalg.norm(d, axis=1), exactly, without its overhead
             bad = active & (dev > c.deviation_alarm_m)
-            for i in np.flatnonzero(bad):
-                self._emit(t_s, "deviation", self.names[i],
-                           f"{self.names[i]}: {dev[i]:.2f} m from its reference", "warning")
-            if bad.any() and c.reseed_on_deviation:
-                ref = ref.reseed(bad, pos_meas, vel_meas)
-            if held.any():
+            if np.count_nonzero(bad):
+                for i in bad.nonzero()[0]:
+                    self._emit(t_s, "deviation", self.names[i],
+                               f"{self.names[i]}: {dev[i]:.2f} m from its reference", "warning")
+                if c.reseed_on_deviation:
+                    ref = ref.reseed(bad, pos_meas, vel_meas)
+            if any_held:
                 ref = ref.reseed(held, self.hold_pos, np.zeros_like(vel_meas))
             terms = control(ref.pos_m, ref.vel_m_s, in_sum, tgt.pos_m, tgt.vel_m_s, tgt.acc_m_s2, self.params,
                             self._obstacles(snap, t_s))
@@ -577,7 +581,7 @@ class Mission:
             batch, _ = measured_setpoints(self.names, pos_meas, vel_meas, terms.u_m_s2, idx, self.dt_s,
                                           c.setpoint, c.max_speed_m_s, c.position_gain_1_s)
             ctrl_pos, ctrl_vel = pos_meas, vel_meas
-        if held.any():
+        if any_held:
             batch = _concat(batch, hold_setpoints(self.names, self.hold_pos, np.flatnonzero(held), c.setpoint))
         batch = self._send(batch, t_s)
         if len(idx):
