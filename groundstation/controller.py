@@ -93,7 +93,7 @@ def pairwise_gradient(pos_m: np.ndarray, a: float, radius_m: float = 0.0) -> tup
     # direction: floor the distance so the sum stays finite; the acceleration limit caps the rest.
     np.maximum(r, R_FLOOR_M, out=r)
     r_sum = float(r.sum()) - m * R_FLOOR_M  # the diagonal holds the floor, not a distance
-    np.fill_diagonal(r, np.inf)
+    r.flat[:: m + 1] = np.inf  # the diagonal (what np.fill_diagonal does, without its overhead)
     inv_r = np.reciprocal(r, out=r)  # in place (large N: fewer passes over N² memory); 0 on the diagonal
     coef = inv_r * inv_r
     coef *= -a
@@ -132,7 +132,7 @@ def control(pos_m: np.ndarray, vel_m_s: np.ndarray, active: np.ndarray,
     avoidance term includes that push, `h` (and the equilibrium residual) does not."""
     n = len(pos_m)
     active = np.asarray(active, bool)
-    everyone = bool(active.all())
+    everyone = np.count_nonzero(active) == n
     if everyone:
         x, v = pos_m, vel_m_s
     else:
@@ -162,7 +162,7 @@ def control(pos_m: np.ndarray, vel_m_s: np.ndarray, active: np.ndarray,
     if p.max_accel_m_s2 > 0 and len(x):
         norm = np.sqrt(np.einsum("ij,ij->i", u_a, u_a))
         lim = norm > p.max_accel_m_s2
-        if lim.any():
+        if np.count_nonzero(lim):
             u_a[lim] *= (p.max_accel_m_s2 / norm[lim])[:, None]
     lyap = (0.5 * p.k2 * v_sum + p.k2 * v_obs + 0.5 * p.mass * float(np.einsum("ij,ij->", e_dot, e_dot))
             + 0.5 * p.k1 * float(np.einsum("ij,ij->", e, e))) if len(x) else 0.0

@@ -47,9 +47,9 @@ def clamp_norm(v: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
     """Scale rows of v whose norm exceeds limit (0: no limit); returns (clamped, which rows)."""
     if limit <= 0:
         return v, np.zeros(len(v), bool)
-    norm = np.linalg.norm(v, axis=1)
+    norm = np.sqrt((v * v).sum(axis=1))  # np.linalg.norm(v, axis=1), exactly, without its overhead
     over = norm > limit
-    if over.any():
+    if np.count_nonzero(over):
         v = v.copy()
         v[over] *= (limit / norm[over])[:, None]
     return v, over
@@ -67,6 +67,8 @@ def step_reference(ref: Reference, u_m_s2: np.ndarray, active: np.ndarray, dt_s:
     v_new, limited = clamp_norm(v_new, max_speed_m_s)
     acc = (v_new - ref.vel_m_s) / dt_s
     p_new = ref.pos_m + 0.5 * (ref.vel_m_s + v_new) * dt_s
+    if np.count_nonzero(active) == len(active):  # the common case: every UAV is tracking
+        return Reference(p_new, v_new), acc, limited
     pos = np.where(active[:, None], p_new, ref.pos_m)
     vel = np.where(active[:, None], v_new, ref.vel_m_s)
     acc = np.where(active[:, None], acc, 0.0)
