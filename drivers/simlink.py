@@ -196,19 +196,19 @@ class SimSwarmLink:
         f = self.world.fleet
         pos, vel = f.estimate()
         alive = self.connected & ~self.silent
-        idx = self._idx
-        if self.latency_s.any():
+        if np.count_nonzero(self.latency_s):
             pos, vel = self._delayed(t_s, pos, vel)
-        if self.loss.any():
+        if np.count_nonzero(self.loss):
             alive = alive & (self.world.rng.random(len(self.names)) >= self.loss)
-        self.last_pos[alive] = pos[idx][alive] + self.frame_offset[alive]
-        self.last_vel[alive] = vel[idx][alive]
+        heard = self._idx[alive]  # fleet rows of the UAVs heard this tick
+        self.last_pos[alive] = pos[heard] + self.frame_offset[alive]
+        self.last_vel[alive] = vel[heard]
         self.last_stamp[alive] = t_s
         # Status as last heard: a lost or silent link shows old values (and an old stamp), not zeros.
-        self.last_battery[alive] = f.battery_v[idx][alive]
-        self.last_flying[alive] = f.is_flying[idx][alive]
-        self.last_locked[alive] = f.locked[idx][alive]
-        self.last_tumbled[alive] = f.tumbled[idx][alive]
+        self.last_battery[alive] = f.battery_v[heard]
+        self.last_flying[alive] = f.is_flying[heard]
+        self.last_locked[alive] = f.locked[heard]
+        self.last_tumbled[alive] = f.tumbled[heard]
         arr = lambda a: _ro(a.copy())  # noqa: E731
         return SwarmSnapshot(t_s, self.names, arr(self.last_pos), arr(self.last_vel), arr(self.last_stamp),
                              arr(self.last_battery), arr(self.last_flying), arr(self.last_locked),
@@ -253,14 +253,14 @@ class SimSwarmLink:
         if len(ks) == 0:
             return
         ok = self.connected[ks] & ~self.silent[ks]
-        if self.loss.any():
+        if np.count_nonzero(self.loss):
             ok &= self.world.rng.random(len(ks)) >= self.loss[ks]
         ks_ok = ks[ok]
         pos = batch.pos_m[ok] - self.frame_offset[ks_ok]
         vel, acc = batch.vel_m_s[ok], batch.acc_m_s2[ok]
         self.sent[ks_ok] += 1
         fleet = self.world.fleet
-        if not self.latency_s[ks_ok].any():
+        if not np.count_nonzero(self.latency_s[ks_ok]):
             self._apply(fleet, batch.kind, self._idx[ks_ok], t, pos, vel, acc)
             return
         for delay in np.unique(self.latency_s[ks_ok]):

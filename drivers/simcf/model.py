@@ -33,6 +33,8 @@ import enum
 import numpy as np
 
 G = 9.81
+FREE_FALL_M_S2 = np.array([0.0, 0.0, -G])  # what an unpowered UAV does (the ideal model)
+FREE_FALL_M_S2.setflags(write=False)
 HANDOVER_GRACE_S = 0.02  # after notify_setpoint_stop, the next HL tick decides (firmware: 100 Hz)
 
 
@@ -51,6 +53,12 @@ class LowKind(enum.IntEnum):
 # Plain ints for the per-step code paths (enum attribute look-ups are slow in a 100 Hz loop).
 _NONE, _HL, _LOW = int(Source.NONE), int(Source.HIGH_LEVEL), int(Source.LOW_LEVEL)
 _POS, _FULL, _VEL = int(LowKind.POSITION), int(LowKind.FULL_STATE), int(LowKind.VELOCITY)
+
+
+def _row_norm(v: np.ndarray) -> np.ndarray:
+    """np.linalg.norm(v, axis=1), computed the same way (sqrt of the row sum of squares), without
+    its overhead: it runs on every physics substep."""
+    return np.sqrt((v * v).sum(axis=1))
 
 
 class CrazyflieFleet:
@@ -255,7 +263,7 @@ class CrazyflieFleet:
         """(pos, vel) estimates of all UAVs in their estimator frames."""
         pos = self.pos - self.est_origin + self.drift
         vel = self.vel.copy()
-        if self.est_nan.any():
+        if np.count_nonzero(self.est_nan):
             pos[self.est_nan] = np.nan
             vel[self.est_nan] = np.nan
         if noise and not self.ideal:
@@ -288,7 +296,7 @@ class CrazyflieFleet:
         age = t - self.sp_time
         # Watchdog (streamed setpoints only).
         cut = low & (age > c.watchdog_cutoff_s)
-        if cut.any():
+        if np.count_nonzero(cut):
             self.motors_on[cut] = False
             self.locked[cut] = True
             self.source[cut] = _NONE
@@ -296,17 +304,17 @@ class CrazyflieFleet:
         level = low & (age > c.watchdog_level_s)
         self.leveled = level
         vel_mode = low & (self.sp_kind == _VEL)
-        hl = np.flatnonzero(self.source == _HL)
+        hl = (self.source == _HL).nonzero()[0]
         if len(hl):
             p, v, a, done = self._hl_state(t, hl)
             sp_p[hl], sp_v[hl], sp_a[hl] = p, v, a
             finished_landing = done & self.hl_landing[hl] & (self.pos[hl, 2] < 0.03)
-            if finished_landing.any():
+            if np.count_nonzero(finished_landing):
                 off = hl[finished_landing]
                 self.motors_on[off] = False
                 self.source[off] = _NONE
             relaxed = ~np.isnan(self.relaxed_at[hl]) & (t - np.nan_to_num(self.relaxed_at[hl]) > HANDOVER_GRACE_S)
-            if relaxed.any():  # handed back with no HL command: the planner outputs motors-off
+            if np.count_nonzero(relaxed):  # handed back with no HL command: the planner outputs motors-off
                 off = hl[relaxed]
                 self.motors_on[off] = False
                 self.source[off] = _NONE
@@ -319,7 +327,7 @@ class CrazyflieFleet:
         if dt_total <= 0:
             return
         c = self.cfg
-        if self.drift_vel.any():
+        if np.count_nonzero(self.drift_vel):
             self.drift += np.where(self.motors_on[:, None], self.drift_vel * dt_total, 0.0)
         if not self.ideal and c.est_drift_m_sqrt_s > 0:
             flying = self.motors_on[:, None]
@@ -336,17 +344,18 @@ class CrazyflieFleet:
         self.t_s = t_s
         on = self.motors_on
         self.flight_time_s[on] += dt_total
-        self.extra_drain_v[on] += self.extra_drain_rate_v_per_min[on] * dt_total / 60.0
+        if np.count_nonzero(self.extra_drain_rate_v_per_min):  # a fault; else the update would add 0
+            self.extra_drain_v[on] += self.extra_drain_rate_v_per_min[on] * dt_total / 60.0
         self.battery_v = (c.battery_full_v - c.battery_drain_v_per_min * self.flight_time_s / 60.0
                           - self.extra_drain_v)
         empty = self.battery_v <= c.battery_empty_v
-        if empty.any():
+        if np.count_nonzero(empty):
             self.motors_on[empty] = False
             self.source[empty] = _NONE
 
     def _ground(self):
         below = self.pos[:, 2] <= 0.0
-        if below.any():
+        if np.count_nonzero(below):
             falling = below & ~self.motors_on & (self.vel[:, 2] < -1.0)
             self.tumbled |= falling & self.motor_failed
             self.pos[below, 2] = 0.0
@@ -358,19 +367,18 @@ class CrazyflieFleet:
     def _step_ideal(self, t_s: float, dt: float) -> None:
         sp_p, sp_v, sp_a, level, vel_mode = self._targets(self.t_s)
         on = self.motors_on
-        a = np.where(on[:, None], sp_a, np.array([0.0, 0.0, -G]))
+        a = np.where(on[:, None], sp_a, FREE_FALL_M_S2)
         low = self.source == _LOW
         pos_kind = low & (self.sp_kind == _POS)
-        if pos_kind.any():  # no acceleration to follow: a first-order position follower
+        if np.count_nonzero(pos_kind):  # no acceleration to follow: a first-order position follower
             self.vel[pos_kind] = self.cfg.pos_gain_xy_1_s * (sp_p[pos_kind] - self.pos[pos_kind])
             a[pos_kind] = 0.0
         a[level] = 0.0
         self.pos += self.vel * dt + 0.5 * a * dt * dt
         self.vel += a * dt
         self.acc = a
-        hl = (self.source == _HL) & on
-        if hl.any():
-            idx = np.flatnonzero(hl)
+        idx = ((self.source == _HL) & on).nonzero()[0]
+        if len(idx):
             p, v, acc, _ = self._hl_state(t_s, idx)
             self.pos[idx], self.vel[idx], self.acc[idx] = p, v, acc
         self.ctrl_target = sp_p
@@ -383,16 +391,16 @@ class CrazyflieFleet:
         kv = np.array([c.vel_gain_xy_1_s, c.vel_gain_xy_1_s, c.vel_gain_z_1_s])
         v_cmd = kp * (sp_p - self.pos) + sp_v
         v_cmd[vel_mode] = sp_v[vel_mode]
-        vxy = np.linalg.norm(v_cmd[:, :2], axis=1)
+        vxy = _row_norm(v_cmd[:, :2])
         over = vxy > c.max_vel_xy_m_s
-        if over.any():
+        if np.count_nonzero(over):
             v_cmd[over, :2] *= (c.max_vel_xy_m_s / vxy[over])[:, None]
         v_cmd[:, 2] = np.clip(v_cmd[:, 2], -c.max_vel_z_m_s, c.max_vel_z_m_s)
         a_cmd = kv * (v_cmd - self.vel) + sp_a
         a_max = G * np.tan(np.radians(c.max_tilt_deg))
-        axy = np.linalg.norm(a_cmd[:, :2], axis=1)
+        axy = _row_norm(a_cmd[:, :2])
         over = axy > a_max
-        if over.any():
+        if np.count_nonzero(over):
             a_cmd[over, :2] *= (a_max / axy[over])[:, None]
         a_cmd[:, 2] = np.clip(a_cmd[:, 2], -0.8 * G, 1.0 * G)
         a_cmd[level, :2] = 0.0  # watchdog: level out, keep height
@@ -403,3 +411,4 @@ class CrazyflieFleet:
         self.pos += self.vel * h
         self.ctrl_target = sp_p
         self._ground()
+
