@@ -313,7 +313,7 @@ class SimSwarmLink:
                 for k, n in enumerate(self.names)}
 
     def true_positions(self) -> np.ndarray:
-        return self.world.fleet.pos[self._idx].copy()
+        return self.world.fleet.pos[self._idx]  # a new array (indexed by an index array)
 
     def close(self) -> None:
         pass

@@ -58,7 +58,31 @@ def _finite(a: np.ndarray) -> np.ndarray:
 
 AIRBORNE_MODES = (UavMode.TAKING_OFF, UavMode.TRACKING, UavMode.HOLDING)
 _CODE = {m: k for k, m in enumerate(UavMode)}
-_MODE_TABLES: dict[tuple, np.ndarray] = {}
+
+
+def _mode_table(*modes: UavMode) -> np.ndarray:
+    table = np.array([m in modes for m in UavMode], bool)
+    table.setflags(write=False)
+    return table
+
+
+class _In:
+    """Sets of modes as look-up tables on the mode codes: `table[codes]` says which UAVs are in the
+    set. Fixed tables, not tuples of enums, because masks are taken about ten times a tick and
+    hashing the enum members to find a table cost more than the look-up itself."""
+
+    IDLE = _mode_table(UavMode.IDLE)
+    TAKING_OFF = _mode_table(UavMode.TAKING_OFF)
+    TRACKING = _mode_table(UavMode.TRACKING)
+    HOLDING = _mode_table(UavMode.HOLDING)
+    FAILED = _mode_table(UavMode.FAILED)
+    LANDING = _mode_table(UavMode.LANDING)
+    AIRBORNE = _mode_table(*AIRBORNE_MODES)
+    WATCHED = _mode_table(*AIRBORNE_MODES, UavMode.LANDING)  # supervised for failures
+    FORMATION = _mode_table(UavMode.TRACKING, UavMode.HOLDING)  # in the controller's sum
+    OUT_OF_FORMATION = _mode_table(UavMode.FAILED, UavMode.LANDING)  # obstacles while still up
+    LANDED_OR_FAILED = _mode_table(UavMode.LANDED, UavMode.FAILED)
+
 ALTITUDE_REACHED_M = 0.07
 SEPARATION_HYSTERESIS = 1.2
 EVENTS_KEPT = 10_000  # events held in memory for MissionResult (the log keeps all of them)  # a close pair is cleared only 20 % beyond safety.min_separation_m
@@ -154,12 +178,9 @@ class Mission:
         self._emit(t_s, "mode", self.names[i], f"{self.names[i]}: {old.value} -> {mode.value}"
                    + (f" ({why})" if why else ""))
 
-    def _mask(self, *modes: UavMode) -> np.ndarray:
-        """Which UAVs are in any of `modes` (a table look-up on the mode codes: this runs every tick)."""
-        table = _MODE_TABLES.get(modes)
-        if table is None:
-            table = _MODE_TABLES[modes] = np.array([m in modes for m in UavMode], bool)
-        return table[self._codes]
+    def _mask(self, modes: np.ndarray) -> np.ndarray:
+        """Which UAVs are in the set `modes` (one of the `_In` tables), as a new array."""
+        return modes[self._codes]
 
     def _names(self, mask: np.ndarray) -> list[str]:
         return [self.names[i] for i in np.flatnonzero(mask)]
@@ -177,6 +198,8 @@ class Mission:
         self.requests.put((command, uav))
 
     def _operator(self, snap: SwarmSnapshot, t_s: float) -> None:
+        if self.requests.empty():  # the usual tick: cheaper than get_nowait() raising queue.Empty
+            return
         while True:
             try:
                 command, uav = self.requests.get_nowait()
@@ -294,7 +317,7 @@ class Mission:
         elif phase == "land":
             self._land(snap, t_s)
         self.last_pos = snap.pos_m
-        active = self._mask(UavMode.TRACKING, UavMode.HOLDING)
+        active = self._mask(_In.FORMATION)
         rec = TickRecord(
             tick=self.tick, t_s=t_s, t_track_s=self._t_track(t_s), phase=phase, snapshot=snap,
             modes=tuple(self.modes), active=active, target=tgt,
@@ -328,19 +351,19 @@ class Mission:
 
     def _supervise(self, snap: SwarmSnapshot, t_s: float) -> None:
         d = self.cfg.detection
-        watched = self._mask(*AIRBORNE_MODES, UavMode.LANDING)
+        watched = self._mask(_In.WATCHED)
         if not np.count_nonzero(watched):
             return
         age = snap.age_s
         stale = age > d.stale_s
         nonfinite = ~(np.isfinite(snap.pos_m).all(axis=1) & np.isfinite(snap.vel_m_s).all(axis=1))
         locked = snap.is_locked | snap.is_tumbled
-        flying_modes = self._mask(UavMode.TRACKING, UavMode.HOLDING)
+        flying_modes = self._mask(_In.FORMATION)
         grounded = flying_modes & ~snap.is_flying
         low = flying_modes & ((snap.pos_m[:, 2] < self.cfg.controller.altitude_m - d.altitude_drop_m)
                               | (snap.vel_m_s[:, 2] < -d.descent_m_s))
-        landing = self._mask(UavMode.LANDING)
-        airborne = self._mask(*AIRBORNE_MODES)
+        landing = self._mask(_In.LANDING)
+        airborne = self._mask(_In.AIRBORNE)
         fence = airborne & self.fence.breached(snap.pos_m)
         step = snap.pos_m - self.last_pos  # NaN rows compare False below: no warning, no failure
         jump = airborne & (np.einsum("ij,ij->i", step, step) > self._jump2)
@@ -382,7 +405,7 @@ class Mission:
 
     def _separation(self, snap: SwarmSnapshot, t_s: float) -> None:
         sc = self.cfg.safety
-        airborne = self._mask(*AIRBORNE_MODES, UavMode.LANDING)
+        airborne = self._mask(_In.WATCHED)
         # A pair is "close" below min_separation_m and stays so until it is 20 % beyond it again
         # (hysteresis), so estimate noise around the threshold does not flood the log with events.
         watch = close_pairs(snap.pos_m, airborne, sc.min_separation_m * SEPARATION_HYSTERESIS)
@@ -405,7 +428,7 @@ class Mission:
             if sc.collision_response == "land_all":
                 self._start_landing(t_s, "collision risk")
             else:
-                for k in np.flatnonzero(self._mask(UavMode.TRACKING)):
+                for k in np.flatnonzero(self._mask(_In.TRACKING)):
                     self.hold_pos[k] = _finite(snap.pos_m[k])
                     self.operator_hold[k] = True
                     self._set_mode(k, UavMode.HOLDING, t_s, "collision risk")
@@ -414,12 +437,12 @@ class Mission:
         """A landing UAV on the floor (or no longer flying) is landed; its motors are stopped.
         A failed UAV is stopped once down, or when its landing is overdue."""
         pending = np.isfinite(self.stop_at)
-        landing = self._mask(UavMode.LANDING)
+        landing = self._mask(_In.LANDING)
         if not (np.count_nonzero(pending) or np.count_nonzero(landing)):
             return
         down = (snap.pos_m[:, 2] < self.cfg.detection.landed_z_m) | ~snap.is_flying
         if np.count_nonzero(pending):
-            due = pending & self._mask(UavMode.FAILED) & ((down & np.isfinite(snap.pos_m[:, 2])) | (t_s >= self.stop_at))
+            due = pending & self._mask(_In.FAILED) & ((down & np.isfinite(snap.pos_m[:, 2])) | (t_s >= self.stop_at))
             for i in np.flatnonzero(due):
                 self.link.stop([self.names[i]])
                 if t_s >= self.stop_at[i]:
@@ -434,7 +457,7 @@ class Mission:
     # --- phases -------------------------------------------------------------------------------
 
     def _preflight(self, snap: SwarmSnapshot, t_s: float) -> None:
-        idle = self._mask(UavMode.IDLE)
+        idle = self._mask(_In.IDLE)
         fresh = snap.age_s <= self.cfg.detection.stale_s
         waited = t_s - self.phase_t0
         p = self.cfg.preflight
@@ -459,7 +482,7 @@ class Mission:
             elif failed:
                 self._fail(i, t_s, "pre-flight check failed: " + "; ".join(f"{c.name} ({c.detail})" for c in failed),
                            land=False)
-        go = self._mask(UavMode.IDLE)
+        go = self._mask(_In.IDLE)
         if not go.any():
             self._emit(t_s, "phase", None, "done (no UAV may take off)")
             self.phase = "done"
@@ -482,13 +505,13 @@ class Mission:
 
     def _takeoff(self, snap: SwarmSnapshot, t_s: float) -> None:
         m = self.cfg.mission
-        up = self._mask(UavMode.TAKING_OFF)
+        up = self._mask(_In.TAKING_OFF)
         elapsed = t_s - self.phase_t0
         reached = np.abs(snap.pos_m[:, 2] - self.cfg.controller.altitude_m) < ALTITUDE_REACHED_M
         if elapsed >= m.takeoff_duration_s and (np.all(reached[up]) or elapsed > m.takeoff_timeout_s):
             for i in np.flatnonzero(up & ~reached):
                 self._fail(i, t_s, "did not reach the formation altitude")
-            go = self._mask(UavMode.TAKING_OFF)
+            go = self._mask(_In.TAKING_OFF)
             if not go.any():
                 self._start_landing(t_s, "no UAV reached altitude")
                 return
@@ -522,9 +545,9 @@ class Mission:
         if self.stop_event.is_set() or self._t_track(t_s) >= self.cfg.mission.duration_s - 1e-9:
             self._start_landing(t_s, "operator stop" if self.stop_event.is_set() else "mission complete")
             return None, None, None, None
-        flying = self._mask(UavMode.TRACKING, UavMode.HOLDING)
+        flying = self._mask(_In.FORMATION)
         if not np.count_nonzero(flying):
-            if not np.count_nonzero(self._mask(UavMode.LANDING)):
+            if not np.count_nonzero(self._mask(_In.LANDING)):
                 self._start_landing(t_s, "no UAV left tracking")
             return None, None, None, None
         # Target freshness: hold after stale_hold_s, land after stale_land_s.
@@ -546,12 +569,12 @@ class Mission:
             return None, None, None, batch
         if self.target_stale_since is not None:
             self.target_stale_since = None
-            for i in np.flatnonzero(self._mask(UavMode.HOLDING) & ~self.operator_hold):
+            for i in np.flatnonzero(self._mask(_In.HOLDING) & ~self.operator_hold):
                 self._set_mode(i, UavMode.TRACKING, t_s, "target back")
             self._emit(t_s, "target_fresh", None, "target data fresh again: tracking")
             self.reference = Reference.seeded(_finite(snap.pos_m), _finite(snap.vel_m_s))
-        active = self._mask(UavMode.TRACKING)
-        held = self._mask(UavMode.HOLDING)  # operator holds: obstacles in the sum, not commanded
+        active = self._mask(_In.TRACKING)
+        held = self._mask(_In.HOLDING)  # operator holds: obstacles in the sum, not commanded
         any_held = bool(np.count_nonzero(held))
         in_sum = active | held
         idx = active.nonzero()[0]
@@ -590,10 +613,10 @@ class Mission:
 
     def _obstacles(self, snap: SwarmSnapshot, t_s: float) -> np.ndarray | None:
         """UAVs out of the formation that may still be in the air: where the survivors must not go."""
-        return failed_obstacles(snap.pos_m, snap.age_s, self._mask(UavMode.FAILED, UavMode.LANDING), self.cfg)
+        return failed_obstacles(snap.pos_m, snap.age_s, self._mask(_In.OUT_OF_FORMATION), self.cfg)
 
     def _start_landing(self, t_s: float, why: str) -> None:
-        airborne = self._mask(*AIRBORNE_MODES)
+        airborne = self._mask(_In.AIRBORNE)
         if airborne.any():
             self.link.land(self._names(airborne), self.cfg.mission.land_duration_s)
         for i in np.flatnonzero(airborne):
@@ -606,12 +629,12 @@ class Mission:
         elapsed = t_s - self.phase_t0
         timed_out = elapsed > self.cfg.mission.land_timeout_s
         if timed_out:
-            for i in np.flatnonzero(self._mask(UavMode.LANDING)):
+            for i in np.flatnonzero(self._mask(_In.LANDING)):
                 self._emit(t_s, "land_timeout", self.names[i], f"{self.names[i]} did not land in time", "error")
         down = (snap.pos_m[:, 2] < self.cfg.detection.landed_z_m) | ~snap.is_flying
-        failed_up = self._mask(UavMode.FAILED) & ~down & (snap.age_s <= self.cfg.detection.stale_s)
-        if not self._mask(UavMode.LANDING).any() and (not failed_up.any() or timed_out) or timed_out:
+        failed_up = self._mask(_In.FAILED) & ~down & (snap.age_s <= self.cfg.detection.stale_s)
+        if not self._mask(_In.LANDING).any() and (not failed_up.any() or timed_out) or timed_out:
             # Motors off for everything on the floor we can still reach (HL stop).
-            self.link.stop(self._names(self._mask(UavMode.LANDED, UavMode.FAILED) & down))
+            self.link.stop(self._names(self._mask(_In.LANDED_OR_FAILED) & down))
             self.phase = "done"
             self._emit(t_s, "phase", None, "done" + (" (land timeout)" if timed_out else ""))
