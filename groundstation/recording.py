@@ -674,38 +674,49 @@ _TICK_F64 = {  # TraceArrays field -> (TickArrays field, per-tick shape with n =
     "target_true_vel_m_s": ("target_true_vel_m_s", "3"), "target_true_acc_m_s2": ("target_true_acc_m_s2", "3"),
 }
 _TICK_SCALARS = ("t_s", "t_track_s", "lyapunov", "target_age_s", "lateness_s", "work_s")
+_TICK_F64_NAMES = tuple(name for name, _ in _TICK_F64.values())
 
 
-def _decode_ticks(payloads: list[bytes], n: int) -> dict[str, np.ndarray]:
-    """Decode `gs.TickArrays` messages into per-field arrays (K, ...)."""
+DECODE_BLOCK_TICKS = 256  # ticks decoded per block into the preallocated arrays
+
+
+def _decode_ticks(payloads: list[bytes | None], n: int) -> dict[str, np.ndarray]:
+    """Decode `gs.TickArrays` messages into per-field arrays (K, ...). Consumes `payloads`: each
+    entry is released once decoded, and the arrays are preallocated and filled block by block, so
+    the peak is about the raw payloads plus the arrays (not several copies of either)."""
     cls = _gs_classes().TickArrays
     dims = {"n3": (n, 3), "n": (n,), "3": (3,)}
     nan_bytes = {k: np.full(d, np.nan).tobytes() for k, d in dims.items()}
-    f64 = {name: (bytearray(), shape) for name, shape in _TICK_F64.values()}
-    u8 = {name: bytearray() for name in ("mode", "active")}
-    scalars = {name: [] for name in _TICK_SCALARS}
-    phases, valid = [], []
-    for k, raw in enumerate(payloads):
-        m = cls.FromString(raw)
-        if m.n_uav != n:
-            raise RecordingError(f"tick {m.tick}: {m.n_uav} UAVs, the log's session says {n}")
-        for name, (acc, shape) in f64.items():
-            acc += getattr(m, name) or nan_bytes[shape]
-        for name, acc in u8.items():
-            acc += getattr(m, name)
-        for name, lst in scalars.items():
-            lst.append(getattr(m, name))
-        phases.append(m.phase)
-        valid.append(m.target_valid)
-    k = len(payloads)
-    out = {name: np.frombuffer(bytes(acc), "<f8").astype(np.float64).reshape((k, *dims[shape]))
-           for name, (acc, shape) in f64.items()}
-    out["mode_raw"] = np.frombuffer(bytes(u8["mode"]), np.uint8).reshape(k, n)
-    out["active"] = np.frombuffer(bytes(u8["active"]), np.uint8).reshape(k, n).astype(bool)
-    for name, lst in scalars.items():
-        out[name] = np.array(lst, dtype=np.float64)
+    k_all = len(payloads)
+    out = {name: np.empty((k_all, *dims[shape])) for name, shape in _TICK_F64.values()}
+    out["mode_raw"] = np.empty((k_all, n), np.uint8)
+    out["active"] = np.empty((k_all, n), bool)
+    for name in _TICK_SCALARS:
+        out[name] = np.empty(k_all)
+    phases, valid = [], np.empty(k_all, bool)
+    for k0 in range(0, k_all, DECODE_BLOCK_TICKS):
+        k1 = min(k0 + DECODE_BLOCK_TICKS, k_all)
+        f64 = {name: bytearray() for name in _TICK_F64_NAMES}
+        u8 = {"mode": bytearray(), "active": bytearray()}
+        for k in range(k0, k1):
+            m = cls.FromString(payloads[k])
+            payloads[k] = None
+            if m.n_uav != n:
+                raise RecordingError(f"tick {m.tick}: {m.n_uav} UAVs, the log's session says {n}")
+            for name, shape in _TICK_F64.values():
+                f64[name] += getattr(m, name) or nan_bytes[shape]
+            u8["mode"] += m.mode
+            u8["active"] += m.active
+            for name in _TICK_SCALARS:
+                out[name][k] = getattr(m, name)
+            phases.append(m.phase)
+            valid[k] = m.target_valid
+        for name, shape in _TICK_F64.values():
+            out[name][k0:k1] = np.frombuffer(f64[name], "<f8").reshape((k1 - k0, *dims[shape]))
+        out["mode_raw"][k0:k1] = np.frombuffer(u8["mode"], np.uint8).reshape(k1 - k0, n)
+        out["active"][k0:k1] = np.frombuffer(u8["active"], np.uint8).reshape(k1 - k0, n).astype(bool)
     out["phase"] = np.asarray(phases, dtype=str)
-    out["target_valid"] = np.array(valid, dtype=bool)
+    out["target_valid"] = valid
     return out
 
 
