@@ -44,7 +44,8 @@ class Fence:
     def breached(self, pos_m: np.ndarray) -> np.ndarray:
         """Rows whose position is outside the fence by more than the margin (NaN rows: False,
         since comparisons with NaN are false)."""
-        return ((pos_m < self.min_m - self.margin_m) | (pos_m > self.max_m + self.margin_m)).any(axis=1)
+        out = (pos_m < self.min_m - self.margin_m) | (pos_m > self.max_m + self.margin_m)
+        return out.any(axis=1) if np.count_nonzero(out) else np.zeros(len(pos_m), bool)
 
 
 @dataclass(frozen=True)
@@ -105,10 +106,14 @@ def close_pairs(pos_m: np.ndarray, mask: np.ndarray, distance_m: float) -> list[
     idx = (mask & np.isfinite(pos_m).all(axis=1)).nonzero()[0]
     if len(idx) < 2:
         return []
-    p = pos_m[idx]
+    p = pos_m if len(idx) == len(pos_m) else pos_m[idx]
     d2 = cdist(p, p, "sqeuclidean")
-    a, b = np.nonzero(d2 < distance_m * distance_m)
-    keep = a < b  # each pair once, and not the diagonal (a UAV's zero distance to itself)
+    close = d2 < distance_m * distance_m
+    close.flat[:: len(idx) + 1] = False  # not a UAV with itself
+    if not np.count_nonzero(close):  # the usual tick: every UAV keeps its distance
+        return []
+    a, b = close.nonzero()
+    keep = a < b  # each pair once
     return [(int(idx[i]), int(idx[j]), float(np.sqrt(d2[i, j]))) for i, j in zip(a[keep], b[keep])]
 
 

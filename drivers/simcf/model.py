@@ -140,12 +140,14 @@ class CrazyflieFleet:
         self._low_level(i, t, _VEL, self.pos[i], vel_m_s, (0, 0, 0))
 
     def set_full_state_batch(self, idx: np.ndarray, t: float, pos_m, vel_m_s, acc_m_s2) -> None:
-        ok = ~(self.locked[idx] | self.motor_failed[idx] | self.fault_landing[idx])
-        idx = idx[ok]
+        ignores = (self.locked | self.motor_failed | self.fault_landing)[idx]  # as `_accepts_low_level`
+        if np.count_nonzero(ignores):
+            ok = ~ignores
+            idx, pos_m, vel_m_s, acc_m_s2 = idx[ok], pos_m[ok], vel_m_s[ok], acc_m_s2[ok]
         self.sp_kind[idx] = _FULL
-        self.sp_pos[idx] = pos_m[ok]
-        self.sp_vel[idx] = vel_m_s[ok]
-        self.sp_acc[idx] = acc_m_s2[ok]
+        self.sp_pos[idx] = pos_m
+        self.sp_vel[idx] = vel_m_s
+        self.sp_acc[idx] = acc_m_s2
         self.sp_time[idx] = t
         self.relaxed_at[idx] = np.nan
         self.source[idx] = _LOW
@@ -356,11 +358,11 @@ class CrazyflieFleet:
     def _ground(self):
         below = self.pos[:, 2] <= 0.0
         if np.count_nonzero(below):
-            falling = below & ~self.motors_on & (self.vel[:, 2] < -1.0)
+            rest = below & ~self.motors_on
+            falling = rest & (self.vel[:, 2] < -1.0)
             self.tumbled |= falling & self.motor_failed
             self.pos[below, 2] = 0.0
             self.vel[below, 2] = np.maximum(self.vel[below, 2], 0.0)
-            rest = below & ~self.motors_on
             self.vel[rest] = 0.0
             self.acc[rest] = 0.0
 
