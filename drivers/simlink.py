@@ -209,10 +209,9 @@ class SimSwarmLink:
         self.last_flying[alive] = f.is_flying[heard]
         self.last_locked[alive] = f.locked[heard]
         self.last_tumbled[alive] = f.tumbled[heard]
-        arr = lambda a: _ro(a.copy())  # noqa: E731
-        return SwarmSnapshot(t_s, self.names, arr(self.last_pos), arr(self.last_vel), arr(self.last_stamp),
-                             arr(self.last_battery), arr(self.last_flying), arr(self.last_locked),
-                             arr(self.last_tumbled))
+        return SwarmSnapshot(t_s, self.names, _ro_copy(self.last_pos), _ro_copy(self.last_vel),
+                             _ro_copy(self.last_stamp), _ro_copy(self.last_battery), _ro_copy(self.last_flying),
+                             _ro_copy(self.last_locked), _ro_copy(self.last_tumbled))
 
     def _delayed(self, t_s: float, pos: np.ndarray, vel: np.ndarray):
         """The estimate as measured latency_s ago (linear between the two bracketing samples)."""
@@ -252,7 +251,7 @@ class SimSwarmLink:
         ks = np.array([self._k[n] for n in batch.names], int)
         if len(ks) == 0:
             return
-        ok = self.connected[ks] & ~self.silent[ks]
+        ok = (self.connected & ~self.silent)[ks]
         if np.count_nonzero(self.loss):
             ok &= self.world.rng.random(len(ks)) >= self.loss[ks]
         ks_ok = ks[ok]
@@ -341,7 +340,8 @@ class SimTargetSource:
         pass
 
 
-def _ro(a: np.ndarray) -> np.ndarray:
+def _ro_copy(a: np.ndarray) -> np.ndarray:
+    a = a.copy()
     a.setflags(write=False)
     return a
 

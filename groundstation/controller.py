@@ -143,7 +143,7 @@ def control(pos_m: np.ndarray, vel_m_s: np.ndarray, active: np.ndarray,
     e_dot = v - np.asarray(target_vel_m_s, float)
     if p.planar:
         h2, v_sum = pairwise_gradient(x[:, :2], p.a, p.neighbour_radius_m)
-        h = np.zeros_like(x)
+        h = np.zeros(x.shape, x.dtype)  # np.zeros_like, without its overhead
         h[:, :2] = h2
     else:
         h, v_sum = pairwise_gradient(x, p.a, p.neighbour_radius_m)

@@ -246,7 +246,7 @@ class Mission:
         """The one place setpoints leave: safety limits (fence, step, speed), then the link."""
         if not len(batch.names):
             return batch
-        idx = np.fromiter((self._index[nm] for nm in batch.names), int, len(batch.names))
+        idx = np.array([self._index[nm] for nm in batch.names], int)
         batch, lim = limit_setpoints(batch, self.prev_sp[idx], self.fence, self.cfg.safety.max_step_m,
                                      self.cfg.controller.max_speed_m_s)
         now_lim = np.zeros(len(self.names), bool)
@@ -356,7 +356,11 @@ class Mission:
             return
         age = snap.age_s
         stale = age > d.stale_s
-        nonfinite = ~(np.isfinite(snap.pos_m).all(axis=1) & np.isfinite(snap.vel_m_s).all(axis=1))
+        finite_pos, finite_vel = np.isfinite(snap.pos_m), np.isfinite(snap.vel_m_s)
+        if np.count_nonzero(finite_pos) + np.count_nonzero(finite_vel) == finite_pos.size + finite_vel.size:
+            nonfinite = np.zeros(len(age), bool)  # the usual tick: no row to reduce
+        else:
+            nonfinite = ~(finite_pos.all(axis=1) & finite_vel.all(axis=1))
         locked = snap.is_locked | snap.is_tumbled
         flying_modes = self._mask(_In.FORMATION)
         grounded = flying_modes & ~snap.is_flying

@@ -96,7 +96,7 @@ def limit_setpoints(batch: SetpointBatch, prev_pos_m: np.ndarray | None, fence: 
         vel = np.where((out_lo & (vel < 0)) | (out_hi & (vel > 0)), 0.0, vel)
         acc = np.where((out_lo & (acc < 0)) | (out_hi & (acc > 0)), 0.0, acc)
     limited = Limited(fence_lim, step_lim, speed_lim)
-    if not limited.any:
+    if pos is batch.pos_m and vel is batch.vel_m_s and acc is batch.acc_m_s2:  # no limit acted
         return batch, limited
     return SetpointBatch(batch.names, batch.kind, pos, vel, acc, batch.yaw_deg), limited
 

@@ -74,7 +74,8 @@ class Scheduler:
         now = self.clock.now()
         self.timing.work_s.append(now - self.deadline())
         self.k += 1
-        behind = int((now - self.deadline()) // self.dt_s) + 1 if now > self.deadline() else 0
+        due = self.deadline()
+        behind = int((now - due) // self.dt_s) + 1 if now > due else 0
         if behind > 0:
             self.k += behind
             self.timing.skipped += behind

@@ -43,6 +43,10 @@ class Reference:
         return Reference(p, v)
 
 
+def _names_at(names, idx: np.ndarray) -> tuple[str, ...]:
+    return tuple([names[i] for i in idx.tolist()])  # plain ints: a third of iterating the array
+
+
 def clamp_norm(v: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
     """Scale rows of v whose norm exceeds limit (0: no limit); returns (clamped, which rows)."""
     if limit <= 0:
@@ -69,10 +73,9 @@ def step_reference(ref: Reference, u_m_s2: np.ndarray, active: np.ndarray, dt_s:
     p_new = ref.pos_m + 0.5 * (ref.vel_m_s + v_new) * dt_s
     if np.count_nonzero(active) == len(active):  # the common case: every UAV is tracking
         return Reference(p_new, v_new), acc, limited
-    pos = np.where(active[:, None], p_new, ref.pos_m)
-    vel = np.where(active[:, None], v_new, ref.vel_m_s)
-    acc = np.where(active[:, None], acc, 0.0)
-    return Reference(pos, vel), acc, limited & active
+    idle = ~active  # these keep their reference and get no acceleration (all three arrays are new)
+    p_new[idle], v_new[idle], acc[idle] = ref.pos_m[idle], ref.vel_m_s[idle], 0.0
+    return Reference(p_new, v_new), acc, limited & active
 
 
 def reference_setpoints(names, ref: Reference, acc_m_s2: np.ndarray, idx: np.ndarray,
@@ -82,7 +85,7 @@ def reference_setpoints(names, ref: Reference, acc_m_s2: np.ndarray, idx: np.nda
     pos, vel, acc = ref.pos_m[idx], ref.vel_m_s[idx], acc_m_s2[idx]
     if kind is SetpointKind.POSITION:
         pos = pos + vel / position_gain_1_s
-    return SetpointBatch(tuple(names[i] for i in idx), kind, pos, vel, acc)
+    return SetpointBatch(_names_at(names, idx), kind, pos, vel, acc)
 
 
 def measured_setpoints(names, pos_m: np.ndarray, vel_m_s: np.ndarray, u_m_s2: np.ndarray, idx: np.ndarray,
@@ -95,10 +98,10 @@ def measured_setpoints(names, pos_m: np.ndarray, vel_m_s: np.ndarray, u_m_s2: np
         pos = x + v_next / position_gain_1_s
     else:
         pos = x + 0.5 * (v + v_next) * dt_s
-    return SetpointBatch(tuple(names[i] for i in idx), kind, pos, v_next, u), limited
+    return SetpointBatch(_names_at(names, idx), kind, pos, v_next, u), limited
 
 
 def hold_setpoints(names, hold_pos_m: np.ndarray, idx: np.ndarray, kind: SetpointKind) -> SetpointBatch:
     """Stand still at `hold_pos_m` (used when the target is stale or on an operator hold)."""
     z = np.zeros((len(idx), 3))
-    return SetpointBatch(tuple(names[i] for i in idx), kind, hold_pos_m[idx], z, z)
+    return SetpointBatch(_names_at(names, idx), kind, hold_pos_m[idx], z, z)
