@@ -136,7 +136,7 @@ def control(pos_m: np.ndarray, vel_m_s: np.ndarray, active: np.ndarray,
     if everyone:
         x, v = pos_m, vel_m_s
     else:
-        idx = np.flatnonzero(active)
+        idx = active.nonzero()[0]
         x, v = pos_m[idx], vel_m_s[idx]
     tgt = np.asarray(target_pos_m, float) + p.altitude_m * Z_UP
     e = x - tgt
@@ -168,12 +168,12 @@ def control(pos_m: np.ndarray, vel_m_s: np.ndarray, active: np.ndarray,
             + 0.5 * p.k1 * float(np.einsum("ij,ij->", e, e))) if len(x) else 0.0
     if everyone:
         return ControlTerms(u_a, pd_a, ff_a, av_a, h, e, lyap, lim)
-    out = [np.zeros((n, 3)) for _ in range(6)]
-    for arr, val in zip(out, (u_a, pd_a, ff_a, av_a, h, e)):
-        arr[idx] = val
+    # Back to all N rows, zeros where inactive: one block and one assignment (six cost more).
+    full = np.zeros((6, n, 3))
+    full[:, idx] = (u_a, pd_a, ff_a, av_a, h, e)
     limited = np.zeros(n, bool)
     limited[idx] = lim
-    return ControlTerms(*out, lyap, limited)
+    return ControlTerms(*full, lyap, limited)
 
 
 def control_loop_reference(pos_m, vel_m_s, active, target_pos_m, target_vel_m_s, target_acc_m_s2,
