@@ -201,6 +201,8 @@ class SimSwarmLink:
         if np.count_nonzero(self.loss):
             alive = alive & (self.world.rng.random(len(self.names)) >= self.loss)
         heard = self._idx[alive]  # fleet rows of the UAVs heard this tick
+        if len(heard) == len(alive):
+            alive = slice(None)  # every UAV heard (the usual tick): plain copies, cheaper than masked ones
         self.last_pos[alive] = pos[heard] + self.frame_offset[alive]
         self.last_vel[alive] = vel[heard]
         self.last_stamp[alive] = t_s
@@ -254,9 +256,11 @@ class SimSwarmLink:
         ok = (self.connected & ~self.silent)[ks]
         if np.count_nonzero(self.loss):
             ok &= self.world.rng.random(len(ks)) >= self.loss[ks]
-        ks_ok = ks[ok]
-        pos = batch.pos_m[ok] - self.frame_offset[ks_ok]
-        vel, acc = batch.vel_m_s[ok], batch.acc_m_s2[ok]
+        if np.count_nonzero(ok) == len(ok):  # every setpoint goes through (the usual tick)
+            ks_ok, pos, vel, acc = ks, batch.pos_m, batch.vel_m_s, batch.acc_m_s2
+        else:
+            ks_ok, pos, vel, acc = ks[ok], batch.pos_m[ok], batch.vel_m_s[ok], batch.acc_m_s2[ok]
+        pos = pos - self.frame_offset[ks_ok]
         self.sent[ks_ok] += 1
         fleet = self.world.fleet
         if not np.count_nonzero(self.latency_s[ks_ok]):

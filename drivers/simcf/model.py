@@ -375,7 +375,8 @@ class CrazyflieFleet:
         if np.count_nonzero(pos_kind):  # no acceleration to follow: a first-order position follower
             self.vel[pos_kind] = self.cfg.pos_gain_xy_1_s * (sp_p[pos_kind] - self.pos[pos_kind])
             a[pos_kind] = 0.0
-        a[level] = 0.0
+        if np.count_nonzero(level):  # (a masked write costs ~1 us even when the mask is empty)
+            a[level] = 0.0
         self.pos += self.vel * dt + 0.5 * a * dt * dt
         self.vel += a * dt
         self.acc = a
@@ -392,7 +393,8 @@ class CrazyflieFleet:
         kp = np.array([c.pos_gain_xy_1_s, c.pos_gain_xy_1_s, c.pos_gain_z_1_s])
         kv = np.array([c.vel_gain_xy_1_s, c.vel_gain_xy_1_s, c.vel_gain_z_1_s])
         v_cmd = kp * (sp_p - self.pos) + sp_v
-        v_cmd[vel_mode] = sp_v[vel_mode]
+        if np.count_nonzero(vel_mode):  # (masked writes cost ~1 us each even with an empty mask)
+            v_cmd[vel_mode] = sp_v[vel_mode]
         vxy = _row_norm(v_cmd[:, :2])
         over = vxy > c.max_vel_xy_m_s
         if np.count_nonzero(over):
@@ -405,10 +407,12 @@ class CrazyflieFleet:
         if np.count_nonzero(over):
             a_cmd[over, :2] *= (a_max / axy[over])[:, None]
         a_cmd[:, 2] = np.clip(a_cmd[:, 2], -0.8 * G, 1.0 * G)
-        a_cmd[level, :2] = 0.0  # watchdog: level out, keep height
+        if np.count_nonzero(level):
+            a_cmd[level, :2] = 0.0  # watchdog: level out, keep height
         self.acc += (a_cmd - self.acc) * min(1.0, h / c.attitude_tau_s)
         off = ~self.motors_on
-        self.acc[off] = (0.0, 0.0, -G)
+        if np.count_nonzero(off):
+            self.acc[off] = (0.0, 0.0, -G)
         self.vel += self.acc * h
         self.pos += self.vel * h
         self.ctrl_target = sp_p
