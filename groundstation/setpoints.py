@@ -73,9 +73,10 @@ def step_reference(ref: Reference, u_m_s2: np.ndarray, active: np.ndarray, dt_s:
     p_new = ref.pos_m + 0.5 * (ref.vel_m_s + v_new) * dt_s
     if np.count_nonzero(active) == len(active):  # the common case: every UAV is tracking
         return Reference(p_new, v_new), acc, limited
-    idle = ~active  # these keep their reference and get no acceleration (all three arrays are new)
-    p_new[idle], v_new[idle], acc[idle] = ref.pos_m[idle], ref.vel_m_s[idle], 0.0
-    return Reference(p_new, v_new), acc, limited & active
+    pos = np.where(active[:, None], p_new, ref.pos_m)
+    vel = np.where(active[:, None], v_new, ref.vel_m_s)
+    acc = np.where(active[:, None], acc, 0.0)
+    return Reference(pos, vel), acc, limited & active
 
 
 def reference_setpoints(names, ref: Reference, acc_m_s2: np.ndarray, idx: np.ndarray,
