@@ -18,6 +18,9 @@ class Clock(Protocol):
     def sleep_until(self, t_s: float) -> None: ...
 
 
+SPIN_S = 0.0005  # RealClock spins the last 0.5 ms before a deadline
+
+
 class RealClock:
     """Monotonic seconds; `sleep_until` wakes at an absolute deadline (never sleeps if past)."""
 
@@ -35,9 +38,14 @@ class RealClock:
             if self._stop is not None:
                 if self._stop.wait(min(left, 0.05)):
                     return
+            elif left > SPIN_S:
+                time.sleep(left - SPIN_S)  # most of the way: a coarse sleep overshoots
             else:
-                # Sleep most of the way, then spin the last 0.5 ms: a coarse sleep overshoots.
-                time.sleep(left - 0.0005 if left > 0.001 else 0)
+                # Spin the rest holding the interpreter: time.sleep(0) would hand the GIL to
+                # cflib's threads, and getting it back can take CPython's 5 ms switch interval.
+                while time.monotonic() < t_s:
+                    pass
+                return
 
 
 class VirtualClock:
