@@ -410,6 +410,7 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None,
     from groundstation.clock import RealClock
     from groundstation.hardware import cflib_uris, simulated_names
     from groundstation.mission import Mission
+    from groundstation.realtime import settle_heap
     from groundstation.trace import Trace
 
     clock = RealClock()
@@ -445,7 +446,8 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None,
             uav_truth = lambda: mock.true_positions()[order]  # noqa: E731
         mission = Mission(cfg, link, target, clock, [trace, *recorders], stop_event=stop_event,
                           uav_truth=uav_truth, target_truth=server.true_state if server else None,
-                          on_track_start=[mock.arm_events] if mock is not None else [])
+                          on_track_start=[mock.arm_events] if mock is not None else [],
+                          on_connected=[settle_heap])
         signals = _Signals(mission, link) if threading.current_thread() is threading.main_thread() else None
         if console is not None:
             _Console(mission, console)

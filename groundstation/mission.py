@@ -15,6 +15,7 @@ import collections
 import logging
 import queue
 import threading
+from array import array
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -110,9 +111,11 @@ class Mission:
                  recorders: list[Recorder] = (), stop_event: threading.Event | None = None,
                  uav_truth: Callable[[], np.ndarray] | None = None,
                  target_truth: Callable[[float], TargetState] | None = None,
-                 on_track_start: list[Callable[[float], None]] = ()):
+                 on_track_start: list[Callable[[float], None]] = (),
+                 on_connected: list[Callable[[], object]] = ()):
         """`uav_truth` / `target_truth`: ground truth from a simulated world, for metrics only.
-        `on_track_start`: called with the clock time when tracking starts (e.g. arm timed faults)."""
+        `on_track_start`: called with the clock time when tracking starts (e.g. arm timed faults).
+        `on_connected`: called once the links are up, before the first tick (e.g. settle the heap)."""
         self.cfg = config
         self.link = link
         self.target = target
@@ -142,7 +145,8 @@ class Mission:
         self._uav_truth = uav_truth
         self._target_truth = target_truth
         self._on_track_start = list(on_track_start)
-        self.latency_s: list[float] = []  # state received -> setpoint handed to the link, per tick
+        self._on_connected = list(on_connected)
+        self.latency_s = array("d")  # state received -> setpoint handed to the link, per tick (8 B each)
         self._last_work_s = 0.0
         init = np.array([config.uavs[nm].initial_pos_m for nm in self.names], float)
         self.fence = Fence.from_config(config.safety.fence, init, config.controller.altitude_m)
@@ -268,6 +272,8 @@ class Mission:
         t = self.clock.now()
         errors = self.link.connect(cfg.mission.connect_timeout_s)
         self.connect_errors = {k: v for k, v in errors.items() if v}
+        for hook in self._on_connected:
+            hook()
         for i, name in enumerate(self.names):
             if errors.get(name):
                 self._set_mode(i, UavMode.FAILED, t, f"connect: {errors[name]}")

@@ -141,6 +141,7 @@ def run_gs(mock: MockProcess, cfg, names, window_s: float) -> dict:
     from drivers.crazyflie import open_cflib_swarm
     from groundstation.backends import RunContext
     from groundstation.clock import RealClock
+    from groundstation.realtime import settle_heap
     from groundstation.scheduler import Scheduler
     from groundstation.types import SetpointBatch, SetpointKind
 
@@ -152,6 +153,7 @@ def run_gs(mock: MockProcess, cfg, names, window_s: float) -> dict:
     t0 = time.monotonic()
     res = link.connect(20.0)
     connect_s = time.monotonic() - t0
+    settle_heap()  # as gs fly does between connecting and the first tick
     ok = [n for n, e in res.items() if e is None]
     try:
         hold = _hold(cfg, ok)
