@@ -361,15 +361,18 @@ class CrazyflieFleet:
             rest = below & ~self.motors_on
             falling = rest & (self.vel[:, 2] < -1.0)
             self.tumbled |= falling & self.motor_failed
-            self.pos[below, 2] = 0.0
-            self.vel[below, 2] = np.maximum(self.vel[below, 2], 0.0)
-            self.vel[rest] = 0.0
-            self.acc[rest] = 0.0
+            # In place through views and where= (half the cost of masked row writes; a UAV that
+            # has failed rests here every step for the rest of the run).
+            self.pos[:, 2][below] = 0.0
+            vz = self.vel[:, 2]
+            np.maximum(vz, 0.0, out=vz, where=below)
+            np.copyto(self.vel, 0.0, where=rest[:, None])
+            np.copyto(self.acc, 0.0, where=rest[:, None])
 
     def _step_ideal(self, t_s: float, dt: float) -> None:
         sp_p, sp_v, sp_a, level, vel_mode = self._targets(self.t_s)
         on = self.motors_on
-        a = np.where(on[:, None], sp_a, FREE_FALL_M_S2)
+        a = sp_a if np.count_nonzero(on) == len(on) else np.where(on[:, None], sp_a, FREE_FALL_M_S2)
         low = self.source == _LOW
         pos_kind = low & (self.sp_kind == _POS)
         if np.count_nonzero(pos_kind):  # no acceleration to follow: a first-order position follower
