@@ -50,6 +50,8 @@ import struct
 import threading
 import time
 import zlib
+from array import array
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Sequence
@@ -116,7 +118,7 @@ class _Clock:
         """Epoch ns, clamped to MCAP's uint64 (a non-finite time maps to the offset itself)."""
         ns = t_s * 1e9
         if not np.isfinite(ns):
-            return max(0, self.offset_ns)
+            return min(max(0, self.offset_ns), _U64_MAX)
         return min(max(0, self.offset_ns + int(round(ns))), _U64_MAX)
 
 
@@ -187,6 +189,35 @@ def tick_arrays_from_record(r: TickRecord, names: tuple[str, ...], msg_cls=None)
 
 # --- writer --------------------------------------------------------------------------------------
 
+class PackedOffsets(Mapping):
+    """A chunk index's channel id → message-index offset map, as two packed arrays. The MCAP writer
+    keeps every chunk's index until `finish()` writes the summary. With a chunk a second and an
+    entry per channel (two per UAV), a dict of Python ints costs ~16 KB a chunk at 100 UAVs
+    (~1 MB a minute of flight); packed, an entry is 10 bytes (~2 KB a chunk). Same items in the
+    same order, so the file written is the same."""
+
+    __slots__ = ("_ids", "_offsets")
+
+    def __init__(self, offsets: Mapping[int, int]):
+        self._ids = array("H", offsets.keys())
+        self._offsets = array("Q", offsets.values())
+
+    def __getitem__(self, channel_id: int) -> int:
+        for i, off in zip(self._ids, self._offsets):
+            if i == channel_id:
+                return off
+        raise KeyError(channel_id)
+
+    def __iter__(self):
+        return iter(self._ids)
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+    def items(self):  # one pass, in order (the writer serialises them); Mapping's would look each up
+        return list(zip(self._ids, self._offsets))
+
+
 class McapRecorder:
     """A `Recorder` writing one MCAP file; see the module docstring. Use `open_recorder`."""
 
@@ -211,6 +242,7 @@ class McapRecorder:
         if clock is not None:
             self._clock = _Clock(time.time_ns() - int(round(clock.now() * 1e9)))
         self._prev_phase: str | None = None
+        self._packed_chunks = 0
         self._prev_modes: tuple | None = None
         self._gs = _gs_classes()
         try:
@@ -340,7 +372,7 @@ class McapRecorder:
             if self._error is None:
                 self._write(item)
                 if time.monotonic() >= self._next_flush:
-                    self._writer.flush()
+                    self._flush()
                     self._next_flush = time.monotonic() + self._flush_interval_s
             return
         try:
@@ -371,12 +403,22 @@ class McapRecorder:
             if time.monotonic() >= next_flush:
                 if dirty and self._error is None:
                     try:
-                        self._writer.flush()
+                        self._flush()
                     except OSError as exc:
                         log.exception("%s: flush failed", self.path)
                         self._error = exc
                     dirty = False
                 next_flush = time.monotonic() + self._flush_interval_s
+
+    def _flush(self) -> None:
+        """Close the chunk, write it out, and pack the chunk indexes the writer keeps until finish."""
+        self._writer.flush()
+        indexes = getattr(self._writer, "_Writer__chunk_indices", None)  # mcap keeps these for the summary
+        if indexes is None:
+            return
+        for ci in indexes[self._packed_chunks:]:
+            ci.message_index_offsets = PackedOffsets(ci.message_index_offsets)
+        self._packed_chunks = len(indexes)
 
     def _add(self, topic: str, msg, log_ns: int, pub_ns: int) -> None:
         cid = self._ch[topic]

@@ -204,3 +204,29 @@ def test_any_sequence_of_tick_records_reads_back_equal_to_the_trace(tmp_path_fac
     want = record_both(path, cfg, items, names_for(n))
     got, _, _ = read_log(path)
     assert_arrays_equal(got, want)
+
+
+def test_chunk_indexes_are_packed_in_memory_and_still_index_every_message(tmp_path):
+    from mcap.reader import make_reader
+
+    from groundstation.recording import PackedOffsets
+
+    cfg = load_config(overrides=["recording.viewer_rate_hz=20", "recording.chunk_size_bytes=20000"])
+    names = names_for(5)
+    rec = open_recorder(tmp_path / "log.mcap", cfg, names)
+    for r in synthetic_records(5, 200):
+        (rec.put if isinstance(r, TickRecord) else rec.event)(r)
+    rec._flush()  # what the writer does every flush_interval_s
+    kept = rec._writer._Writer__chunk_indices
+    assert len(kept) > 5 and all(isinstance(ci.message_index_offsets, PackedOffsets) for ci in kept)
+    assert max(len(ci.message_index_offsets) for ci in kept) >= 2 * len(names)
+    rec.close()
+    with open(tmp_path / "log.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        counts = summary.statistics.channel_message_counts
+        by_topic = {c.topic: cid for cid, c in summary.channels.items()}
+        # topic-filtered reads go through each chunk index's message-index offsets
+        for topic in ("/cf2/pose", "/cf5/status", "/gs/tick"):
+            got = sum(1 for _ in reader.iter_messages(topics=[topic]))
+            assert got == counts[by_topic[topic]] > 0, topic
