@@ -1,8 +1,9 @@
 """The fault matrix (issue 8 §2): each fault injected into a real-time `gs fly` on the mock (real
 cflib over loopback UDP to the simulated Crazyflies, the real rosbridge client against the
 simulated Turtlebot3), and what came of it: the operator's message, the log's events, the
-detection time and the outcome. The tests write docs/fault-matrix.md (one row per fault, fixed
-order); rows already proven by other tests are referenced, not re-flown.
+detection time and the outcome. With GS_WRITE_FAULT_MATRIX=1 the tests write docs/fault-matrix.md
+(one row per fault, fixed order; a plain test run leaves the tree clean); rows already proven by
+other tests are referenced, not re-flown.
 
 Timed faults are `mock.events` / `target.sim_server.events`, counted from tracking start.
 Detection bounds are the issue's (0.5 s for a silent link) or the configured thresholds plus a
@@ -74,7 +75,8 @@ def _old_rows() -> dict[str, str]:
 
 @pytest.fixture(scope="session")
 def matrix():
-    """Collects one row per fault; writes docs/fault-matrix.md in ORDER at the end of the session."""
+    """Collects one row per fault; writes docs/fault-matrix.md in ORDER at the end of the session
+    (with GS_WRITE_FAULT_MATRIX=1)."""
     rows: dict[str, str] = {}
     yield rows
     old = _old_rows()
@@ -82,6 +84,8 @@ def matrix():
         rows.setdefault(fault, "| " + " | ".join(_cell(c) for c in (
             fault, "(see test)", r["detection"], r["outcome"], r["sees"], r["log"], r["test"] + " (referenced)")) + " |")
     body = "".join((rows.get(f) or old.get(f) or f"| {f} | not run | | | | | |") + "\n" for f in ORDER)
+    if os.environ.get("GS_WRITE_FAULT_MATRIX") != "1":
+        return
     MATRIX.parent.mkdir(parents=True, exist_ok=True)
     MATRIX.write_text(
         "# Fault matrix\n\n"
