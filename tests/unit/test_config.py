@@ -98,3 +98,15 @@ def test_the_lab_example_config_flies_radio_uris_over_rosbridge():
     cfg = load_config(file=config_dir() / "lab-example.yaml")
     assert all(u.uri.startswith("radio://0/80/2M/") for u in cfg.uavs.values())
     assert cfg.target.source.startswith("ws://")
+
+
+@pytest.mark.parametrize("uavs, want", [(None, 1.0), (25, 1.0), (50, 2.0), (100, 4.0)])
+def test_controller_a_auto_is_the_papers_value_for_small_teams_and_grows_with_large_swarms(uavs, want):
+    cfg = load_config(uavs=uavs)
+    assert cfg.controller.a == want and isinstance(cfg.controller.a, float)
+
+
+def test_controller_a_given_as_a_number_is_kept_and_a_bad_one_is_named():
+    assert load_config(overrides=["controller.a=2"], uavs=100).controller.a == 2.0
+    with pytest.raises(ConfigError, match=r"controller\.a: 'big' must be a number > 0 or auto"):
+        load_config(overrides=["controller.a=big"])
