@@ -22,7 +22,8 @@ from typing import Callable
 import numpy as np
 
 from groundstation.clock import Clock
-from groundstation.controller import ControlParams, ControlTerms, control
+from groundstation.controller import AUTO_ALL_PAIRS_UP_TO, ControlParams, ControlTerms, control
+from groundstation.formation import settled_radius_m
 from groundstation.interfaces import SwarmLink, TargetSource
 from groundstation.safety import Fence, close_pairs, limit_setpoints, preflight_checks
 from groundstation.scheduler import Scheduler
@@ -149,7 +150,8 @@ class Mission:
         self.latency_s = array("d")  # state received -> setpoint handed to the link, per tick (8 B each)
         self._last_work_s = 0.0
         init = np.array([config.uavs[nm].initial_pos_m for nm in self.names], float)
-        self.fence = Fence.from_config(config.safety.fence, init, config.controller.altitude_m)
+        self.fence = Fence.from_config(config.safety.fence, init, config.controller.altitude_m,
+                                       self._formation_radius_m(init))
         self.prev_sp = np.full((n, 3), np.nan)  # last position setpoint sent, per UAV
         self.limited = np.zeros(n, bool)  # a safety limit touched this UAV's last setpoint
         self.operator_hold = np.zeros(n, bool)
@@ -165,6 +167,14 @@ class Mission:
         self.stop_at = np.full(n, np.inf)  # motors off at this time for UAVs that cannot confirm a landing
 
     # --- helpers ------------------------------------------------------------------------------
+
+    def _formation_radius_m(self, init_m: np.ndarray) -> float:
+        """For the fence's auto_grow: how far from the target the settled formation reaches. Up to
+        AUTO_ALL_PAIRS_UP_TO UAVs it is the paper's ring (< 1 m with the defaults, and config's ring
+        check refuses a fence it does not fit), so only larger swarms are relaxed."""
+        if not self.cfg.safety.fence.auto_grow or len(init_m) <= AUTO_ALL_PAIRS_UP_TO:
+            return 0.0
+        return settled_radius_m(init_m, self.params, self.cfg.controller.max_speed_m_s)
 
     def _emit(self, t_s: float, kind: str, uav: str | None, message: str, level: str = "info") -> None:
         ev = Event(t_s, kind, uav, message, level)

@@ -27,12 +27,18 @@ class Fence:
     margin_m: float
 
     @staticmethod
-    def from_config(f, initial_pos_m: np.ndarray | None = None, altitude_m: float | None = None) -> "Fence":
+    def from_config(f, initial_pos_m: np.ndarray | None = None, altitude_m: float | None = None,
+                    formation_radius_m: float = 0.0) -> "Fence":
         lo, hi = np.array(f.min_m, float), np.array(f.max_m, float)
         if f.auto_grow and initial_pos_m is not None and len(initial_pos_m):
-            # Generated fleets: the arena grows to hold every start position with a 1 m border.
+            # Generated fleets: the arena grows to hold every start position with a 1 m border,
+            # and by the settled formation's radius beyond 1 m on every side (a large swarm's
+            # lattice spreads over metres around the target: groundstation.formation).
             lo[:2] = np.minimum(lo[:2], initial_pos_m[:, :2].min(axis=0) - 1.0)
             hi[:2] = np.maximum(hi[:2], initial_pos_m[:, :2].max(axis=0) + 1.0)
+            grow = max(0.0, formation_radius_m - 1.0)
+            lo[:2] -= grow
+            hi[:2] += grow
         if altitude_m is not None:
             hi[2] = max(hi[2], altitude_m + 0.3)
         return Fence(lo, hi, float(f.margin_m))
