@@ -153,12 +153,14 @@ def fly_config(tmp_path, uris: dict, initial: dict, extra: dict | None = None) -
 
 def test_a_link_that_goes_silent_mid_track_is_detected_within_half_a_second_and_the_survivors_reform(
         tmp_path, matrix, request):
-    r = fly(tmp_path, *events_arg((2.0, "cf3", "silent", True)), duration=9.0)
+    # The survivors keep away from the silent UAV for safety.lost_obstacle_s (2.6 s: it may still
+    # hover) before they close the gap, then need metrics.hold_s (2 s) steady: ~5 s after the fault.
+    r = fly(tmp_path, *events_arg((2.0, "cf3", "silent", True)), duration=12.0)
     f = r.failure("cf3")
     detect = f["t_detected_s"] - 2.0
     assert 0 < detect <= 0.5
     assert "link lost" in f["reason"]
-    assert f["t_reconverged_s"] is not None and f["t_reconverged_s"] < 9.0
+    assert f["t_reconverged_s"] is not None and f["t_reconverged_s"] < 10.0
     assert r.s["active_final"] == ["cf1", "cf2"] and r.s["collisions"] == []
     assert r.s["final_modes"] == {"cf1": "landed", "cf2": "landed", "cf3": "failed"}
     _, ev = r.first("failure_detected", "cf3")

@@ -213,7 +213,7 @@ def test_chunk_indexes_are_packed_in_memory_and_still_index_every_message(tmp_pa
 
     cfg = load_config(overrides=["recording.viewer_rate_hz=20", "recording.chunk_size_bytes=20000"])
     names = names_for(5)
-    rec = open_recorder(tmp_path / "log.mcap", cfg, names)
+    rec = open_recorder(tmp_path / "log.mcap", cfg, names, threaded=False)  # written on this thread
     for r in synthetic_records(5, 200):
         (rec.put if isinstance(r, TickRecord) else rec.event)(r)
     rec._flush()  # what the writer does every flush_interval_s
