@@ -160,13 +160,15 @@ def run_gs(mock: MockProcess, cfg, names, window_s: float) -> dict:
         z = np.zeros_like(hold)
         batch = SetpointBatch(tuple(ok), SetpointKind.FULL_STATE, hold, z, z)
         time.sleep(1.0)  # warm-up: the keepalive takes over cflib's pings
-        sched = Scheduler(ctx.clock, RATE_HZ)
         active = np.ones(len(ok), bool)
         target = np.zeros(3)
         threads = threading.active_count()
         sleeper = SleepLoopProcess(window_s)
         link.reset_latency_stats()
         h0, sp0, cpu0, w0 = link.health(), mock.ask("setpoints"), time.process_time(), time.monotonic()
+        # The grid starts here, as the mission's does right before its loop: forking the sleep loop
+        # (a 100-link process) and the first stats take tens of ms, which made tick 0 "late".
+        sched = Scheduler(ctx.clock, RATE_HZ)
         for _ in range(int(window_s * RATE_HZ)):
             t = sched.wait_next()
             snap = link.read(t)
