@@ -103,7 +103,7 @@ safety:
     min_m: [-4.0, -4.0, 0.2] # z: the Flow deck's useful floor
     max_m: [8.0, 5.0, 1.5]   # z: a ceiling the Flow deck still ranges well
     margin_m: 0.3            # an estimate this far outside: that UAV lands and is failed
-    auto_grow: true          # grow x-y to hold every starting position (generated fleets)
+    auto_grow: true          # grow x-y to hold every starting position and, above 8 UAVs, the settled formation
 
 preflight:                   # checked before takeoff; a failing UAV is refused unless forced
   enabled: true
