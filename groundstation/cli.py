@@ -266,6 +266,11 @@ def run_sim(cfg, recorders=(), make_recorders=None):
     return result, trace
 
 
+def campaign_base(args) -> dict:
+    """The layers every campaign run starts from (each run then adds its own draws)."""
+    return {"scenario": args.scenario, "file": args.config, "overrides": list(args.set)}
+
+
 def cmd_campaign(args) -> int:
     from groundstation import campaign
     from groundstation.errors import ConfigError
@@ -274,9 +279,8 @@ def cmd_campaign(args) -> int:
                             ("--fail-mode", args.fail_mode)) if v is not None]
     if clash:
         raise ConfigError(f"{', '.join(clash)}: not with --monte-carlo/--break-map (each run draws its own)")
-    base = {"scenario": args.scenario, "file": args.config, "overrides": list(args.set)}
     d = out_dir(args)
-    common = dict(seed=args.seed if args.seed is not None else 1, jobs=args.jobs, base=base,
+    common = dict(seed=args.seed if args.seed is not None else 1, jobs=args.jobs, base=campaign_base(args),
                   executor=args.executor or "process", progress=None if args.quiet else sys.stderr)
     if args.break_map:
         campaign.run_break_map(d, seeds=3, duration_s=args.duration or 40.0, **common)
@@ -300,8 +304,7 @@ def cmd_sim(args) -> int:
     if args.monte_carlo_run:
         from groundstation import campaign
 
-        base = {"scenario": args.scenario, "file": args.config, "overrides": list(args.set)}
-        cfg = campaign.monte_carlo_run_config(args.monte_carlo_run, args.duration, base)
+        cfg = campaign.monte_carlo_run_config(args.monte_carlo_run, args.duration, campaign_base(args))
     else:
         cfg = load_run_config(args)
     d = out_dir(args)

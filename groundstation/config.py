@@ -89,6 +89,14 @@ def nonneg(v):
     return None if v >= 0 else "must be >= 0"
 
 
+def auto_or(check, what: str):
+    """`auto`, or a number (not a bool) that passes `check`."""
+    def ok(v):
+        number = isinstance(v, (int, float)) and not isinstance(v, bool)
+        return None if v == "auto" or (number and check(v) is None) else f"must be {what} or auto"
+    return ok
+
+
 def probability(v):
     return None if 0 <= v <= 1 else "must be between 0 and 1"
 
@@ -118,14 +126,13 @@ class ControllerConfig:
     k2: float = _check(positive)
     lambda_: float = _key("lambda", check=positive)
     # a number, or `auto` (resolved when the config is built, from the number of UAVs: auto_a_m2)
-    a: Any = _check(lambda v: None if v == "auto" or (isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0)
-                      else "must be a number > 0 or auto")
+    a: Any = _check(auto_or(positive, "a number > 0"))
     mass: float = _check(positive)
     altitude_m: float = _check(positive)
     max_speed_m_s: float = _check(nonneg)  # 0 disables the limit
     max_accel_m_s2: float = _check(nonneg)  # 0 disables the limit
     planar: bool  # potential on x-y distances, z a PD loop to the altitude (see controller.py)
-    neighbour_radius_m: Any = _check(lambda v: None if v == "auto" or (isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0) else "must be a number >= 0 or auto")  # see controller.py
+    neighbour_radius_m: Any = _check(auto_or(nonneg, "a number >= 0"))  # see controller.py
     feedback: str = field(metadata={"choices": ("reference", "measured")})
     setpoint: SetpointKind
     position_gain_1_s: float = _check(positive)  # the firmware's xy position P gain, for `measured`

@@ -2,8 +2,8 @@
 
 Used to size the arena before a flight: `safety.fence.auto_grow` makes room for the settled
 formation, so a large swarm (whose lattice spreads over metres) is not clamped into the fence's
-walls. The relaxation is the paper's double integrator with the configured gains and limits,
-`control()` itself, from the configured starting positions; it costs ~0.3 s for 100 UAVs.
+walls. The relaxation is the mission's own `reference` loop (`control()` and `step_reference`,
+with the configured gains and limits) from the configured starting positions; ~0.2 s for 100 UAVs.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import functools
 import numpy as np
 
 from groundstation.controller import ControlParams, control
+from groundstation.setpoints import Reference, step_reference
 
 RELAX_DT_S = 0.05
 RELAX_T_S = 60.0  # the 100-UAV lattice with a = 4 m² has settled to cm after ~30 s
@@ -32,17 +33,12 @@ def _settled_radius(xy: tuple, p: ControlParams, max_speed_m_s: float) -> float:
         return 0.0
     pos = np.zeros((n, 3))
     pos[:, :2] = np.array(xy)
-    centre = pos[:, :2].mean(axis=0)
     pos[:, 2] = p.altitude_m
-    vel = np.zeros((n, 3))
-    tgt = np.array([centre[0], centre[1], 0.0])
+    ref = Reference.seeded(pos, np.zeros((n, 3)))
+    tgt = np.append(pos[:, :2].mean(axis=0), 0.0)
     zero = np.zeros(3)
     active = np.ones(n, bool)
     for _ in range(int(RELAX_T_S / RELAX_DT_S)):
-        u = control(pos, vel, active, tgt, zero, zero, p).u_m_s2
-        vel = vel + u * RELAX_DT_S
-        if max_speed_m_s > 0:
-            speed = np.linalg.norm(vel, axis=1, keepdims=True)
-            vel = np.where(speed > max_speed_m_s, vel * (max_speed_m_s / np.maximum(speed, 1e-12)), vel)
-        pos = pos + vel * RELAX_DT_S
-    return float(np.linalg.norm(pos[:, :2] - tgt[:2], axis=1).max())
+        u = control(ref.pos_m, ref.vel_m_s, active, tgt, zero, zero, p).u_m_s2
+        ref, _, _ = step_reference(ref, u, active, RELAX_DT_S, max_speed_m_s)
+    return float(np.linalg.norm(ref.pos_m[:, :2] - tgt[:2], axis=1).max())

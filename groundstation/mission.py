@@ -29,7 +29,7 @@ from groundstation.safety import Fence, close_pairs, limit_setpoints, preflight_
 from groundstation.scheduler import Scheduler
 from groundstation.setpoints import (Reference, clamp_norm, hold_setpoints, measured_setpoints,
                                      reference_setpoints, step_reference)
-from groundstation.trace import Event, Recorder, TickRecord
+from groundstation.trace import MODE_CODES, Event, Recorder, TickRecord
 from groundstation.types import FailMode, SetpointBatch, SwarmSnapshot, TargetState, UavMode
 
 log = logging.getLogger(__name__)
@@ -59,7 +59,6 @@ def _finite(a: np.ndarray) -> np.ndarray:
     return a if np.count_nonzero(ok) == ok.size else np.where(ok, a, 0.0)
 
 AIRBORNE_MODES = (UavMode.TAKING_OFF, UavMode.TRACKING, UavMode.HOLDING)
-_CODE = {m: k for k, m in enumerate(UavMode)}
 
 
 def _mode_table(*modes: UavMode) -> np.ndarray:
@@ -85,9 +84,16 @@ class _In:
     OUT_OF_FORMATION = _mode_table(UavMode.FAILED, UavMode.LANDING)  # obstacles while still up
     LANDED_OR_FAILED = _mode_table(UavMode.LANDED, UavMode.FAILED)
 
+
+
+def out_of_formation(mode_codes: np.ndarray) -> np.ndarray:
+    """Which UAVs (trace.MODE_CODES per UAV) are failed or landing: obstacles while still up."""
+    return _In.OUT_OF_FORMATION[mode_codes]
+
+
 ALTITUDE_REACHED_M = 0.07
-SEPARATION_HYSTERESIS = 1.2
-EVENTS_KEPT = 10_000  # events held in memory for MissionResult (the log keeps all of them)  # a close pair is cleared only 20 % beyond safety.min_separation_m
+SEPARATION_HYSTERESIS = 1.2  # a close pair is cleared only 20 % beyond safety.min_separation_m
+EVENTS_KEPT = 10_000  # events held in memory for MissionResult (the log keeps all of them)
 
 
 @dataclass
@@ -127,7 +133,7 @@ class Mission:
         self._index = {nm: i for i, nm in enumerate(self.names)}
         n = len(self.names)
         self.modes = [UavMode.IDLE] * n
-        self._codes = np.full(n, _CODE[UavMode.IDLE], int)
+        self._codes = np.full(n, MODE_CODES[UavMode.IDLE], int)
         self.params = ControlParams.from_config(config.controller, len(self.names))
         self.dt_s = 1.0 / config.scheduler.rate_hz
         self.reference: Reference | None = None
@@ -188,7 +194,7 @@ class Mission:
             return
         old = self.modes[i]
         self.modes[i] = mode
-        self._codes[i] = _CODE[mode]
+        self._codes[i] = MODE_CODES[mode]
         self._emit(t_s, "mode", self.names[i], f"{self.names[i]}: {old.value} -> {mode.value}"
                    + (f" ({why})" if why else ""))
 
@@ -614,13 +620,13 @@ class Mission:
             if any_held:
                 ref = ref.reseed(held, self.hold_pos, np.zeros_like(vel_meas))
             terms = control(ref.pos_m, ref.vel_m_s, in_sum, tgt.pos_m, tgt.vel_m_s, tgt.acc_m_s2, self.params,
-                            self._obstacles(snap, t_s))
+                            self._obstacles(snap))
             self.reference, acc, _ = step_reference(ref, terms.u_m_s2, active, self.dt_s, c.max_speed_m_s)
             batch = reference_setpoints(self.names, ref, acc, idx, c.setpoint, c.position_gain_1_s)
             ctrl_pos, ctrl_vel = ref.pos_m, ref.vel_m_s
         else:
             terms = control(pos_meas, vel_meas, in_sum, tgt.pos_m, tgt.vel_m_s, tgt.acc_m_s2, self.params,
-                            self._obstacles(snap, t_s))
+                            self._obstacles(snap))
             batch, _ = measured_setpoints(self.names, pos_meas, vel_meas, terms.u_m_s2, idx, self.dt_s,
                                           c.setpoint, c.max_speed_m_s, c.position_gain_1_s)
             ctrl_pos, ctrl_vel = pos_meas, vel_meas
@@ -631,9 +637,9 @@ class Mission:
             self.latency_s.append(self.clock.now() - float(np.max(snap.stamp_s[idx])))
         return terms, ctrl_pos, ctrl_vel, batch
 
-    def _obstacles(self, snap: SwarmSnapshot, t_s: float) -> np.ndarray | None:
+    def _obstacles(self, snap: SwarmSnapshot) -> np.ndarray | None:
         """UAVs out of the formation that may still be in the air: where the survivors must not go."""
-        return failed_obstacles(snap.pos_m, snap.age_s, self._mask(_In.OUT_OF_FORMATION), self.cfg)
+        return failed_obstacles(snap.pos_m, snap.age_s, out_of_formation(self._codes), self.cfg)
 
     def _start_landing(self, t_s: float, why: str) -> None:
         airborne = self._mask(_In.AIRBORNE)

@@ -716,7 +716,6 @@ _TICK_F64 = {  # TraceArrays field -> (TickArrays field, per-tick shape with n =
     "target_true_vel_m_s": ("target_true_vel_m_s", "3"), "target_true_acc_m_s2": ("target_true_acc_m_s2", "3"),
 }
 _TICK_SCALARS = ("t_s", "t_track_s", "lyapunov", "target_age_s", "lateness_s", "work_s")
-_TICK_F64_NAMES = tuple(name for name, _ in _TICK_F64.values())
 
 
 DECODE_BLOCK_TICKS = 256  # ticks decoded per block into the preallocated arrays
@@ -738,7 +737,7 @@ def _decode_ticks(payloads: list[bytes | None], n: int) -> dict[str, np.ndarray]
     phases, valid = [], np.empty(k_all, bool)
     for k0 in range(0, k_all, DECODE_BLOCK_TICKS):
         k1 = min(k0 + DECODE_BLOCK_TICKS, k_all)
-        f64 = {name: bytearray() for name in _TICK_F64_NAMES}
+        f64 = {name: bytearray() for name, _ in _TICK_F64.values()}
         u8 = {"mode": bytearray(), "active": bytearray()}
         for k in range(k0, k1):
             m = cls.FromString(payloads[k])

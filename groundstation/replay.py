@@ -66,14 +66,11 @@ def recompute_controller(arrays: TraceArrays, terms: dict, config) -> dict:
     worst = {"u_m_s2": 0.0, "pd_m_s2": 0.0, "ff_m_s2": 0.0, "avoid_m_s2": 0.0, "h": 0.0, "e_m": 0.0,
              "lyapunov": 0.0}
     worst_tick = None
-    from groundstation.mission import failed_obstacles
-    from groundstation.trace import MODE_CODES
-    from groundstation.types import UavMode
+    from groundstation.mission import failed_obstacles, out_of_formation
 
-    out_codes = np.array([MODE_CODES[UavMode.FAILED], MODE_CODES[UavMode.LANDING]])
     for k in np.flatnonzero(has):
         obstacles = failed_obstacles(arrays.est_pos_m[k], arrays.t_s[k] - arrays.stamp_s[k],
-                                     np.isin(arrays.mode[k], out_codes), config)
+                                     out_of_formation(arrays.mode[k]), config)
         t = control(arrays.ctrl_pos_m[k], arrays.ctrl_vel_m_s[k], arrays.active[k], arrays.target_pos_m[k],
                     arrays.target_vel_m_s[k], arrays.target_acc_m_s2[k], params, obstacles)
         got = {"u_m_s2": t.u_m_s2, "pd_m_s2": t.pd_m_s2, "ff_m_s2": t.feedforward_m_s2,

@@ -15,7 +15,8 @@ def test_settle_heap_freezes_what_is_alive_so_full_collections_skip_it():
     try:
         settle_heap()
         assert gc.get_freeze_count() >= len(keep)
-        assert not any(gc.is_tracked(x) and x in gc.get_objects(generation=2) for x in keep[:3])
+        in_gen2 = {id(o) for o in gc.get_objects(generation=2)}
+        assert not any(id(x) in in_gen2 for x in keep)  # frozen: no collection walks them any more
     finally:
         gc.unfreeze()
 
