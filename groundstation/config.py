@@ -92,7 +92,7 @@ def nonneg(v):
 def auto_or(check, what: str):
     """`auto`, or a number (not a bool) that passes `check`."""
     def ok(v):
-        number = isinstance(v, (int, float)) and not isinstance(v, bool)
+        number = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
         return None if v == "auto" or (number and check(v) is None) else f"must be {what} or auto"
     return ok
 
@@ -526,7 +526,8 @@ def _build(cls, data, path: str, source: str):
             raise ConfigError(f"{_of(source, sub)}: missing key {sub}")
         value = _convert(hints[f.name], data[key], sub, source)
         check = f.metadata.get("check")
-        if check is not None and value is not None:
+        optional = type(None) in typing.get_args(hints[f.name])  # null is the documented "off" there
+        if check is not None and not (value is None and optional):
             msg = check(value)
             if msg:
                 raise ConfigError(f"{_of(source, sub)}: {sub}: {data[key]!r} {msg}")

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from drivers.target.ros_json import MessageError, odom_sample_from_ros, odom_to_ros, OdomSample
@@ -79,6 +79,7 @@ WRONG = st.one_of(st.text(max_size=8), st.lists(st.integers(), max_size=3), st.d
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(path=st.sampled_from(LEAVES), value=WRONG)
+@example(path=("controller", "a"), value=None)  # CI found it: null slipped past a number-or-auto check
 def test_any_value_of_any_type_at_any_key_loads_or_is_refused_with_a_config_error(path, value):
     try:
         cfg = load_doc({"version": 1, **_nest(path, value)})

@@ -1,6 +1,7 @@
 """Config: one frozen, validated object; errors name the key, the value and the file."""
 
 import dataclasses
+import re
 
 import pytest
 
@@ -110,3 +111,12 @@ def test_controller_a_given_as_a_number_is_kept_and_a_bad_one_is_named():
     assert load_config(overrides=["controller.a=2"], uavs=100).controller.a == 2.0
     with pytest.raises(ConfigError, match=r"controller\.a: 'big' must be a number > 0 or auto"):
         load_config(overrides=["controller.a=big"])
+
+
+@pytest.mark.parametrize("key", ["controller.a", "controller.neighbour_radius_m"])
+@pytest.mark.parametrize("raw", ["null", ".inf", ".nan", "true", "[1]"])
+def test_number_or_auto_keys_refuse_null_and_non_finite_values_by_name(key, raw):
+    # null used to slip past the check (it is "off" for Optional keys, but these are not Optional)
+    # and crashed later with a TypeError; found by the any-value-at-any-key property test
+    with pytest.raises(ConfigError, match=rf"{re.escape(key)}: .* must be a number .* or auto"):
+        load_config(overrides=[f"{key}={raw}"])
