@@ -1,6 +1,7 @@
 """The cflib driver: the only module that imports cflib. `radio://`, `usb://`, `udp://` URIs.
 
-`open_cflib_swarm(uris, ctx)` returns a `SwarmLink` over one `cflib.crazyflie.Crazyflie` per UAV.
+`open_cflib_swarm(uris, ctx)` returns a `SwarmLink` over one `cflib.crazyflie.Crazyflie` per UAV,
+run in a child process by drivers/linkproc.py when `radio.link_process` is on (the default).
 
 Connect (all UAVs at once, no thread per UAV: cflib's `open_link` only starts the exchange):
 TOC download through a TOC cache (`~/.cache/gs/cflib-toc`, else a temp dir) → all param values
@@ -172,8 +173,11 @@ class _Uav:
 class CflibSwarmLink:
     """`SwarmLink` over cflib (see the module docstring for the connect sequence and frames)."""
 
-    def __init__(self, uris: Mapping[str, str], ctx):
+    def __init__(self, uris: Mapping[str, str], ctx, mirror=None):
+        """`mirror`: an object whose `state(i, row)` and `status(i, row)` are called from cflib's threads
+        with each new mailbox value of UAV i (the link process copies them to shared memory)."""
         self.names = tuple(uris)
+        self._mirror = mirror
         self._ctx = ctx
         self._clock = ctx.clock
         cfg = ctx.config
@@ -299,11 +303,14 @@ class CflibSwarmLink:
 
         cf = u.cf
         clock_now = self._clock.now
+        mirror, i = self._mirror, self._index[u.name]
 
         def on_state(ts, data, conf, u=u):
             u.state = (data["stateEstimate.x"], data["stateEstimate.y"], data["stateEstimate.z"],
                        data["stateEstimate.vx"], data["stateEstimate.vy"], data["stateEstimate.vz"], clock_now())
             u.state_rx += 1
+            if mirror is not None:
+                mirror.state(i, u.state)
             u.first_state.set()
 
         def on_status(ts, data, conf, u=u):
@@ -312,6 +319,8 @@ class CflibSwarmLink:
                         g("kalman.varPX", math.nan), g("kalman.varPY", math.nan), g("kalman.varPZ", math.nan),
                         clock_now())
             u.status_rx += 1
+            if mirror is not None:
+                mirror.status(i, u.status)
 
         def on_error(conf, msg, u=u):
             u.error = u.error or f"log block {conf.name}: {msg}"
@@ -389,17 +398,14 @@ class CflibSwarmLink:
         uavs = self._uavs
         st = np.array([u.state for u in uavs], float).reshape(-1, 7)
         ss = np.array([u.status for u in uavs], float).reshape(-1, 7)
-        info = ss[:, 2].astype(np.int64)
-        have_status = np.isfinite(ss[:, 6])
-        pos = _ro(st[:, 0:3].copy())
-        vel = _ro(st[:, 3:6].copy())
-        stamp = _ro(st[:, 6].copy())
-        self._read_stamps = stamp
-        vbat = _ro(ss[:, 0].copy())
-        flying = _ro(have_status & ((info >> SB_IS_FLYING) & 1).astype(bool))
-        locked = _ro(have_status & ((info >> SB_IS_LOCKED) & 1).astype(bool))
-        tumbled = _ro(have_status & ((info >> SB_IS_TUMBLED) & 1).astype(bool))
-        return SwarmSnapshot(t_s, self.names, pos, vel, stamp, vbat, flying, locked, tumbled)
+        snap = snapshot_from_mailboxes(t_s, self.names, st, ss)
+        self._read_stamps = snap.stamp_s
+        return snap
+
+    def note_state_stamps(self, stamps_s: np.ndarray) -> None:
+        """The estimate stamps the next `send` was computed from, when `read` ran elsewhere (the link
+        process: drivers/linkproc.py); what latency_stats measures from."""
+        self._read_stamps = stamps_s
 
     def send(self, batch: SetpointBatch) -> None:
         pos = batch.pos_m.tolist()
@@ -490,16 +496,7 @@ class CflibSwarmLink:
                 self._land(u, land_s)
             log.info("%s: fault 'land': the driver took it over and lands it", name)
             return
-        mock = self._ctx.shared.get("mock")
-        if mock is None or mock.uris.get(name) != u.uri:
-            raise NotSupportedError(f"fault {mode.value!r} on {name} ({u.uri}) needs the simulated Crazyflie "
-                                    f"(gs fly without radio URIs); a real one can only be made to land")
-        if mode is FailMode.MOTORS:
-            mock.set_fault(name, "motor_failure", True)
-        elif mode is FailMode.LINK:
-            mock.set_fault(name, "silent", True)
-        else:  # pragma: no cover - the enum is closed
-            raise NotSupportedError(f"fault mode {mode!r}")
+        inject_mock_fault(self._ctx, name, u.uri, mode)
 
     # --- pre-flight facts and bench measurements ------------------------------------------------
 
@@ -816,6 +813,31 @@ class _ProbeState:
             self.ctrl_mismatches += 1
 
 
+def inject_mock_fault(ctx, name: str, uri: str, mode: FailMode) -> None:
+    """`motors` and `link` faults, through the simulated Crazyflie serving `uri` (ctx.shared["mock"])."""
+    mock = ctx.shared.get("mock")
+    if mock is None or mock.uris.get(name) != uri:
+        raise NotSupportedError(f"fault {mode.value!r} on {name} ({uri}) needs the simulated Crazyflie "
+                                f"(gs fly without radio URIs); a real one can only be made to land")
+    if mode is FailMode.MOTORS:
+        mock.set_fault(name, "motor_failure", True)
+    elif mode is FailMode.LINK:
+        mock.set_fault(name, "silent", True)
+    else:  # pragma: no cover - the enum is closed
+        raise NotSupportedError(f"fault {mode.value!r}")
+
+
+def snapshot_from_mailboxes(t_s: float, names: tuple[str, ...], st: np.ndarray, ss: np.ndarray) -> SwarmSnapshot:
+    """One SwarmSnapshot from the (N, 7) state and status mailbox rows (the layouts of `_Uav`)."""
+    info = ss[:, 2].astype(np.int64)
+    have_status = np.isfinite(ss[:, 6])
+    flying = _ro(have_status & ((info >> SB_IS_FLYING) & 1).astype(bool))
+    locked = _ro(have_status & ((info >> SB_IS_LOCKED) & 1).astype(bool))
+    tumbled = _ro(have_status & ((info >> SB_IS_TUMBLED) & 1).astype(bool))
+    return SwarmSnapshot(t_s, names, _ro(st[:, 0:3].copy()), _ro(st[:, 3:6].copy()), _ro(st[:, 6].copy()),
+                         _ro(ss[:, 0].copy()), flying, locked, tumbled)
+
+
 def _first_line(msg: str) -> str:
     lines = [ln for ln in str(msg).splitlines() if ln.strip()]
     return " ".join(lines[:2]) if lines else str(msg)
@@ -826,9 +848,19 @@ def _ro(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def open_cflib_swarm(uris: dict[str, str], ctx) -> CflibSwarmLink:
-    """The SwarmLink for `radio://`, `usb://`, `udp://` URIs. `mock://` (or `mock://NAME`) means the
-    MockServer in `ctx.shared["mock"]`: its udp:// URI for that UAV."""
+def open_cflib_swarm(uris: dict[str, str], ctx):
+    """The SwarmLink for `radio://`, `usb://`, `udp://` URIs: cflib in a child process when
+    `radio.link_process` is on (drivers/linkproc.py), else in this one (CflibSwarmLink)."""
+    if getattr(getattr(ctx.config, "radio", None), "link_process", False):
+        from drivers.linkproc import open_link_process
+
+        return open_link_process(uris, ctx)
+    return CflibSwarmLink(resolve_uris(uris, ctx), ctx)
+
+
+def resolve_uris(uris: dict[str, str], ctx) -> dict[str, str]:
+    """`mock://` (or `mock://NAME`) means the MockServer in `ctx.shared["mock"]`: its udp:// URI for
+    that UAV; every other URI is cflib's."""
     resolved = {}
     for name, uri in uris.items():
         if uri.startswith("mock://"):
@@ -839,4 +871,4 @@ def open_cflib_swarm(uris: dict[str, str], ctx) -> CflibSwarmLink:
                                 f"(gs fly starts one when no radio URIs are configured)")
             uri = mock.uris[target]
         resolved[name] = uri
-    return CflibSwarmLink(resolved, ctx)
+    return resolved

@@ -225,6 +225,7 @@ class RadioConfig:
     """Packet budget per Crazyradio (groundstation.radio_budget; printed by gs fly before takeoff)."""
 
     budget_packets_per_s: float = _check(positive)  # up + down packets one Crazyradio carries with cflib
+    link_process: bool  # cflib's links in a child process (drivers/linkproc.py), off the tick's GIL
 
 
 @dataclass(frozen=True)

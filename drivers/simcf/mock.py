@@ -19,10 +19,8 @@ mission may ask every tick. `.server` (the CrtpServer object) exists only in pro
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import multiprocessing as mp
-import sys
 import threading
 import time
 from typing import Sequence
@@ -30,6 +28,7 @@ from typing import Sequence
 import numpy as np
 
 from drivers.simcf.crtp_server import CrtpServer
+from drivers.spawn import main_not_reimported
 from groundstation.errors import ConfigError, LinkError, NotSupportedError
 
 log = logging.getLogger(__name__)
@@ -104,25 +103,15 @@ def start_mock(config, names: Sequence[str] | None = None, base_port: int | None
     return MockServer(server.start())
 
 
-@contextlib.contextmanager
-def _main_not_reimported():
-    """Spawn re-runs a script's __main__ in the child unless it is guarded; the child needs nothing
-    from it (its target lives here), so hide the script's path while the child starts."""
-    main = sys.modules.get("__main__")
-    path = getattr(main, "__file__", None)
-    if main is None or path is None or getattr(main, "__spec__", None) is not None:
-        yield
-        return
-    del main.__file__
-    try:
-        yield
-    finally:
-        main.__file__ = path
-
-
 def _serve_child(config_dict, names, base_port, conn, truth) -> None:
     """The child process of MockProcess: a MockServer, answering the parent's commands."""
+    import signal
+
     from groundstation.config import build_config
+
+    # Ctrl-C reaches the whole process group; the ground station lands the swarm on it and stops
+    # this process afterwards (or its pipe's end closes): the simulated fleet must fly on meanwhile.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     try:
         mock = start_mock(build_config(config_dict, "<gs mock parent>"), names, base_port)
@@ -179,7 +168,7 @@ class MockProcess:
         self._lock = threading.Lock()
         self._proc = ctx.Process(target=_serve_child, args=(config.to_dict(), self.names, base_port, child, self._truth),
                                  name="simcf-mock", daemon=True)
-        with _main_not_reimported():
+        with main_not_reimported():
             self._proc.start()
         child.close()
         if not self._conn.poll(CHILD_START_TIMEOUT_S):

@@ -5,6 +5,7 @@ Everything talks to 127.0.0.1 on free ports; every wait has a deadline.
 
 from __future__ import annotations
 
+import dataclasses
 import socket
 import time
 
@@ -53,11 +54,13 @@ def raw_cfs():
         cf.close_link()
 
 
-@pytest.fixture
-def make_link():
+@pytest.fixture(params=[True, False], ids=["link_process", "in_process"])
+def make_link(request):
+    """The cflib driver both ways: in a child process (radio.link_process, the default) and in this one."""
     links = []
 
     def make(cfg, mock, shared_mock=True):
+        cfg = dataclasses.replace(cfg, radio=dataclasses.replace(cfg.radio, link_process=request.param))
         ctx = RunContext(cfg, RealClock(), {"mock": mock} if shared_mock else {})
         link = open_cflib_swarm(mock.uris, ctx)
         links.append(link)

@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from drivers.crazyflie import KEEPALIVE_PERIOD_S, open_cflib_swarm
+from drivers.crazyflie import KEEPALIVE_PERIOD_S, CflibSwarmLink
 from drivers.simcf.mock import start_mock
 from groundstation.backends import RunContext
 from groundstation.clock import RealClock
@@ -18,7 +18,7 @@ pytestmark = pytest.mark.integration
 def test_each_uav_gets_keepalive_echoes_at_4_hz_and_health_reports_their_p95():
     cfg = load_config(uavs=2)
     with start_mock(cfg, base_port=0) as mock:
-        link = open_cflib_swarm(mock.uris, RunContext(cfg, RealClock()))
+        link = CflibSwarmLink(mock.uris, RunContext(cfg, RealClock()))  # in this process: its threads are read
         try:
             assert link.connect(10.0) == {"cf1": None, "cf2": None}
             time.sleep(1.0)
