@@ -1,9 +1,10 @@
 """A separate process serving simulated Crazyflies (`start_mock`) for the SIGKILL test: the
 ground station is killed, this process is not, so the simulated firmware watchdog can be watched.
 
-Prints one JSON line with the URIs, then one JSON line per watchdog transition of any UAV
-(`leveled`, `cutoff`) with the monotonic time, the time of the last streamed setpoint it
-received and its true height; exits when stdin closes (or after `max_s`).
+Prints one JSON line with the URIs, then one JSON line per transition of any UAV: the watchdog's
+(`leveled`, `cutoff`), a high-level `land` command received, `motors_off` after they ran; with the
+monotonic time, the time of the last streamed setpoint it received and its true height; exits when
+stdin closes (or after `max_s`).
 """
 
 import json
@@ -23,7 +24,9 @@ def main(n_uavs: int, max_s: float) -> None:
     closed = threading.Event()
     threading.Thread(target=lambda: (sys.stdin.read(), closed.set()), daemon=True).start()
     fleet = mock.server.fleet
-    seen = {n: {"leveled": False, "cutoff": False} for n in mock.names}
+    from drivers.simcf import crtp
+
+    seen = {n: {"leveled": False, "cutoff": False, "land": False, "motors_off": True} for n in mock.names}
     deadline = time.monotonic() + max_s
     while not closed.is_set() and time.monotonic() < deadline:
         for i, n in enumerate(mock.names):
@@ -31,7 +34,10 @@ def main(n_uavs: int, max_s: float) -> None:
             with mock.server.lock:
                 last_sp = float(fleet.sp_time[i])
                 z = float(fleet.pos[i, 2])
-            state = {"leveled": st["leveled"], "cutoff": st["locked"] and not st["motors_on"]}
+            sp = st["last_setpoint"]
+            state = {"leveled": st["leveled"], "cutoff": st["locked"] and not st["motors_on"],
+                     "land": isinstance(sp, crtp.HlCommand) and sp.cmd == crtp.HL_LAND_2,
+                     "motors_off": not st["motors_on"]}
             for key, on in state.items():
                 if on and not seen[n][key]:
                     print(json.dumps({"t": time.monotonic(), "uav": n, "event": key, "last_setpoint_t": last_sp,

@@ -41,6 +41,7 @@ ORDER = [
     "two UAVs fail at once", "UAV fails during takeoff", "UAV fails during landing", "battery critical",
     "motors fail (UAV drops)", "estimator NaN", "estimator drift", "odometry stall (hold)",
     "odometry loss (land all)", "odometry clock jump", "gs gets SIGINT", "gs gets SIGTERM", "gs gets SIGKILL",
+    "gs gets SIGKILL, cflib in gs's process",
 ]
 REFERENCED = {
     "gs gets SIGINT": dict(
@@ -393,10 +394,10 @@ def test_an_odometry_clock_jump_is_absorbed_without_a_hold_or_a_failure(tmp_path
 
 # --- the ground station itself --------------------------------------------------------------------------
 
-def test_a_sigkilled_gs_fly_leaves_the_uavs_to_the_firmware_watchdog_and_a_readable_log(tmp_path, matrix, request):
-    """The simulated Crazyflies run in another process (tests/integration/mock_child.py), so they
-    outlive the killed ground station: the watchdog levels them 0.5 s after the last setpoint and
-    cuts their motors at 2 s."""
+def _kill_gs_fly_mid_track(tmp_path, link_process: bool):
+    """gs fly on 3 Crazyflies served by another process (tests/integration/mock_child.py, which
+    outlives the killed ground station), SIGKILLed 2.5 s into tracking; returns the mock's events
+    until every UAV's motors are off, the kill time, the URIs and the run's output folder."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     child = subprocess.Popen([sys.executable, str(Path(__file__).with_name("mock_child.py")), "3", "90"], cwd=REPO,
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
@@ -413,7 +414,7 @@ def test_a_sigkilled_gs_fly_leaves_the_uavs_to_the_firmware_watchdog_and_a_reada
                     got.notify_all()
 
         threading.Thread(target=pump, daemon=True).start()
-        conf = fly_config(tmp_path, head["uris"], head["initial_pos_m"])
+        conf = fly_config(tmp_path, head["uris"], head["initial_pos_m"], {"radio": {"link_process": link_process}})
         out = tmp_path / "run"
         fly_proc = subprocess.Popen(
             [sys.executable, "-m", "groundstation.cli", "fly", "--config", str(conf), "--duration", "30", "--out", str(out)],
@@ -426,13 +427,13 @@ def test_a_sigkilled_gs_fly_leaves_the_uavs_to_the_firmware_watchdog_and_a_reada
         killed_at = time.monotonic()
         fly_proc.wait(timeout=10)
 
-        def watchdog_done():
-            cut = {e["uav"] for e in lines if e["event"] == "cutoff" and e["t"] > killed_at - 0.1}
-            return cut == set(head["uris"])
+        def all_off():
+            off = {e["uav"] for e in lines if e["event"] == "motors_off" and e["t"] > killed_at - 0.1}
+            return off == set(head["uris"])
 
         with got:
-            assert got.wait_for(watchdog_done, timeout=10), lines
-        time.sleep(1.0)  # let them fall
+            assert got.wait_for(all_off, timeout=15), lines
+        time.sleep(1.0)  # let them fall, if they do
         child.stdin.close()
         assert child.wait(timeout=10) == 0
     finally:
@@ -440,29 +441,68 @@ def test_a_sigkilled_gs_fly_leaves_the_uavs_to_the_firmware_watchdog_and_a_reada
             if p is not None and p.poll() is None:
                 p.kill()
                 p.wait(timeout=5)
-    level = {e["uav"]: e for e in lines if e["event"] == "leveled"}
-    cut = {e["uav"]: e for e in lines if e["event"] == "cutoff"}
-    final = {e["uav"]: e for e in lines if e["event"] == "final"}
-    level_age = [level[n]["t"] - level[n]["last_setpoint_t"] for n in head["uris"]]
-    cut_age = [cut[n]["t"] - cut[n]["last_setpoint_t"] for n in head["uris"]]
-    for n in head["uris"]:
-        assert level[n]["last_setpoint_t"] <= killed_at + 0.01  # the last setpoint came from the killed gs
-        assert level[n]["z_m"] > 0.3  # still in the air when it leveled: height kept
-        assert not final[n]["motors_on"] and final[n]["z_m"] < 0.02  # on the floor, motors off
-    assert all(0.5 <= a <= 0.5 + 0.25 for a in level_age), level_age
-    assert all(2.0 <= a <= 2.0 + 0.25 for a in cut_age), cut_age
-    # The log reads up to its last flush (recording.flush_interval_s 1 s).
+    return lines, killed_at, head["uris"], out
+
+
+def _by_uav(lines, event):
+    return {e["uav"]: e for e in lines if e["event"] == event}
+
+
+def _log_cut_at_last_flush(out: Path, killed_at: float):
+    """The log reads up to its last flush (recording.flush_interval_s 1 s); no summary.json."""
     arrays, _, meta = read_log(out / "log.mcap")
     track = np.flatnonzero(arrays.phase == "track")
     assert len(track) >= 20 and not (out / "summary.json").exists()
     t_last = arrays.t_s[-1]
     assert killed_at - t_last <= 1.0 + 0.5  # at most one flush interval lost (plus margin)
+    return t_last, track
+
+
+def test_a_sigkilled_gs_fly_has_its_flying_uavs_landed_by_the_link_process_and_a_readable_log(
+        tmp_path, matrix, request):
+    """The link process (radio.link_process, the default) outlives the ground station: it lands
+    every flying UAV in place, waits for touch-down, stops the motors and closes its links."""
+    lines, killed_at, uris, out = _kill_gs_fly_mid_track(tmp_path, link_process=True)
+    land, off, final = _by_uav(lines, "land"), _by_uav(lines, "motors_off"), _by_uav(lines, "final")
+    assert not _by_uav(lines, "leveled") and not _by_uav(lines, "cutoff")  # never left to the watchdog
+    land_after = [land[n]["t"] - killed_at for n in uris]
+    off_after = [off[n]["t"] - killed_at for n in uris]
+    for n in uris:
+        assert land[n]["z_m"] > 0.3  # told to land while still at formation height
+        assert off[n]["z_m"] < 0.05  # motors off only on the floor: nothing dropped
+        assert not final[n]["motors_on"] and final[n]["z_m"] < 0.02
+    assert all(0 <= a <= 1.0 for a in land_after), land_after
+    t_last, track = _log_cut_at_last_flush(out, killed_at)
     add_row(matrix, request, "gs gets SIGKILL", "SIGKILL to `gs fly` 2.5 s into tracking; the Crazyflies are "
             "served by another process",
+            f"the link process sees its pipe close: land sent {min(land_after):.2f}-{max(land_after):.2f} s after "
+            "the kill",
+            f"every UAV landed in place, motors off on the floor {min(off_after):.1f}-{max(off_after):.1f} s after "
+            f"the kill; the log reads up to {killed_at - t_last:.2f} s before the kill ({len(track)} tracking "
+            "ticks), no summary.json",
+            "nothing (gs is dead); `gs replay` reads the log as cut short",
+            "log ends at the last flush (≤ `recording.flush_interval_s` 1 s); also "
+            "test_fly_signals.py::test_a_sigkilled_gs_fly_leaves_a_log_that_reads_up_to_its_last_flush")
+
+
+def test_a_sigkilled_gs_fly_with_cflib_in_process_leaves_the_uavs_to_the_firmware_watchdog(
+        tmp_path, matrix, request):
+    """radio.link_process: false: nothing outlives the ground station but the Crazyflies; the
+    watchdog levels them 0.5 s after the last setpoint and cuts their motors at 2 s."""
+    lines, killed_at, uris, out = _kill_gs_fly_mid_track(tmp_path, link_process=False)
+    level, cut, final = _by_uav(lines, "leveled"), _by_uav(lines, "cutoff"), _by_uav(lines, "final")
+    level_age = [level[n]["t"] - level[n]["last_setpoint_t"] for n in uris]
+    cut_age = [cut[n]["t"] - cut[n]["last_setpoint_t"] for n in uris]
+    for n in uris:
+        assert level[n]["last_setpoint_t"] <= killed_at + 0.01  # the last setpoint came from the killed gs
+        assert level[n]["z_m"] > 0.3  # still in the air when it leveled: height kept
+        assert not final[n]["motors_on"] and final[n]["z_m"] < 0.02  # on the floor, motors off
+    assert all(0.5 <= a <= 0.5 + 0.25 for a in level_age), level_age
+    assert all(2.0 <= a <= 2.0 + 0.25 for a in cut_age), cut_age
+    t_last, track = _log_cut_at_last_flush(out, killed_at)
+    add_row(matrix, request, "gs gets SIGKILL, cflib in gs's process", "as above, `radio.link_process: false`",
             f"firmware watchdog: leveled {min(level_age):.2f}-{max(level_age):.2f} s, motors cut "
             f"{min(cut_age):.2f}-{max(cut_age):.2f} s after the last setpoint",
             "every UAV leveled (height kept), then dropped with motors off and locked; the log reads up to "
             f"{killed_at - t_last:.2f} s before the kill ({len(track)} tracking ticks), no summary.json",
-            "nothing (gs is dead); `gs replay` reads the log as cut short",
-            "log ends at the last flush (≤ `recording.flush_interval_s` 1 s); also "
-            "test_fly_signals.py::test_a_sigkilled_gs_fly_leaves_a_log_that_reads_up_to_its_last_flush")
+            "nothing (gs is dead)", "as above")
