@@ -7,8 +7,9 @@ Sections (run in this order, one after the other, so nothing competes with a mea
   sim         gs sim speed: matlab-s2, and 100 UAVs for 60 s (tools/bench_core.py)
   radio       100 simulated Crazyflies over real cflib `udp://` on loopback (the simulated fleet in a
               child process, so the ground station's CPU is measured alone): gs (Scheduler, read,
-              control, send) and then the bare cflib loop on the same fleet, each with a bare 20 Hz
-              sleep loop in its own process alongside (tools/bench_radio.py)
+              control, send; cflib in its link process, the default), the same with cflib in gs's
+              own process (a reference row), then the bare cflib loop on the same fleet, each with
+              a bare 20 Hz sleep loop in its own process alongside (tools/bench_radio.py)
   replay      a synthetic one-hour, 10-UAV log: gs replay end to end (tools/bench_logging.py)
   memory      `gs fly --uavs 100` for 10 minutes on the default mock: RSS sampled every second,
               peak and the slope after warm-up (least squares), plus the run's own summary
@@ -20,7 +21,8 @@ Verdicts are "met" / "NOT met"; "reported" where the issue asks for a number wit
 Thresholds as read here (the issue's words in the table): rates >= 19.5 Hz for the slowest UAV
 (the setpoint goal; the state goal is 20 Hz nominal, counted over a finite window); tick lateness
 "no worse than a bare sleep loop" = gs p99 <= max(1.2 x, +1 ms) the sleep loop's p99 over the
-same window; "flat memory" = RSS slope after warm-up <= 1 MB/min (10 MB over 10 minutes).
+same window; "zero late ticks" counts gs's late ticks except those within 1.5 ticks of a late tick
+of the idle sleep loop alongside (a stall of the whole shared machine; both counts are printed); "flat memory" = RSS slope after warm-up <= 1 MB/min (10 MB over 10 minutes).
 The machine is shared: the load average before and after each section is in the JSON.
 """
 
@@ -107,31 +109,47 @@ def section_radio(quick: bool, n_uavs: int = 100) -> list[dict]:
     import bench_radio
 
     window = 10.0 if quick else 60.0
-    r = bench_radio.compare(n_uavs, window)
-    gs, bare = r["gs"], r["bare"]
+    r = bench_radio.compare(n_uavs, window, in_process_too=True)
+    gs, bare, inproc = r["gs"], r["bare"], r["gs_in_process"]
     s = f"N={n_uavs} udp:// over real cflib, {window:g} s"
     ratio = gs["cpu_pct"] / bare["cpu_pct"]
     sl_gs, sl_bare = gs["sleep_loop"], bare["sleep_loop"]
-    lateness_limit = max(1.2 * sl_gs["p99_ms"], sl_gs["p99_ms"] + 1.0)
+
+    def lateness_limit(sl):
+        return max(1.2 * sl["p99_ms"], sl["p99_ms"] + 1.0)
+
+    def late_text(x):
+        shared = x["late_with_machine"]
+        return f"{x['late']}" + (f" ({shared} while the sleep loop alongside was late too)" if shared else "")
+
+    own_late = gs["late"] - gs["late_with_machine"]
+    lim, lim_in = lateness_limit(sl_gs), lateness_limit(inproc["sleep_loop"])
     return [
         _row("radio", f"{s}: all connected", f"{gs['connected']}/{n_uavs} (connect {gs['connect_s']:.2f} s)",
              gs["connected"] == n_uavs),
-        _row("radio", f"{s}: zero late ticks", f"gs {gs['late']} (bare cflib loop {bare['late']})", gs["late"] == 0),
+        _row("radio", f"{s}: zero late ticks (not counting machine stalls the idle sleep loop shared)",
+             f"gs {late_text(gs)}; bare cflib loop {late_text(bare)}", own_late == 0),
         _row("radio", f"{s}: every UAV's setpoint rate >= {RATE_MIN_HZ} Hz (as the CF received it)",
              f"slowest {gs['setpoint_hz_min']:.2f} Hz (bare {bare['setpoint_hz_min']:.2f})",
              gs["setpoint_hz_min"] >= RATE_MIN_HZ, gs["setpoint_hz_min"] / RATE_MIN_HZ),
         _row("radio", f"{s}: every UAV's state rate 20 Hz (>= {RATE_MIN_HZ})",
              f"slowest {gs['state_hz_min']:.2f} Hz (bare {bare['state_hz_min']:.2f})",
              gs["state_hz_min"] >= RATE_MIN_HZ, gs["state_hz_min"] / RATE_MIN_HZ),
-        _row("radio", f"{s}: gs CPU <= {CPU_RATIO_MAX}x the bare cflib loop's",
-             f"gs {gs['cpu_pct']:.1f} % vs bare {bare['cpu_pct']:.1f} % of a core = {ratio:.2f}x "
+        _row("radio", f"{s}: gs CPU (tick + link process) <= {CPU_RATIO_MAX}x the bare cflib loop's",
+             f"gs {gs['cpu_pct']:.1f} % (tick {gs['tick_process_cpu_pct']:.1f} + links "
+             f"{gs['link_process_cpu_pct']:.1f}) vs bare {bare['cpu_pct']:.1f} % of a core = {ratio:.2f}x "
              f"(threads/UAV {gs['threads_per_uav']:.1f} vs {bare['threads_per_uav']:.1f})",
              ratio <= CPU_RATIO_MAX, ratio / CPU_RATIO_MAX, gs=gs, bare=bare),
-        _row("radio", f"{s}: state-to-setpoint latency inside gs, p50 / p99",
+        _row("radio", f"{s}: state-to-setpoint latency inside gs (to cflib in the link process), p50 / p99",
              f"{gs['latency_p50_ms']:.1f} / {gs['latency_p99_ms']:.1f} ms", None),
         _row("radio", f"{s}: tick lateness p99 no worse than a bare sleep loop alongside",
              f"gs p50 {gs['p50_ms']:.2f} / p99 {gs['p99_ms']:.2f} ms; sleep loop p50 {sl_gs['p50_ms']:.2f} / "
-             f"p99 {sl_gs['p99_ms']:.2f} ms", gs["p99_ms"] <= lateness_limit, gs["p99_ms"] / lateness_limit),
+             f"p99 {sl_gs['p99_ms']:.2f} ms", gs["p99_ms"] <= lim, gs["p99_ms"] / lim),
+        _row("radio", f"{s}: reference, gs with cflib in its own process (radio.link_process: false)",
+             f"late {late_text(inproc)}; lateness p99 {inproc['p99_ms']:.2f} ms (sleep loop "
+             f"{inproc['sleep_loop']['p99_ms']:.2f}); CPU {inproc['cpu_pct']:.1f} % = "
+             f"{inproc['cpu_pct'] / bare['cpu_pct']:.2f}x bare; latency p50 / p99 {inproc['latency_p50_ms']:.1f} / "
+             f"{inproc['latency_p99_ms']:.1f} ms", None, inproc["p99_ms"] / lim_in, gs_in_process=inproc),
         _row("radio", f"{s}: simulated fleet's CPU (child process, not counted above)",
              f"{100 * gs['mock_cpu_s'] / window:.1f} % of a core", None),
         _row("radio", f"{s}: the bare cflib loop's own lateness vs its sleep loop (reference)",
@@ -164,10 +182,13 @@ def section_memory(quick: bool, n_uavs: int = 100) -> list[dict]:
     collisions = s.get("collisions")
     rows = [
         _row("memory", f"gs fly --uavs {n_uavs} for {r['duration_s']:.0f} s: RSS flat after warm-up "
-             f"(<= {MEMORY_SLOPE_MAX_MB_MIN:g} MB/min)",
-             f"slope {r['slope_mb_min']:+.2f} MB/min over {r['fit_window_s'][0]:.0f}-{r['fit_window_s'][1]:.0f} s; "
-             f"peak RSS {r['peak_rss_mb']:.0f} MB (in flight {r['peak_flight_rss_mb']:.0f} MB)",
-             abs(r["slope_mb_min"]) <= MEMORY_SLOPE_MAX_MB_MIN, abs(r["slope_mb_min"]) / MEMORY_SLOPE_MAX_MB_MIN,
+             f"(<= {MEMORY_SLOPE_MAX_MB_MIN:g} MB/min; gs, and its child processes: link process + simulated fleet)",
+             f"slope {r['slope_mb_min']:+.2f} MB/min (children {r['children_slope_mb_min']:+.2f}) over "
+             f"{r['fit_window_s'][0]:.0f}-{r['fit_window_s'][1]:.0f} s; "
+             f"peak RSS {r['peak_rss_mb']:.0f} MB (in flight {r['peak_flight_rss_mb']:.0f} MB; children "
+             f"{r['peak_child_rss_mb']:.0f} MB)",
+             max(abs(r["slope_mb_min"]), abs(r["children_slope_mb_min"])) <= MEMORY_SLOPE_MAX_MB_MIN,
+             max(abs(r["slope_mb_min"]), abs(r["children_slope_mb_min"])) / MEMORY_SLOPE_MAX_MB_MIN,
              **{k: v for k, v in r.items() if k != "summary"}),
         _row("memory", f"gs fly --uavs {n_uavs}: completes, all take off and land, no collisions",
              f"exit {r['returncode']}, completed {s.get('completed')}, collisions {len(collisions or [])}, "
@@ -232,12 +253,15 @@ def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
         hi = min(hi, float(t[jump[0]]) - 2.0)
     sel = (t >= lo) & (t <= hi)
     slope = float(np.polyfit(t[sel], rss[sel], 1)[0] * 60.0) if sel.sum() >= 3 else float("nan")
+    kids = np.array(child_samples)
+    kids_slope = float(np.polyfit(t[sel], kids[sel], 1)[0] * 60.0) if sel.sum() >= 3 else float("nan")
     modes = (summary or {}).get("final_modes") or {}
     return {"duration_s": duration_s, "returncode": proc.returncode, "samples": len(samples),
             "slope_mb_min": slope, "fit_window_s": [lo, hi], "peak_rss_mb": float(rss.max()),
             "peak_flight_rss_mb": float(rss[t <= hi].max()), "rss_at_warmup_mb": float(rss[sel][0]) if sel.any() else None,
             "rss_at_end_mb": float(rss[sel][-1]) if sel.any() else None,
             "peak_child_rss_mb": max(child_samples) if child_samples else None,
+            "children_slope_mb_min": kids_slope,
             "landed": sum(1 for m in modes.values() if m == "landed"), "summary": summary,
             "rss_series_mb": [[round(a, 1), round(b, 1)] for a, b in samples[::5]],
             "stderr_warnings": warnings, "stderr_tail": (err or "").strip().splitlines()[-5:]}

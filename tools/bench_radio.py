@@ -74,14 +74,14 @@ class MockProcess:
 def _sleep_loop(window_s: float, conn) -> None:
     """Child process: a bare 20 Hz sleep loop (no work), its lateness per tick, for comparison."""
     late = []
-    next_t = time.monotonic()
+    next_t = t0 = time.monotonic()
     for _ in range(int(window_s * RATE_HZ)):
         next_t += DT_S
         left = next_t - time.monotonic()
         if left > 0:
             time.sleep(left)
         late.append(time.monotonic() - next_t)
-    conn.send(late)
+    conn.send((t0 + DT_S, late))
 
 
 class SleepLoopProcess:
@@ -95,15 +95,26 @@ class SleepLoopProcess:
         self.window_s = window_s
 
     def result(self) -> list[float]:
+        """Lateness per tick; `self.t0` is the deadline of its first tick (time.monotonic())."""
         if not self.conn.poll(self.window_s + 10.0):
             raise RuntimeError("the sleep loop did not report")
-        late = self.conn.recv()
+        self.t0, late = self.conn.recv()
         self.proc.join(2)
         return late
 
 
-def compare(n_uavs: int, window_s: float, mock: "MockProcess | None" = None) -> dict:
-    """gs vs bare cflib on the same `n_uavs` simulated Crazyflies (a child process), one after the other."""
+def _machine_stalls(deadlines, late_s, sleeper: SleepLoopProcess, sleep_late_s) -> int:
+    """How many of a loop's late ticks (their deadlines, time.monotonic()) fall within 1.5 ticks of a
+    late tick of the sleep loop alongside: the whole machine stalled then (that loop does no work)."""
+    mine = np.asarray(deadlines)[np.flatnonzero(np.asarray(late_s) > 0.5 * DT_S)]
+    theirs = sleeper.t0 + DT_S * np.flatnonzero(np.asarray(sleep_late_s) > 0.5 * DT_S)
+    return int(sum(np.any(np.abs(theirs - t) <= 1.5 * DT_S) for t in mine))
+
+
+def compare(n_uavs: int, window_s: float, mock: "MockProcess | None" = None, in_process_too: bool = False) -> dict:
+    """gs vs bare cflib on the same `n_uavs` simulated Crazyflies (a child process), one after the other.
+    gs runs as configured by default (`radio.link_process: true`: cflib in a child process);
+    `in_process_too` also runs gs with cflib in its own process (`gs_in_process`), for comparison."""
     from drivers.crazyflie import toc_cache_dir
     from groundstation.config import load_config
 
@@ -112,17 +123,21 @@ def compare(n_uavs: int, window_s: float, mock: "MockProcess | None" = None) -> 
     names = cfg.uav_names
     own = mock is None
     mock = mock or MockProcess(n_uavs)
+    out = {"n": n_uavs, "window_s": window_s}
     try:
         run_gs(mock, cfg, names[:1], 0.1)  # warm the TOC cache
         cpu0 = mock.ask("cpu")
-        gs = run_gs(mock, cfg, names, window_s)
+        out["gs"] = run_gs(mock, cfg, names, window_s)
         cpu1 = mock.ask("cpu")
-        bare = run_bare(mock, cfg, names, window_s, toc_cache_dir())
+        out["gs"]["mock_cpu_s"] = cpu1 - cpu0
+        if in_process_too:
+            in_proc = load_config(uavs=n_uavs, overrides=["radio.link_process=false"])
+            out["gs_in_process"] = run_gs(mock, in_proc, names, window_s)
+        out["bare"] = run_bare(mock, cfg, names, window_s, toc_cache_dir())
     finally:
         if own:
             mock.stop()
-    gs["mock_cpu_s"] = cpu1 - cpu0
-    return {"n": n_uavs, "window_s": window_s, "gs": gs, "bare": bare}
+    return out
 
 
 def _hold(cfg, names):
@@ -133,8 +148,9 @@ def _hold(cfg, names):
 
 def _lateness_stats(late_s: list[float]) -> dict:
     a = np.asarray(late_s) * 1e3
-    return {"late": int(np.sum(a > 0.5 * DT_S * 1e3)), "p50_ms": float(np.percentile(a, 50)),
-            "p99_ms": float(np.percentile(a, 99))}
+    late = np.flatnonzero(a > 0.5 * DT_S * 1e3)
+    return {"late": int(len(late)), "p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
+            "max_ms": float(a.max()), "late_at": [(int(k), round(float(a[k]), 1)) for k in late[:20]]}
 
 
 def run_gs(mock: MockProcess, cfg, names, window_s: float) -> dict:
@@ -162,20 +178,26 @@ def run_gs(mock: MockProcess, cfg, names, window_s: float) -> dict:
         time.sleep(1.0)  # warm-up: the keepalive takes over cflib's pings
         active = np.ones(len(ok), bool)
         target = np.zeros(3)
-        threads = threading.active_count()
+        link_pid = getattr(link, "pid", None)  # radio.link_process: cflib runs in this child process
+        threads = threading.active_count() + (_threads(link_pid) if link_pid else 0)
         sleeper = SleepLoopProcess(window_s)
         link.reset_latency_stats()
+        child_cpu0 = link.cpu_s() if link_pid else 0.0
         h0, sp0, cpu0, w0 = link.health(), mock.ask("setpoints"), time.process_time(), time.monotonic()
         # The grid starts here, as the mission's does right before its loop: forking the sleep loop
         # (a 100-link process) and the first stats take tens of ms, which made tick 0 "late".
         sched = Scheduler(ctx.clock, RATE_HZ)
+        deadlines = []
         for _ in range(int(window_s * RATE_HZ)):
             t = sched.wait_next()
+            deadlines.append(t)
             snap = link.read(t)
             control(snap.pos_m, snap.vel_m_s, active, target, target, target, params)  # the tick's maths
             link.send(batch)
             sched.done_tick()
-        cpu, wall = time.process_time() - cpu0, time.monotonic() - w0
+        tick_cpu, wall = time.process_time() - cpu0, time.monotonic() - w0
+        child_cpu = (link.cpu_s() - child_cpu0) if link_pid else 0.0
+        cpu = tick_cpu + child_cpu  # gs's cost is both processes'
         h1, sp1 = link.health(), mock.ask("setpoints")
         latency = link.latency_stats()
         sleep_late = sleeper.result()
@@ -184,10 +206,21 @@ def run_gs(mock: MockProcess, cfg, names, window_s: float) -> dict:
     state_hz = min((h1[n]["state_packets"] - h0[n]["state_packets"]) / wall for n in ok)
     sp_hz = min((sp1[n] - sp0[n]) / wall for n in ok)
     return {"connected": len(ok), "connect_s": connect_s, "cpu_pct_per_uav": 100 * cpu / wall / len(ok),
-            "cpu_pct": 100 * cpu / wall, "threads": threads, "threads_per_uav": (threads - 1) / len(ok),
+            "cpu_pct": 100 * cpu / wall, "tick_process_cpu_pct": 100 * tick_cpu / wall,
+            "link_process_cpu_pct": 100 * child_cpu / wall, "link_process": bool(link_pid),
+            "threads": threads, "threads_per_uav": (threads - 1) / len(ok),
             "state_hz_min": state_hz, "setpoint_hz_min": sp_hz, **_lateness_stats(sched.timing.lateness_s),
+            "work_ms_p99": float(np.percentile(np.asarray(sched.timing.work_s), 99) * 1e3),
+            "work_ms_max": float(np.max(sched.timing.work_s) * 1e3),
             "latency_p50_ms": latency["p50_ms"], "latency_p99_ms": latency["p99_ms"],
-            "sleep_loop": _lateness_stats(sleep_late)}
+            "sleep_loop": _lateness_stats(sleep_late),
+            "late_with_machine": _machine_stalls(deadlines, sched.timing.lateness_s, sleeper, sleep_late)}
+
+
+def _threads(pid: int) -> int:
+    """Threads of another process (Linux /proc)."""
+    with open(f"/proc/{pid}/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("Threads:"))
 
 
 def run_bare(mock: MockProcess, cfg, names, window_s: float, cache_dir: str) -> dict:
@@ -233,6 +266,7 @@ def run_bare(mock: MockProcess, cfg, names, window_s: float, cache_dir: str) -> 
         c0, sp0, cpu0, w0 = dict(counts), mock.ask("setpoints"), time.process_time(), time.monotonic()
         late = []
         next_t = time.monotonic()
+        t_first = next_t + DT_S
         quat = (0.0, 0.0, 0.0, 1.0)
         for _ in range(int(window_s * RATE_HZ)):
             next_t += DT_S
@@ -252,7 +286,8 @@ def run_bare(mock: MockProcess, cfg, names, window_s: float, cache_dir: str) -> 
     sp_hz = min((sp1[n] - sp0[n]) / wall for n in names)
     return {"connected": len(scfs), "cpu_pct_per_uav": 100 * cpu / wall / len(names), "cpu_pct": 100 * cpu / wall,
             "threads": threads, "threads_per_uav": (threads - 1) / len(names), "state_hz_min": state_hz,
-            "setpoint_hz_min": sp_hz, **_lateness_stats(late), "sleep_loop": _lateness_stats(sleep_late)}
+            "setpoint_hz_min": sp_hz, **_lateness_stats(late), "sleep_loop": _lateness_stats(sleep_late),
+            "late_with_machine": _machine_stalls(t_first + DT_S * np.arange(len(late)), late, sleeper, sleep_late)}
 
 
 def holds(r: dict) -> bool:
