@@ -145,6 +145,7 @@ def _child_main(spec: dict, shm_name: str, calls, commands, doorbell, log_queue)
     from drivers.crazyflie import CflibSwarmLink
     from groundstation.backends import RunContext
     from groundstation.clock import RealClock
+    from groundstation.realtime import settle_heap
 
     # Ctrl-C reaches the whole process group: the ground station lands the swarm on it, and this
     # process must keep the links up meanwhile (the parent closes it, or its pipe's end does).
@@ -263,6 +264,8 @@ def _child_main(spec: dict, shm_name: str, calls, commands, doorbell, log_queue)
                     value = time.process_time()
                 else:
                     value = getattr(link, method)(*args)
+                if method == "connect":
+                    settle_heap()  # cflib's per-link objects: never walked again by a gen-2 collection
                 calls.send(("ok", value))
             except Exception as exc:  # noqa: BLE001 - re-raised in the parent
                 calls.send(("error", exc if _picklable(exc) else LinkError(f"{type(exc).__name__}: {exc}")))

@@ -5,7 +5,9 @@ its TOCs, params and log configs). CPython's cyclic garbage collector then and a
 them in a generation-2 collection, with the GIL held: 55-86 ms each in `tools/bench_radio.py`
 (N=100 over udp://), which is one or more late ticks. `settle_heap()`, called once the links are
 up and before the first tick, collects once and then freezes every object alive at that point
-(`gc.freeze`): later collections only walk what the flight itself allocates.
+(`gc.freeze`): later collections only walk what the flight itself allocates. The link process
+(drivers/linkproc.py) does the same after connecting, so such a pause never delays the setpoints it
+hands to cflib, and the simulated fleet's child process after starting.
 """
 
 from __future__ import annotations

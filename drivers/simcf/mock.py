@@ -19,6 +19,7 @@ mission may ask every tick. `.server` (the CrtpServer object) exists only in pro
 
 from __future__ import annotations
 
+import gc
 import logging
 import multiprocessing as mp
 import threading
@@ -128,6 +129,10 @@ def _serve_child(config_dict, names, base_port, conn, truth) -> None:
             with truth.get_lock():
                 shared[:] = pos
 
+    # The fleet's long-lived objects, once: a generation-2 collection walking them holds a core for
+    # tens of ms, which on a 2-core machine stalls the ground station's processes too.
+    gc.collect()
+    gc.freeze()
     pos0 = mock.true_positions()
     with truth.get_lock():
         shared[:] = pos0
