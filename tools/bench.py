@@ -13,8 +13,8 @@ Sections (run in this order, one after the other, so nothing competes with a mea
   replay      a synthetic one-hour, 10-UAV log: gs replay end to end (tools/bench_logging.py)
   memory      `gs fly --uavs 100` for 10 minutes on the default mock: RSS sampled every second,
               peak and the slope after warm-up (least squares), plus the run's own summary
-Full run: about 20-25 minutes on the 2-core machine (radio window 60 s, memory 600 s of tracking).
---quick: about 4 minutes (radio window 10 s, memory 60 s, a 10 s 100-UAV sim and a 6-minute log,
+Full run: about 16 minutes on the 2-core machine (radio window 60 s, memory 600 s of tracking).
+--quick: about 5 minutes (radio window 10 s, memory 60 s, a 10 s 100-UAV sim and a 6-minute log,
 whose times are projected linearly and marked "projected").
 
 Verdicts are "met" / "NOT met"; "reported" where the issue asks for a number without a limit.
@@ -180,6 +180,8 @@ def section_memory(quick: bool, n_uavs: int = 100) -> list[dict]:
     r = fly_memory(n_uavs, 60.0 if quick else 600.0, warmup_s=15.0 if quick else 60.0)
     s = r.get("summary") or {}
     collisions = s.get("collisions")
+    late, shared = s.get("late_ticks"), r["late_with_machine"]
+    shared_text = "" if not shared else f" ({shared} while the sleep loop alongside was late too)"
     rows = [
         _row("memory", f"gs fly --uavs {n_uavs} for {r['duration_s']:.0f} s: RSS flat after warm-up "
              f"(<= {MEMORY_SLOPE_MAX_MB_MIN:g} MB/min; gs, and its child processes: link process + simulated fleet)",
@@ -194,10 +196,11 @@ def section_memory(quick: bool, n_uavs: int = 100) -> list[dict]:
              f"exit {r['returncode']}, completed {s.get('completed')}, collisions {len(collisions or [])}, "
              f"failures {len(s.get('failures') or [])}, landed {r['landed']}/{n_uavs}",
              r["returncode"] == 0 and s.get("completed") is True and not collisions),
-        _row("memory", f"gs fly --uavs {n_uavs}: late ticks; state-to-setpoint p50 / p99 (mission's timing)",
-             f"{s.get('late_ticks')} late of {s.get('ticks')}; {_f(s.get('state_to_setpoint_ms_p50'))} / "
+        _row("memory", f"gs fly --uavs {n_uavs}: late ticks (not counting machine stalls the idle sleep loop "
+             "shared); state-to-setpoint p50 / p99 (mission's timing)",
+             f"{late} late of {s.get('ticks')}{shared_text}; {_f(s.get('state_to_setpoint_ms_p50'))} / "
              f"{_f(s.get('state_to_setpoint_ms_p99'))} ms; work p99 {_f((s.get('timing') or {}).get('work_ms_p99'))} ms",
-             s.get("late_ticks") == 0),
+             late is not None and shared is not None and late - shared == 0),
     ]
     return rows
 
@@ -213,6 +216,11 @@ def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
     # critical level): a 10-minute memory run needs batteries that last.
     cmd = [sys.executable, "-m", "groundstation.cli", "fly", "--uavs", str(n_uavs), "--duration", f"{duration_s:g}",
            "--quiet", "--out", str(out_dir / "run"), "--set", "sim.battery_drain_v_per_min=0.01"]
+    import bench_radio
+
+    # An idle 20 Hz sleep loop alongside, to tell the flight's late ticks that the whole machine
+    # shared (three busy processes on two cores) from the ground station's own.
+    sleeper = bench_radio.SleepLoopProcess(duration_s + 60.0)  # past the landing
     t0 = time.monotonic()
     err_path = out_dir / "stderr.txt"  # a file, not a pipe: gs fly's warnings would fill a pipe and block it
     err_file = open(err_path, "w")
@@ -237,6 +245,19 @@ def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
     warnings = sum(1 for line in err.splitlines() if line.startswith("WARNING"))
     summary_path = out_dir / "run" / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
+    late_shared = late_at = None
+    try:
+        from groundstation.recording import read_log
+
+        sleep_late = sleeper.result()
+        arrays = read_log(out_dir / "run" / "log.mcap")[0]
+        late_s = np.asarray(arrays.lateness_s)
+        late_shared = bench_radio._machine_stalls(np.asarray(arrays.t_s), late_s, sleeper, sleep_late)
+        late_at = [(round(float(arrays.t_s[k] - arrays.t_s[0]), 2), round(float(late_s[k]) * 1e3, 1), str(arrays.phase[k]))
+                   for k in np.flatnonzero(late_s > 0.5 * bench_radio.DT_S)[:20]]
+        del arrays
+    except (OSError, RuntimeError, GsError) as exc:
+        log.warning("late ticks vs the sleep loop: %s", exc)
     shutil.rmtree(out_dir, ignore_errors=True)
     if len(samples) < 5:
         raise BenchError(f"gs fly ended after {len(samples)} RSS samples (exit {proc.returncode}): "
@@ -264,7 +285,8 @@ def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
             "children_slope_mb_min": kids_slope,
             "landed": sum(1 for m in modes.values() if m == "landed"), "summary": summary,
             "rss_series_mb": [[round(a, 1), round(b, 1)] for a, b in samples[::5]],
-            "stderr_warnings": warnings, "stderr_tail": (err or "").strip().splitlines()[-5:]}
+            "stderr_warnings": warnings, "stderr_tail": (err or "").strip().splitlines()[-5:],
+            "late_with_machine": late_shared, "late_at_s_ms_phase": late_at}
 
 
 def _rss_mb(pid: int) -> float | None:
