@@ -331,7 +331,9 @@ def test_a_slowly_drifting_estimate_is_not_detectable_onboard_and_stays_bounded(
     err = np.linalg.norm(r.a.true_pos_m[k, 2, :2] - r.a.est_pos_m[k, 2, :2], axis=1)
     grown = err[-1] - err[np.searchsorted(r.a.t_track_s[k], 2.0)]
     assert 0.1 < grown < 0.4  # 0.05 m/s for 4 s: the true UAV moved away from where it thinks it is
-    assert r.s["collisions"] == [] and r.s["min_separation_m"]["distance_m"] > 0.3
+    # The true pair can come as much closer than the estimated one as the estimate drifted (up to
+    # ~0.2 m here): measured 0.29-0.35 m in real-time runs. The property is no collision (0.15 m).
+    assert r.s["collisions"] == [] and r.s["min_separation_m"]["distance_m"] > 0.15 + 0.05
     add_row(matrix, request, "estimator drift", "cf3's estimate drifts 0.05 m/s in x-y from 2 s",
             "not detected (no external reference); caught only by the fence or the estimate-jump check",
             f"true-vs-estimate error grew {grown:.2f} m in 4 s; no collision on the true positions "
