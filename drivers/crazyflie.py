@@ -851,7 +851,7 @@ def _ro(a: np.ndarray) -> np.ndarray:
 def open_cflib_swarm(uris: dict[str, str], ctx):
     """The SwarmLink for `radio://`, `usb://`, `udp://` URIs: cflib in a child process when
     `radio.link_process` is on (drivers/linkproc.py), else in this one (CflibSwarmLink)."""
-    if getattr(getattr(ctx.config, "radio", None), "link_process", False):
+    if ctx.config.radio.link_process:
         from drivers.linkproc import open_link_process
 
         return open_link_process(uris, ctx)

@@ -41,6 +41,7 @@ other, which x86-64 guarantees; on a weakly ordered CPU (ARM) a torn row is poss
 
 from __future__ import annotations
 
+import inspect
 import logging
 import logging.handlers
 import math
@@ -56,7 +57,7 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
-from drivers.crazyflie import inject_mock_fault, resolve_uris, snapshot_from_mailboxes
+from drivers.crazyflie import CflibSwarmLink, inject_mock_fault, resolve_uris, snapshot_from_mailboxes
 from drivers.spawn import main_not_reimported
 from groundstation.errors import LinkError
 from groundstation.types import FailMode, SetpointBatch, SetpointKind, SwarmSnapshot
@@ -142,7 +143,6 @@ class _Mirror:
 
 def _child_main(spec: dict, shm_name: str, calls, commands, doorbell, log_queue) -> None:
     """The link process: a CflibSwarmLink, its sender thread, and the call loop."""
-    from drivers.crazyflie import CflibSwarmLink
     from groundstation.backends import RunContext
     from groundstation.clock import RealClock
     from groundstation.realtime import settle_heap
@@ -253,7 +253,7 @@ def _child_main(spec: dict, shm_name: str, calls, commands, doorbell, log_queue)
     try:
         while True:
             try:
-                method, args = calls.recv()
+                method, args, kwargs = calls.recv()
             except (EOFError, OSError):  # the ground station is gone: land what flies, then close
                 orphaned = True
                 break
@@ -263,7 +263,7 @@ def _child_main(spec: dict, shm_name: str, calls, commands, doorbell, log_queue)
                 if method == "cpu_s":
                     value = time.process_time()
                 else:
-                    value = getattr(link, method)(*args)
+                    value = getattr(link, method)(*args, **kwargs)
                 if method == "connect":
                     settle_heap()  # cflib's per-link objects: never walked again by a gen-2 collection
                 calls.send(("ok", value))
@@ -400,12 +400,12 @@ class LinkProcess:
             raise value
         return value
 
-    def _call(self, method: str, *args, timeout_s: float = CALL_TIMEOUT_S):
+    def _call(self, method: str, *args, timeout_s: float = CALL_TIMEOUT_S, **kwargs):
         with self._call_lock:
             if self._proc is None or self._closed:
                 raise LinkError(f"link process: {method}: not running")
             try:
-                self._calls.send((method, args))
+                self._calls.send((method, args, kwargs))
             except (OSError, ValueError) as exc:
                 raise LinkError(f"link process: {method}: {exc}") from None
             return self._answer(method, timeout_s)
@@ -500,8 +500,12 @@ class LinkProcess:
         return self._call("preflight_info", list(names))
 
     def bench_probe(self, names: Iterable[str], duration_s: float, **kw) -> dict[str, dict]:
-        wait_s = duration_s + kw.get("answer_timeout_s", 0.5) + kw.get("start_timeout_s", 2.0) + CALL_TIMEOUT_S
-        return self._call("bench_probe", list(names), duration_s, *_probe_args(kw), timeout_s=wait_s)
+        """CflibSwarmLink.bench_probe in the child; waited for as long as the probe can take."""
+        bound = inspect.signature(CflibSwarmLink.bench_probe).bind(self, names, duration_s, **kw)
+        bound.apply_defaults()
+        a = bound.arguments
+        wait_s = duration_s + a["answer_timeout_s"] + a["start_timeout_s"] + CALL_TIMEOUT_S
+        return self._call("bench_probe", list(names), duration_s, timeout_s=wait_s, **kw)
 
     def health(self) -> dict[str, dict[str, float]]:
         if self._proc is None or self._closed or not self._proc.is_alive():
@@ -531,7 +535,7 @@ class LinkProcess:
             if self._proc is not None and self._proc.is_alive():
                 with self._call_lock:
                     try:
-                        self._calls.send(("close", ()))
+                        self._calls.send(("close", (), {}))
                         self._answer("close", CLOSE_TIMEOUT_S)
                     except (LinkError, OSError) as exc:
                         log.error("link process: close: %s; killing it", exc)
@@ -552,15 +556,6 @@ class LinkProcess:
                 self._shm.close()
                 self._shm.unlink()
                 self._shm = None
-
-
-def _probe_args(kw: dict) -> tuple:
-    keys = ("echo_hz", "setpoint_hz", "answer_timeout_s", "start_timeout_s")
-    unknown = set(kw) - set(keys)
-    if unknown:
-        raise TypeError(f"bench_probe: unknown arguments {sorted(unknown)}")
-    defaults = (50.0, 20.0, 0.5, 2.0)
-    return tuple(kw.get(k, d) for k, d in zip(keys, defaults))
 
 
 class _Relay(logging.Handler):

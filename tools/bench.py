@@ -252,7 +252,7 @@ def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
         sleep_late = sleeper.result()
         arrays = read_log(out_dir / "run" / "log.mcap")[0]
         late_s = np.asarray(arrays.lateness_s)
-        late_shared = bench_radio._machine_stalls(np.asarray(arrays.t_s), late_s, sleeper, sleep_late)
+        late_shared = bench_radio.machine_stalls(np.asarray(arrays.t_s), late_s, sleeper, sleep_late)
         late_at = [(round(float(arrays.t_s[k] - arrays.t_s[0]), 2), round(float(late_s[k]) * 1e3, 1), str(arrays.phase[k]))
                    for k in np.flatnonzero(late_s > 0.5 * bench_radio.DT_S)[:20]]
         del arrays

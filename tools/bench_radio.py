@@ -103,7 +103,7 @@ class SleepLoopProcess:
         return late
 
 
-def _machine_stalls(deadlines, late_s, sleeper: SleepLoopProcess, sleep_late_s) -> int:
+def machine_stalls(deadlines, late_s, sleeper: SleepLoopProcess, sleep_late_s) -> int:
     """How many of a loop's late ticks (their deadlines, time.monotonic()) fall within 1.5 ticks of a
     late tick of the sleep loop alongside: the whole machine stalled then (that loop does no work)."""
     mine = np.asarray(deadlines)[np.flatnonzero(np.asarray(late_s) > 0.5 * DT_S)]
@@ -214,7 +214,7 @@ def run_gs(mock: MockProcess, cfg, names, window_s: float) -> dict:
             "work_ms_max": float(np.max(sched.timing.work_s) * 1e3),
             "latency_p50_ms": latency["p50_ms"], "latency_p99_ms": latency["p99_ms"],
             "sleep_loop": _lateness_stats(sleep_late),
-            "late_with_machine": _machine_stalls(deadlines, sched.timing.lateness_s, sleeper, sleep_late)}
+            "late_with_machine": machine_stalls(deadlines, sched.timing.lateness_s, sleeper, sleep_late)}
 
 
 def _threads(pid: int) -> int:
@@ -287,7 +287,7 @@ def run_bare(mock: MockProcess, cfg, names, window_s: float, cache_dir: str) -> 
     return {"connected": len(scfs), "cpu_pct_per_uav": 100 * cpu / wall / len(names), "cpu_pct": 100 * cpu / wall,
             "threads": threads, "threads_per_uav": (threads - 1) / len(names), "state_hz_min": state_hz,
             "setpoint_hz_min": sp_hz, **_lateness_stats(late), "sleep_loop": _lateness_stats(sleep_late),
-            "late_with_machine": _machine_stalls(t_first + DT_S * np.arange(len(late)), late, sleeper, sleep_late)}
+            "late_with_machine": machine_stalls(t_first + DT_S * np.arange(len(late)), late, sleeper, sleep_late)}
 
 
 def holds(r: dict) -> bool:

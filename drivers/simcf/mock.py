@@ -19,7 +19,6 @@ mission may ask every tick. `.server` (the CrtpServer object) exists only in pro
 
 from __future__ import annotations
 
-import gc
 import logging
 import multiprocessing as mp
 import threading
@@ -109,6 +108,7 @@ def _serve_child(config_dict, names, base_port, conn, truth) -> None:
     import signal
 
     from groundstation.config import build_config
+    from groundstation.realtime import settle_heap
 
     # Ctrl-C reaches the whole process group; the ground station lands the swarm on it and stops
     # this process afterwards (or its pipe's end closes): the simulated fleet must fly on meanwhile.
@@ -131,8 +131,7 @@ def _serve_child(config_dict, names, base_port, conn, truth) -> None:
 
     # The fleet's long-lived objects, once: a generation-2 collection walking them holds a core for
     # tens of ms, which on a 2-core machine stalls the ground station's processes too.
-    gc.collect()
-    gc.freeze()
+    settle_heap()
     pos0 = mock.true_positions()
     with truth.get_lock():
         shared[:] = pos0
