@@ -1,7 +1,7 @@
 """Starting child processes with multiprocessing's `spawn` (no fork: the parent has threads).
 
-    with main_not_reimported():
-        process.start()
+with main_not_reimported():
+    process.start()
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """gs: a ground station that flies Crazyflies to track a moving Turtlebot3 without collisions.
 
-The package `groundstation` is the pure core (config, controller, scheduler, mission, metrics,
-recording); the package `drivers` holds the edges (cflib, rosbridge) and the simulated hardware.
+Layers, each importing only those before it: `core` (pure maths and types) → `config` →
+`mission`, `record` → `analysis` → `apps` (the `gs` command). The drivers (cflib, rosbridge, the
+simulated hardware) install as the package `gs_drivers`; only `apps` chooses them, by URI.
 """
 
 __version__ = "0.1.0"

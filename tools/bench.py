@@ -22,7 +22,8 @@ Thresholds as read here (the issue's words in the table): rates >= 19.5 Hz for t
 (the setpoint goal; the state goal is 20 Hz nominal, counted over a finite window); tick lateness
 "no worse than a bare sleep loop" = gs p99 <= max(1.2 x, +1 ms) the sleep loop's p99 over the
 same window; "zero late ticks" counts gs's late ticks except those within 1.5 ticks of a late tick
-of the idle sleep loop alongside (a stall of the whole shared machine; both counts are printed); "flat memory" = RSS slope after warm-up <= 1 MB/min (10 MB over 10 minutes).
+of the idle sleep loop alongside (a stall of the whole shared machine; both counts are printed);
+"flat memory" = RSS slope after warm-up <= 1 MB/min (10 MB over 10 minutes).
 The machine is shared: the load average before and after each section is in the JSON.
 """
 
@@ -54,7 +55,7 @@ CPU_RATIO_MAX = 1.2
 MEMORY_SLOPE_MAX_MB_MIN = 1.0
 
 
-from groundstation.errors import GsError  # noqa: E402
+from groundstation.core.errors import GsError  # noqa: E402
 
 
 class BenchError(GsError):
@@ -62,8 +63,14 @@ class BenchError(GsError):
 
 
 def _row(section: str, goal: str, value: str, verdict: bool | None, ratio: float | None = None, **raw) -> dict:
-    return {"section": section, "goal": goal, "value": value, "ratio": ratio,
-            "verdict": "reported" if verdict is None else ("met" if verdict else "NOT met"), "raw": raw}
+    return {
+        "section": section,
+        "goal": goal,
+        "value": value,
+        "ratio": ratio,
+        "verdict": "reported" if verdict is None else ("met" if verdict else "NOT met"),
+        "raw": raw,
+    }
 
 
 def _load() -> list[float]:
@@ -72,6 +79,7 @@ def _load() -> list[float]:
 
 # --- sections ------------------------------------------------------------------------------------
 
+
 def section_controller(quick: bool) -> list[dict]:
     import bench_core
 
@@ -79,13 +87,27 @@ def section_controller(quick: bool) -> list[dict]:
     out = []
     for n, limit in ((100, 1.0), (1000, 25.0)):
         ms = rows[n]["vectorised_ms"]
-        out.append(_row("controller", f"control() N={n} <= {limit:g} ms per tick", f"{ms:.3f} ms", ms <= limit,
-                        ms / limit, **rows[n]))
+        out.append(
+            _row(
+                "controller",
+                f"control() N={n} <= {limit:g} ms per tick",
+                f"{ms:.3f} ms",
+                ms <= limit,
+                ms / limit,
+                **rows[n],
+            )
+        )
     for n in (100, 1000):
         sp = rows[n]["speedup"]
-        out.append(_row("controller", f"N={n}: >= 50x the per-pair Python loop",
-                        f"{sp:.0f}x ({rows[n]['python_loop_ms']:.1f} ms vs {rows[n]['vectorised_ms']:.3f} ms)",
-                        sp >= 50, sp / 50))
+        out.append(
+            _row(
+                "controller",
+                f"N={n}: >= 50x the per-pair Python loop",
+                f"{sp:.0f}x ({rows[n]['python_loop_ms']:.1f} ms vs {rows[n]['vectorised_ms']:.3f} ms)",
+                sp >= 50,
+                sp / 50,
+            )
+        )
     return out
 
 
@@ -94,14 +116,29 @@ def section_sim(quick: bool) -> list[dict]:
 
     s2, big = bench_core.bench_sim(quick)
     logging.disable(logging.NOTSET)  # bench_core silences warnings for its runs
-    out = [_row("sim", "gs sim matlab-s2 >= 200x real time", f"{s2['realtime_factor']:.0f}x "
-                f"({s2['simulated_s']:.0f} s in {s2['wall_s']:.2f} s)", s2["realtime_factor"] >= 200,
-                s2["realtime_factor"] / 200, **s2)]
+    out = [
+        _row(
+            "sim",
+            "gs sim matlab-s2 >= 200x real time",
+            f"{s2['realtime_factor']:.0f}x ({s2['simulated_s']:.0f} s in {s2['wall_s']:.2f} s)",
+            s2["realtime_factor"] >= 200,
+            s2["realtime_factor"] / 200,
+            **s2,
+        )
+    ]
     wall_60 = big["wall_s"] * 60.0 / big["simulated_s"]
     projected = abs(big["simulated_s"] - 60.0) > 1.0
-    out.append(_row("sim", "gs sim 100 UAVs, 60 s simulated in < 60 s wall",
-                    f"{wall_60:.1f} s{' (projected from %.0f s)' % big['simulated_s'] if projected else ''}",
-                    wall_60 < 60.0, wall_60 / 60.0, **big))
+    note = f" (projected from {big['simulated_s']:.0f} s)" if projected else ""
+    out.append(
+        _row(
+            "sim",
+            "gs sim 100 UAVs, 60 s simulated in < 60 s wall",
+            f"{wall_60:.1f} s{note}",
+            wall_60 < 60.0,
+            wall_60 / 60.0,
+            **big,
+        )
+    )
     return out
 
 
@@ -125,40 +162,86 @@ def section_radio(quick: bool, n_uavs: int = 100) -> list[dict]:
     own_late = gs["late"] - gs["late_with_machine"]
     lim, lim_in = lateness_limit(sl_gs), lateness_limit(inproc["sleep_loop"])
     return [
-        _row("radio", f"{s}: all connected", f"{gs['connected']}/{n_uavs} (connect {gs['connect_s']:.2f} s)",
-             gs["connected"] == n_uavs),
-        _row("radio", f"{s}: zero late ticks (not counting machine stalls the idle sleep loop shared)",
-             f"gs {late_text(gs)}; bare cflib loop {late_text(bare)}", own_late == 0),
-        _row("radio", f"{s}: every UAV's setpoint rate >= {RATE_MIN_HZ} Hz (as the CF received it)",
-             f"slowest {gs['setpoint_hz_min']:.2f} Hz (bare {bare['setpoint_hz_min']:.2f})",
-             gs["setpoint_hz_min"] >= RATE_MIN_HZ, gs["setpoint_hz_min"] / RATE_MIN_HZ),
-        _row("radio", f"{s}: every UAV's state rate 20 Hz (>= {RATE_MIN_HZ})",
-             f"slowest {gs['state_hz_min']:.2f} Hz (bare {bare['state_hz_min']:.2f})",
-             gs["state_hz_min"] >= RATE_MIN_HZ, gs["state_hz_min"] / RATE_MIN_HZ),
-        _row("radio", f"{s}: gs CPU (tick + link process) <= {CPU_RATIO_MAX}x the bare cflib loop's",
-             f"gs {gs['cpu_pct']:.1f} % (tick {gs['tick_process_cpu_pct']:.1f} + links "
-             f"{gs['link_process_cpu_pct']:.1f}) vs bare {bare['cpu_pct']:.1f} % of a core = {ratio:.2f}x "
-             f"(threads/UAV {gs['threads_per_uav']:.1f} vs {bare['threads_per_uav']:.1f})",
-             ratio <= CPU_RATIO_MAX, ratio / CPU_RATIO_MAX, gs=gs, bare=bare),
-        _row("radio", f"{s}: state-to-setpoint latency inside gs (to cflib in the link process), p50 / p99",
-             f"{gs['latency_p50_ms']:.1f} / {gs['latency_p99_ms']:.1f} ms", None),
-        _row("radio", f"{s}: tick lateness p99 no worse than a bare sleep loop alongside",
-             f"gs p50 {gs['p50_ms']:.2f} / p99 {gs['p99_ms']:.2f} ms; sleep loop p50 {sl_gs['p50_ms']:.2f} / "
-             f"p99 {sl_gs['p99_ms']:.2f} ms", gs["p99_ms"] <= lim, gs["p99_ms"] / lim),
-        _row("radio", f"{s}: reference, gs with cflib in its own process (radio.link_process: false)",
-             f"late {late_text(inproc)}; lateness p99 {inproc['p99_ms']:.2f} ms (sleep loop "
-             f"{inproc['sleep_loop']['p99_ms']:.2f}); CPU {inproc['cpu_pct']:.1f} % = "
-             f"{inproc['cpu_pct'] / bare['cpu_pct']:.2f}x bare; latency p50 / p99 {inproc['latency_p50_ms']:.1f} / "
-             f"{inproc['latency_p99_ms']:.1f} ms", None, inproc["p99_ms"] / lim_in, gs_in_process=inproc),
-        _row("radio", f"{s}: simulated fleet's CPU (child process, not counted above)",
-             f"{100 * gs['mock_cpu_s'] / window:.1f} % of a core", None),
-        _row("radio", f"{s}: the bare cflib loop's own lateness vs its sleep loop (reference)",
-             f"bare p99 {bare['p99_ms']:.2f} ms; sleep loop p99 {sl_bare['p99_ms']:.2f} ms", None),
+        _row(
+            "radio",
+            f"{s}: all connected",
+            f"{gs['connected']}/{n_uavs} (connect {gs['connect_s']:.2f} s)",
+            gs["connected"] == n_uavs,
+        ),
+        _row(
+            "radio",
+            f"{s}: zero late ticks (not counting machine stalls the idle sleep loop shared)",
+            f"gs {late_text(gs)}; bare cflib loop {late_text(bare)}",
+            own_late == 0,
+        ),
+        _row(
+            "radio",
+            f"{s}: every UAV's setpoint rate >= {RATE_MIN_HZ} Hz (as the CF received it)",
+            f"slowest {gs['setpoint_hz_min']:.2f} Hz (bare {bare['setpoint_hz_min']:.2f})",
+            gs["setpoint_hz_min"] >= RATE_MIN_HZ,
+            gs["setpoint_hz_min"] / RATE_MIN_HZ,
+        ),
+        _row(
+            "radio",
+            f"{s}: every UAV's state rate 20 Hz (>= {RATE_MIN_HZ})",
+            f"slowest {gs['state_hz_min']:.2f} Hz (bare {bare['state_hz_min']:.2f})",
+            gs["state_hz_min"] >= RATE_MIN_HZ,
+            gs["state_hz_min"] / RATE_MIN_HZ,
+        ),
+        _row(
+            "radio",
+            f"{s}: gs CPU (tick + link process) <= {CPU_RATIO_MAX}x the bare cflib loop's",
+            f"gs {gs['cpu_pct']:.1f} % (tick {gs['tick_process_cpu_pct']:.1f} + links "
+            f"{gs['link_process_cpu_pct']:.1f}) vs bare {bare['cpu_pct']:.1f} % of a core = {ratio:.2f}x "
+            f"(threads/UAV {gs['threads_per_uav']:.1f} vs {bare['threads_per_uav']:.1f})",
+            ratio <= CPU_RATIO_MAX,
+            ratio / CPU_RATIO_MAX,
+            gs=gs,
+            bare=bare,
+        ),
+        _row(
+            "radio",
+            f"{s}: state-to-setpoint latency inside gs (to cflib in the link process), p50 / p99",
+            f"{gs['latency_p50_ms']:.1f} / {gs['latency_p99_ms']:.1f} ms",
+            None,
+        ),
+        _row(
+            "radio",
+            f"{s}: tick lateness p99 no worse than a bare sleep loop alongside",
+            f"gs p50 {gs['p50_ms']:.2f} / p99 {gs['p99_ms']:.2f} ms; sleep loop p50 {sl_gs['p50_ms']:.2f} / "
+            f"p99 {sl_gs['p99_ms']:.2f} ms",
+            gs["p99_ms"] <= lim,
+            gs["p99_ms"] / lim,
+        ),
+        _row(
+            "radio",
+            f"{s}: reference, gs with cflib in its own process (radio.link_process: false)",
+            f"late {late_text(inproc)}; lateness p99 {inproc['p99_ms']:.2f} ms (sleep loop "
+            f"{inproc['sleep_loop']['p99_ms']:.2f}); CPU {inproc['cpu_pct']:.1f} % = "
+            f"{inproc['cpu_pct'] / bare['cpu_pct']:.2f}x bare; latency p50 / p99 {inproc['latency_p50_ms']:.1f} / "
+            f"{inproc['latency_p99_ms']:.1f} ms",
+            None,
+            inproc["p99_ms"] / lim_in,
+            gs_in_process=inproc,
+        ),
+        _row(
+            "radio",
+            f"{s}: simulated fleet's CPU (child process, not counted above)",
+            f"{100 * gs['mock_cpu_s'] / window:.1f} % of a core",
+            None,
+        ),
+        _row(
+            "radio",
+            f"{s}: the bare cflib loop's own lateness vs its sleep loop (reference)",
+            f"bare p99 {bare['p99_ms']:.2f} ms; sleep loop p99 {sl_bare['p99_ms']:.2f} ms",
+            None,
+        ),
     ]
 
 
 def section_replay(quick: bool) -> list[dict]:
     import bench_logging
+
     from groundstation.config import load_config
 
     hours = 0.1 if quick else 1.0
@@ -170,10 +253,17 @@ def section_replay(quick: bool) -> list[dict]:
         shutil.rmtree(tmp, ignore_errors=True)
     per_hour = r["run_replay_s"] / hours
     tag = f" (projected from {hours * 60:.0f} min)" if quick else ""
-    return [_row("replay", "gs replay of a one-hour 10-UAV log (decode, filter, plot) <= 10 s",
-                 f"{per_hour:.1f} s{tag}; read {r['read_s'] / hours:.1f} s, figures "
-                 f"{(r['figures_s'] + r['replay_figures_s']) / hours:.1f} s; {r['size_mb'] / hours:.0f} MB/h",
-                 per_hour <= 10.0, per_hour / 10.0, **r)]
+    return [
+        _row(
+            "replay",
+            "gs replay of a one-hour 10-UAV log (decode, filter, plot) <= 10 s",
+            f"{per_hour:.1f} s{tag}; read {r['read_s'] / hours:.1f} s, figures "
+            f"{(r['figures_s'] + r['replay_figures_s']) / hours:.1f} s; {r['size_mb'] / hours:.0f} MB/h",
+            per_hour <= 10.0,
+            per_hour / 10.0,
+            **r,
+        )
+    ]
 
 
 def section_memory(quick: bool, n_uavs: int = 100) -> list[dict]:
@@ -183,24 +273,33 @@ def section_memory(quick: bool, n_uavs: int = 100) -> list[dict]:
     late, shared = s.get("late_ticks"), r["late_with_machine"]
     shared_text = "" if not shared else f" ({shared} while the sleep loop alongside was late too)"
     rows = [
-        _row("memory", f"gs fly --uavs {n_uavs} for {r['duration_s']:.0f} s: RSS flat after warm-up "
-             f"(<= {MEMORY_SLOPE_MAX_MB_MIN:g} MB/min; gs, and its child processes: link process + simulated fleet)",
-             f"slope {r['slope_mb_min']:+.2f} MB/min (children {r['children_slope_mb_min']:+.2f}) over "
-             f"{r['fit_window_s'][0]:.0f}-{r['fit_window_s'][1]:.0f} s; "
-             f"peak RSS {r['peak_rss_mb']:.0f} MB (in flight {r['peak_flight_rss_mb']:.0f} MB; children "
-             f"{r['peak_child_rss_mb']:.0f} MB)",
-             max(abs(r["slope_mb_min"]), abs(r["children_slope_mb_min"])) <= MEMORY_SLOPE_MAX_MB_MIN,
-             max(abs(r["slope_mb_min"]), abs(r["children_slope_mb_min"])) / MEMORY_SLOPE_MAX_MB_MIN,
-             **{k: v for k, v in r.items() if k != "summary"}),
-        _row("memory", f"gs fly --uavs {n_uavs}: completes, all take off and land, no collisions",
-             f"exit {r['returncode']}, completed {s.get('completed')}, collisions {len(collisions or [])}, "
-             f"failures {len(s.get('failures') or [])}, landed {r['landed']}/{n_uavs}",
-             r["returncode"] == 0 and s.get("completed") is True and not collisions),
-        _row("memory", f"gs fly --uavs {n_uavs}: late ticks (not counting machine stalls the idle sleep loop "
-             "shared); state-to-setpoint p50 / p99 (mission's timing)",
-             f"{late} late of {s.get('ticks')}{shared_text}; {_f(s.get('state_to_setpoint_ms_p50'))} / "
-             f"{_f(s.get('state_to_setpoint_ms_p99'))} ms; work p99 {_f((s.get('timing') or {}).get('work_ms_p99'))} ms",
-             late is not None and shared is not None and late - shared == 0),
+        _row(
+            "memory",
+            f"gs fly --uavs {n_uavs} for {r['duration_s']:.0f} s: RSS flat after warm-up "
+            f"(<= {MEMORY_SLOPE_MAX_MB_MIN:g} MB/min; gs, and its child processes: link process + simulated fleet)",
+            f"slope {r['slope_mb_min']:+.2f} MB/min (children {r['children_slope_mb_min']:+.2f}) over "
+            f"{r['fit_window_s'][0]:.0f}-{r['fit_window_s'][1]:.0f} s; "
+            f"peak RSS {r['peak_rss_mb']:.0f} MB (in flight {r['peak_flight_rss_mb']:.0f} MB; children "
+            f"{r['peak_child_rss_mb']:.0f} MB)",
+            max(abs(r["slope_mb_min"]), abs(r["children_slope_mb_min"])) <= MEMORY_SLOPE_MAX_MB_MIN,
+            max(abs(r["slope_mb_min"]), abs(r["children_slope_mb_min"])) / MEMORY_SLOPE_MAX_MB_MIN,
+            **{k: v for k, v in r.items() if k != "summary"},
+        ),
+        _row(
+            "memory",
+            f"gs fly --uavs {n_uavs}: completes, all take off and land, no collisions",
+            f"exit {r['returncode']}, completed {s.get('completed')}, collisions {len(collisions or [])}, "
+            f"failures {len(s.get('failures') or [])}, landed {r['landed']}/{n_uavs}",
+            r["returncode"] == 0 and s.get("completed") is True and not collisions,
+        ),
+        _row(
+            "memory",
+            f"gs fly --uavs {n_uavs}: late ticks (not counting machine stalls the idle sleep loop "
+            "shared); state-to-setpoint p50 / p99 (mission's timing)",
+            f"{late} late of {s.get('ticks')}{shared_text}; {_f(s.get('state_to_setpoint_ms_p50'))} / "
+            f"{_f(s.get('state_to_setpoint_ms_p99'))} ms; work p99 {_f((s.get('timing') or {}).get('work_ms_p99'))} ms",
+            late is not None and shared is not None and late - shared == 0,
+        ),
     ]
     return rows
 
@@ -214,8 +313,21 @@ def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
     out_dir = Path(tempfile.mkdtemp(prefix="bench_fly_"))
     # A simulated pack lasts about 7 minutes (sim.battery_drain_v_per_min 0.1 from 4.15 V to the 3.3 V
     # critical level): a 10-minute memory run needs batteries that last.
-    cmd = [sys.executable, "-m", "groundstation.cli", "fly", "--uavs", str(n_uavs), "--duration", f"{duration_s:g}",
-           "--quiet", "--out", str(out_dir / "run"), "--set", "sim.battery_drain_v_per_min=0.01"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "groundstation.apps.cli",
+        "fly",
+        "--uavs",
+        str(n_uavs),
+        "--duration",
+        f"{duration_s:g}",
+        "--quiet",
+        "--out",
+        str(out_dir / "run"),
+        "--set",
+        "sim.battery_drain_v_per_min=0.01",
+    ]
     import bench_radio
 
     # An idle 20 Hz sleep loop alongside, to tell the flight's late ticks that the whole machine
@@ -247,21 +359,25 @@ def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
     late_shared = late_at = None
     try:
-        from groundstation.recording import read_log
+        from groundstation.record.mcap_log import read_log
 
         sleep_late = sleeper.result()
         arrays = read_log(out_dir / "run" / "log.mcap")[0]
         late_s = np.asarray(arrays.lateness_s)
         late_shared = bench_radio.machine_stalls(np.asarray(arrays.t_s), late_s, sleeper, sleep_late)
-        late_at = [(round(float(arrays.t_s[k] - arrays.t_s[0]), 2), round(float(late_s[k]) * 1e3, 1), str(arrays.phase[k]))
-                   for k in np.flatnonzero(late_s > 0.5 * bench_radio.DT_S)[:20]]
+        late_at = [
+            (round(float(arrays.t_s[k] - arrays.t_s[0]), 2), round(float(late_s[k]) * 1e3, 1), str(arrays.phase[k]))
+            for k in np.flatnonzero(late_s > 0.5 * bench_radio.DT_S)[:20]
+        ]
         del arrays
     except (OSError, RuntimeError, GsError) as exc:
         log.warning("late ticks vs the sleep loop: %s", exc)
     shutil.rmtree(out_dir, ignore_errors=True)
     if len(samples) < 5:
-        raise BenchError(f"gs fly ended after {len(samples)} RSS samples (exit {proc.returncode}): "
-                         f"{(err or '').strip().splitlines()[-1:] }")
+        raise BenchError(
+            f"gs fly ended after {len(samples)} RSS samples (exit {proc.returncode}): "
+            f"{(err or '').strip().splitlines()[-1:]}"
+        )
     t = np.array([s[0] for s in samples])
     rss = np.array([s[1] for s in samples])
     # Tracking starts some seconds after launch (connect, preflight, takeoff); fit from warm-up to the
@@ -277,16 +393,26 @@ def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
     kids = np.array(child_samples)
     kids_slope = float(np.polyfit(t[sel], kids[sel], 1)[0] * 60.0) if sel.sum() >= 3 else float("nan")
     modes = (summary or {}).get("final_modes") or {}
-    return {"duration_s": duration_s, "returncode": proc.returncode, "samples": len(samples),
-            "slope_mb_min": slope, "fit_window_s": [lo, hi], "peak_rss_mb": float(rss.max()),
-            "peak_flight_rss_mb": float(rss[t <= hi].max()), "rss_at_warmup_mb": float(rss[sel][0]) if sel.any() else None,
-            "rss_at_end_mb": float(rss[sel][-1]) if sel.any() else None,
-            "peak_child_rss_mb": max(child_samples) if child_samples else None,
-            "children_slope_mb_min": kids_slope,
-            "landed": sum(1 for m in modes.values() if m == "landed"), "summary": summary,
-            "rss_series_mb": [[round(a, 1), round(b, 1)] for a, b in samples[::5]],
-            "stderr_warnings": warnings, "stderr_tail": (err or "").strip().splitlines()[-5:],
-            "late_with_machine": late_shared, "late_at_s_ms_phase": late_at}
+    return {
+        "duration_s": duration_s,
+        "returncode": proc.returncode,
+        "samples": len(samples),
+        "slope_mb_min": slope,
+        "fit_window_s": [lo, hi],
+        "peak_rss_mb": float(rss.max()),
+        "peak_flight_rss_mb": float(rss[t <= hi].max()),
+        "rss_at_warmup_mb": float(rss[sel][0]) if sel.any() else None,
+        "rss_at_end_mb": float(rss[sel][-1]) if sel.any() else None,
+        "peak_child_rss_mb": max(child_samples) if child_samples else None,
+        "children_slope_mb_min": kids_slope,
+        "landed": sum(1 for m in modes.values() if m == "landed"),
+        "summary": summary,
+        "rss_series_mb": [[round(a, 1), round(b, 1)] for a, b in samples[::5]],
+        "stderr_warnings": warnings,
+        "stderr_tail": (err or "").strip().splitlines()[-5:],
+        "late_with_machine": late_shared,
+        "late_at_s_ms_phase": late_at,
+    }
 
 
 def _rss_mb(pid: int) -> float | None:
@@ -314,6 +440,7 @@ def _tree_rss_mb(pid: int) -> tuple[float | None, float]:
 
 # --- the table -------------------------------------------------------------------------------------
 
+
 def machine() -> dict:
     cpu = ""
     try:
@@ -333,8 +460,14 @@ def machine() -> dict:
         cflib = version("cflib")
     except ImportError:
         cflib = "?"
-    return {"cpus": os.cpu_count(), "cpu": cpu, "memory_gb": round(mem_gb, 1), "python": platform.python_version(),
-            "platform": platform.platform(), "cflib": cflib}
+    return {
+        "cpus": os.cpu_count(),
+        "cpu": cpu,
+        "memory_gb": round(mem_gb, 1),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "cflib": cflib,
+    }
 
 
 def format_table(rows: list[dict]) -> str:
@@ -346,8 +479,13 @@ def format_table(rows: list[dict]) -> str:
 
 
 def run(sections, quick: bool) -> dict:
-    fns = {"controller": section_controller, "sim": section_sim, "radio": section_radio,
-           "replay": section_replay, "memory": section_memory}
+    fns = {
+        "controller": section_controller,
+        "sim": section_sim,
+        "radio": section_radio,
+        "replay": section_replay,
+        "memory": section_memory,
+    }
     rows, loads, walls = [], {}, {}
     for name in sections:
         before = _load()
@@ -362,26 +500,43 @@ def run(sections, quick: bool) -> dict:
         loads[name] = {"before": before, "after": _load()}
         rows += got
         print(f"[bench] {name} done in {walls[name]:.0f} s", file=sys.stderr, flush=True)
-    return {"date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "quick": quick,
-            "command": " ".join(["python", "tools/bench.py", *sys.argv[1:]]), "machine": machine(),
-            "load": loads, "section_wall_s": walls, "rows": rows}
+    return {
+        "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "quick": quick,
+        "command": " ".join(["python", "tools/bench.py", *sys.argv[1:]]),
+        "machine": machine(),
+        "load": loads,
+        "section_wall_s": walls,
+        "rows": rows,
+    }
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0], epilog=__doc__.split("\n\n", 1)[1],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__.split("\n")[0],
+        epilog=__doc__.split("\n\n", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--quick", action="store_true", help="short windows: a smoke run of a few minutes")
-    ap.add_argument("--json", metavar="FILE", default=str(ROOT / "benchmarks" / "results.json"),
-                    help="where to write the results (default benchmarks/results.json)")
+    ap.add_argument(
+        "--json",
+        metavar="FILE",
+        default=str(ROOT / "benchmarks" / "results.json"),
+        help="where to write the results (default benchmarks/results.json)",
+    )
     ap.add_argument("--only", nargs="+", choices=SECTIONS, help="run only these sections")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     result = run(args.only or SECTIONS, args.quick)
     m = result["machine"]
-    print(f"\ngs benchmarks, {result['date']}, {'quick' if args.quick else 'full'} run; {m['cpus']} CPUs "
-          f"({m['cpu']}), {m['memory_gb']} GB, Python {m['python']}, cflib {m['cflib']}")
-    print("load average (1/5/15 min) before each section: "
-          + ", ".join(f"{k} {v['before']}" for k, v in result["load"].items()))
+    print(
+        f"\ngs benchmarks, {result['date']}, {'quick' if args.quick else 'full'} run; {m['cpus']} CPUs "
+        f"({m['cpu']}), {m['memory_gb']} GB, Python {m['python']}, cflib {m['cflib']}"
+    )
+    print(
+        "load average (1/5/15 min) before each section: "
+        + ", ".join(f"{k} {v['before']}" for k, v in result["load"].items())
+    )
     print()
     print(format_table(result["rows"]))
     path = Path(args.json)

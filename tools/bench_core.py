@@ -23,10 +23,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from groundstation.cli import run_sim  # noqa: E402
+from groundstation.analysis.metrics import summarize  # noqa: E402
+from groundstation.apps.cli import run_sim  # noqa: E402
 from groundstation.config import load_config  # noqa: E402
-from groundstation.controller import ControlParams, control, control_loop_reference  # noqa: E402
-from groundstation.metrics import summarize  # noqa: E402
+from groundstation.core.controller import ControlParams, control, control_loop_reference  # noqa: E402
 
 
 def timeit(fn, min_time_s=0.2, max_reps=2000):
@@ -51,8 +51,11 @@ def bench_controller(quick: bool):
         act = np.ones(n, bool)
         args = (pos, vel, act, np.zeros(3), np.zeros(3), np.zeros(3), p)
         fast = timeit(lambda: control(*args))
-        slow = timeit(lambda: control_loop_reference(*args), min_time_s=0.0 if n >= 1000 else 0.3,
-                      max_reps=3 if n >= 1000 or quick else 2000)
+        slow = timeit(
+            lambda: control_loop_reference(*args),
+            min_time_s=0.0 if n >= 1000 else 0.3,
+            max_reps=3 if n >= 1000 or quick else 2000,
+        )
         rows.append({"n": n, "vectorised_ms": fast * 1e3, "python_loop_ms": slow * 1e3, "speedup": slow / fast})
     return rows
 
@@ -60,8 +63,10 @@ def bench_controller(quick: bool):
 def bench_sim(quick: bool):
     logging.disable(logging.WARNING)
     rows = []
-    for label, scen, uavs, dur, reps in (("matlab-s2 (5 UAVs, ideal)", "matlab-s2", None, None, 5),
-                                         ("100 UAVs, 60 s, crazyflie model", None, 100, 60.0, 1)):
+    for label, scen, uavs, dur, reps in (
+        ("matlab-s2 (5 UAVs, ideal)", "matlab-s2", None, None, 5),
+        ("100 UAVs, 60 s, crazyflie model", None, 100, 60.0, 1),
+    ):
         if quick and uavs:
             dur = 10.0
         over = [f"mission.duration_s={dur}"] if dur else []
@@ -83,26 +88,42 @@ def bench_feedback(quick: bool):
     rows = []
     scenarios = ("lab-s2",) if quick else ("lab-s2", "gazebo-s2")
     for scen in scenarios:
-        for fb, sp in (("reference", "full_state"), ("measured", "full_state"),
-                       ("reference", "position"), ("measured", "position")):
+        for fb, sp in (
+            ("reference", "full_state"),
+            ("measured", "full_state"),
+            ("reference", "position"),
+            ("measured", "position"),
+        ):
             vals = []
-            for seed in ((1,) if quick else (1, 2, 3)):
-                cfg = load_config(scen, overrides=[f"controller.feedback={fb}", f"controller.setpoint={sp}",
-                                                   f"sim.seed={seed}"])
+            for seed in (1,) if quick else (1, 2, 3):
+                cfg = load_config(
+                    scen, overrides=[f"controller.feedback={fb}", f"controller.setpoint={sp}", f"sim.seed={seed}"]
+                )
                 result, trace = run_sim(cfg)
                 s = summarize(trace.arrays(), cfg)
                 vals.append(s)
             med = lambda k: statistics.median([v[k] if v[k] is not None else float("inf") for v in vals])  # noqa: E731
-            rows.append({
-                "scenario": scen, "feedback": fb, "setpoint": sp,
-                "centroid_rms_m": med("centroid_error_rms_m"),
-                "min_sep_m": statistics.median([v["min_separation_m"]["distance_m"] for v in vals]),
-                "settle_s": med("converged_at_s"),
-                "reconverge_s": statistics.median([
-                    (f["t_reconverged_s"] - f["t_detected_s"]) if f.get("t_reconverged_s") is not None else float("inf")
-                    for v in vals for f in v["failures"]] or [float("nan")]),
-                "collisions": sum(len(v["collisions"]) for v in vals),
-            })
+            rows.append(
+                {
+                    "scenario": scen,
+                    "feedback": fb,
+                    "setpoint": sp,
+                    "centroid_rms_m": med("centroid_error_rms_m"),
+                    "min_sep_m": statistics.median([v["min_separation_m"]["distance_m"] for v in vals]),
+                    "settle_s": med("converged_at_s"),
+                    "reconverge_s": statistics.median(
+                        [
+                            (f["t_reconverged_s"] - f["t_detected_s"])
+                            if f.get("t_reconverged_s") is not None
+                            else float("inf")
+                            for v in vals
+                            for f in v["failures"]
+                        ]
+                        or [float("nan")]
+                    ),
+                    "collisions": sum(len(v["collisions"]) for v in vals),
+                }
+            )
     return rows
 
 

@@ -26,10 +26,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from groundstation.config import load_config  # noqa: E402
-from groundstation.controller import ControlParams, control  # noqa: E402
-from groundstation.recording import open_recorder, read_log  # noqa: E402
-from groundstation.synthetic_log import names_for, synthetic_records  # noqa: E402
-from groundstation.trace import TickRecord, Trace  # noqa: E402
+from groundstation.core.controller import ControlParams, control  # noqa: E402
+from groundstation.record.mcap_log import open_recorder, read_log  # noqa: E402
+from groundstation.record.synthetic import names_for, synthetic_records  # noqa: E402
+from groundstation.record.trace import TickRecord, Trace  # noqa: E402
 
 
 def pct(x, q):
@@ -53,8 +53,7 @@ def paced_loop(cfg, recs, rate_hz, with_recorder, tmp):
         while time.monotonic() < deadline:
             time.sleep(max(0.0, deadline - time.monotonic() - 0.0003))
         a = time.perf_counter()
-        control(r.ctrl_pos_m, r.ctrl_vel_m_s, r.active, r.target.pos_m, r.target.vel_m_s, r.target.acc_m_s2,
-                params)
+        control(r.ctrl_pos_m, r.ctrl_vel_m_s, r.active, r.target.pos_m, r.target.vel_m_s, r.target.acc_m_s2, params)
         trace.put(r)
         if rec is not None:
             b = time.perf_counter()
@@ -68,10 +67,10 @@ def paced_loop(cfg, recs, rate_hz, with_recorder, tmp):
 
 def replay_hour(cfg, uavs: int, hours: float, tmp: Path) -> dict:
     """Write a synthetic `hours` x `uavs` log (20 Hz), then time `gs replay`'s steps and run_replay end to end."""
-    from groundstation.figures import write_figures
-    from groundstation.metrics import summarize
-    from groundstation.replay import filtered_arrays, run_replay
-    from groundstation.replay_figures import write_replay_figures
+    from groundstation.analysis.figures import write_figures
+    from groundstation.analysis.metrics import summarize
+    from groundstation.analysis.replay import filtered_arrays, run_replay
+    from groundstation.analysis.replay_figures import write_replay_figures
 
     n_ticks = int(hours * 3600 * 20)
     path = tmp / "hour.mcap"
@@ -93,8 +92,14 @@ def replay_hour(cfg, uavs: int, hours: float, tmp: Path) -> dict:
     t4 = time.perf_counter()
     write_replay_figures(filt, fig_dir, cfg, raw=arrays)
     t5 = time.perf_counter()
-    out.update(ticks=len(arrays.t_s), read_s=t1 - t0, summarize_s=t2 - t1, filter_s=t3 - t2, figures_s=t4 - t3,
-               replay_figures_s=t5 - t4)
+    out.update(
+        ticks=len(arrays.t_s),
+        read_s=t1 - t0,
+        summarize_s=t2 - t1,
+        filter_s=t3 - t2,
+        figures_s=t4 - t3,
+        replay_figures_s=t5 - t4,
+    )
     t0 = time.perf_counter()
     run_replay(path, fig_dir)
     out["run_replay_s"] = time.perf_counter() - t0
@@ -122,8 +127,14 @@ def main(argv=None) -> None:
     w1, puts = paced_loop(cfg, recs, args.rate_hz, True, tmp)
     rows += [
         ("put() on the tick thread", f"median {pct(puts, 50):.3f} ms, p99 {pct(puts, 99):.3f} ms"),
-        (f"tick work without recording ({args.rate_hz:g} Hz loop)", f"median {pct(w0, 50):.3f} ms, p99 {pct(w0, 99):.3f} ms"),
-        (f"tick work with recording ({args.rate_hz:g} Hz loop)", f"median {pct(w1, 50):.3f} ms, p99 {pct(w1, 99):.3f} ms"),
+        (
+            f"tick work without recording ({args.rate_hz:g} Hz loop)",
+            f"median {pct(w0, 50):.3f} ms, p99 {pct(w0, 99):.3f} ms",
+        ),
+        (
+            f"tick work with recording ({args.rate_hz:g} Hz loop)",
+            f"median {pct(w1, 50):.3f} ms, p99 {pct(w1, 99):.3f} ms",
+        ),
     ]
 
     # writer-thread cost, measured single-threaded: encode + write of one tick (all topics)
@@ -133,18 +144,24 @@ def main(argv=None) -> None:
         rec.put(r)
     c1 = time.thread_time()
     rec.close()
-    rows.append(("writer encode+write CPU per tick", f"{(c1 - c0) / len(recs) * 1e3:.3f} ms "
-                                                      f"({(c1 - c0) / len(recs) * 20 * 100:.1f} % of a core at 20 Hz)"))
+    rows.append(
+        (
+            "writer encode+write CPU per tick",
+            f"{(c1 - c0) / len(recs) * 1e3:.3f} ms ({(c1 - c0) / len(recs) * 20 * 100:.1f} % of a core at 20 Hz)",
+        )
+    )
 
     r = replay_hour(cfg, args.uavs, args.hours, tmp)
-    rows += [(f"write {args.hours:g} h x {args.uavs} UAVs (synthetic, incl. generation)", f"{r['write_s']:.1f} s"),
-             ("file size", f"{r['size_mb']:.0f} MB ({r['size_mb'] / args.hours:.0f} MB per hour)"),
-             (f"replay: read_log ({r['ticks']} ticks)", f"{r['read_s']:.2f} s"),
-             ("replay: metrics.summarize", f"{r['summarize_s']:.2f} s"),
-             ("replay: Butterworth post-filter", f"{r['filter_s']:.2f} s"),
-             ("replay: paper figures (figures.write_figures)", f"{r['figures_s']:.2f} s"),
-             ("replay: replay figures", f"{r['replay_figures_s']:.2f} s"),
-             (f"gs replay end to end (run_replay, {args.hours:g} h)", f"{r['run_replay_s']:.2f} s")]
+    rows += [
+        (f"write {args.hours:g} h x {args.uavs} UAVs (synthetic, incl. generation)", f"{r['write_s']:.1f} s"),
+        ("file size", f"{r['size_mb']:.0f} MB ({r['size_mb'] / args.hours:.0f} MB per hour)"),
+        (f"replay: read_log ({r['ticks']} ticks)", f"{r['read_s']:.2f} s"),
+        ("replay: metrics.summarize", f"{r['summarize_s']:.2f} s"),
+        ("replay: Butterworth post-filter", f"{r['filter_s']:.2f} s"),
+        ("replay: paper figures (figures.write_figures)", f"{r['figures_s']:.2f} s"),
+        ("replay: replay figures", f"{r['replay_figures_s']:.2f} s"),
+        (f"gs replay end to end (run_replay, {args.hours:g} h)", f"{r['run_replay_s']:.2f} s"),
+    ]
 
     w = max(len(a) for a, _ in rows)
     print(f"{'measure':<{w}}  value")

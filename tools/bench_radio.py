@@ -36,8 +36,8 @@ DT_S = 1.0 / RATE_HZ
 
 def _serve(n_uavs: int, conn) -> None:
     """Child process: serve n simulated Crazyflies; answer stats requests until told to stop."""
-    from drivers.simcf.mock import start_mock
     from groundstation.config import load_config
+    from gs_drivers.sim.crazyflie.mock import start_mock
 
     cfg = load_config(uavs=n_uavs)
     with start_mock(cfg, base_port=0) as mock:
@@ -111,12 +111,12 @@ def machine_stalls(deadlines, late_s, sleeper: SleepLoopProcess, sleep_late_s) -
     return int(sum(np.any(np.abs(theirs - t) <= 1.5 * DT_S) for t in mine))
 
 
-def compare(n_uavs: int, window_s: float, mock: "MockProcess | None" = None, in_process_too: bool = False) -> dict:
+def compare(n_uavs: int, window_s: float, mock: MockProcess | None = None, in_process_too: bool = False) -> dict:
     """gs vs bare cflib on the same `n_uavs` simulated Crazyflies (a child process), one after the other.
     gs runs as configured by default (`radio.link_process: true`: cflib in a child process);
     `in_process_too` also runs gs with cflib in its own process (`gs_in_process`), for comparison."""
-    from drivers.crazyflie import toc_cache_dir
     from groundstation.config import load_config
+    from gs_drivers.cflib.link import toc_cache_dir
 
     logging.getLogger("cflib").setLevel(logging.ERROR)
     cfg = load_config(uavs=n_uavs)
@@ -149,19 +149,23 @@ def _hold(cfg, names):
 def _lateness_stats(late_s: list[float]) -> dict:
     a = np.asarray(late_s) * 1e3
     late = np.flatnonzero(a > 0.5 * DT_S * 1e3)
-    return {"late": int(len(late)), "p50_ms": float(np.percentile(a, 50)), "p99_ms": float(np.percentile(a, 99)),
-            "max_ms": float(a.max()), "late_at": [(int(k), round(float(a[k]), 1)) for k in late[:20]]}
+    return {
+        "late": int(len(late)),
+        "p50_ms": float(np.percentile(a, 50)),
+        "p99_ms": float(np.percentile(a, 99)),
+        "max_ms": float(a.max()),
+        "late_at": [(int(k), round(float(a[k]), 1)) for k in late[:20]],
+    }
 
 
 def run_gs(mock: MockProcess, cfg, names, window_s: float) -> dict:
-    from drivers.crazyflie import open_cflib_swarm
-    from groundstation.backends import RunContext
-    from groundstation.clock import RealClock
-    from groundstation.realtime import settle_heap
-    from groundstation.scheduler import Scheduler
-    from groundstation.types import SetpointBatch, SetpointKind
-
-    from groundstation.controller import ControlParams, control
+    from groundstation.core.clock import RealClock
+    from groundstation.core.controller import ControlParams, control
+    from groundstation.core.interfaces import RunContext
+    from groundstation.core.realtime import settle_heap
+    from groundstation.core.scheduler import Scheduler
+    from groundstation.core.types import SetpointBatch, SetpointKind
+    from gs_drivers.cflib.factory import open_cflib_swarm
 
     ctx = RunContext(cfg, RealClock())
     link = open_cflib_swarm({n: mock.uris[n] for n in names}, ctx)
@@ -205,16 +209,26 @@ def run_gs(mock: MockProcess, cfg, names, window_s: float) -> dict:
         link.close()
     state_hz = min((h1[n]["state_packets"] - h0[n]["state_packets"]) / wall for n in ok)
     sp_hz = min((sp1[n] - sp0[n]) / wall for n in ok)
-    return {"connected": len(ok), "connect_s": connect_s, "cpu_pct_per_uav": 100 * cpu / wall / len(ok),
-            "cpu_pct": 100 * cpu / wall, "tick_process_cpu_pct": 100 * tick_cpu / wall,
-            "link_process_cpu_pct": 100 * child_cpu / wall, "link_process": bool(link_pid),
-            "threads": threads, "threads_per_uav": (threads - 1) / len(ok),
-            "state_hz_min": state_hz, "setpoint_hz_min": sp_hz, **_lateness_stats(sched.timing.lateness_s),
-            "work_ms_p99": float(np.percentile(np.asarray(sched.timing.work_s), 99) * 1e3),
-            "work_ms_max": float(np.max(sched.timing.work_s) * 1e3),
-            "latency_p50_ms": latency["p50_ms"], "latency_p99_ms": latency["p99_ms"],
-            "sleep_loop": _lateness_stats(sleep_late),
-            "late_with_machine": machine_stalls(deadlines, sched.timing.lateness_s, sleeper, sleep_late)}
+    return {
+        "connected": len(ok),
+        "connect_s": connect_s,
+        "cpu_pct_per_uav": 100 * cpu / wall / len(ok),
+        "cpu_pct": 100 * cpu / wall,
+        "tick_process_cpu_pct": 100 * tick_cpu / wall,
+        "link_process_cpu_pct": 100 * child_cpu / wall,
+        "link_process": bool(link_pid),
+        "threads": threads,
+        "threads_per_uav": (threads - 1) / len(ok),
+        "state_hz_min": state_hz,
+        "setpoint_hz_min": sp_hz,
+        **_lateness_stats(sched.timing.lateness_s),
+        "work_ms_p99": float(np.percentile(np.asarray(sched.timing.work_s), 99) * 1e3),
+        "work_ms_max": float(np.max(sched.timing.work_s) * 1e3),
+        "latency_p50_ms": latency["p50_ms"],
+        "latency_p99_ms": latency["p99_ms"],
+        "sleep_loop": _lateness_stats(sleep_late),
+        "late_with_machine": machine_stalls(deadlines, sched.timing.lateness_s, sleeper, sleep_late),
+    }
 
 
 def _threads(pid: int) -> int:
@@ -227,7 +241,7 @@ def run_bare(mock: MockProcess, cfg, names, window_s: float, cache_dir: str) -> 
     from cflib.crazyflie.log import LogConfig
     from cflib.crazyflie.swarm import CachedCfFactory, Swarm
 
-    from drivers.crazyflie import _close_links, _init_cflib
+    from gs_drivers.cflib.link import _close_links, _init_cflib
 
     _init_cflib()
     uris = [mock.uris[n] for n in names]
@@ -240,6 +254,7 @@ def run_bare(mock: MockProcess, cfg, names, window_s: float, cache_dir: str) -> 
     def setup(scf):
         def on_state(ts, data, conf, uri=scf.cf.link_uri):
             counts[uri] += 1
+
         state = LogConfig("bare_state", 50)
         for v in ("x", "y", "z", "vx", "vy", "vz"):
             state.add_variable(f"stateEstimate.{v}", "float")
@@ -284,10 +299,18 @@ def run_bare(mock: MockProcess, cfg, names, window_s: float, cache_dir: str) -> 
         _close_links([scf.cf for scf in swarm._cfs.values()])  # side by side: Swarm closes one by one (~1 s each)
     state_hz = min((c1[u] - c0[u]) / wall for u in uris)
     sp_hz = min((sp1[n] - sp0[n]) / wall for n in names)
-    return {"connected": len(scfs), "cpu_pct_per_uav": 100 * cpu / wall / len(names), "cpu_pct": 100 * cpu / wall,
-            "threads": threads, "threads_per_uav": (threads - 1) / len(names), "state_hz_min": state_hz,
-            "setpoint_hz_min": sp_hz, **_lateness_stats(late), "sleep_loop": _lateness_stats(sleep_late),
-            "late_with_machine": machine_stalls(t_first + DT_S * np.arange(len(late)), late, sleeper, sleep_late)}
+    return {
+        "connected": len(scfs),
+        "cpu_pct_per_uav": 100 * cpu / wall / len(names),
+        "cpu_pct": 100 * cpu / wall,
+        "threads": threads,
+        "threads_per_uav": (threads - 1) / len(names),
+        "state_hz_min": state_hz,
+        "setpoint_hz_min": sp_hz,
+        **_lateness_stats(late),
+        "sleep_loop": _lateness_stats(sleep_late),
+        "late_with_machine": machine_stalls(t_first + DT_S * np.arange(len(late)), late, sleeper, sleep_late),
+    }
 
 
 def holds(r: dict) -> bool:
@@ -302,8 +325,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
     ladder = [int(x) for x in args.ladder.split(",")]
-    from drivers.crazyflie import toc_cache_dir
     from groundstation.config import load_config
+    from gs_drivers.cflib.link import toc_cache_dir
 
     n_max = max(ladder + [20])
     cfg = load_config(uavs=n_max)
@@ -311,15 +334,15 @@ def main(argv=None) -> int:
     mock = MockProcess(n_max)
     try:
         print(f"simulated Crazyflies: {n_max} in a child process; window {args.window_s} s; rate {RATE_HZ} Hz")
-        print("\nconnect time, gs driver, TOC cache warm (median of %d):" % args.repeats)
+        print(f"\nconnect time, gs driver, TOC cache warm (median of {args.repeats}):")
         print(f"{'N':>4} {'connect_s':>10}")
         run_gs(mock, cfg, names[:1], 0.1)  # warm the TOC cache
         for n in (1, 5, 20):
             times = []
             for _ in range(args.repeats):
-                from drivers.crazyflie import open_cflib_swarm
-                from groundstation.backends import RunContext
-                from groundstation.clock import RealClock
+                from groundstation.core.clock import RealClock
+                from groundstation.core.interfaces import RunContext
+                from gs_drivers.cflib.factory import open_cflib_swarm
 
                 link = open_cflib_swarm({k: mock.uris[k] for k in names[:n]}, RunContext(cfg, RealClock()))
                 t0 = time.monotonic()
@@ -331,21 +354,29 @@ def main(argv=None) -> int:
             print(f"{n:>4} {statistics.median(times):>10.3f}")
 
         print("\n20 Hz setpoints + 20 Hz state: gs vs bare cflib (same run, same simulated Crazyflies)")
-        hdr = (f"{'N':>4} {'who':>5} {'cpu%/uav':>9} {'late':>5} {'lat_p50_ms':>10} {'lat_p99_ms':>10} "
-               f"{'state_hz_min':>12} {'sp_hz_min':>10} {'holds':>6}")
+        hdr = (
+            f"{'N':>4} {'who':>5} {'cpu%/uav':>9} {'late':>5} {'lat_p50_ms':>10} {'lat_p99_ms':>10} "
+            f"{'state_hz_min':>12} {'sp_hz_min':>10} {'holds':>6}"
+        )
         print(hdr)
         best = {"gs": 0, "bare": 0}
         for n in ladder:
-            rows = {"gs": run_gs(mock, cfg, names[:n], args.window_s),
-                    "bare": run_bare(mock, cfg, names[:n], args.window_s, toc_cache_dir())}
+            rows = {
+                "gs": run_gs(mock, cfg, names[:n], args.window_s),
+                "bare": run_bare(mock, cfg, names[:n], args.window_s, toc_cache_dir()),
+            }
             for who, r in rows.items():
                 ok = holds(r)
                 if ok:
                     best[who] = max(best[who], n)
-                print(f"{n:>4} {who:>5} {r['cpu_pct_per_uav']:>9.2f} {r['late']:>5} {r['p50_ms']:>10.2f} "
-                      f"{r['p99_ms']:>10.2f} {r['state_hz_min']:>12.2f} {r['setpoint_hz_min']:>10.2f} "
-                      f"{'yes' if ok else 'no':>6}")
-        print(f"\nlargest N holding 20 Hz with zero late ticks (of {ladder}): gs {best['gs']}, bare cflib {best['bare']}")
+                print(
+                    f"{n:>4} {who:>5} {r['cpu_pct_per_uav']:>9.2f} {r['late']:>5} {r['p50_ms']:>10.2f} "
+                    f"{r['p99_ms']:>10.2f} {r['state_hz_min']:>12.2f} {r['setpoint_hz_min']:>10.2f} "
+                    f"{'yes' if ok else 'no':>6}"
+                )
+        print(
+            f"\nlargest N holding 20 Hz with zero late ticks (of {ladder}): gs {best['gs']}, bare cflib {best['bare']}"
+        )
         print(f"mock server CPU over the whole run: {mock.ask('cpu'):.1f} s")
     finally:
         mock.stop()

@@ -1,6 +1,6 @@
 """Benchmark: target estimator method vs error and lag on the simulated Turtlebot3.
 
-Drives the simulated TB3 (drivers/simtarget/odometry.py: truth + sensor + network model, the same
+Drives the simulated TB3 (drivers/sim/turtlebot/odometry.py: truth + sensor + network model, the same
 code the rosbridge server runs) along a looped profile offline, feeds every delivered /odom sample
 to each estimator, queries at 20 Hz on the station clock, and compares with the truth at the query
 time. "steady" = more than 0.5 s after a (v, ω) switch (a switch makes the true tangential
@@ -20,13 +20,20 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from drivers.simtarget.odometry import estimate_along, simulate_odometry  # noqa: E402
-from groundstation.profiles import BUILTIN_PROFILES  # noqa: E402
-from groundstation.target_estimator import EstimatorParams  # noqa: E402
+from groundstation.core.profiles import BUILTIN_PROFILES  # noqa: E402
+from groundstation.core.target_estimator import EstimatorParams  # noqa: E402
+from gs_drivers.sim.turtlebot.odometry import estimate_along, simulate_odometry  # noqa: E402
 
 # The reference notes' mixed profile: straight, curves both ways, a tight turn, a stop.
-NOTES_PROFILE = [[0.15, 0, 4], [0.15, 0.5, 10], [0.2, -0.4, 8], [0.1, 1.0, 6], [0.22, 0.2, 8], [0.05, -1.5, 5],
-                 [0, 0, 2]]
+NOTES_PROFILE = [
+    [0.15, 0, 4],
+    [0.15, 0.5, 10],
+    [0.2, -0.4, 8],
+    [0.1, 1.0, 6],
+    [0.22, 0.2, 8],
+    [0.05, -1.5, 5],
+    [0, 0, 2],
+]
 
 METHODS = [
     ("fd_pos (2nd difference of position)", EstimatorParams(method="fd_pos", pair_average=False)),
@@ -54,7 +61,7 @@ def truth_arrays(run, times):
 
 
 def rms(err):
-    return float(np.sqrt(np.mean(np.sum(err ** 2, axis=1))))
+    return float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
 
 
 def main(argv=None) -> int:
@@ -68,8 +75,10 @@ def main(argv=None) -> int:
     run = simulate_odometry(profile, args.duration, args.noise, seed=args.seed, loop=True)
     total = profile[:, 2].sum()
     switches = np.concatenate([[0.0], np.cumsum(profile[:, 2])[:-1]])
-    print(f"profile {args.profile}, {args.duration:.0f} s looped, noise {args.noise}, seed {args.seed}, "
-          f"20 Hz queries; {len(run.deliveries)} /odom samples")
+    print(
+        f"profile {args.profile}, {args.duration:.0f} s looped, noise {args.noise}, seed {args.seed}, "
+        f"20 Hz queries; {len(run.deliveries)} /odom samples"
+    )
     lags = np.arange(0.0, MAX_LAG_S + 1e-9, 0.01)
     rows = []
     for label, params in METHODS:

@@ -1,4 +1,4 @@
-"""Regenerate groundstation/logproto/gs_log.proto from the spec in groundstation/logproto.
+"""Regenerate groundstation/record/logproto/gs_log.proto from the spec in groundstation/record/logproto.
 
 The log's message classes are built at run time from that spec (no protoc needed); this file is
 the human-readable form. Run: python tools/gen_logproto.py
@@ -6,9 +6,9 @@ the human-readable form. Run: python tools/gen_logproto.py
 
 from pathlib import Path
 
-from groundstation.logproto import proto_text
+from groundstation.record.logproto import proto_text
 
 if __name__ == "__main__":
-    out = Path(__file__).resolve().parents[1] / "groundstation" / "logproto" / "gs_log.proto"
+    out = Path(__file__).resolve().parents[1] / "groundstation" / "record" / "logproto" / "gs_log.proto"
     out.write_text(proto_text())
     print(f"wrote {out}")

@@ -21,16 +21,18 @@ import types
 
 import pytest
 
-from groundstation.backends import RunContext
-from groundstation.clock import RealClock
 from groundstation.config import load_config
+from groundstation.core.clock import RealClock
+from groundstation.core.interfaces import RunContext
 
 pytestmark = pytest.mark.hardware
 
 URIS = [u.strip() for u in os.environ.get("GS_RADIO_URIS", "").split(",") if u.strip()]
 if not URIS:
-    pytest.skip("hardware tier: set GS_RADIO_URIS to comma-separated radio:// URIs of Crazyflies on the bench",
-                allow_module_level=True)
+    pytest.skip(
+        "hardware tier: set GS_RADIO_URIS to comma-separated radio:// URIs of Crazyflies on the bench",
+        allow_module_level=True,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +44,7 @@ def lab_config():
 
 @pytest.fixture
 def link(lab_config):
-    from drivers.crazyflie import open_cflib_swarm
+    from gs_drivers.cflib.factory import open_cflib_swarm
 
     ctx = RunContext(lab_config, RealClock())
     link = open_cflib_swarm({n: u.uri for n, u in lab_config.uavs.items()}, ctx)
@@ -51,8 +53,8 @@ def link(lab_config):
 
 
 def test_every_crazyflie_on_the_bench_connects_and_reports_its_preflight_facts(link, lab_config):
-    from groundstation.bench import _wait_preflight
-    from groundstation.safety import preflight_checks
+    from groundstation.apps.bench import _wait_preflight
+    from groundstation.core.safety import preflight_checks
 
     errors = link.connect(lab_config.mission.connect_timeout_s)
     assert all(e is None for e in errors.values()), errors
@@ -64,7 +66,7 @@ def test_every_crazyflie_on_the_bench_connects_and_reports_its_preflight_facts(l
 
 
 def test_the_bench_passes_with_the_motors_off(lab_config, tmp_path):
-    from groundstation.bench import run_bench
+    from groundstation.apps.bench import run_bench
 
     code = run_bench(lab_config, 5.0, tmp_path)
     report = json.loads((tmp_path / "bench.json").read_text())

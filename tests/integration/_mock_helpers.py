@@ -30,7 +30,7 @@ def open_raw_cf(uri: str, rw_cache: str | None = None, timeout_s: float = CONNEC
     """A plain cflib Crazyflie, fully connected (all params read), or raise AssertionError."""
     from cflib.crazyflie import Crazyflie
 
-    from drivers.crazyflie import _init_cflib
+    from gs_drivers.cflib.link import _init_cflib
 
     _init_cflib()
     cf = Crazyflie(rw_cache=rw_cache)

@@ -3,11 +3,11 @@ prints the number of ticks handed to the recorder after each one, until it is ki
 
 import sys
 
-from groundstation.clock import RealClock
 from groundstation.config import load_config
-from groundstation.recording import open_recorder
-from groundstation.synthetic_log import names_for, synthetic_records
-from groundstation.trace import TickRecord
+from groundstation.core.clock import RealClock
+from groundstation.record.mcap_log import open_recorder
+from groundstation.record.synthetic import names_for, synthetic_records
+from groundstation.record.trace import TickRecord
 
 
 def main(path: str, n_uav: int, n_ticks: int) -> None:

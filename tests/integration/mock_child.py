@@ -12,19 +12,21 @@ import sys
 import threading
 import time
 
-from drivers.simcf.mock import start_mock
 from groundstation.config import load_config
+from gs_drivers.sim.crazyflie.mock import start_mock
 
 
 def main(n_uavs: int, max_s: float) -> None:
     cfg = load_config(uavs=n_uavs, overrides=["sim.seed=7"])
     mock = start_mock(cfg, base_port=0)
-    print(json.dumps({"uris": mock.uris, "initial_pos_m": {n: list(cfg.uavs[n].initial_pos_m) for n in mock.names}}),
-          flush=True)
+    print(
+        json.dumps({"uris": mock.uris, "initial_pos_m": {n: list(cfg.uavs[n].initial_pos_m) for n in mock.names}}),
+        flush=True,
+    )
     closed = threading.Event()
     threading.Thread(target=lambda: (sys.stdin.read(), closed.set()), daemon=True).start()
     fleet = mock.server.fleet
-    from drivers.simcf import crtp
+    from gs_drivers.sim.crazyflie import crtp
 
     seen = {n: {"leveled": False, "cutoff": False, "land": False, "motors_off": True} for n in mock.names}
     deadline = time.monotonic() + max_s
@@ -35,18 +37,35 @@ def main(n_uavs: int, max_s: float) -> None:
                 last_sp = float(fleet.sp_time[i])
                 z = float(fleet.pos[i, 2])
             sp = st["last_setpoint"]
-            state = {"leveled": st["leveled"], "cutoff": st["locked"] and not st["motors_on"],
-                     "land": isinstance(sp, crtp.HlCommand) and sp.cmd == crtp.HL_LAND_2,
-                     "motors_off": not st["motors_on"]}
+            state = {
+                "leveled": st["leveled"],
+                "cutoff": st["locked"] and not st["motors_on"],
+                "land": isinstance(sp, crtp.HlCommand) and sp.cmd == crtp.HL_LAND_2,
+                "motors_off": not st["motors_on"],
+            }
             for key, on in state.items():
                 if on and not seen[n][key]:
-                    print(json.dumps({"t": time.monotonic(), "uav": n, "event": key, "last_setpoint_t": last_sp,
-                                      "z_m": z}), flush=True)
+                    print(
+                        json.dumps(
+                            {"t": time.monotonic(), "uav": n, "event": key, "last_setpoint_t": last_sp, "z_m": z}
+                        ),
+                        flush=True,
+                    )
                 seen[n][key] = on
         time.sleep(0.005)
     for i, n in enumerate(mock.names):
-        print(json.dumps({"t": time.monotonic(), "uav": n, "event": "final", "z_m": float(mock.true_positions()[i, 2]),
-                          "motors_on": mock.stats(n)["motors_on"]}), flush=True)
+        print(
+            json.dumps(
+                {
+                    "t": time.monotonic(),
+                    "uav": n,
+                    "event": "final",
+                    "z_m": float(mock.true_positions()[i, 2]),
+                    "motors_on": mock.stats(n)["motors_on"],
+                }
+            ),
+            flush=True,
+        )
     mock.stop()
 
 

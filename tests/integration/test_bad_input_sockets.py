@@ -18,13 +18,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from drivers.simcf import crtp
-from drivers.simcf.mock import start_mock
-from drivers.target.client import RosbridgeTarget
-from drivers.target.ros_json import OdomSample, odom_to_ros
-from groundstation.cli import main
-from groundstation.clock import RealClock
+from groundstation.apps.cli import main
 from groundstation.config import load_config
+from groundstation.core.clock import RealClock
+from gs_drivers.rosbridge.client import RosbridgeTarget
+from gs_drivers.rosbridge.ros_json import OdomSample, odom_to_ros
+from gs_drivers.sim.crazyflie import crtp
+from gs_drivers.sim.crazyflie.mock import start_mock
 from tests.integration._mock_helpers import mock_config, open_raw_cf, wait_until
 
 pytestmark = pytest.mark.integration
@@ -32,6 +32,7 @@ CLOCK = RealClock()
 
 
 # --- CRTP to the simulated Crazyflie ---------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def cf_mock():
@@ -52,7 +53,7 @@ def _echo(sock) -> bool:
     while time.monotonic() < deadline:
         try:
             data = sock.recv(64)
-        except socket.timeout:
+        except TimeoutError:
             return False
         if data[1:] == b"ping":
             return True
@@ -60,8 +61,12 @@ def _echo(sock) -> bool:
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(packet=st.one_of(st.binary(max_size=64),
-                        st.tuples(st.integers(0, 255), st.binary(max_size=3)).map(lambda t: bytes([t[0]]) + t[1])))
+@given(
+    packet=st.one_of(
+        st.binary(max_size=64),
+        st.tuples(st.integers(0, 255), st.binary(max_size=3)).map(lambda t: bytes([t[0]]) + t[1]),
+    )
+)
 def test_random_and_truncated_crtp_packets_never_stop_the_simulated_crazyflie(cf_mock, packet):
     mock, sock = cf_mock
     sock.send(packet)
@@ -86,6 +91,7 @@ def test_after_a_flood_of_garbage_the_simulated_crazyflie_counts_it_and_still_se
 
 
 # --- rosbridge frames to the odometry client ------------------------------------------------------
+
 
 class FakeBridge:
     """A rosbridge-like websocket server on 127.0.0.1 that answers a subscribe with `frames` (text or
@@ -143,21 +149,26 @@ def _bad_frames(seed=3):
     def rand_json(depth=0):
         kinds = ["n", "s", "b", "null"] + (["l", "d"] if depth < 3 else [])
         k = rng.choice(kinds)
-        return {"n": lambda: rng.uniform(-1e300, 1e300), "s": lambda: "x" * rng.randrange(5), "b": lambda: True,
-                "null": lambda: None, "l": lambda: [rand_json(depth + 1) for _ in range(rng.randrange(3))],
-                "d": lambda: {str(rng.randrange(9)): rand_json(depth + 1) for _ in range(rng.randrange(3))}}[k]()
+        return {
+            "n": lambda: rng.uniform(-1e300, 1e300),
+            "s": lambda: "x" * rng.randrange(5),
+            "b": lambda: True,
+            "null": lambda: None,
+            "l": lambda: [rand_json(depth + 1) for _ in range(rng.randrange(3))],
+            "d": lambda: {str(rng.randrange(9)): rand_json(depth + 1) for _ in range(rng.randrange(3))},
+        }[k]()
 
-    frames = [json.dumps(rand_json()) for _ in range(30)]                           # random JSON
+    frames = [json.dumps(rand_json()) for _ in range(30)]  # random JSON
     frames += [json.dumps({"op": "publish", "topic": "/odom", "msg": rand_json()}) for _ in range(30)]
     frames += ["{not json", "", "[]", "null", b"\x00\x01binary", json.dumps({"op": 7})]
     wrong = json.loads(json.dumps(good))
-    wrong["pose"]["pose"]["position"]["x"] = "1.0"                                  # wrong type
+    wrong["pose"]["pose"]["position"]["x"] = "1.0"  # wrong type
     nan = json.dumps({"op": "publish", "topic": "/odom", "msg": good}).replace('"x": 0.0', '"x": NaN', 1)
     big_int = json.dumps({"op": "publish", "topic": "/odom", "msg": good}).replace('"x": 0.0', '"x": 1' + "0" * 400, 1)
     frames += [json.dumps({"op": "publish", "topic": "/odom", "msg": wrong}), nan, big_int]
-    frames += ["[" * 100_000 + "]" * 100_000]                                       # deep nesting
+    frames += ["[" * 100_000 + "]" * 100_000]  # deep nesting
     frames += [json.dumps({"op": "publish", "topic": "/odom", "msg": good, "pad": "x" * 5_000_000})]  # 5 MB
-    frames += [json.dumps({"op": "fragment", "id": "f", "num": 0, "total": 10 ** 9, "data": "{"})]
+    frames += [json.dumps({"op": "fragment", "id": "f", "num": 0, "total": 10**9, "data": "{"})]
     return frames
 
 
@@ -181,18 +192,20 @@ def test_random_wrongly_typed_nan_and_huge_rosbridge_frames_are_counted_drops_an
 
 
 def test_a_frame_beyond_the_clients_size_limit_drops_the_connection_and_the_client_reconnects():
-    bridge = FakeBridge([json.dumps({"op": "publish", "topic": "/odom", "pad": "x" * (2 ** 24 + 10)})])
+    bridge = FakeBridge([json.dumps({"op": "publish", "topic": "/odom", "pad": "x" * (2**24 + 10)})])
     cfg = load_config(overrides=["target.drive=none"])
     client = RosbridgeTarget(bridge.url, cfg.target, CLOCK).open(timeout_s=3.0)
     try:
-        assert wait_until(lambda: client.health()["reconnects"] >= 1 and client.state(CLOCK.now()).valid, 15.0), \
+        assert wait_until(lambda: client.health()["reconnects"] >= 1 and client.state(CLOCK.now()).valid, 15.0), (
             client.health()
+        )
     finally:
         client.close()
         bridge.stop()
 
 
 # --- unreachable URIs ------------------------------------------------------------------------------
+
 
 def _free_port(kind=socket.SOCK_DGRAM) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
@@ -209,10 +222,12 @@ def _run_cli(argv):
 
 def test_crazyflie_uris_nobody_serves_end_the_flight_before_takeoff_with_exit_1(tmp_path):
     conf = tmp_path / "c.yaml"
-    conf.write_text("version: 1\nuavs:\n"
-                    f"  cf1: {{uri: 'udp://127.0.0.1:{_free_port()}', initial_pos_m: [0, 0, 0]}}\n"
-                    f"  cf2: {{uri: 'udp://127.0.0.1:{_free_port()}', initial_pos_m: [0.6, 0, 0]}}\n"
-                    "mission: {connect_timeout_s: 3}\n")
+    conf.write_text(
+        "version: 1\nuavs:\n"
+        f"  cf1: {{uri: 'udp://127.0.0.1:{_free_port()}', initial_pos_m: [0, 0, 0]}}\n"
+        f"  cf2: {{uri: 'udp://127.0.0.1:{_free_port()}', initial_pos_m: [0.6, 0, 0]}}\n"
+        "mission: {connect_timeout_s: 3}\n"
+    )
     t0 = time.monotonic()
     code, err = _run_cli(["fly", "--quiet", "--config", str(conf), "--out", str(tmp_path / "o"), "--duration", "2"])
     assert code == 1 and "Traceback" not in err
@@ -221,14 +236,32 @@ def test_crazyflie_uris_nobody_serves_end_the_flight_before_takeoff_with_exit_1(
     assert time.monotonic() - t0 < 20
 
 
-@pytest.mark.parametrize("source,needle", [
-    (lambda: f"ws://127.0.0.1:{_free_port(socket.SOCK_STREAM)}", "127.0.0.1"),
-    (lambda: "bogus://robot", "bogus"),
-])
+@pytest.mark.parametrize(
+    "source,needle",
+    [
+        (lambda: f"ws://127.0.0.1:{_free_port(socket.SOCK_STREAM)}", "127.0.0.1"),
+        (lambda: "bogus://robot", "bogus"),
+    ],
+)
 def test_an_unreachable_or_unknown_target_source_is_one_error_line_and_exit_2(tmp_path, source, needle):
-    code, err = _run_cli(["fly", "--quiet", "--uavs", "2", "--out", str(tmp_path / "o"), "--duration", "2",
-                          "--set", "mock.base_port=0", "--set", f"target.source={source()}",
-                          "--set", "target.connect_timeout_s=1"])
+    code, err = _run_cli(
+        [
+            "fly",
+            "--quiet",
+            "--uavs",
+            "2",
+            "--out",
+            str(tmp_path / "o"),
+            "--duration",
+            "2",
+            "--set",
+            "mock.base_port=0",
+            "--set",
+            f"target.source={source()}",
+            "--set",
+            "target.connect_timeout_s=1",
+        ]
+    )
     lines = [ln for ln in err.splitlines() if ln.startswith("gs: error:")]
     assert code == 2 and len(lines) == 1 and needle in lines[0] and "Traceback" not in err, err
 
@@ -236,8 +269,9 @@ def test_an_unreachable_or_unknown_target_source_is_one_error_line_and_exit_2(tm
 @pytest.mark.parametrize("uri", ["bogus://cf1", "radio://0/80/2M/E7E7E7E7", "udp://not a host:x"])
 def test_a_malformed_or_unknown_crazyflie_uri_is_refused_without_a_traceback(tmp_path, uri):
     conf = tmp_path / "c.yaml"
-    conf.write_text(f"version: 1\nuavs:\n  cf1: {{uri: '{uri}', initial_pos_m: [0, 0, 0]}}\n"
-                    "mission: {connect_timeout_s: 2}\n")
+    conf.write_text(
+        f"version: 1\nuavs:\n  cf1: {{uri: '{uri}', initial_pos_m: [0, 0, 0]}}\nmission: {{connect_timeout_s: 2}}\n"
+    )
     code, err = _run_cli(["fly", "--quiet", "--config", str(conf), "--out", str(tmp_path / "o"), "--duration", "1"])
     assert code in (1, 2) and "Traceback" not in err, err
     if code == 2:

@@ -14,11 +14,11 @@ import types
 import numpy as np
 import pytest
 
-from drivers.crazyflie import open_cflib_swarm
-from drivers.simcf.mock import start_mock
-from groundstation.backends import RunContext
-from groundstation.bench import run_bench
-from groundstation.clock import RealClock
+from groundstation.apps.bench import run_bench
+from groundstation.core.clock import RealClock
+from groundstation.core.interfaces import RunContext
+from gs_drivers.cflib.factory import open_cflib_swarm
+from gs_drivers.sim.crazyflie.mock import start_mock
 from tests.integration._mock_helpers import CONNECT_TIMEOUT_S, mock_config, wait_until
 
 pytestmark = pytest.mark.integration
@@ -99,7 +99,9 @@ def test_the_bench_through_configured_udp_uris_never_turns_the_motors_on(tmp_pat
     with start_mock(cfg, base_port=0) as mock:
         lab = _with_uris(cfg, mock.uris)  # given URIs: run_bench starts no simulator of its own
         result = {}
-        runner = threading.Thread(target=lambda: result.setdefault("code", run_bench(lab, BENCH_S, tmp_path, quiet=True)))
+        runner = threading.Thread(
+            target=lambda: result.setdefault("code", run_bench(lab, BENCH_S, tmp_path, quiet=True))
+        )
         runner.start()
         motors_seen = set()
         while runner.is_alive():

@@ -9,9 +9,9 @@ import math
 
 import pytest
 
-from groundstation import campaign as c
-from groundstation.cli import run_sim
-from groundstation.metrics import summarize
+from groundstation.analysis.metrics import summarize
+from groundstation.apps import campaign as c
+from groundstation.apps.cli import run_sim
 
 pytestmark = pytest.mark.integration
 
@@ -36,8 +36,19 @@ def test_a_campaign_on_two_processes_writes_one_row_per_run_and_the_report(campa
     rows = _rows(out / "runs.csv")
     assert [int(r["index"]) for r in rows] == list(range(RUNS))
     assert list(rows[0]) == c.COLUMNS
-    for col in ("collisions", "min_separation_m", "tracking_error_rms_m", "converged_at_s",
-                "reconfiguration_s", "failure_detected", "completed", "seed", "n_uavs", "loss", "latency_ms"):
+    for col in (
+        "collisions",
+        "min_separation_m",
+        "tracking_error_rms_m",
+        "converged_at_s",
+        "reconfiguration_s",
+        "failure_detected",
+        "completed",
+        "seed",
+        "n_uavs",
+        "loss",
+        "latency_ms",
+    ):
         assert col in rows[0]
     assert all(r["error"] == "" for r in rows)
     assert all(float(r["min_separation_m"]) > 0 for r in rows)
@@ -70,8 +81,7 @@ def test_the_report_rebuilds_identically_from_runs_csv(campaign):
 def test_the_dask_executor_on_a_local_cluster_gives_identical_rows(campaign, tmp_path):
     pytest.importorskip("distributed")
     out, _, _ = campaign
-    c.run_campaign(RUNS, seed=SEED, jobs=2, out_dir=tmp_path, duration_s=DURATION_S, executor="dask",
-                   progress=None)
+    c.run_campaign(RUNS, seed=SEED, jobs=2, out_dir=tmp_path, duration_s=DURATION_S, executor="dask", progress=None)
     a, b = _rows(out / "runs.csv"), _rows(tmp_path / "runs.csv")
     for ra, rb in zip(a, b, strict=True):
         ra.pop("wall_s"), rb.pop("wall_s")
@@ -80,12 +90,14 @@ def test_the_dask_executor_on_a_local_cluster_gives_identical_rows(campaign, tmp
 
 def test_a_break_map_writes_its_grid_and_heat_map(tmp_path):
     panels = ((("mock.faults.latency_ms", (0, 300)), ("controller.k2", (1.0,))),)
-    bm = c.run_break_map(tmp_path, panels=panels, seeds=1, seed=SEED, jobs=1, executor="serial",
-                         progress=None, duration_s=DURATION_S)
+    bm = c.run_break_map(
+        tmp_path, panels=panels, seeds=1, seed=SEED, jobs=1, executor="serial", progress=None, duration_s=DURATION_S
+    )
     cells = bm["panels"][0]["cells"]
     assert [[cell["x"] for cell in line] for line in cells] == [[0, 300]]
-    assert all(cell["runs"] == 1 and cell["errors"] == 0 and math.isfinite(cell["min_separation_m"])
-               for cell in cells[0])
+    assert all(
+        cell["runs"] == 1 and cell["errors"] == 0 and math.isfinite(cell["min_separation_m"]) for cell in cells[0]
+    )
     assert json.loads((tmp_path / "break_map.json").read_text())["panels"][0]["y_key"] == "controller.k2"
     assert (tmp_path / "figures" / "break_map.png").stat().st_size > 10_000
     rows = _rows(tmp_path / "break_map.csv")

@@ -12,14 +12,14 @@ import time
 import numpy as np
 import pytest
 
-from drivers.crazyflie import open_cflib_swarm
-from drivers.simcf import crtp
-from drivers.simcf.mock import start_mock
-from drivers.simcf.toc import LOG_TOC_CRC, PARAM_TOC_CRC
-from groundstation.backends import RunContext
-from groundstation.clock import RealClock
-from groundstation.errors import NotSupportedError
-from groundstation.types import FailMode, SetpointBatch, SetpointKind
+from groundstation.core.clock import RealClock
+from groundstation.core.errors import NotSupportedError
+from groundstation.core.interfaces import RunContext
+from groundstation.core.types import FailMode, SetpointBatch, SetpointKind
+from gs_drivers.cflib.factory import open_cflib_swarm
+from gs_drivers.sim.crazyflie import crtp
+from gs_drivers.sim.crazyflie.mock import start_mock
+from gs_drivers.sim.crazyflie.toc import LOG_TOC_CRC, PARAM_TOC_CRC
 from tests.integration._mock_helpers import CONNECT_TIMEOUT_S, mock_config, open_raw_cf, wait_until
 
 pytestmark = pytest.mark.integration
@@ -76,6 +76,7 @@ def _last(mock, name, kind):
         sp = mock.stats(name)["last_setpoint"]
         matches = sp == kind if isinstance(kind, str) else isinstance(sp, kind)
         return sp if matches else None
+
     return check
 
 
@@ -170,8 +171,9 @@ def test_every_setpoint_type_is_decoded_as_the_firmware_would(make_mock, raw_cfs
     sp = wait_until(_last(mock, "cf1", crtp.PositionSetpoint), 2.0) and _last(mock, "cf1", crtp.PositionSetpoint)()
     assert sp.pos_m == pytest.approx((1.0, -2.0, 0.5)) and sp.yaw_deg == 90.0
 
-    c.send_full_state_setpoint([0.1234, -0.5, 0.75], [0.2, -0.1, 0.05], [0.5, 0.0, -0.25],
-                               [0.0, 0.0, 0.3827, 0.9239], 0.0, 0.0, 0.5)
+    c.send_full_state_setpoint(
+        [0.1234, -0.5, 0.75], [0.2, -0.1, 0.05], [0.5, 0.0, -0.25], [0.0, 0.0, 0.3827, 0.9239], 0.0, 0.0, 0.5
+    )
     assert wait_until(_last(mock, "cf1", crtp.FullStateSetpoint), 2.0)
     sp = _last(mock, "cf1", crtp.FullStateSetpoint)()
     assert sp.pos_m == pytest.approx((0.123, -0.5, 0.75))  # cflib truncates to mm
@@ -194,7 +196,7 @@ def test_every_setpoint_type_is_decoded_as_the_firmware_would(make_mock, raw_cfs
     assert wait_until(_last(mock, "cf1", "notify_setpoint_stop"), 2.0)
 
     def hl_cmd(cmd):
-        return lambda: (isinstance(s := mock.stats("cf1")["last_setpoint"], crtp.HlCommand) and s.cmd == cmd and s)
+        return lambda: isinstance(s := mock.stats("cf1")["last_setpoint"], crtp.HlCommand) and s.cmd == cmd and s
 
     hl.takeoff(0.5, 2.0, yaw=1.0)
     assert wait_until(hl_cmd(crtp.HL_TAKEOFF_2), 2.0)
@@ -307,7 +309,7 @@ def test_injected_packet_loss_drops_about_that_share_of_streamed_packets(make_mo
 
 
 def test_a_timed_mock_event_sets_its_fault_at_its_time(make_mock):
-    _, mock = make_mock(2, ['mock.events=[{t_s: 0.3, uav: cf2, fault: battery_drain_v_per_min, value: 60.0}]'])
+    _, mock = make_mock(2, ["mock.events=[{t_s: 0.3, uav: cf2, fault: battery_drain_v_per_min, value: 60.0}]"])
     t0 = time.monotonic()
     assert wait_until(lambda: mock.faults("cf2")["battery_drain_v_per_min"] == 60.0, 3.0)
     assert time.monotonic() - t0 > 0.2

@@ -10,8 +10,20 @@ pytestmark = pytest.mark.integration
 
 
 def bench(tmp_path, *sets):
-    argv = [sys.executable, "-m", "groundstation.cli", "bench", "--uavs", "2", "--duration", "2", "--out",
-            str(tmp_path), "--set", "mock.base_port=0"]
+    argv = [
+        sys.executable,
+        "-m",
+        "groundstation.apps.cli",
+        "bench",
+        "--uavs",
+        "2",
+        "--duration",
+        "2",
+        "--out",
+        str(tmp_path),
+        "--set",
+        "mock.base_port=0",
+    ]
     for s in sets:
         argv += ["--set", s]
     return subprocess.run(argv, capture_output=True, text=True, timeout=90)

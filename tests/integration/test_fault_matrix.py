@@ -25,8 +25,8 @@ import numpy as np
 import pytest
 import yaml
 
-from groundstation.cli import main
-from groundstation.recording import read_log
+from groundstation.apps.cli import main
+from groundstation.record.mcap_log import read_log
 from tests.integration._mock_helpers import mock_config, wait_until
 
 pytestmark = pytest.mark.integration
@@ -37,26 +37,44 @@ TICK_S = 0.05
 
 # Table order (and the rows other tests prove, with what they assert).
 ORDER = [
-    "link silent mid-track", "link refused at connect", "link refused mid-track", "one UAV never connects",
-    "two UAVs fail at once", "UAV fails during takeoff", "UAV fails during landing", "battery critical",
-    "motors fail (UAV drops)", "estimator NaN", "estimator drift", "odometry stall (hold)",
-    "odometry loss (land all)", "odometry clock jump", "gs gets SIGINT", "gs gets SIGTERM", "gs gets SIGKILL",
+    "link silent mid-track",
+    "link refused at connect",
+    "link refused mid-track",
+    "one UAV never connects",
+    "two UAVs fail at once",
+    "UAV fails during takeoff",
+    "UAV fails during landing",
+    "battery critical",
+    "motors fail (UAV drops)",
+    "estimator NaN",
+    "estimator drift",
+    "odometry stall (hold)",
+    "odometry loss (land all)",
+    "odometry clock jump",
+    "gs gets SIGINT",
+    "gs gets SIGTERM",
+    "gs gets SIGKILL",
     "gs gets SIGKILL, cflib in gs's process",
 ]
 REFERENCED = {
     "gs gets SIGINT": dict(
-        detection="next tick (signal handler)", outcome="every UAV lands; exit 130; links and log closed",
+        detection="next tick (signal handler)",
+        outcome="every UAV lands; exit 130; links and log closed",
         sees="`gs: SIGINT: landing every UAV (again to kill the motors)`",
         log="`operator: land all`, then `<uav>: tracking -> landing`; last phase `land`; summary `signals: [SIGINT]`",
-        test="test_fly_signals.py::test_a_stop_signal_during_tracking_lands_every_uav_and_closes_the_log[SIGINT]"),
+        test="test_fly_signals.py::test_a_stop_signal_during_tracking_lands_every_uav_and_closes_the_log[SIGINT]",
+    ),
     "gs gets SIGTERM": dict(
-        detection="next tick (signal handler)", outcome="every UAV lands; exit 143; links and log closed",
+        detection="next tick (signal handler)",
+        outcome="every UAV lands; exit 143; links and log closed",
         sees="`gs: SIGTERM: landing every UAV (again to kill the motors)`",
         log="as SIGINT, summary `signals: [SIGTERM]`",
-        test="test_fly_signals.py::test_a_stop_signal_during_tracking_lands_every_uav_and_closes_the_log[SIGTERM]"),
+        test="test_fly_signals.py::test_a_stop_signal_during_tracking_lands_every_uav_and_closes_the_log[SIGTERM]",
+    ),
 }
-HEADER = ("| fault | injected | detection time | outcome | operator sees | log says | test |\n"
-          "|---|---|---|---|---|---|---|\n")
+HEADER = (
+    "| fault | injected | detection time | outcome | operator sees | log says | test |\n|---|---|---|---|---|---|---|\n"
+)
 
 
 def _cell(text) -> str:
@@ -82,8 +100,23 @@ def matrix():
     yield rows
     old = _old_rows()
     for fault, r in REFERENCED.items():
-        rows.setdefault(fault, "| " + " | ".join(_cell(c) for c in (
-            fault, "(see test)", r["detection"], r["outcome"], r["sees"], r["log"], r["test"] + " (referenced)")) + " |")
+        rows.setdefault(
+            fault,
+            "| "
+            + " | ".join(
+                _cell(c)
+                for c in (
+                    fault,
+                    "(see test)",
+                    r["detection"],
+                    r["outcome"],
+                    r["sees"],
+                    r["log"],
+                    r["test"] + " (referenced)",
+                )
+            )
+            + " |",
+        )
     body = "".join((rows.get(f) or old.get(f) or f"| {f} | not run | | | | | |") + "\n" for f in ORDER)
     if os.environ.get("GS_WRITE_FAULT_MATRIX") != "1":
         return
@@ -94,12 +127,19 @@ def matrix():
         "injected into a real-time `gs fly` on the mock (real cflib over loopback UDP, the rosbridge client\n"
         "over a real websocket). Times are seconds; the detection time runs from the fault to the event\n"
         "that reports it, measured on this run (20 Hz ticks, so ±0.05 s). Faults are timed from tracking\n"
-        "start (`mock.events`, `target.sim_server.events`).\n\n" + HEADER + body)
+        "start (`mock.events`, `target.sim_server.events`).\n\n" + HEADER + body
+    )
 
 
 def add_row(matrix, request, fault, injected, detection, outcome, sees, log):
-    matrix[fault] = "| " + " | ".join(_cell(c) for c in (
-        fault, injected, detection, outcome, sees, log, f"test_fault_matrix.py::{request.node.name}")) + " |"
+    matrix[fault] = (
+        "| "
+        + " | ".join(
+            _cell(c)
+            for c in (fault, injected, detection, outcome, sees, log, f"test_fault_matrix.py::{request.node.name}")
+        )
+        + " |"
+    )
 
 
 class Run:
@@ -129,8 +169,21 @@ class Run:
 
 def fly(tmp_path, *argv, uavs=3, duration=6.0) -> Run:
     out = tmp_path / "run"
-    code = main(["fly", "--quiet", "--out", str(out), "--set", "mock.base_port=0", "--uavs", str(uavs),
-                 "--duration", str(duration), *argv])
+    code = main(
+        [
+            "fly",
+            "--quiet",
+            "--out",
+            str(out),
+            "--set",
+            "mock.base_port=0",
+            "--uavs",
+            str(uavs),
+            "--duration",
+            str(duration),
+            *argv,
+        ]
+    )
     return Run(code, out)
 
 
@@ -139,21 +192,30 @@ def events_arg(*events) -> list[str]:
 
 
 def target_events_arg(*events) -> list[str]:
-    return ["--set", "target.sim_server.events=" + json.dumps([dict(zip(("t_s", "fault", "value"), e)) for e in events])]
+    return [
+        "--set",
+        "target.sim_server.events=" + json.dumps([dict(zip(("t_s", "fault", "value"), e)) for e in events]),
+    ]
 
 
 def fly_config(tmp_path, uris: dict, initial: dict, extra: dict | None = None) -> Path:
     """A config file that points gs fly at Crazyflies somebody else serves (udp:// URIs)."""
     f = tmp_path / "fly.yaml"
-    doc = {"version": 1, "uavs": {n: {"uri": uris[n], "initial_pos_m": list(initial[n])} for n in uris}, **(extra or {})}
+    doc = {
+        "version": 1,
+        "uavs": {n: {"uri": uris[n], "initial_pos_m": list(initial[n])} for n in uris},
+        **(extra or {}),
+    }
     f.write_text(yaml.safe_dump(doc))
     return f
 
 
 # --- the UAV links -------------------------------------------------------------------------------
 
+
 def test_a_link_that_goes_silent_mid_track_is_detected_within_half_a_second_and_the_survivors_reform(
-        tmp_path, matrix, request):
+    tmp_path, matrix, request
+):
     # The survivors keep away from the silent UAV for safety.lost_obstacle_s (2.6 s: it may still
     # hover) before they close the gap, then need metrics.hold_s (2 s) steady: ~5 s after the fault.
     r = fly(tmp_path, *events_arg((2.0, "cf3", "silent", True)), duration=12.0)
@@ -166,9 +228,17 @@ def test_a_link_that_goes_silent_mid_track_is_detected_within_half_a_second_and_
     assert r.s["final_modes"] == {"cf1": "landed", "cf2": "landed", "cf3": "failed"}
     _, ev = r.first("failure_detected", "cf3")
     assert r.code == 0
-    add_row(matrix, request, "link silent mid-track", "`mock.events` silent at 2 s (3 UAVs)", f"{detect:.2f}",
-            f"cf3 failed, landing handed to the firmware; cf1, cf2 re-formed {f['t_reconverged_s'] - 2.0:.1f} s after "
-            "the fault and landed; exit 0", ev.message, "`failure_detected` cf3, `cf3: tracking -> failed (...)`")
+    add_row(
+        matrix,
+        request,
+        "link silent mid-track",
+        "`mock.events` silent at 2 s (3 UAVs)",
+        f"{detect:.2f}",
+        f"cf3 failed, landing handed to the firmware; cf1, cf2 re-formed {f['t_reconverged_s'] - 2.0:.1f} s after "
+        "the fault and landed; exit 0",
+        ev.message,
+        "`failure_detected` cf3, `cf3: tracking -> failed (...)`",
+    )
 
 
 def test_a_link_refused_at_connect_fails_that_uav_before_takeoff_and_the_others_fly(tmp_path, matrix, request):
@@ -178,9 +248,16 @@ def test_a_link_refused_at_connect_fails_that_uav_before_takeoff_and_the_others_
     assert np.nanmax(r.a.true_pos_m[:, 2, 2]) < 0.01  # cf3 never left the floor
     t, ev = r.first("connect_failed", "cf3")
     assert ev is not None and r.s["completed"] and r.code == 0
-    add_row(matrix, request, "link refused at connect", "`mock.uavs.cf3.faults.refuse` (port closed)",
-            "at connect", "cf3 failed before takeoff; cf1, cf2 flew the mission; exit 0", ev.message,
-            "`connect_failed` cf3; summary `connect_errors`")
+    add_row(
+        matrix,
+        request,
+        "link refused at connect",
+        "`mock.uavs.cf3.faults.refuse` (port closed)",
+        "at connect",
+        "cf3 failed before takeoff; cf1, cf2 flew the mission; exit 0",
+        ev.message,
+        "`connect_failed` cf3; summary `connect_errors`",
+    )
 
 
 def test_a_link_refused_mid_track_is_detected_as_a_lost_link(tmp_path, matrix, request):
@@ -190,8 +267,16 @@ def test_a_link_refused_mid_track_is_detected_as_a_lost_link(tmp_path, matrix, r
     assert 0 < detect <= 1.0
     assert r.s["active_final"] == ["cf1", "cf2"] and r.s["collisions"] == [] and r.code == 0
     _, ev = r.first("failure_detected", "cf3")
-    add_row(matrix, request, "link refused mid-track", "`mock.events` refuse at 2 s", f"{detect:.2f}",
-            "cf3 failed; cf1, cf2 re-formed and landed; exit 0", ev.message, "`failure_detected` cf3")
+    add_row(
+        matrix,
+        request,
+        "link refused mid-track",
+        "`mock.events` refuse at 2 s",
+        f"{detect:.2f}",
+        "cf3 failed; cf1, cf2 re-formed and landed; exit 0",
+        ev.message,
+        "`failure_detected` cf3",
+    )
 
 
 def test_a_uav_that_never_answers_fails_at_the_connect_timeout_and_the_others_fly(tmp_path, matrix, request):
@@ -199,32 +284,46 @@ def test_a_uav_that_never_answers_fails_at_the_connect_timeout_and_the_others_fl
     _, ev = r.first("connect_failed", "cf3")
     others = {n: m for n, m in r.s["final_modes"].items() if n != "cf3"}
     ok = all(m == "landed" for m in others.values())
-    add_row(matrix, request, "one UAV never connects", "`mock.uavs.cf3.faults.silent` from the start",
-            "`mission.connect_timeout_s` (10 s)",
-            "cf3 failed, never took off; cf1, cf2 flew; exit 0" if ok else
-            f"cf1, cf2 also failed to connect ({r.s['connect_errors'].get('cf1')}); nothing flew; exit {r.code}", ev.message if ev else "n/a", "`connect_failed` for cf3; summary `connect_errors`")
+    add_row(
+        matrix,
+        request,
+        "one UAV never connects",
+        "`mock.uavs.cf3.faults.silent` from the start",
+        "`mission.connect_timeout_s` (10 s)",
+        "cf3 failed, never took off; cf1, cf2 flew; exit 0"
+        if ok
+        else f"cf1, cf2 also failed to connect ({r.s['connect_errors'].get('cf1')}); nothing flew; exit {r.code}",
+        ev.message if ev else "n/a",
+        "`connect_failed` for cf3; summary `connect_errors`",
+    )
     assert "cf3" in r.s["connect_errors"]
     assert ok and r.code == 0
     assert np.nanmax(r.a.true_pos_m[:, 2, 2]) < 0.01
 
 
 def test_two_uavs_failing_in_the_same_tick_are_both_detected_and_the_two_others_reform(tmp_path, matrix, request):
-    r = fly(tmp_path, *events_arg((2.0, "cf3", "silent", True), (2.0, "cf4", "motor_failure", True)),
-            uavs=4, duration=8.0)
+    r = fly(
+        tmp_path, *events_arg((2.0, "cf3", "silent", True), (2.0, "cf4", "motor_failure", True)), uavs=4, duration=8.0
+    )
     f3, f4 = r.failure("cf3"), r.failure("cf4")
     d3, d4 = f3["t_detected_s"] - 2.0, f4["t_detected_s"] - 2.0
     assert 0 < d3 <= 0.5 and 0 < d4 <= 0.5
     assert r.s["active_final"] == ["cf1", "cf2"] and r.s["collisions"] == [] and r.code == 0
     assert r.s["final_modes"]["cf1"] == r.s["final_modes"]["cf2"] == "landed"
-    add_row(matrix, request, "two UAVs fail at once", "4 UAVs; at 2 s cf3 silent + cf4 motors",
-            f"cf3 {d3:.2f}, cf4 {d4:.2f}",
-            "both failed; cf1, cf2 re-formed (two-UAV ring) and landed; no collision; exit 0",
-            f"{r.first('failure_detected', 'cf3')[1].message}; {r.first('failure_detected', 'cf4')[1].message}",
-            "two `failure_detected` events")
+    add_row(
+        matrix,
+        request,
+        "two UAVs fail at once",
+        "4 UAVs; at 2 s cf3 silent + cf4 motors",
+        f"cf3 {d3:.2f}, cf4 {d4:.2f}",
+        "both failed; cf1, cf2 re-formed (two-UAV ring) and landed; no collision; exit 0",
+        f"{r.first('failure_detected', 'cf3')[1].message}; {r.first('failure_detected', 'cf4')[1].message}",
+        "two `failure_detected` events",
+    )
 
 
 def test_a_uav_whose_motors_fail_during_takeoff_is_failed_and_the_others_track(tmp_path, matrix, request):
-    from drivers.simcf.mock import start_mock
+    from gs_drivers.sim.crazyflie.mock import start_mock
 
     cfg = mock_config(3)
     with start_mock(cfg, base_port=0) as mock:
@@ -251,9 +350,16 @@ def test_a_uav_whose_motors_fail_during_takeoff_is_failed_and_the_others_track(t
     assert 0 < detect <= 3.0  # at the latest when the takeoff ends (takeoff_duration_s 2.5 s)
     assert r.s["final_modes"] == {"cf1": "landed", "cf2": "landed", "cf3": "failed"}
     assert r.s["active_final"] == ["cf1", "cf2"] and r.code == 0
-    add_row(matrix, request, "UAV fails during takeoff", "cf3's motors fail 1 s into the takeoff",
-            f"{detect:.2f}", "cf3 failed (never tracked); cf1, cf2 tracked and landed; exit 0", ev.message,
-            "`failure_detected` cf3, `cf3: taking_off -> failed (...)`")
+    add_row(
+        matrix,
+        request,
+        "UAV fails during takeoff",
+        "cf3's motors fail 1 s into the takeoff",
+        f"{detect:.2f}",
+        "cf3 failed (never tracked); cf1, cf2 tracked and landed; exit 0",
+        ev.message,
+        "`failure_detected` cf3, `cf3: taking_off -> failed (...)`",
+    )
 
 
 def test_a_uav_whose_link_goes_silent_during_landing_is_failed_and_still_comes_down(tmp_path, matrix, request):
@@ -266,15 +372,25 @@ def test_a_uav_whose_link_goes_silent_during_landing_is_failed_and_still_comes_d
     assert r.a.true_pos_m[-1, 2, 2] < 0.05  # the firmware's high-level landing finished without us
     _, ev = r.first("failure_detected", "cf3")
     assert r.s["completed"] and r.code == 0
-    add_row(matrix, request, "UAV fails during landing", "cf3 silent 1 s into the landing", f"{detect:.2f}",
-            "cf3 failed; its firmware finished the landing on its own (true z "
-            f"{r.a.true_pos_m[-1, 2, 2]:.2f} m); the others landed; exit 0", ev.message,
-            "`failure_detected` cf3, `cf3: landing -> failed (...)`")
+    add_row(
+        matrix,
+        request,
+        "UAV fails during landing",
+        "cf3 silent 1 s into the landing",
+        f"{detect:.2f}",
+        "cf3 failed; its firmware finished the landing on its own (true z "
+        f"{r.a.true_pos_m[-1, 2, 2]:.2f} m); the others landed; exit 0",
+        ev.message,
+        "`failure_detected` cf3, `cf3: landing -> failed (...)`",
+    )
 
 
 def test_a_critical_battery_lands_that_uav_after_the_debounce(tmp_path, matrix, request):
-    r = fly(tmp_path, *events_arg((1.0, "cf1", "battery_drain_v_per_min", 30.0),
-                                  (2.9, "cf1", "battery_drain_v_per_min", 0.0)), duration=7.0)
+    r = fly(
+        tmp_path,
+        *events_arg((1.0, "cf1", "battery_drain_v_per_min", 30.0), (2.9, "cf1", "battery_drain_v_per_min", 0.0)),
+        duration=7.0,
+    )
     f = r.failure("cf1")
     assert "battery" in f["reason"]
     low = np.flatnonzero(r.a.battery_v[:, 0] < 3.3)[0]
@@ -283,9 +399,16 @@ def test_a_critical_battery_lands_that_uav_after_the_debounce(tmp_path, matrix, 
     assert r.s["active_final"] == ["cf2", "cf3"] and r.s["collisions"] == [] and r.code == 0
     assert r.a.true_pos_m[-1, 0, 2] < 0.05  # it landed
     _, ev = r.first("failure_detected", "cf1")
-    add_row(matrix, request, "battery critical", "cf1 drains 0.5 V/s from 1 s to 2.9 s (to ~3.2 V)",
-            f"{detect:.2f} after it read < 3.3 V (debounce 2 s)",
-            "cf1 landed and left the formation; cf2, cf3 re-formed; exit 0", ev.message, "`failure_detected` cf1")
+    add_row(
+        matrix,
+        request,
+        "battery critical",
+        "cf1 drains 0.5 V/s from 1 s to 2.9 s (to ~3.2 V)",
+        f"{detect:.2f} after it read < 3.3 V (debounce 2 s)",
+        "cf1 landed and left the formation; cf2, cf3 re-formed; exit 0",
+        ev.message,
+        "`failure_detected` cf1",
+    )
 
 
 def test_a_motor_failure_drops_the_uav_and_is_detected_within_half_a_second(tmp_path, matrix, request):
@@ -296,16 +419,26 @@ def test_a_motor_failure_drops_the_uav_and_is_detected_within_half_a_second(tmp_
     assert r.a.true_pos_m[-1, 1, 2] < 0.05  # it fell
     assert r.s["active_final"] == ["cf1", "cf3"] and r.s["collisions"] == [] and r.code == 0
     _, ev = r.first("failure_detected", "cf2")
-    add_row(matrix, request, "motors fail (UAV drops)", "`mock.events` motor_failure cf2 at 2 s "
-            "(also `--fail-mode motors`: test_fly_mock.py)", f"{detect:.2f}",
-            "cf2 fell and is failed; cf1, cf3 re-formed and landed; exit 0", ev.message, "`failure_detected` cf2")
+    add_row(
+        matrix,
+        request,
+        "motors fail (UAV drops)",
+        "`mock.events` motor_failure cf2 at 2 s (also `--fail-mode motors`: test_fly_mock.py)",
+        f"{detect:.2f}",
+        "cf2 fell and is failed; cf1, cf3 re-formed and landed; exit 0",
+        ev.message,
+        "`failure_detected` cf2",
+    )
 
 
 @pytest.fixture(scope="module")
 def estimator_run(tmp_path_factory):
     """One flight for both estimator faults: cf2's estimate turns NaN, cf3's drifts 0.05 m/s."""
-    return fly(tmp_path_factory.mktemp("estimator"), *events_arg((2.0, "cf2", "estimate_nan", True),
-                                                                  (2.0, "cf3", "drift_m_s", 0.05)), duration=6.0)
+    return fly(
+        tmp_path_factory.mktemp("estimator"),
+        *events_arg((2.0, "cf2", "estimate_nan", True), (2.0, "cf3", "drift_m_s", 0.05)),
+        duration=6.0,
+    )
 
 
 def test_a_nan_estimate_fails_that_uav_at_once_and_its_motors_are_stopped(estimator_run, matrix, request):
@@ -317,11 +450,18 @@ def test_a_nan_estimate_fails_that_uav_at_once_and_its_motors_are_stopped(estima
     assert r.a.true_pos_m[-1, 1, 2] < 0.05  # handed to the firmware's lander, it came down
     assert r.s["active_final"] == ["cf1", "cf3"] and r.s["collisions"] == [] and r.code == 0
     _, ev = r.first("failure_detected", "cf2")
-    add_row(matrix, request, "estimator NaN", "cf2's stateEstimate turns NaN at 2 s", f"{detect:.2f}",
-            "cf2 failed and handed to the firmware's high-level lander (it came down); the others re-formed; "
-            "exit 0 (motors are cut when such a landing is overdue: test_safety.py::"
-            "test_a_nan_estimate_fails_that_uav_and_its_motors_are_stopped_when_its_landing_cannot_be_seen)",
-            ev.message, "`failure_detected` cf2")
+    add_row(
+        matrix,
+        request,
+        "estimator NaN",
+        "cf2's stateEstimate turns NaN at 2 s",
+        f"{detect:.2f}",
+        "cf2 failed and handed to the firmware's high-level lander (it came down); the others re-formed; "
+        "exit 0 (motors are cut when such a landing is overdue: test_safety.py::"
+        "test_a_nan_estimate_fails_that_uav_and_its_motors_are_stopped_when_its_landing_cannot_be_seen)",
+        ev.message,
+        "`failure_detected` cf2",
+    )
 
 
 def test_a_slowly_drifting_estimate_is_not_detectable_onboard_and_stays_bounded(estimator_run, matrix, request):
@@ -334,14 +474,21 @@ def test_a_slowly_drifting_estimate_is_not_detectable_onboard_and_stays_bounded(
     # The true pair can come as much closer than the estimated one as the estimate drifted (up to
     # ~0.2 m here): measured 0.29-0.35 m in real-time runs. The property is no collision (0.15 m).
     assert r.s["collisions"] == [] and r.s["min_separation_m"]["distance_m"] > 0.15 + 0.05
-    add_row(matrix, request, "estimator drift", "cf3's estimate drifts 0.05 m/s in x-y from 2 s",
-            "not detected (no external reference); caught only by the fence or the estimate-jump check",
-            f"true-vs-estimate error grew {grown:.2f} m in 4 s; no collision on the true positions "
-            f"(min {r.s['min_separation_m']['distance_m']:.2f} m); exit 0", "nothing",
-            "nothing (ground truth only in a simulated log)")
+    add_row(
+        matrix,
+        request,
+        "estimator drift",
+        "cf3's estimate drifts 0.05 m/s in x-y from 2 s",
+        "not detected (no external reference); caught only by the fence or the estimate-jump check",
+        f"true-vs-estimate error grew {grown:.2f} m in 4 s; no collision on the true positions "
+        f"(min {r.s['min_separation_m']['distance_m']:.2f} m); exit 0",
+        "nothing",
+        "nothing (ground truth only in a simulated log)",
+    )
 
 
 # --- the target ------------------------------------------------------------------------------------
+
 
 def test_a_short_odometry_stall_holds_the_formation_then_it_tracks_again(tmp_path, matrix, request):
     r = fly(tmp_path, *target_events_arg((2.0, "stall", 1.5)), duration=6.0)
@@ -354,11 +501,18 @@ def test_a_short_odometry_stall_holds_the_formation_then_it_tracks_again(tmp_pat
     assert r.s["final_modes"] == {"cf1": "landed", "cf2": "landed", "cf3": "landed"} and r.code == 0
     detect = t_stale - 2.0
     assert 0.4 <= detect <= 1.0  # target.stale_hold_s 0.5 s
-    add_row(matrix, request, "odometry stall (hold)", "no /odom for 1.5 s from 2 s",
-            f"{detect:.2f} (`target.stale_hold_s` 0.5)", f"every UAV held in place, tracked again "
-            f"{t_fresh - 2.0:.2f} s after the stall began; all landed at the end; exit 0 "
-            "(a stall past `target.stale_land_s` lands: test_fly_mock.py::test_stale_odometry_in_gs_fly_holds_the_formation_then_lands_it)",
-            stale.message, "`target_stale`, three `-> holding (target stale)`, `target_fresh`")
+    add_row(
+        matrix,
+        request,
+        "odometry stall (hold)",
+        "no /odom for 1.5 s from 2 s",
+        f"{detect:.2f} (`target.stale_hold_s` 0.5)",
+        f"every UAV held in place, tracked again "
+        f"{t_fresh - 2.0:.2f} s after the stall began; all landed at the end; exit 0 "
+        "(a stall past `target.stale_land_s` lands: test_fly_mock.py::test_stale_odometry_in_gs_fly_holds_the_formation_then_lands_it)",
+        stale.message,
+        "`target_stale`, three `-> holding (target stale)`, `target_fresh`",
+    )
 
 
 def test_losing_the_odometry_connection_holds_then_lands_every_uav(tmp_path, matrix, request):
@@ -371,11 +525,17 @@ def test_losing_the_odometry_connection_holds_then_lands_every_uav(tmp_path, mat
     assert r.s["final_modes"] == {"cf1": "landed", "cf2": "landed", "cf3": "landed"}
     assert r.s["duration_s"] < 6.5 and r.s["collisions"] == []
     health = r.s.get("target_health", {})
-    add_row(matrix, request, "odometry loss (land all)", "rosbridge drops the client and refuses it for 10 s at 2 s",
-            f"hold {t_stale - 2.0:.2f}, land {t_lost - 2.0:.2f}",
-            "held, then every UAV landed (mission ended early, all landed); "
-            f"client reconnects: {health.get('reconnects', 'n/a')}; exit {r.code}", lost.message,
-            "`target_stale`, `target_lost`, `phase: land (target lost)`")
+    add_row(
+        matrix,
+        request,
+        "odometry loss (land all)",
+        "rosbridge drops the client and refuses it for 10 s at 2 s",
+        f"hold {t_stale - 2.0:.2f}, land {t_lost - 2.0:.2f}",
+        "held, then every UAV landed (mission ended early, all landed); "
+        f"client reconnects: {health.get('reconnects', 'n/a')}; exit {r.code}",
+        lost.message,
+        "`target_stale`, `target_lost`, `phase: land (target lost)`",
+    )
 
 
 def test_an_odometry_clock_jump_is_absorbed_without_a_hold_or_a_failure(tmp_path, matrix, request):
@@ -386,23 +546,37 @@ def test_an_odometry_clock_jump_is_absorbed_without_a_hold_or_a_failure(tmp_path
     health = r.s.get("target_health", {})
     err = r.s["target_estimate_error"]["pos_rms_m"]
     assert err < 0.1
-    add_row(matrix, request, "odometry clock jump", "robot stamps jump +5 s at 2 s",
-            "next message (clock sync reset)" if stale is None else f"{t_stale - 2.0:.2f} (a hold)",
-            f"tracking continued, target estimate rms error {err:.3f} m; "
-            + ("no hold" if stale is None else "a short hold") + "; exit 0",
-            "nothing" if stale is None else stale.message,
-            f"target health: {json.dumps({k: health[k] for k in ('status', 'drops') if k in health})}")
+    add_row(
+        matrix,
+        request,
+        "odometry clock jump",
+        "robot stamps jump +5 s at 2 s",
+        "next message (clock sync reset)" if stale is None else f"{t_stale - 2.0:.2f} (a hold)",
+        f"tracking continued, target estimate rms error {err:.3f} m; "
+        + ("no hold" if stale is None else "a short hold")
+        + "; exit 0",
+        "nothing" if stale is None else stale.message,
+        f"target health: {json.dumps({k: health[k] for k in ('status', 'drops') if k in health})}",
+    )
 
 
 # --- the ground station itself --------------------------------------------------------------------------
+
 
 def _kill_gs_fly_mid_track(tmp_path, link_process: bool):
     """gs fly on 3 Crazyflies served by another process (tests/integration/mock_child.py, which
     outlives the killed ground station), SIGKILLed 2.5 s into tracking; returns the mock's events
     until every UAV's motors are off, the kill time, the URIs and the run's output folder."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    child = subprocess.Popen([sys.executable, str(Path(__file__).with_name("mock_child.py")), "3", "90"], cwd=REPO,
-                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, env=env)
+    child = subprocess.Popen(
+        [sys.executable, str(Path(__file__).with_name("mock_child.py")), "3", "90"],
+        cwd=REPO,
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
+        env=env,
+    )
     fly_proc = None
     lines: list[dict] = []
     got = threading.Condition()
@@ -419,8 +593,25 @@ def _kill_gs_fly_mid_track(tmp_path, link_process: bool):
         conf = fly_config(tmp_path, head["uris"], head["initial_pos_m"], {"radio": {"link_process": link_process}})
         out = tmp_path / "run"
         fly_proc = subprocess.Popen(
-            [sys.executable, "-m", "groundstation.cli", "fly", "--config", str(conf), "--duration", "30", "--out", str(out)],
-            cwd=REPO, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+            [
+                sys.executable,
+                "-m",
+                "groundstation.apps.cli",
+                "fly",
+                "--config",
+                str(conf),
+                "--duration",
+                "30",
+                "--out",
+                str(out),
+            ],
+            cwd=REPO,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
         from tests.integration.test_fly_signals import wait_for
 
         wait_for(fly_proc, "phase: track", timeout_s=60)
@@ -461,7 +652,8 @@ def _log_cut_at_last_flush(out: Path, killed_at: float):
 
 
 def test_a_sigkilled_gs_fly_has_its_flying_uavs_landed_by_the_link_process_and_a_readable_log(
-        tmp_path, matrix, request):
+    tmp_path, matrix, request
+):
     """The link process (radio.link_process, the default) outlives the ground station: it lands
     every flying UAV in place, waits for touch-down, stops the motors and closes its links."""
     lines, killed_at, uris, out = _kill_gs_fly_mid_track(tmp_path, link_process=True)
@@ -475,20 +667,22 @@ def test_a_sigkilled_gs_fly_has_its_flying_uavs_landed_by_the_link_process_and_a
         assert not final[n]["motors_on"] and final[n]["z_m"] < 0.02
     assert all(0 <= a <= 1.0 for a in land_after), land_after
     t_last, track = _log_cut_at_last_flush(out, killed_at)
-    add_row(matrix, request, "gs gets SIGKILL", "SIGKILL to `gs fly` 2.5 s into tracking; the Crazyflies are "
-            "served by another process",
-            f"the link process sees its pipe close: land sent {min(land_after):.2f}-{max(land_after):.2f} s after "
-            "the kill",
-            f"every UAV landed in place, motors off on the floor {min(off_after):.1f}-{max(off_after):.1f} s after "
-            f"the kill; the log reads up to {killed_at - t_last:.2f} s before the kill ({len(track)} tracking "
-            "ticks), no summary.json",
-            "nothing (gs is dead); `gs replay` reads the log as cut short",
-            "log ends at the last flush (≤ `recording.flush_interval_s` 1 s); also "
-            "test_fly_signals.py::test_a_sigkilled_gs_fly_leaves_a_log_that_reads_up_to_its_last_flush")
+    add_row(
+        matrix,
+        request,
+        "gs gets SIGKILL",
+        "SIGKILL to `gs fly` 2.5 s into tracking; the Crazyflies are served by another process",
+        f"the link process sees its pipe close: land sent {min(land_after):.2f}-{max(land_after):.2f} s after the kill",
+        f"every UAV landed in place, motors off on the floor {min(off_after):.1f}-{max(off_after):.1f} s after "
+        f"the kill; the log reads up to {killed_at - t_last:.2f} s before the kill ({len(track)} tracking "
+        "ticks), no summary.json",
+        "nothing (gs is dead); `gs replay` reads the log as cut short",
+        "log ends at the last flush (≤ `recording.flush_interval_s` 1 s); also "
+        "test_fly_signals.py::test_a_sigkilled_gs_fly_leaves_a_log_that_reads_up_to_its_last_flush",
+    )
 
 
-def test_a_sigkilled_gs_fly_with_cflib_in_process_leaves_the_uavs_to_the_firmware_watchdog(
-        tmp_path, matrix, request):
+def test_a_sigkilled_gs_fly_with_cflib_in_process_leaves_the_uavs_to_the_firmware_watchdog(tmp_path, matrix, request):
     """radio.link_process: false: nothing outlives the ground station but the Crazyflies; the
     watchdog levels them 0.5 s after the last setpoint and cuts their motors at 2 s."""
     lines, killed_at, uris, out = _kill_gs_fly_mid_track(tmp_path, link_process=False)
@@ -502,9 +696,15 @@ def test_a_sigkilled_gs_fly_with_cflib_in_process_leaves_the_uavs_to_the_firmwar
     assert all(0.5 <= a <= 0.5 + 0.25 for a in level_age), level_age
     assert all(2.0 <= a <= 2.0 + 0.25 for a in cut_age), cut_age
     t_last, track = _log_cut_at_last_flush(out, killed_at)
-    add_row(matrix, request, "gs gets SIGKILL, cflib in gs's process", "as above, `radio.link_process: false`",
-            f"firmware watchdog: leveled {min(level_age):.2f}-{max(level_age):.2f} s, motors cut "
-            f"{min(cut_age):.2f}-{max(cut_age):.2f} s after the last setpoint",
-            "every UAV leveled (height kept), then dropped with motors off and locked; the log reads up to "
-            f"{killed_at - t_last:.2f} s before the kill ({len(track)} tracking ticks), no summary.json",
-            "nothing (gs is dead)", "as above")
+    add_row(
+        matrix,
+        request,
+        "gs gets SIGKILL, cflib in gs's process",
+        "as above, `radio.link_process: false`",
+        f"firmware watchdog: leveled {min(level_age):.2f}-{max(level_age):.2f} s, motors cut "
+        f"{min(cut_age):.2f}-{max(cut_age):.2f} s after the last setpoint",
+        "every UAV leveled (height kept), then dropped with motors off and locked; the log reads up to "
+        f"{killed_at - t_last:.2f} s before the kill ({len(track)} tracking ticks), no summary.json",
+        "nothing (gs is dead)",
+        "as above",
+    )

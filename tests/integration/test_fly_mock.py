@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from groundstation.cli import main
+from groundstation.apps.cli import main
 
 pytestmark = pytest.mark.integration
 
@@ -47,10 +47,17 @@ def test_gs_fly_detects_a_silent_link_and_a_motor_failure_by_itself(tmp_path, mo
 def test_stale_odometry_in_gs_fly_holds_the_formation_then_lands_it(tmp_path):
     """The simulated Turtlebot3 stops publishing /odom 3 s into tracking (a stall): after
     target.stale_hold_s the UAVs hold in place, after target.stale_land_s they land."""
-    from groundstation.recording import read_log
+    from groundstation.record.mcap_log import read_log
 
-    code, s = fly(tmp_path, "--uavs", "3", "--duration", "20",
-                  "--set", "target.sim_server.events=[{t_s: 3, fault: stall, value: 10}]")
+    code, s = fly(
+        tmp_path,
+        "--uavs",
+        "3",
+        "--duration",
+        "20",
+        "--set",
+        "target.sim_server.events=[{t_s: 3, fault: stall, value: 10}]",
+    )
     arrays, _, _ = read_log(tmp_path / "log.mcap")
     ev = {e.kind: e for e in reversed(arrays.events)}
     assert "target_stale" in ev and "target_lost" in ev

@@ -1,19 +1,38 @@
 """`gs fly` at scale: 100 UAVs on the default mock (generated starting grid, auto-grown fence, the
 simulated fleet in a child process), real cflib over loopback UDP, 3 s of tracking. About 12 s wall
-on the 2-core machine, so it runs by default (issue 7: only if under 60 s)."""
+on the 2-core machine, so it runs by default (issue 7: only if under 60 s).
+
+detection.stale_s is 1 s here, not 0.3 s: on a slower 2-core machine (2026-12-17) the simulated
+fleet's child process, serving 2,000 state packets/s beside the ground station and the link
+process, delivers some estimates 0.3-0.8 s late, and the pre-flight check then refuses those UAVs.
+This test checks the wiring at scale; the simulator's throughput is a benchmark's business."""
 
 import json
 
 import pytest
 
-from groundstation.cli import main
+from groundstation.apps.cli import main
 
 pytestmark = pytest.mark.integration
 
 
 def test_gs_fly_with_100_generated_uavs_connects_takes_off_tracks_and_lands_them_all(tmp_path):
-    code = main(["fly", "--quiet", "--uavs", "100", "--duration", "3", "--out", str(tmp_path),
-                 "--set", "mock.base_port=0"])
+    code = main(
+        [
+            "fly",
+            "--quiet",
+            "--uavs",
+            "100",
+            "--duration",
+            "3",
+            "--out",
+            str(tmp_path),
+            "--set",
+            "mock.base_port=0",
+            "--set",
+            "detection.stale_s=1.0",
+        ]
+    )
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["completed"] and s["connect_errors"] == {}
     assert len(s["uavs"]) == 100

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from groundstation.recording import read_log
+from groundstation.record.mcap_log import read_log
 
 pytestmark = pytest.mark.integration
 
@@ -20,9 +20,27 @@ pytestmark = pytest.mark.integration
 def start_fly(tmp_path, *extra, stdin=subprocess.DEVNULL):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     return subprocess.Popen(
-        [sys.executable, "-m", "groundstation.cli", "fly", "--uavs", "3", "--duration", "30", "--out", str(tmp_path),
-         "--set", "mock.base_port=0", *extra],
-        stdin=stdin, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+        [
+            sys.executable,
+            "-m",
+            "groundstation.apps.cli",
+            "fly",
+            "--uavs",
+            "3",
+            "--duration",
+            "30",
+            "--out",
+            str(tmp_path),
+            "--set",
+            "mock.base_port=0",
+            *extra,
+        ],
+        stdin=stdin,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
 
 
 def wait_for(proc, needle, timeout_s=40.0):

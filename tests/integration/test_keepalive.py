@@ -6,11 +6,11 @@ import time
 
 import pytest
 
-from drivers.crazyflie import KEEPALIVE_PERIOD_S, CflibSwarmLink
-from drivers.simcf.mock import start_mock
-from groundstation.backends import RunContext
-from groundstation.clock import RealClock
 from groundstation.config import load_config
+from groundstation.core.clock import RealClock
+from groundstation.core.interfaces import RunContext
+from gs_drivers.cflib.link import KEEPALIVE_PERIOD_S, CflibSwarmLink
+from gs_drivers.sim.crazyflie.mock import start_mock
 
 pytestmark = pytest.mark.integration
 

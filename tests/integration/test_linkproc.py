@@ -1,4 +1,4 @@
-"""cflib's links in a child process (drivers/linkproc.py): what the tick relies on, on the mock.
+"""cflib's links in a child process (drivers/cflib/linkproc.py): what the tick relies on, on the mock.
 
 The same SwarmLink behaviour is checked in test_cflib_mock.py for both drivers; here what only the
 process split can get wrong: command order, Ctrl-C, a dead child, a dead parent. Loopback only,
@@ -17,13 +17,13 @@ import time
 import numpy as np
 import pytest
 
-from drivers.crazyflie import open_cflib_swarm
-from drivers.linkproc import LinkProcess
-from drivers.simcf import crtp
-from drivers.simcf.mock import start_mock
-from groundstation.backends import RunContext
-from groundstation.clock import RealClock
-from groundstation.types import SetpointBatch, SetpointKind
+from groundstation.core.clock import RealClock
+from groundstation.core.interfaces import RunContext
+from groundstation.core.types import SetpointBatch, SetpointKind
+from gs_drivers.cflib.factory import open_cflib_swarm
+from gs_drivers.cflib.linkproc import LinkProcess
+from gs_drivers.sim.crazyflie import crtp
+from gs_drivers.sim.crazyflie.mock import start_mock
 from tests.integration._mock_helpers import CONNECT_TIMEOUT_S, mock_config, wait_until
 
 pytestmark = pytest.mark.integration
@@ -63,8 +63,9 @@ def test_a_land_command_reaches_the_crazyflie_after_the_setpoint_sent_before_it(
         link.read(ctx.clock.now())
         link.send(_batch(cfg, link.names))
         link.land(["cf1"], 2.0)
-        assert wait_until(lambda: isinstance(s := mock.stats("cf1")["last_setpoint"], crtp.HlCommand)
-                          and s.cmd == crtp.HL_LAND_2, 2.0), mock.stats("cf1")["last_setpoint"]
+        assert wait_until(
+            lambda: isinstance(s := mock.stats("cf1")["last_setpoint"], crtp.HlCommand) and s.cmd == crtp.HL_LAND_2, 2.0
+        ), mock.stats("cf1")["last_setpoint"]
         assert isinstance(mock.stats("cf2")["last_setpoint"], crtp.PositionSetpoint)
 
 
@@ -90,8 +91,9 @@ def test_the_child_ignores_ctrl_c_so_the_ground_station_can_land_the_swarm(flyin
     time.sleep(0.3)
     assert wait_until(lambda: link.read(ctx.clock.now()).age_s[0] < 0.2, 1.0)
     link.land(["cf1"], 2.0)
-    assert wait_until(lambda: isinstance(s := mock.stats("cf1")["last_setpoint"], crtp.HlCommand)
-                      and s.cmd == crtp.HL_LAND_2, 2.0)
+    assert wait_until(
+        lambda: isinstance(s := mock.stats("cf1")["last_setpoint"], crtp.HlCommand) and s.cmd == crtp.HL_LAND_2, 2.0
+    )
 
 
 def test_emergency_stop_needs_no_lock_and_no_pipe_and_locks_the_crazyflie(flying):
@@ -129,9 +131,9 @@ def test_a_dead_link_process_never_blocks_the_tick_and_every_estimate_goes_stale
 CHILD_OF_A_DYING_PARENT = textwrap.dedent("""
     import os, sys, time
     sys.path.insert(0, {root!r})
-    from drivers.crazyflie import open_cflib_swarm
-    from groundstation.backends import RunContext
-    from groundstation.clock import RealClock
+    from gs_drivers.cflib.factory import open_cflib_swarm
+    from groundstation.core.interfaces import RunContext
+    from groundstation.core.clock import RealClock
     from tests.integration._mock_helpers import mock_config
 
     if __name__ == "__main__":
@@ -161,17 +163,25 @@ def test_when_the_ground_station_dies_the_link_process_lands_what_flies_then_exi
         script = tmp_path / "dying_parent.py"
         root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         script.write_text(CHILD_OF_A_DYING_PARENT.format(root=root))
-        proc = subprocess.Popen([sys.executable, str(script), mock.uris["cf1"], mock.uris["cf2"]],
-                                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=root)
+        proc = subprocess.Popen(
+            [sys.executable, str(script), mock.uris["cf1"], mock.uris["cf2"]],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+            cwd=root,
+        )
         try:
             pid = int(proc.stdout.readline().split()[0])  # the link process; its parent is gone now
             assert proc.wait(10) == 0
             assert mock.true_positions()[0, 2] > 0.3  # cf1 was flying when its ground station died
-            assert wait_until(lambda: isinstance(s := mock.stats("cf1")["last_setpoint"], crtp.HlCommand)
-                              and s.cmd == crtp.HL_LAND_2, 3.0), mock.stats("cf1")["last_setpoint"]
+            assert wait_until(
+                lambda: isinstance(s := mock.stats("cf1")["last_setpoint"], crtp.HlCommand) and s.cmd == crtp.HL_LAND_2,
+                3.0,
+            ), mock.stats("cf1")["last_setpoint"]
             assert _alive(pid)  # still there, keeping the link while cf1 lands
-            assert wait_until(lambda: mock.true_positions()[0, 2] < cfg.detection.landed_z_m,
-                              3 * cfg.mission.land_duration_s)
+            assert wait_until(
+                lambda: mock.true_positions()[0, 2] < cfg.detection.landed_z_m, 3 * cfg.mission.land_duration_s
+            )
             assert wait_until(lambda: not _alive(pid), 8.0), f"link process {pid} outlived its parent"
             assert not isinstance(mock.stats("cf2")["last_setpoint"], crtp.HlCommand)  # on the ground: left alone
             assert not mock.stats("cf1")["motors_on"]

@@ -4,9 +4,9 @@ in-process one through the same methods, and gs fly uses it from mock.process_mi
 import numpy as np
 import pytest
 
-from drivers.simcf.mock import MockProcess, start_mock
 from groundstation.config import load_config
-from groundstation.errors import ConfigError, NotSupportedError
+from groundstation.core.errors import ConfigError, NotSupportedError
+from gs_drivers.sim.crazyflie.mock import MockProcess, start_mock
 
 pytestmark = pytest.mark.integration
 
@@ -28,9 +28,9 @@ def test_a_fleet_in_a_child_process_answers_faults_stats_and_true_positions_like
 
 
 def test_cflib_connects_to_uavs_served_from_a_child_process():
-    from drivers.crazyflie import open_cflib_swarm
-    from groundstation.backends import RunContext
-    from groundstation.clock import RealClock
+    from groundstation.core.clock import RealClock
+    from groundstation.core.interfaces import RunContext
+    from gs_drivers.cflib.factory import open_cflib_swarm
 
     cfg = load_config(uavs=2)
     with start_mock(cfg, base_port=0, process=True) as mock:

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from groundstation.config import load_config
-from groundstation.recording import open_recorder, read_log
-from groundstation.synthetic_log import names_for, synthetic_records
-from groundstation.trace import TickRecord, Trace
+from groundstation.record.mcap_log import open_recorder, read_log
+from groundstation.record.synthetic import names_for, synthetic_records
+from groundstation.record.trace import TickRecord, Trace
 
 pytestmark = pytest.mark.integration
 
@@ -32,8 +32,12 @@ def rerun_env(tmp_path, monkeypatch):
 def test_a_sigkilled_writer_leaves_a_log_read_up_to_the_last_flush(tmp_path):
     path = tmp_path / "log.mcap"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    child = subprocess.Popen([sys.executable, str(Path(__file__).with_name("log_writer_child.py")),
-                              str(path), "3", "100000"], stdout=subprocess.PIPE, text=True, env=env)
+    child = subprocess.Popen(
+        [sys.executable, str(Path(__file__).with_name("log_writer_child.py")), str(path), "3", "100000"],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
     put = 0
     try:
         for line in child.stdout:  # the child prints after every tick; it runs at 20 Hz
@@ -73,9 +77,22 @@ def test_the_log_converts_with_the_rerun_cli_into_entities_with_poses(tmp_path, 
         for item in synthetic_records(3, 60):
             (rec.put if isinstance(item, TickRecord) else rec.event)(item)
     rrd = tmp_path / "log.rrd"
-    done = subprocess.run([str(Path(sys.executable).with_name("rerun")), "mcap", "convert", str(path),
-                           "-o", str(rrd), "--application-id", "gs"],
-                          capture_output=True, text=True, timeout=60, env=rerun_env)
+    done = subprocess.run(
+        [
+            str(Path(sys.executable).with_name("rerun")),
+            "mcap",
+            "convert",
+            str(path),
+            "-o",
+            str(rrd),
+            "--application-id",
+            "gs",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=rerun_env,
+    )
     assert done.returncode == 0, done.stderr
     columns: dict[str, set] = {}
     rows: dict[str, int] = {}
@@ -93,9 +110,9 @@ def test_the_log_converts_with_the_rerun_cli_into_entities_with_poses(tmp_path, 
 
 
 def test_a_recorded_sim_run_replays_to_the_same_summary(tmp_path):
-    from groundstation.cli import run_sim
-    from groundstation.metrics import summarize
-    from groundstation.replay import run_replay
+    from groundstation.analysis.metrics import summarize
+    from groundstation.analysis.replay import run_replay
+    from groundstation.apps.cli import run_sim
 
     cfg = load_config("matlab-s2")
     rec = open_recorder(tmp_path / "log.mcap", cfg, tuple(cfg.uavs))
@@ -107,15 +124,21 @@ def test_a_recorded_sim_run_replays_to_the_same_summary(tmp_path):
     assert got["replay"]["recompute"]["max_abs_diff_u_m_s2"] == 0.0
     assert (tmp_path / "replay" / "summary.json").is_file()
     figs = {Path(p).name for p in got["replay"]["figures"]}
-    assert {"xy_tracks.png", "centroid.png", "pair_distances.png", "velocity_errors.png", "lyapunov.png",
-            "tick_timing.png"} <= figs
+    assert {
+        "xy_tracks.png",
+        "centroid.png",
+        "pair_distances.png",
+        "velocity_errors.png",
+        "lyapunov.png",
+        "tick_timing.png",
+    } <= figs
 
 
 def test_gs_sim_writes_a_log_that_replays_to_its_summary(tmp_path):
     import json
 
-    from groundstation.cli import main
-    from groundstation.replay import run_replay
+    from groundstation.analysis.replay import run_replay
+    from groundstation.apps.cli import main
 
     out = tmp_path / "run"
     assert main(["sim", "--scenario", "matlab-s2", "--out", str(out), "--quiet"]) in (0, 1)
@@ -148,7 +171,7 @@ def _listening(port: int) -> list[str]:
 def test_the_web_viewer_binds_to_loopback_only(rerun_env):
     import urllib.request
 
-    from groundstation.viz import WebViewer
+    from groundstation.apps.liveview import WebViewer
 
     viewer = WebViewer(timeout_s=20)
     try:

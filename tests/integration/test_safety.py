@@ -4,14 +4,14 @@ operator stop levels and pre-flight checks. Virtual time: each test is a whole m
 import numpy as np
 import pytest
 
-from groundstation.backends import RunContext, open_swarm, open_target
-from groundstation.cli import sim_uris
-from groundstation.clock import VirtualClock
+from groundstation.analysis.metrics import summarize
+from groundstation.apps.backends import RunContext, open_swarm, open_target
+from groundstation.apps.cli import sim_uris
 from groundstation.config import load_config
-from groundstation.metrics import summarize
+from groundstation.core.clock import VirtualClock
+from groundstation.core.types import UavMode
 from groundstation.mission import Mission
-from groundstation.trace import Trace
-from groundstation.types import UavMode
+from groundstation.record.trace import Trace
 
 pytestmark = pytest.mark.integration
 
@@ -41,8 +41,16 @@ def run(overrides=(), scenario="lab-s1", at=()):
     uris, turi = sim_uris(cfg)
     link, target = open_swarm(uris, ctx), open_target(turi, ctx)
     trace = Trace(link.names, cfg.controller.k1, cfg.controller.k2)
-    m = Mission(cfg, link, target, clock, [trace, *at], uav_truth=link.true_positions,
-                target_truth=target.true_state, on_track_start=[link.arm_events])
+    m = Mission(
+        cfg,
+        link,
+        target,
+        clock,
+        [trace, *at],
+        uav_truth=link.true_positions,
+        target_truth=target.true_state,
+        on_track_start=[link.arm_events],
+    )
     for a in at:
         a.mission = m
     result = m.run()
@@ -55,8 +63,9 @@ def kinds(m, kind):
 
 def test_every_setpoint_is_clamped_into_the_fence_and_the_clamp_is_logged():
     # The robot drives out of a small fence: the UAVs stop at its wall instead of following.
-    cfg, m, result, a, s = run(["safety.fence.max_m=[0.6, 5.0, 1.5]", "safety.fence.auto_grow=false",
-                                "target.profile=[[0.15, 0.0, 30]]"])
+    cfg, m, result, a, s = run(
+        ["safety.fence.max_m=[0.6, 5.0, 1.5]", "safety.fence.auto_grow=false", "target.profile=[[0.15, 0.0, 30]]"]
+    )
     sent = a.sp_pos_m[np.isfinite(a.sp_pos_m[..., 0])]
     assert sent[:, 0].max() <= 0.6 + 1e-12
     assert kinds(m, "limit") and "fence" in kinds(m, "limit")[0].message
@@ -65,9 +74,14 @@ def test_every_setpoint_is_clamped_into_the_fence_and_the_clamp_is_logged():
 
 
 def test_a_uav_whose_estimate_leaves_the_fence_lands_and_is_failed():
-    cfg, m, result, a, s = run(['mock.events=[{t_s: 4, uav: cf2, fault: flyaway_m_s, value: 0.8}]',
-                                "safety.fence.max_m=[2.5, 3.0, 1.5]", "safety.fence.min_m=[-2.5, -3.0, 0.2]",
-                                "safety.fence.auto_grow=false"])
+    cfg, m, result, a, s = run(
+        [
+            "mock.events=[{t_s: 4, uav: cf2, fault: flyaway_m_s, value: 0.8}]",
+            "safety.fence.max_m=[2.5, 3.0, 1.5]",
+            "safety.fence.min_m=[-2.5, -3.0, 0.2]",
+            "safety.fence.auto_grow=false",
+        ]
+    )
     (f,) = s["failures"]
     assert f["uav"] == "cf2" and "left the fence" in f["reason"]
     assert s["active_final"] == ["cf1", "cf3"]
@@ -82,7 +96,7 @@ def test_the_per_tick_setpoint_step_is_limited():
 
 
 def test_a_battery_critical_mid_track_lands_that_uav_after_the_debounce():
-    cfg, m, result, a, s = run(['mock.events=[{t_s: 3, uav: cf1, fault: battery_drain_v_per_min, value: 6}]'])
+    cfg, m, result, a, s = run(["mock.events=[{t_s: 3, uav: cf1, fault: battery_drain_v_per_min, value: 6}]"])
     (f,) = s["failures"]
     assert f["uav"] == "cf1" and "battery" in f["reason"]
     low = cfg.uav_types["cf21"].battery_critical_v
@@ -107,8 +121,14 @@ def test_a_pair_closer_than_the_minimum_separation_raises_an_event():
 
 @pytest.mark.parametrize("response,mode", [("hold", UavMode.HOLDING), ("land_all", UavMode.LANDING)])
 def test_a_pair_closer_than_the_collision_distance_triggers_the_configured_response(response, mode):
-    cfg, m, result, a, s = run([f"safety.collision_response={response}", "safety.collision_distance_m=0.85",
-                                "safety.min_separation_m=0.9", "uavs.cf2.initial_pos_m=[0.0, -1.8, 0.0]"])
+    cfg, m, result, a, s = run(
+        [
+            f"safety.collision_response={response}",
+            "safety.collision_distance_m=0.85",
+            "safety.min_separation_m=0.9",
+            "uavs.cf2.initial_pos_m=[0.0, -1.8, 0.0]",
+        ]
+    )
     (ev, *_) = kinds(m, "collision_risk")
     after = [e for e in m.events if e.kind == "mode" and e.t_s >= ev.t_s]
     assert after and all(mode.value in e.message for e in after[:3])
@@ -116,7 +136,7 @@ def test_a_pair_closer_than_the_collision_distance_triggers_the_configured_respo
 
 
 def test_a_nan_estimate_fails_that_uav_and_its_motors_are_stopped_when_its_landing_cannot_be_seen():
-    cfg, m, result, a, s = run(['mock.events=[{t_s: 4, uav: cf3, fault: estimate_nan, value: true}]'])
+    cfg, m, result, a, s = run(["mock.events=[{t_s: 4, uav: cf3, fault: estimate_nan, value: true}]"])
     (f,) = s["failures"]
     assert f["uav"] == "cf3" and "not finite" in f["reason"]
     assert kinds(m, "stopped") and kinds(m, "stopped")[0].uav == "cf3"
@@ -130,11 +150,14 @@ def test_an_estimate_jump_is_an_estimator_fault():
     assert f["uav"] == "cf1" and "jumped" in f["reason"]
 
 
-@pytest.mark.parametrize("command,uav,expect", [
-    ("land", "cf2", {"cf2": UavMode.LANDED}),
-    ("kill", "cf2", {"cf2": UavMode.FAILED}),
-    ("land", None, {}),
-])
+@pytest.mark.parametrize(
+    "command,uav,expect",
+    [
+        ("land", "cf2", {"cf2": UavMode.LANDED}),
+        ("kill", "cf2", {"cf2": UavMode.FAILED}),
+        ("land", None, {}),
+    ],
+)
 def test_operator_land_and_kill_for_one_uav_or_all(command, uav, expect):
     cfg, m, result, a, s = run([], at=[At(5.0, lambda mi: mi.request(command, uav))])
     assert kinds(m, "operator")
@@ -158,8 +181,10 @@ def test_operator_kill_all_stops_every_motor_and_ends_the_mission():
 
 
 def test_operator_hold_freezes_one_uav_as_an_obstacle_and_resume_rejoins_it():
-    cfg, m, result, a, s = run(["mission.duration_s=25"], at=[At(4.0, lambda mi: mi.request("hold", "cf1")),
-                                                              At(12.0, lambda mi: mi.request("resume", "cf1"))])
+    cfg, m, result, a, s = run(
+        ["mission.duration_s=25"],
+        at=[At(4.0, lambda mi: mi.request("hold", "cf1")), At(12.0, lambda mi: mi.request("resume", "cf1"))],
+    )
     k1 = np.flatnonzero(np.isfinite(a.t_track_s) & (a.t_track_s > 6))[0]
     k2 = np.flatnonzero(np.isfinite(a.t_track_s) & (a.t_track_s > 11))[0]
     assert np.linalg.norm(a.true_pos_m[k2, 0] - a.true_pos_m[k1, 0]) < 0.05  # frozen

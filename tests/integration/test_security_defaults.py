@@ -14,9 +14,9 @@ from pathlib import Path
 import psutil
 import pytest
 
-from drivers.simcf.mock import start_mock
-from drivers.simtarget.server import start_rosbridge_sim
 from groundstation.config import load_config
+from gs_drivers.sim.crazyflie.mock import start_mock
+from gs_drivers.sim.turtlebot.server import start_rosbridge_sim
 from tests.integration._mock_helpers import wait_until
 
 pytestmark = pytest.mark.integration
@@ -53,9 +53,26 @@ def test_the_simulated_crazyflies_and_turtlebot_bind_to_loopback_by_default():
 
 def test_gs_mock_serves_only_on_loopback():
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "groundstation.cli", "mock", "--uavs", "2", "--set", "mock.base_port=0",
-                             "--set", "target.sim_server.port=0"], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, text=True, env=env)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "groundstation.apps.cli",
+            "mock",
+            "--uavs",
+            "2",
+            "--set",
+            "mock.base_port=0",
+            "--set",
+            "target.sim_server.port=0",
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        stdin=subprocess.DEVNULL,
+        text=True,
+        env=env,
+    )
     try:
         lines = []
         deadline = time.monotonic() + 30

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from groundstation.backends import RunContext, open_swarm
-from groundstation.clock import VirtualClock
+from groundstation.apps.backends import RunContext, open_swarm
 from groundstation.config import load_config
-from groundstation.types import SetpointBatch, SetpointKind
+from groundstation.core.clock import VirtualClock
+from groundstation.core.types import SetpointBatch, SetpointKind
 
 pytestmark = pytest.mark.integration
 

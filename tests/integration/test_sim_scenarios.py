@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from groundstation.cli import main, run_sim
+from groundstation.analysis.metrics import summarize
+from groundstation.apps.cli import main, run_sim
 from groundstation.config import load_config, scenario_names
-from groundstation.metrics import summarize
 
 pytestmark = pytest.mark.integration
 
@@ -71,8 +71,13 @@ def test_lyapunov_h_does_not_increase_for_a_constant_velocity_target_in_ideal_mo
     """Ḣ = -λk1 Σ|ė|² ≤ 0 holds for the continuous law; the sampled (zero-order-hold) law can
     raise H by O(dt²) where ė ≈ 0. So: no increase beyond that bound at 20 Hz, and the increase
     vanishes like dt² as the rate grows."""
-    common = ["sim.model=ideal", "controller.max_speed_m_s=0", "controller.max_accel_m_s2=0",
-              "target.profile=[[0.15, 0.0, 100.0]]", "mission.duration_s=30"]
+    common = [
+        "sim.model=ideal",
+        "controller.max_speed_m_s=0",
+        "controller.max_accel_m_s2=0",
+        "target.profile=[[0.15, 0.0, 100.0]]",
+        "mission.duration_s=30",
+    ]
     inc = {}
     for rate in (20, 200):
         _, _, s, tr = fly("stationary", common + [f"scheduler.rate_hz={rate}"], uavs=4)
@@ -107,10 +112,25 @@ def test_gs_sim_writes_summary_and_figures(tmp_path):
     code = main(["sim", "--scenario", "matlab-s2", "--duration", "25", "--out", str(tmp_path), "--quiet"])
     assert code == 0
     s = json.loads((tmp_path / "summary.json").read_text())
-    for key in ("uavs", "duration_s", "min_separation_m", "collisions", "centroid_error_rms_m",
-                "centroid_error_final_m", "velocity_error_final_m_s", "converged_at_s", "failures",
-                "active_final", "final_positions_m", "final_target_m", "pairwise_distances_final_m",
-                "equilibrium_residual", "lyapunov_max_increase", "ticks", "late_ticks"):
+    for key in (
+        "uavs",
+        "duration_s",
+        "min_separation_m",
+        "collisions",
+        "centroid_error_rms_m",
+        "centroid_error_final_m",
+        "velocity_error_final_m_s",
+        "converged_at_s",
+        "failures",
+        "active_final",
+        "final_positions_m",
+        "final_target_m",
+        "pairwise_distances_final_m",
+        "equilibrium_residual",
+        "lyapunov_max_increase",
+        "ticks",
+        "late_ticks",
+    ):
         assert key in s
     assert s["duration_s"] == pytest.approx(25.0)
     assert s["failures"][0]["uav"] == "cf5"
@@ -119,22 +139,30 @@ def test_gs_sim_writes_summary_and_figures(tmp_path):
 
 
 def test_uavs_beyond_the_config_are_generated_on_a_grid_and_fly(tmp_path):
-    code = main(["sim", "--uavs", "7", "--duration", "20", "--out", str(tmp_path), "--quiet",
-                 "--set", "sim.model=ideal"])
+    code = main(
+        ["sim", "--uavs", "7", "--duration", "20", "--out", str(tmp_path), "--quiet", "--set", "sim.model=ideal"]
+    )
     s = json.loads((tmp_path / "summary.json").read_text())
     assert code == 0 and len(s["uavs"]) == 7 and s["collisions"] == []
 
 
-@pytest.mark.parametrize("argv,needle", [
-    (["sim", "--scenario", "nope"], "scenario 'nope' does not exist"),
-    (["sim", "--set", "controller.k1=-2"], "controller.k1: -2 must be > 0"),
-    (["sim", "--set", "controller.gain=1"], "unknown key controller.gain"),
-    (["sim", "--fail-uav", "cf9", "--fail-at", "3"], "failure.uav: 'cf9'"),
-    (["sim", "--set", "target.profile=[[0.5, 0, 3]]"], "exceeds target.max_speed_m_s"),
-])
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["sim", "--scenario", "nope"], "scenario 'nope' does not exist"),
+        (["sim", "--set", "controller.k1=-2"], "controller.k1: -2 must be > 0"),
+        (["sim", "--set", "controller.gain=1"], "unknown key controller.gain"),
+        (["sim", "--fail-uav", "cf9", "--fail-at", "3"], "failure.uav: 'cf9'"),
+        (["sim", "--set", "target.profile=[[0.5, 0, 3]]"], "exceeds target.max_speed_m_s"),
+    ],
+)
 def test_bad_input_prints_one_line_naming_the_problem_and_exits_2(argv, needle, tmp_path):
-    p = subprocess.run([sys.executable, "-m", "groundstation.cli", *argv, "--out", str(tmp_path)],
-                       capture_output=True, text=True, timeout=60)
+    p = subprocess.run(
+        [sys.executable, "-m", "groundstation.apps.cli", *argv, "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert p.returncode == 2
     lines = [x for x in p.stderr.splitlines() if x.strip()]
     assert len(lines) == 1 and needle in lines[0], p.stderr
@@ -143,14 +171,15 @@ def test_bad_input_prints_one_line_naming_the_problem_and_exits_2(argv, needle, 
 def test_a_silent_uav_still_hovering_is_avoided_until_its_watchdog_cuts_it():
     """Regression (Monte Carlo run 1:528): the survivors dropped a link-lost UAV from their sum at
     once and re-formed through the spot where its firmware kept it hovering for 2 s: 0.03 m apart."""
-    from groundstation import campaign
+    from groundstation.apps import campaign
 
     cfg = campaign.monte_carlo_run_config("1:528", None, {"scenario": None, "file": None, "overrides": []})
     result, trace = run_sim(cfg)
     s = summarize(trace.arrays(), cfg)
     assert s["collisions"] == [] and s["min_separation_m"]["distance_m"] > 0.15
-    cfg_paper = campaign.monte_carlo_run_config("1:528", None, {"scenario": None, "file": None,
-                                                                "overrides": ["safety.avoid_failed_uavs=false"]})
+    cfg_paper = campaign.monte_carlo_run_config(
+        "1:528", None, {"scenario": None, "file": None, "overrides": ["safety.avoid_failed_uavs=false"]}
+    )
     result, trace = run_sim(cfg_paper)
     assert summarize(trace.arrays(), cfg_paper)["collisions"]  # the paper's rule alone collides here
 
@@ -163,12 +192,16 @@ def test_a_hundred_uavs_keep_their_distance_with_the_auto_neighbour_radius():
 
 
 def test_replay_recompute_reproduces_a_run_with_failed_uavs_as_obstacles(tmp_path):
-    from groundstation import campaign
-    from groundstation.recording import open_recorder
-    from groundstation.replay import run_replay
+    from groundstation.analysis.replay import run_replay
+    from groundstation.apps import campaign
+    from groundstation.record.mcap_log import open_recorder
 
     cfg = campaign.monte_carlo_run_config("1:528", 25.0, {"scenario": None, "file": None, "overrides": []})
-    run_sim(cfg, make_recorders=lambda names, clock: [open_recorder(tmp_path / "log.mcap", cfg, names, clock=clock,
-                                                                    threaded=False)])
+    run_sim(
+        cfg,
+        make_recorders=lambda names, clock: [
+            open_recorder(tmp_path / "log.mcap", cfg, names, clock=clock, threaded=False)
+        ],
+    )
     rep = run_replay(tmp_path / "log.mcap", tmp_path / "r", recompute=True, figures=False)
     assert rep["replay"]["recompute"]["reproduced"]

@@ -4,19 +4,18 @@ README's capability table, not skipped here."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import pytest
 
-from drivers.crazyflie import open_cflib_swarm
-from drivers.simcf.mock import start_mock
-from drivers.simlink import open_sim_swarm
-from groundstation.backends import RunContext
-from groundstation.clock import RealClock, VirtualClock
-from groundstation.interfaces import SwarmLink
-from groundstation.types import FailMode, SetpointBatch, SetpointKind
+from groundstation.core.clock import RealClock, VirtualClock
+from groundstation.core.interfaces import RunContext, SwarmLink
+from groundstation.core.types import FailMode, SetpointBatch, SetpointKind
+from gs_drivers.cflib.factory import open_cflib_swarm
+from gs_drivers.sim.backend import open_sim_swarm
+from gs_drivers.sim.crazyflie.mock import start_mock
 from tests.integration._mock_helpers import CONNECT_TIMEOUT_S, mock_config
 
 pytestmark = pytest.mark.integration
@@ -52,6 +51,7 @@ def _udp(cfg, refuse):
     def cleanup():
         link.close()
         mock.stop()
+
     return Backend(link, ctx.clock, cfg, mock.true_positions), cleanup
 
 

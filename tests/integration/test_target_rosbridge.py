@@ -11,13 +11,13 @@ import time
 import numpy as np
 import pytest
 
-from drivers.simtarget.server import MALFORMED_REASONS, start_rosbridge_sim
-from drivers.target.client import RosbridgeTarget
-from groundstation.backends import RunContext, open_target
-from groundstation.clock import RealClock
+from groundstation.apps.backends import RunContext, open_target
 from groundstation.config import load_config
-from groundstation.errors import TargetError
-from groundstation.interfaces import TargetSource
+from groundstation.core.clock import RealClock
+from groundstation.core.errors import TargetError
+from groundstation.core.interfaces import TargetSource
+from gs_drivers.rosbridge.client import RosbridgeTarget
+from gs_drivers.sim.turtlebot.server import MALFORMED_REASONS, start_rosbridge_sim
 
 pytestmark = pytest.mark.integration
 
@@ -109,7 +109,7 @@ def test_client_reconnects_and_resubscribes_after_the_server_drops_it(rig):
 
 def test_malformed_frames_are_counted_by_reason_and_the_stream_survives(rig, caplog):
     server, client = rig(config(sim_noise="ideal"))
-    caplog.set_level(logging.WARNING, logger="drivers.target.client")
+    caplog.set_level(logging.WARNING, logger="gs_drivers.rosbridge.client")
     server.set_fault("malformed", 3 * len(MALFORMED_REASONS))
     expected = collections.Counter(MALFORMED_REASONS * 3)
     wait_for(lambda: all(drops(client).get(k, 0) >= n for k, n in expected.items()), what="every bad frame counted")
@@ -121,8 +121,9 @@ def test_malformed_frames_are_counted_by_reason_and_the_stream_survives(rig, cap
 
 
 def test_a_rotated_odom_frame_gives_world_position_and_velocity(rig):
-    server, client = rig(config(sim_noise="ideal", profile="line", start_pos_m="[1.0, 2.0]", start_yaw_deg=90.0),
-                         drive="profile")
+    server, client = rig(
+        config(sim_noise="ideal", profile="line", start_pos_m="[1.0, 2.0]", start_yaw_deg=90.0), drive="profile"
+    )
     wait_for(lambda: server.true_state().pos_m[1] > 2.1, what="the robot to drive 0.1 m")
     now = CLOCK.now()
     st, truth = client.state(now), server.true_state(now)
@@ -132,8 +133,13 @@ def test_a_rotated_odom_frame_gives_world_position_and_velocity(rig):
 
 
 def test_on_a_circle_the_acceleration_over_the_socket_is_v_omega_pointing_at_the_centre(rig):
-    cfg = config(sim_noise="ideal", profile="circle", start_pos_m="[0.5, -0.5]", start_yaw_deg=-30.0,
-                 odom_origin_in_world="[0.5, -0.5, -30.0]")
+    cfg = config(
+        sim_noise="ideal",
+        profile="circle",
+        start_pos_m="[0.5, -0.5]",
+        start_yaw_deg=-30.0,
+        odom_origin_in_world="[0.5, -0.5, -30.0]",
+    )
     server, client = rig(cfg, drive="profile")
     # The alpha-beta speed filter (beta 0.05) needs ~1.5 s to forget the start-up ramp's v_dot.
     wait_for(lambda: CLOCK.now() > server.t0_s + 2.0, what="the speed filter to settle")

@@ -18,13 +18,13 @@ import yaml
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
-from drivers.target.ros_json import MessageError, odom_sample_from_ros, odom_to_ros, OdomSample
-from groundstation.cli import build_parser, main
+from groundstation.apps.cli import build_parser, main
 from groundstation.config import Config, config_dir, load_config, read_yaml, ring_radius_m
-from groundstation.errors import ConfigError, RecordingError
-from groundstation.recording import open_recorder, read_log
-from groundstation.synthetic_log import names_for, synthetic_records
-from groundstation.trace import TickRecord
+from groundstation.core.errors import ConfigError, RecordingError
+from groundstation.record.mcap_log import open_recorder, read_log
+from groundstation.record.synthetic import names_for, synthetic_records
+from groundstation.record.trace import TickRecord
+from gs_drivers.rosbridge.ros_json import MessageError, OdomSample, odom_sample_from_ros, odom_to_ros
 
 FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -39,7 +39,9 @@ def _leaves(d, prefix=()):
 
 DEFAULT = read_yaml(config_dir() / "default.yaml")
 LEAVES = sorted(p for p in _leaves(DEFAULT) if p[0] not in ("version",))
-SECTIONS = sorted(k for k, v in DEFAULT.items() if isinstance(v, dict) and k not in ("uavs", "uav_types", "uav_defaults"))
+SECTIONS = sorted(
+    k for k, v in DEFAULT.items() if isinstance(v, dict) and k not in ("uavs", "uav_types", "uav_defaults")
+)
 
 
 def _nest(path, value):
@@ -62,6 +64,7 @@ def load_doc(doc) -> Config:
 
 # --- config YAML ----------------------------------------------------------------------------------
 
+
 @FAST
 @given(section=st.sampled_from(SECTIONS), key=st.from_regex(r"[a-z][a-z_]{0,12}", fullmatch=True))
 def test_an_unknown_key_in_any_section_is_refused_naming_the_key(section, key):
@@ -72,9 +75,15 @@ def test_an_unknown_key_in_any_section_is_refused_naming_the_key(section, key):
     assert f"{section}.{key}" in str(e.value) and "user.yaml" in str(e.value)
 
 
-WRONG = st.one_of(st.text(max_size=8), st.lists(st.integers(), max_size=3), st.dictionaries(
-    st.text(max_size=4), st.integers(), max_size=2), st.booleans(), st.none(), st.floats(allow_nan=True),
-    st.integers(min_value=-10**30, max_value=10**30))
+WRONG = st.one_of(
+    st.text(max_size=8),
+    st.lists(st.integers(), max_size=3),
+    st.dictionaries(st.text(max_size=4), st.integers(), max_size=2),
+    st.booleans(),
+    st.none(),
+    st.floats(allow_nan=True),
+    st.integers(min_value=-(10**30), max_value=10**30),
+)
 
 
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -90,8 +99,10 @@ def test_any_value_of_any_type_at_any_key_loads_or_is_refused_with_a_config_erro
 
 
 @FAST
-@given(key=st.sampled_from(["k1", "k2", "lambda", "a", "mass", "altitude_m", "position_gain_1_s"]),
-       value=st.one_of(st.floats(max_value=0.0, allow_nan=False), st.just(float("nan")), st.just(float("-inf"))))
+@given(
+    key=st.sampled_from(["k1", "k2", "lambda", "a", "mass", "altitude_m", "position_gain_1_s"]),
+    value=st.one_of(st.floats(max_value=0.0, allow_nan=False), st.just(float("nan")), st.just(float("-inf"))),
+)
 def test_a_negative_zero_or_nan_gain_is_refused_with_its_key_and_value(key, value):
     with pytest.raises(ConfigError) as e:
         load_config(overrides=[f"controller.{key}={json.dumps(value) if math.isfinite(value) else '.nan'}"])
@@ -148,8 +159,11 @@ def test_the_ring_radius_is_the_papers_equilibrium_spacing(n):
 @FAST
 @given(width=st.floats(0.3, 3.0), n=st.integers(2, 8))
 def test_a_fence_narrower_than_the_formation_ring_is_refused(width, n):
-    over = ["safety.fence.auto_grow=false", f"safety.fence.min_m=[-{width / 2}, -{width / 2}, 0.2]",
-            f"safety.fence.max_m=[{width / 2}, {width / 2}, 1.5]"]
+    over = [
+        "safety.fence.auto_grow=false",
+        f"safety.fence.min_m=[-{width / 2}, -{width / 2}, 0.2]",
+        f"safety.fence.max_m=[{width / 2}, {width / 2}, 1.5]",
+    ]
     try:
         cfg = load_config(uavs=n, overrides=over)
     except ConfigError as exc:
@@ -167,8 +181,14 @@ def test_a_yaml_python_tag_in_a_set_override_cannot_run_code():
         load_config(overrides=["controller.k1=!!python/object/apply:os.system ['echo pwned']"])
 
 
-@pytest.mark.parametrize("tag", ["!!python/object/apply:os.system ['true']", "!!python/name:os.system",
-                                 "!!python/object/new:subprocess.Popen [['true']]"])
+@pytest.mark.parametrize(
+    "tag",
+    [
+        "!!python/object/apply:os.system ['true']",
+        "!!python/name:os.system",
+        "!!python/object/new:subprocess.Popen [['true']]",
+    ],
+)
 def test_no_python_tag_is_constructed_in_a_config_file(tag):
     with pytest.raises(ConfigError):
         load_text(f"version: 1\ncontroller:\n  k1: {tag}\n")
@@ -176,9 +196,39 @@ def test_no_python_tag_is_constructed_in_a_config_file(tag):
 
 # --- CLI arguments --------------------------------------------------------------------------------
 
-WORDS = ["sim", "fly", "mock", "bench", "replay", "--uavs", "--duration", "--fail-at", "--fail-mode", "--set",
-         "--scenario", "--config", "--out", "--viz", "--seed", "-v", "--rerun", "--web", "--no-filter", "--", "-",
-         "x=1", "controller.k1=-1", "nope", "-1", "1e9", "nan", "lab-s2", "motors", "=", "--help-me"]
+WORDS = [
+    "sim",
+    "fly",
+    "mock",
+    "bench",
+    "replay",
+    "--uavs",
+    "--duration",
+    "--fail-at",
+    "--fail-mode",
+    "--set",
+    "--scenario",
+    "--config",
+    "--out",
+    "--viz",
+    "--seed",
+    "-v",
+    "--rerun",
+    "--web",
+    "--no-filter",
+    "--",
+    "-",
+    "x=1",
+    "controller.k1=-1",
+    "nope",
+    "-1",
+    "1e9",
+    "nan",
+    "lab-s2",
+    "motors",
+    "=",
+    "--help-me",
+]
 
 
 @settings(max_examples=300, deadline=None)
@@ -206,8 +256,9 @@ SIM_BAD = st.one_of(
 )
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                   HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
+)
 @given(bad=SIM_BAD)
 def test_bad_values_on_gs_sim_end_in_one_error_line_and_exit_2_never_a_traceback(bad, tmp_path):
     err = io.StringIO()
@@ -234,10 +285,15 @@ def test_gs_replay_of_a_missing_or_non_mcap_file_exits_2_with_one_line(argv, cap
 
 # --- rosbridge odometry JSON ----------------------------------------------------------------------
 
-JSON = st.recursive(st.none() | st.booleans() | st.floats() | st.integers(min_value=-10**400, max_value=10**400)
-                    | st.text(max_size=5),
-                    lambda kids: st.lists(kids, max_size=3) | st.dictionaries(st.text(max_size=8), kids, max_size=4),
-                    max_leaves=20)
+JSON = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.floats()
+    | st.integers(min_value=-(10**400), max_value=10**400)
+    | st.text(max_size=5),
+    lambda kids: st.lists(kids, max_size=3) | st.dictionaries(st.text(max_size=8), kids, max_size=4),
+    max_leaves=20,
+)
 GOOD = odom_to_ros(OdomSample(1.5, 0.1, 0.2, 0.3, 0.1, 0.0, 0.05))
 
 
@@ -283,10 +339,11 @@ def test_any_field_of_a_good_odometry_replaced_by_anything_is_a_sample_or_a_mess
 def test_a_number_too_big_for_a_float_is_a_message_error_not_an_overflow():
     for path in [("pose", "pose", "position", "x"), ("header", "stamp", "sec"), ("pose", "pose", "orientation", "w")]:
         with pytest.raises(MessageError):
-            odom_sample_from_ros(_mutate(GOOD, path, 10 ** 400))
+            odom_sample_from_ros(_mutate(GOOD, path, 10**400))
 
 
 # --- MCAP files -----------------------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def log_bytes(tmp_path_factory):
@@ -319,7 +376,7 @@ def _read(data: bytes):
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(frac=st.floats(0.0, 1.0))
 def test_a_log_truncated_anywhere_reads_what_is_complete_or_raises_recording_error(log_bytes, frac):
-    n = _read(log_bytes[:int(len(log_bytes) * frac)])
+    n = _read(log_bytes[: int(len(log_bytes) * frac)])
     assert n is None or 0 <= n <= 60
 
 
@@ -329,6 +386,6 @@ def test_a_log_with_corrupted_bytes_reads_or_raises_recording_error(log_bytes, d
     buf = bytearray(log_bytes)
     for _ in range(data.draw(st.integers(1, 8))):
         at = data.draw(st.integers(8, len(buf) - 1))
-        buf[at:at + 4] = data.draw(st.binary(min_size=1, max_size=4))
-    n = _read(bytes(buf[:len(log_bytes)]))
+        buf[at : at + 4] = data.draw(st.binary(min_size=1, max_size=4))
+    n = _read(bytes(buf[: len(log_bytes)]))
     assert n is None or n >= 0

@@ -11,10 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from groundstation import campaign as c
+from groundstation.apps import campaign as c
 from groundstation.config import load_config
-from groundstation.errors import ConfigError
-from groundstation.profiles import resolve_profile
+from groundstation.core.errors import ConfigError
+from groundstation.core.profiles import resolve_profile
 
 CFG = load_config()
 DRAWS = [c.draw_run(7, i, 30.0, _cfg=CFG) for i in range(40)]
@@ -29,8 +29,16 @@ def test_a_run_is_the_same_whenever_and_wherever_it_is_drawn():
 
 def test_the_fleet_and_the_faults_do_not_depend_on_the_tracking_duration():
     short, long = c.draw_run(7, 5, 20.0), c.draw_run(7, 5, 90.0)
-    for key in ("starts_m", "sim_seed", "loss", "latency_ms", "est_noise_pos_m", "est_drift_m_sqrt_s",
-                "fail_uav", "fail_mode"):
+    for key in (
+        "starts_m",
+        "sim_seed",
+        "loss",
+        "latency_ms",
+        "est_noise_pos_m",
+        "est_drift_m_sqrt_s",
+        "fail_uav",
+        "fail_mode",
+    ):
         assert getattr(short, key) == getattr(long, key), key
     assert short.fail_at_s / 20.0 == pytest.approx(long.fail_at_s / 90.0, abs=1e-3)
 
@@ -112,7 +120,7 @@ def test_a_base_scenario_and_its_overrides_come_first_in_the_commands():
 
 
 @settings(max_examples=25, deadline=None)
-@given(seed=st.integers(0, 2 ** 32), index=st.integers(0, 10 ** 6))
+@given(seed=st.integers(0, 2**32), index=st.integers(0, 10**6))
 def test_any_seed_and_index_gives_a_valid_config(seed, index):
     p = c.draw_run(seed, index, 40.0, _cfg=CFG)
     cfg = load_config(overrides=p.overrides())

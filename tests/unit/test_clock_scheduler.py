@@ -1,7 +1,7 @@
 """Clocks and the fixed-rate scheduler: absolute deadlines, late ticks counted, never a burst."""
 
-from groundstation.clock import VirtualClock
-from groundstation.scheduler import Scheduler
+from groundstation.core.clock import VirtualClock
+from groundstation.core.scheduler import Scheduler
 
 
 def test_the_virtual_clock_jumps_and_advances_its_listeners_first():

@@ -6,8 +6,8 @@ import re
 import pytest
 
 from groundstation.config import load_config, parse_override
-from groundstation.errors import ConfigError
-from groundstation.types import FailMode
+from groundstation.core.errors import ConfigError
+from groundstation.core.types import FailMode
 
 
 def test_the_default_config_loads_into_frozen_objects():
@@ -26,17 +26,20 @@ def test_an_unknown_key_names_itself_the_valid_keys_and_the_file(tmp_path):
     assert "controller.k3" in msg and str(f) in msg and "k1" in msg and "lambda" in msg
 
 
-@pytest.mark.parametrize("override,needle", [
-    ("controller.k2=0", "controller.k2: 0 must be > 0"),
-    ("controller.k1=fast", "controller.k1: 'fast' must be a number"),
-    ("scheduler.rate_hz=.nan", "must be finite"),
-    ("failure.mode=explode", "failure.mode: 'explode' is not one of"),
-    ("mock.faults.loss=1.5", "mock.faults.loss: 1.5 must be between 0 and 1"),
-    ("uavs.cf1.initial_pos_m=[0, 0]", "must have 3 elements"),
-    ("uavs.cf2.initial_pos_m=[-0.6, -0.85, 0]", "starting positions must be >= safety.collision_distance_m"),
-    ("uav_types.cf21.battery_critical_v=3.9", "must be below battery_warn_v"),
-    ("version=2", "version"),
-])
+@pytest.mark.parametrize(
+    "override,needle",
+    [
+        ("controller.k2=0", "controller.k2: 0 must be > 0"),
+        ("controller.k1=fast", "controller.k1: 'fast' must be a number"),
+        ("scheduler.rate_hz=.nan", "must be finite"),
+        ("failure.mode=explode", "failure.mode: 'explode' is not one of"),
+        ("mock.faults.loss=1.5", "mock.faults.loss: 1.5 must be between 0 and 1"),
+        ("uavs.cf1.initial_pos_m=[0, 0]", "must have 3 elements"),
+        ("uavs.cf2.initial_pos_m=[-0.6, -0.85, 0]", "starting positions must be >= safety.collision_distance_m"),
+        ("uav_types.cf21.battery_critical_v=3.9", "must be below battery_warn_v"),
+        ("version=2", "version"),
+    ],
+)
 def test_a_bad_value_is_refused_with_its_key_and_value(override, needle):
     with pytest.raises(ConfigError, match=None) as e:
         load_config(overrides=[override])
@@ -64,13 +67,16 @@ def test_uavs_n_keeps_the_first_n_and_generates_the_rest_apart():
     assert len(big.uavs) == 12
     pos = [u.initial_pos_m for u in big.uavs.values()]
     import math
-    assert min(math.dist(p, q) for i, p in enumerate(pos) for q in pos[i + 1:]) >= 0.3
+
+    assert min(math.dist(p, q) for i, p in enumerate(pos) for q in pos[i + 1 :]) >= 0.3
 
 
 def test_uav_defaults_apply_before_each_uav_own_keys(tmp_path):
     f = tmp_path / "c.yaml"
-    f.write_text("version: 1\nuav_defaults: {initial_yaw_deg: 90.0}\n"
-                 "uavs:\n  a: {initial_pos_m: [0, 0, 0]}\n  b: {initial_pos_m: [1, 0, 0], initial_yaw_deg: 10.0}\n")
+    f.write_text(
+        "version: 1\nuav_defaults: {initial_yaw_deg: 90.0}\n"
+        "uavs:\n  a: {initial_pos_m: [0, 0, 0]}\n  b: {initial_pos_m: [1, 0, 0], initial_yaw_deg: 10.0}\n"
+    )
     cfg = load_config(file=f)
     assert cfg.uavs["a"].initial_yaw_deg == 90.0 and cfg.uavs["b"].initial_yaw_deg == 10.0
 

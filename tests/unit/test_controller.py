@@ -7,8 +7,13 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from scipy.optimize import brentq
 
-from groundstation.controller import (ControlParams, control, control_loop_reference, equilibrium_residual,
-                                      pairwise_gradient)
+from groundstation.core.controller import (
+    ControlParams,
+    control,
+    control_loop_reference,
+    equilibrium_residual,
+    pairwise_gradient,
+)
 
 coords = st.floats(-3, 3, allow_nan=False, allow_infinity=False)
 
@@ -116,7 +121,7 @@ def test_the_controller_is_at_rest_on_the_analytic_ring(n):
 
 @given(positions(1, 5), positions(1, 3), st.floats(0.3, 2.0))
 def test_an_obstacle_only_pushes_away_and_only_within_sqrt_a(p, obs, a):
-    from groundstation.controller import obstacle_gradient
+    from groundstation.core.controller import obstacle_gradient
 
     assume(well_separated(np.vstack([p, obs]), 0.05))
     h, v = obstacle_gradient(p, obs, a)
@@ -153,7 +158,7 @@ def test_the_neighbour_taper_keeps_the_pairwise_terms_equal_and_opposite(p, radi
 
 
 def test_auto_neighbour_radius_is_the_paper_up_to_eight_uavs():
-    from groundstation.controller import resolve_neighbour_radius
+    from groundstation.core.controller import resolve_neighbour_radius
 
     assert resolve_neighbour_radius("auto", 1.0, 8) == 0.0
     assert resolve_neighbour_radius("auto", 1.0, 9) == pytest.approx(1.5)

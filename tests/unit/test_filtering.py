@@ -1,11 +1,11 @@
-"""The replay's zero-phase Butterworth low-pass (groundstation.filtering)."""
+"""The replay's zero-phase Butterworth low-pass (groundstation.core.filtering)."""
 
 import numpy as np
 import pytest
 from scipy import signal
 
-from groundstation.errors import ConfigError
-from groundstation.filtering import butterworth_lowpass, butterworth_sos
+from groundstation.core.errors import ConfigError
+from groundstation.core.filtering import butterworth_lowpass, butterworth_sos
 
 FS, FC, ORDER = 20.0, 5.0, 4
 

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from groundstation.config import load_config, ring_radius_m
-from groundstation.controller import ControlParams
-from groundstation.formation import settled_radius_m
-from groundstation.safety import Fence
+from groundstation.core.controller import ControlParams
+from groundstation.core.formation import settled_radius_m
+from groundstation.core.safety import Fence
 
 
 def _start(cfg):

@@ -1,8 +1,8 @@
-"""The link process's shared rows: a row caught mid-write is never read torn (drivers/linkproc.py)."""
+"""The link process's shared rows: a row caught mid-write is never read torn (drivers/cflib/linkproc.py)."""
 
 import numpy as np
 
-from drivers.linkproc import _Layout, _read_rows, _write_row
+from gs_drivers.cflib.linkproc import _Layout, _read_rows, _write_row
 
 
 def test_rows_written_under_their_counter_read_back_whole():
@@ -31,8 +31,18 @@ def test_the_layout_fits_its_size_and_its_arrays_do_not_overlap():
         size = _Layout.size(n)
         buf = np.zeros(size, np.uint8)
         lay = _Layout(buf.data, n)
-        arrays = [lay.state_seq, lay.status_seq, lay.state, lay.status, lay.sp_seq, lay.sp_batch, lay.sp_kind,
-                  lay.sp_mask, lay.sp, lay.estop]
+        arrays = [
+            lay.state_seq,
+            lay.status_seq,
+            lay.state,
+            lay.status,
+            lay.sp_seq,
+            lay.sp_batch,
+            lay.sp_kind,
+            lay.sp_mask,
+            lay.sp,
+            lay.estop,
+        ]
         base = buf.ctypes.data
         spans = sorted((a.ctypes.data - base, a.ctypes.data - base + a.nbytes) for a in arrays)
         assert spans[0][0] == 0 and spans[-1][1] <= size

@@ -1,12 +1,20 @@
-"""groundstation.radio_budget: UAVs grouped per radio, packets per second, warnings over budget."""
+"""groundstation.apps.radio_budget: UAVs grouped per radio, packets per second, warnings over budget."""
 
 import dataclasses
 
 import pytest
 
+from groundstation.apps.radio_budget import (
+    LOOPBACK,
+    USB,
+    budget,
+    format_budget,
+    per_uav_packets_per_s,
+    radio_key,
+    warnings,
+)
 from groundstation.config import load_config
-from groundstation.errors import ConfigError
-from groundstation.radio_budget import LOOPBACK, USB, budget, format_budget, per_uav_packets_per_s, radio_key, warnings
+from groundstation.core.errors import ConfigError
 
 
 def with_uris(cfg, uris: dict[str, str | None], **radio):
@@ -53,11 +61,16 @@ def test_simulated_uavs_form_one_loopback_group_without_a_limit_or_warnings(cfg1
 
 
 def test_uavs_are_grouped_per_radio_channel_and_rate_with_packets_scaling_with_the_setpoint_rate(cfg10):
-    cfg = with_uris(cfg10, {"cf1": "radio://0/80/2M/E7E7E7E701", "cf2": "radio://0/80/2M/E7E7E7E702",
-                            "cf3": "radio://1/90/2M/E7E7E7E703"})
+    cfg = with_uris(
+        cfg10,
+        {"cf1": "radio://0/80/2M/E7E7E7E701", "cf2": "radio://0/80/2M/E7E7E7E702", "cf3": "radio://1/90/2M/E7E7E7E703"},
+    )
     rows = budget(cfg)
-    assert [(r.radio, r.channel, r.uavs) for r in rows] == [("0", 80, ("cf1", "cf2")), ("1", 90, ("cf3",)),
-                                                            (LOOPBACK, None, tuple(f"cf{i}" for i in range(4, 11)))]
+    assert [(r.radio, r.channel, r.uavs) for r in rows] == [
+        ("0", 80, ("cf1", "cf2")),
+        ("1", 90, ("cf3",)),
+        (LOOPBACK, None, tuple(f"cf{i}" for i in range(4, 11))),
+    ]
     assert rows[0].total_packets_per_s == pytest.approx(2 * 53.0)
     assert rows[0].budget_packets_per_s == 300.0 and rows[0].load_ratio == pytest.approx(106 / 300)
     assert warnings(rows) == []

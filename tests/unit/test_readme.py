@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from groundstation.cli import build_parser
+from groundstation.apps.cli import build_parser
 
 ROOT = Path(__file__).resolve().parents[2]
 README = (ROOT / "README.md").read_text()

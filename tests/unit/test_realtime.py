@@ -2,12 +2,12 @@
 
 import gc
 
-from groundstation.backends import RunContext, open_swarm, open_target
-from groundstation.cli import sim_uris
-from groundstation.clock import VirtualClock
+from groundstation.apps.backends import RunContext, open_swarm, open_target
+from groundstation.apps.cli import sim_uris
 from groundstation.config import load_config
+from groundstation.core.clock import VirtualClock
+from groundstation.core.realtime import settle_heap
 from groundstation.mission import Mission
-from groundstation.realtime import settle_heap
 
 
 def test_settle_heap_freezes_what_is_alive_so_full_collections_skip_it():

@@ -7,12 +7,12 @@ import time
 import numpy as np
 import pytest
 
+from groundstation.analysis.replay import config_from_log, recompute_controller
 from groundstation.config import load_config
-from groundstation.errors import RecordingError
-from groundstation.recording import open_recorder, read_controller_terms, read_log
-from groundstation.replay import config_from_log, recompute_controller
-from groundstation.synthetic_log import names_for, synthetic_records
-from groundstation.trace import TickRecord
+from groundstation.core.errors import RecordingError
+from groundstation.record.mcap_log import open_recorder, read_controller_terms, read_log
+from groundstation.record.synthetic import names_for, synthetic_records
+from groundstation.record.trace import TickRecord
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +66,7 @@ def test_a_failing_write_keeps_what_was_written_and_close_raises_recording_error
 
 
 def test_recompute_with_the_logs_own_parameters_is_exact(tmp_path, cfg):
-    from groundstation.controller import ControlParams
+    from groundstation.core.controller import ControlParams
 
     params = ControlParams.from_config(cfg.controller)
     with open_recorder(tmp_path / "p.mcap", cfg, names_for(3)) as rec:

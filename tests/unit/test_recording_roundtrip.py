@@ -1,7 +1,7 @@
 """Encode → MCAP → decode of TickRecords reproduces the in-memory Trace exactly."""
 
 import dataclasses
-import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,13 +9,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from groundstation.config import load_config
-from groundstation.errors import RecordingError
-from groundstation.logproto import classes, proto_text
-from groundstation.recording import log_info, open_recorder, read_log, tick_arrays_from_record
-from groundstation.synthetic_log import names_for, synthetic_records
-from groundstation.trace import Event, TickRecord, Trace
-from groundstation.types import SwarmSnapshot, TargetState, UavMode, frozen_array
-from pathlib import Path
+from groundstation.core.errors import RecordingError
+from groundstation.core.types import SwarmSnapshot, TargetState, UavMode, frozen_array
+from groundstation.record.logproto import classes, proto_text
+from groundstation.record.mcap_log import log_info, open_recorder, read_log, tick_arrays_from_record
+from groundstation.record.synthetic import names_for, synthetic_records
+from groundstation.record.trace import Event, TickRecord, Trace
 
 
 @pytest.fixture(scope="module")
@@ -146,12 +145,13 @@ def test_put_after_close_raises_recording_error(tmp_path, cfg):
 
 
 def test_the_shipped_proto_file_matches_the_runtime_spec():
-    shipped = Path(__file__).resolve().parents[2] / "groundstation" / "logproto" / "gs_log.proto"
+    shipped = Path(__file__).resolve().parents[2] / "groundstation" / "record" / "logproto" / "gs_log.proto"
     assert shipped.read_text() == proto_text()
 
 
 def test_every_uav_mode_has_a_protobuf_enum_value():
-    from groundstation.logproto import UAV_MODES
+    from groundstation.record.logproto import UAV_MODES
+
     assert {m.name for m in UavMode} <= set(UAV_MODES)
 
 
@@ -163,21 +163,39 @@ anyfloat = st.floats(width=64)
 def tick_records(draw):
     n = draw(st.integers(1, 4))
     names = names_for(n)
-    arr = lambda shape, el=anyfloat: np.array(draw(st.lists(el, min_size=int(np.prod(shape)),
-                                                             max_size=int(np.prod(shape))))).reshape(shape)
+    arr = lambda shape, el=anyfloat: np.array(
+        draw(st.lists(el, min_size=int(np.prod(shape)), max_size=int(np.prod(shape))))
+    ).reshape(shape)
     flags = lambda: np.array(draw(st.lists(st.booleans(), min_size=n, max_size=n)), bool)
-    snap = SwarmSnapshot(draw(finite), names, frozen_array(arr((n, 3))), frozen_array(arr((n, 3))),
-                         frozen_array(arr((n,))), frozen_array(arr((n,))), frozen_array(flags(), bool),
-                         frozen_array(flags(), bool), frozen_array(flags(), bool))
-    tgt = TargetState(draw(finite), arr((3,)), arr((3,)), arr((3,)), draw(anyfloat), draw(st.booleans()),
-                      draw(st.text(max_size=5)))
-    r = TickRecord(tick=draw(st.integers(0, 2**40)), t_s=draw(finite), t_track_s=draw(anyfloat),
-                   phase=draw(st.sampled_from(["connect", "track", "land"])), snapshot=snap,
-                   modes=tuple(draw(st.lists(st.sampled_from(list(UavMode)), min_size=n, max_size=n))),
-                   active=flags(), target=tgt,
-                   true_pos_m=draw(st.one_of(st.none(), st.just(arr((n, 3))))),
-                   ctrl_pos_m=arr((n, 3)), ctrl_vel_m_s=arr((n, 3)),
-                   lateness_s=draw(anyfloat), work_s=draw(anyfloat))
+    snap = SwarmSnapshot(
+        draw(finite),
+        names,
+        frozen_array(arr((n, 3))),
+        frozen_array(arr((n, 3))),
+        frozen_array(arr((n,))),
+        frozen_array(arr((n,))),
+        frozen_array(flags(), bool),
+        frozen_array(flags(), bool),
+        frozen_array(flags(), bool),
+    )
+    tgt = TargetState(
+        draw(finite), arr((3,)), arr((3,)), arr((3,)), draw(anyfloat), draw(st.booleans()), draw(st.text(max_size=5))
+    )
+    r = TickRecord(
+        tick=draw(st.integers(0, 2**40)),
+        t_s=draw(finite),
+        t_track_s=draw(anyfloat),
+        phase=draw(st.sampled_from(["connect", "track", "land"])),
+        snapshot=snap,
+        modes=tuple(draw(st.lists(st.sampled_from(list(UavMode)), min_size=n, max_size=n))),
+        active=flags(),
+        target=tgt,
+        true_pos_m=draw(st.one_of(st.none(), st.just(arr((n, 3))))),
+        ctrl_pos_m=arr((n, 3)),
+        ctrl_vel_m_s=arr((n, 3)),
+        lateness_s=draw(anyfloat),
+        work_s=draw(anyfloat),
+    )
     return names, r
 
 
@@ -209,7 +227,7 @@ def test_any_sequence_of_tick_records_reads_back_equal_to_the_trace(tmp_path_fac
 def test_chunk_indexes_are_packed_in_memory_and_still_index_every_message(tmp_path):
     from mcap.reader import make_reader
 
-    from groundstation.recording import PackedOffsets
+    from groundstation.record.mcap_log import PackedOffsets
 
     cfg = load_config(overrides=["recording.viewer_rate_hz=20", "recording.chunk_size_bytes=20000"])
     names = names_for(5)

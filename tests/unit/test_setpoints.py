@@ -5,9 +5,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from groundstation.safety import Fence, limit_setpoints
-from groundstation.setpoints import Reference, measured_setpoints, reference_setpoints, step_reference
-from groundstation.types import SetpointBatch, SetpointKind
+from groundstation.core.safety import Fence, limit_setpoints
+from groundstation.core.setpoints import Reference, measured_setpoints, reference_setpoints, step_reference
+from groundstation.core.types import SetpointBatch, SetpointKind
 
 vec = arrays(float, (4, 3), elements=st.floats(-5, 5))
 
@@ -29,7 +29,7 @@ def test_the_reference_integrates_a_constant_acceleration_exactly(p, a):
     for _ in range(20):
         ref, acc, _ = step_reference(ref, u, np.ones(4, bool), 0.05, 0.0)
         assert np.allclose(acc, u)
-    assert np.allclose(ref.pos_m, p + 0.5 * a * 1.0 ** 2)
+    assert np.allclose(ref.pos_m, p + 0.5 * a * 1.0**2)
     assert np.allclose(ref.vel_m_s, a * 1.0)
 
 

@@ -7,7 +7,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from drivers.simcf import crtp, toc
+from gs_drivers.sim.crazyflie import crtp, toc
 
 
 @settings(max_examples=200, deadline=None)

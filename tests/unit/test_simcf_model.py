@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from drivers.simcf.model import CrazyflieFleet
 from groundstation.config import load_config
+from gs_drivers.sim.crazyflie.model import CrazyflieFleet
 
 
 @pytest.fixture
@@ -20,7 +20,7 @@ def fly_up(f, t=0.0):
 
 
 def test_takeoff_reaches_the_height_smoothly(fleet):
-    t = fly_up(fleet)
+    fly_up(fleet)
     assert fleet.pos[0, 2] == pytest.approx(0.5, abs=0.02)
     assert fleet.is_flying[0] and not fleet.is_flying[1]
 

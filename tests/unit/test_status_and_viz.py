@@ -4,9 +4,9 @@ import io
 
 import pytest
 
-from groundstation.status import TerminalStatus
-from groundstation.synthetic_log import names_for, synthetic_records
-from groundstation.trace import Event, TickRecord
+from groundstation.apps.status import TerminalStatus
+from groundstation.record.synthetic import names_for, synthetic_records
+from groundstation.record.trace import Event, TickRecord
 
 
 class FakeWall:
@@ -55,8 +55,9 @@ def test_events_are_printed_with_level_and_uav():
 
 def test_the_progress_style_rewrites_one_line_on_a_terminal():
     out = io.StringIO()
-    st = TerminalStatus(names_for(2), out, style="progress", refresh_hz=1000.0, duration_s=60,
-                        wall_clock=FakeWall(), tty=True)
+    st = TerminalStatus(
+        names_for(2), out, style="progress", refresh_hz=1000.0, duration_s=60, wall_clock=FakeWall(), tty=True
+    )
     recs = [r for r in synthetic_records(2, 5) if isinstance(r, TickRecord)]
     feed(st, recs)
     text = out.getvalue()
@@ -65,7 +66,7 @@ def test_the_progress_style_rewrites_one_line_on_a_terminal():
 
 
 def test_the_live_view_without_a_display_falls_back_to_an_rrd_file(tmp_path, monkeypatch):
-    from groundstation.viz import open_live_view
+    from groundstation.apps.liveview import open_live_view
 
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
@@ -76,20 +77,28 @@ def test_the_live_view_without_a_display_falls_back_to_an_rrd_file(tmp_path, mon
 
 
 def test_the_live_view_writes_uavs_target_trails_and_health_plots_to_an_rrd(tmp_path):
-    from groundstation.viz import RerunLiveView
+    from groundstation.apps.liveview import RerunLiveView
 
     path = tmp_path / "v.rrd"
     view = RerunLiveView(names_for(3), f"rrd:{path}")
     feed(view, list(synthetic_records(3, 40)))
     entities = rrd_entities(path)
-    for e in ("/world/uav/cf1", "/world/target", "/world/trails", "/world/centre", "/health/cf2/battery_v",
-              "/swarm/lyapunov", "/timing/work_ms", "/events"):
+    for e in (
+        "/world/uav/cf1",
+        "/world/target",
+        "/world/trails",
+        "/world/centre",
+        "/health/cf2/battery_v",
+        "/swarm/lyapunov",
+        "/timing/work_ms",
+        "/events",
+    ):
         assert e in entities, e
     assert entities["/world/uav/cf2"] >= 39
 
 
 def test_an_unknown_viz_mode_raises_viz_error(tmp_path):
-    from groundstation.viz import RerunLiveView, VizError
+    from groundstation.apps.liveview import RerunLiveView, VizError
 
     with pytest.raises(VizError, match="spawn, rrd:FILE, web"):
         RerunLiveView(names_for(1), "vnc")

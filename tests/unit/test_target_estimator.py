@@ -1,15 +1,24 @@
-"""The target estimator (groundstation/target_estimator.py): maths, timing rules, and accuracy
-against the simulated Turtlebot3's ground truth (drivers/simtarget/odometry.py, preset tb3)."""
+"""The target estimator (groundstation/core/target_estimator.py): maths, timing rules, and accuracy
+against the simulated Turtlebot3's ground truth (drivers/sim/turtlebot/odometry.py, preset tb3)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from drivers.simtarget.odometry import estimate_along, simulate_odometry
-from groundstation.profiles import BUILTIN_PROFILES
-from groundstation.target_estimator import (CLOCK_JUMP, DUPLICATE, GAP_RESET, NOT_FINITE, OK, OUT_OF_ORDER,
-                                            EstimatorParams, TargetEstimator, TargetSample)
+from groundstation.core.profiles import BUILTIN_PROFILES
+from groundstation.core.target_estimator import (
+    CLOCK_JUMP,
+    DUPLICATE,
+    GAP_RESET,
+    NOT_FINITE,
+    OK,
+    OUT_OF_ORDER,
+    EstimatorParams,
+    TargetEstimator,
+    TargetSample,
+)
+from gs_drivers.sim.turtlebot.odometry import estimate_along, simulate_odometry
 
 V, W = 0.15, 0.5  # circle of radius 0.3 m
 
@@ -18,8 +27,9 @@ def circle_sample(t_s, stamp_offset_s=0.0, centre=(0.0, 0.3)):
     """Exact odometry on a circle starting at the origin heading +x (centre at (0, 0.3))."""
     yaw = W * t_s
     r = V / W
-    return TargetSample(t_s + stamp_offset_s, centre[0] + r * math.sin(yaw), centre[1] - r * math.cos(yaw),
-                        yaw, V, 0.0, W)
+    return TargetSample(
+        t_s + stamp_offset_s, centre[0] + r * math.sin(yaw), centre[1] - r * math.cos(yaw), yaw, V, 0.0, W
+    )
 
 
 def feed_circle(est, t_end_s, dt_s=0.05, stamp_offset_s=0.0, latency_s=0.005):
@@ -135,8 +145,7 @@ SETTLE_S = 0.5  # a (v, ω) switch makes the true tangential acceleration spike 
 
 def _steady_mask(times):
     switches = np.cumsum(PAPER[:, 2])
-    return np.array([np.all(np.abs(t - switches) > SETTLE_S) and t > SETTLE_S for t in times]) & \
-        (times < switches[-1])
+    return np.array([np.all(np.abs(t - switches) > SETTLE_S) and t > SETTLE_S for t in times]) & (times < switches[-1])
 
 
 @pytest.fixture(scope="module")
@@ -149,7 +158,7 @@ def _errors(run, method):
     steady = _steady_mask(t)
     acc = np.array([e.acc_m_s2 - g.acc_m_s2 for e, g in zip(est, truth)])
     vel = np.array([e.vel_m_s - g.vel_m_s for e, g in zip(est, truth)])
-    rms = lambda a: float(np.sqrt(np.mean(np.sum(a ** 2, axis=1))))  # noqa: E731
+    rms = lambda a: float(np.sqrt(np.mean(np.sum(a**2, axis=1))))  # noqa: E731
     return rms(acc[steady]), rms(vel[steady]), all(e.valid for e in est)
 
 

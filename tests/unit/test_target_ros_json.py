@@ -1,4 +1,4 @@
-"""rosbridge JSON conversions (drivers/target/ros_json.py): both ROS dialects, bad input, frames."""
+"""rosbridge JSON conversions (drivers/rosbridge/ros_json.py): both ROS dialects, bad input, frames."""
 
 import json
 import math
@@ -7,9 +7,18 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from drivers.target.ros_json import (MessageError, OdomSample, odom_sample_from_ros, odom_to_ros,
-                                     quaternion_from_yaw, sample_world_from_odom, stamp_s_from_ros,
-                                     twist_from_ros, twist_to_ros, yaw_from_quaternion)
+from gs_drivers.rosbridge.ros_json import (
+    MessageError,
+    OdomSample,
+    odom_sample_from_ros,
+    odom_to_ros,
+    quaternion_from_yaw,
+    sample_world_from_odom,
+    stamp_s_from_ros,
+    twist_from_ros,
+    twist_to_ros,
+    yaw_from_quaternion,
+)
 
 SAMPLE = OdomSample(1718000000.123456717, 0.4263, 0.0039, 0.0209, 0.15, 0.0, 0.0126)
 
@@ -22,7 +31,8 @@ def test_odometry_round_trips_through_json_in_both_ros_dialects(flavor, keys):
     back = odom_sample_from_ros(msg)
     assert back.stamp_s == pytest.approx(SAMPLE.stamp_s, abs=1e-6)
     assert (back.x_m, back.y_m, back.vx_m_s, back.omega_rad_s) == pytest.approx(
-        (SAMPLE.x_m, SAMPLE.y_m, SAMPLE.vx_m_s, SAMPLE.omega_rad_s))
+        (SAMPLE.x_m, SAMPLE.y_m, SAMPLE.vx_m_s, SAMPLE.omega_rad_s)
+    )
     assert back.yaw_rad == pytest.approx(SAMPLE.yaw_rad)
     assert back.child_frame_id == "base_footprint"
 
@@ -31,8 +41,9 @@ def test_stamps_in_either_dialect_give_the_same_seconds():
     assert stamp_s_from_ros({"sec": 10, "nanosec": 500_000_000}) == stamp_s_from_ros({"secs": 10, "nsecs": 5e8}) == 10.5
 
 
-@pytest.mark.parametrize("stamp", [{"sec": "10", "nanosec": 0}, {"sec": None, "nanosec": 0}, {"t": 1}, [1, 2],
-                                   {"secs": True, "nsecs": 0}])
+@pytest.mark.parametrize(
+    "stamp", [{"sec": "10", "nanosec": 0}, {"sec": None, "nanosec": 0}, {"t": 1}, [1, 2], {"secs": True, "nsecs": 0}]
+)
 def test_a_bad_stamp_is_rejected_with_reason_bad_stamp(stamp):
     with pytest.raises(MessageError) as err:
         stamp_s_from_ros(stamp)
@@ -47,12 +58,15 @@ def test_null_fields_which_rosbridge_sends_for_nan_are_rejected_as_not_finite():
     assert err.value.reason == "not_finite"
 
 
-@pytest.mark.parametrize("mutate", [
-    lambda m: m["twist"]["twist"]["linear"].update(x="fast"),
-    lambda m: m.pop("pose"),
-    lambda m: m["pose"].update(pose=[1, 2, 3]),
-    lambda m: m["twist"]["twist"]["angular"].update(z=True),
-])
+@pytest.mark.parametrize(
+    "mutate",
+    [
+        lambda m: m["twist"]["twist"]["linear"].update(x="fast"),
+        lambda m: m.pop("pose"),
+        lambda m: m["pose"].update(pose=[1, 2, 3]),
+        lambda m: m["twist"]["twist"]["angular"].update(z=True),
+    ],
+)
 def test_missing_or_wrongly_typed_fields_are_rejected_as_bad_msg(mutate):
     msg = odom_to_ros(SAMPLE)
     mutate(msg)
@@ -79,8 +93,9 @@ def test_a_twist_published_in_the_odom_frame_is_rotated_into_the_body_frame():
     assert (w.vx_body_m_s, w.vy_body_m_s) == pytest.approx((0.2, 0.0))
 
 
-@pytest.mark.parametrize("ros_type", ["geometry_msgs/Twist", "geometry_msgs/TwistStamped",
-                                      "geometry_msgs/msg/TwistStamped"])
+@pytest.mark.parametrize(
+    "ros_type", ["geometry_msgs/Twist", "geometry_msgs/TwistStamped", "geometry_msgs/msg/TwistStamped"]
+)
 def test_cmd_vel_round_trips_as_twist_or_twist_stamped(ros_type):
     msg = twist_to_ros(0.12, -0.4, ros_type, stamp_s=5.0)
     assert ("header" in msg) == ros_type.endswith("Stamped")

@@ -6,20 +6,24 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from groundstation.controller import ControlParams, control
-from groundstation.mission import _In
-from groundstation.safety import close_pairs
-from groundstation.setpoints import Reference, clamp_norm, step_reference
-from groundstation.types import UavMode
+from groundstation.core.controller import ControlParams, control
+from groundstation.core.safety import close_pairs
+from groundstation.core.setpoints import Reference, clamp_norm, step_reference
+from groundstation.core.types import UavMode
+from groundstation.mission.machine import _In
 
 coords = st.floats(-3, 3, allow_nan=False, allow_infinity=False)
 PARAMS = ControlParams(k1=1.0, k2=1.0, lam=1.5, a=1.0, altitude_m=0.5, max_accel_m_s2=2.0)
 
 
 def swarm(n_min=2, n_max=7):
-    return st.integers(n_min, n_max).flatmap(lambda n: st.tuples(
-        arrays(float, (n, 3), elements=coords), arrays(float, (n, 3), elements=coords),
-        arrays(bool, n, elements=st.booleans())))
+    return st.integers(n_min, n_max).flatmap(
+        lambda n: st.tuples(
+            arrays(float, (n, 3), elements=coords),
+            arrays(float, (n, 3), elements=coords),
+            arrays(bool, n, elements=st.booleans()),
+        )
+    )
 
 
 @settings(max_examples=60)
@@ -39,8 +43,7 @@ def test_a_partial_swarm_gets_exactly_the_command_of_its_active_subset_and_zeros
 
 def test_the_terms_of_a_partial_swarm_are_independent_arrays():
     pos = np.array([[0.0, 0.0, 0.5], [1.0, 0.0, 0.5], [0.0, 1.0, 0.5]])
-    terms = control(pos, np.zeros((3, 3)), np.array([True, False, True]), np.zeros(3), np.zeros(3),
-                    np.zeros(3), PARAMS)
+    terms = control(pos, np.zeros((3, 3)), np.array([True, False, True]), np.zeros(3), np.zeros(3), np.zeros(3), PARAMS)
     pd = terms.pd_m_s2.copy()
     terms.u_m_s2[:] = 99.0
     assert np.array_equal(terms.pd_m_s2, pd)
@@ -99,8 +102,17 @@ def test_each_mode_table_holds_exactly_the_modes_it_names():
         "WATCHED": {UavMode.TAKING_OFF, UavMode.TRACKING, UavMode.HOLDING, UavMode.LANDING},
         "OUT_OF_FORMATION": {UavMode.FAILED, UavMode.LANDING},
         "LANDED_OR_FAILED": {UavMode.LANDED, UavMode.FAILED},
-        **{m.name: {m} for m in (UavMode.IDLE, UavMode.TAKING_OFF, UavMode.TRACKING, UavMode.HOLDING,
-                                 UavMode.FAILED, UavMode.LANDING)},
+        **{
+            m.name: {m}
+            for m in (
+                UavMode.IDLE,
+                UavMode.TAKING_OFF,
+                UavMode.TRACKING,
+                UavMode.HOLDING,
+                UavMode.FAILED,
+                UavMode.LANDING,
+            )
+        },
     }
     for name, modes in expect.items():
         table = getattr(_In, name)

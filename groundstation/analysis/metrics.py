@@ -1,0 +1,272 @@
+"""summary.json: what a run achieved, computed from its `TraceArrays` (live or replayed alike).
+
+All times are seconds since the tracking phase started (the clock `--fail-at` uses). Safety
+numbers (separation, collisions) use true positions when the backend offers ground truth and the
+estimates otherwise, over the whole flight, among UAVs in the air. Tracking numbers use the UAVs
+that are active (in the controller's sum).
+
+Convergence: at time t the formation is converged when the centre of the active UAVs is within
+`metrics.centroid_tol_m` of the target (x-y) and every pairwise distance changes slower than
+`metrics.rate_tol_m_s`, continuously for `metrics.hold_s`. `converged_at_s` is the first such t
+before the first failure; `t_reconverged_s` the first after a failure was detected.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from groundstation.core.types import UavMode
+from groundstation.record.trace import MODES_BY_CODE, TraceArrays
+
+LANDED_Z_M = 0.05
+
+
+def _pairs(n: int):
+    return list(itertools.combinations(range(n), 2))
+
+
+def _first_hold(t: np.ndarray, ok: np.ndarray, hold_s: float, start: float) -> float | None:
+    """First time ≥ start from which ok stays true for hold_s (None if never)."""
+    run_start = None
+    for k in range(len(t)):
+        if t[k] < start:
+            continue
+        if ok[k]:
+            if run_start is None:
+                run_start = t[k]
+            if t[k] - run_start >= hold_s - 1e-9:
+                return float(run_start)
+        else:
+            run_start = None
+    return None
+
+
+def _centroid_error(a: TraceArrays, pos: np.ndarray, tgt: np.ndarray) -> np.ndarray:
+    act = a.active
+    cnt = act.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cen = np.where(act[..., None], pos, 0.0).sum(axis=1) / cnt[:, None]
+    err = np.linalg.norm(cen[:, :2] - tgt[:, :2], axis=1)
+    err[cnt == 0] = np.nan
+    return err
+
+
+def track_time(a: TraceArrays) -> np.ndarray:
+    """Seconds since tracking started for every tick (negative before it; NaN if it never did).
+    Ticks recorded before tracking began carry NaN; the offset is known from any later tick."""
+    known = np.flatnonzero(np.isfinite(a.t_track_s))
+    if not len(known):
+        return np.full(len(a.t_s), np.nan)
+    return a.t_s - (a.t_s[known[0]] - a.t_track_s[known[0]])
+
+
+def summarize(a: TraceArrays, config) -> dict:
+    cfg = config
+    names = a.names
+    n = len(names)
+    t = track_time(a)
+    track = a.phase == "track"
+    pos = a.best_pos_m
+    tgt_pos = np.where(np.isfinite(a.target_true_pos_m), a.target_true_pos_m, a.target_pos_m)
+    tgt_vel = np.where(np.isfinite(a.target_true_vel_m_s), a.target_true_vel_m_s, a.target_vel_m_s)
+    vel = a.est_vel_m_s
+
+    # --- safety over the whole flight, among UAVs in the air ---
+    in_air = pos[..., 2] > LANDED_Z_M
+    pairs = _pairs(n)
+    min_sep = {"distance_m": None, "pair": None, "t_s": None}
+    collisions = []
+    cd = cfg.safety.collision_distance_m
+    if pairs and len(t):
+        ii = np.array([p[0] for p in pairs])
+        jj = np.array([p[1] for p in pairs])
+        best = (np.inf, 0, 0)
+        first_close: dict[int, tuple[float, float]] = {}  # pair -> (t of first contact, closest distance)
+        for ks in _chunks(len(t), len(pairs)):  # bounded memory: K x P gets large for 100 UAVs
+            d = np.linalg.norm(pos[ks, ii] - pos[ks, jj], axis=2)  # (k, P)
+            dm = np.where(in_air[ks, ii] & in_air[ks, jj] & np.isfinite(d), d, np.inf)
+            k, p = np.unravel_index(np.argmin(dm), dm.shape)
+            if dm[k, p] < best[0]:
+                best = (float(dm[k, p]), int(p), int(ks.start + k))
+            for p in np.flatnonzero((dm < cd).any(axis=0)):
+                col = dm[:, p]
+                close = np.flatnonzero(col < cd)
+                t_first, dmin = first_close.get(int(p), (float(t[ks.start + close[0]]), np.inf))
+                first_close[int(p)] = (t_first, min(dmin, float(col[close].min())))
+        if np.isfinite(best[0]):
+            _, p, k = best
+            min_sep = {"distance_m": best[0], "pair": [names[ii[p]], names[jj[p]]], "t_s": float(t[k])}
+        for p, (t_first, dmin) in sorted(first_close.items()):
+            collisions.append({"pair": [names[ii[p]], names[jj[p]]], "t_s": t_first, "distance_m": dmin})
+
+    # --- tracking ---
+    cen_err = _centroid_error(a, pos, tgt_pos)
+    failures = _failures(a)
+    t_first_fail = min((f["t_detected_s"] for f in failures if f["t_detected_s"] is not None), default=np.inf)
+    mc = cfg.metrics
+    ok = np.zeros(len(t), bool)
+    if len(t) > 1:
+        rate = _pair_rate(a, pos)
+        ok = track & (cen_err < mc.centroid_tol_m) & (rate < mc.rate_tol_m_s)
+    conv = _first_hold(t, ok & (t < t_first_fail), mc.hold_s, 0.0)
+    for f in failures:
+        f["t_reconverged_s"] = (
+            _first_hold(t, ok, mc.hold_s, f["t_detected_s"]) if f["t_detected_s"] is not None else None
+        )
+    settled = track & np.isfinite(cen_err)
+    settled &= t >= (conv if conv is not None else np.inf)
+    for f in failures:
+        if f["t_detected_s"] is not None:
+            end = f["t_reconverged_s"] if f["t_reconverged_s"] is not None else np.inf
+            start = f["t_fail_s"] if f["t_fail_s"] is not None else f["t_detected_s"]
+            settled &= ~((t >= start) & (t < end))
+    rms = float(np.sqrt(np.mean(cen_err[settled] ** 2))) if settled.any() else None
+
+    k_end = np.flatnonzero(track & a.active.any(axis=1))
+    k_end = int(k_end[-1]) if len(k_end) else None
+    final = {}
+    if k_end is not None:
+        act = a.active[k_end]
+        ai = np.flatnonzero(act)
+        vel_err = np.linalg.norm(vel[k_end, ai] - tgt_vel[k_end], axis=1) if len(ai) else np.array([])
+        pd = {
+            f"{names[i]}-{names[j]}": float(np.linalg.norm(pos[k_end, i] - pos[k_end, j]))
+            for i, j in pairs
+            if act[i] and act[j]
+        }
+        resid = a.residual[k_end, ai]
+        final = {
+            "centroid_error_final_m": _f(cen_err[k_end]),
+            "velocity_error_final_m_s": float(vel_err.mean()) if len(vel_err) else None,
+            "active_final": [names[i] for i in ai],
+            "final_positions_m": {names[i]: [round(float(x), 4) for x in pos[k_end, i]] for i in range(n)},
+            "final_target_m": [round(float(x), 4) for x in tgt_pos[k_end]],
+            "pairwise_distances_final_m": pd,
+            "equilibrium_residual": float(np.max(np.linalg.norm(resid, axis=1)))
+            if len(ai) and np.isfinite(resid).all()
+            else None,
+        }
+    lyap_inc = _lyapunov_max_increase(a)
+    late = a.lateness_s
+    dt = float(np.median(np.diff(a.t_s))) if len(a.t_s) > 1 else 0.05
+    duration = float(t[track][-1] - t[track][0] + dt) if track.any() else 0.0
+    out = {
+        "uavs": list(names),
+        "duration_s": round(duration, 6),
+        "min_separation_m": min_sep,
+        "collisions": collisions,
+        "centroid_error_rms_m": rms,
+        **({k: final.get(k) for k in ("centroid_error_final_m", "velocity_error_final_m_s")}),
+        "converged_at_s": conv,
+        "failures": failures,
+        **{k: v for k, v in final.items() if k not in ("centroid_error_final_m", "velocity_error_final_m_s")},
+        "lyapunov_max_increase": lyap_inc,
+        "ticks": int(len(t)),
+        "late_ticks": int(np.sum(late > 0.5 * dt)),
+        "tick_lateness_ms": {
+            "p50": _f(np.percentile(late, 50) * 1e3) if len(late) else None,
+            "p99": _f(np.percentile(late, 99) * 1e3) if len(late) else None,
+            "max": _f(late.max() * 1e3) if len(late) else None,
+        },
+        "ground_truth": a.has_truth,
+    }
+    tv = np.isfinite(a.target_true_pos_m[:, 0]) & track
+    if tv.any():
+        out["target_estimate_error"] = {
+            "pos_rms_m": float(np.sqrt(np.mean(np.sum((a.target_pos_m[tv] - a.target_true_pos_m[tv]) ** 2, axis=1)))),
+            "vel_rms_m_s": float(
+                np.sqrt(np.mean(np.sum((a.target_vel_m_s[tv] - a.target_true_vel_m_s[tv]) ** 2, axis=1)))
+            ),
+            "acc_rms_m_s2": float(
+                np.sqrt(np.mean(np.sum((a.target_acc_m_s2[tv] - a.target_true_acc_m_s2[tv]) ** 2, axis=1)))
+            ),
+        }
+    return out
+
+
+def _f(x):
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def _chunks(k: int, pairs: int, budget: int = 2_000_000):
+    """Slices over k ticks so that one (ticks x pairs) array stays under `budget` elements."""
+    step = max(1, budget // max(pairs, 1))
+    return [slice(s, min(s + step, k)) for s in range(0, k, step)]
+
+
+def _pair_rate(a: TraceArrays, pos: np.ndarray) -> np.ndarray:
+    """max_ij |d r_ij / dt| among active UAVs per tick (inf where the active set just changed)."""
+    k_n = len(a.t_s)
+    n = len(a.names)
+    out = np.full(k_n, np.inf)
+    if n < 2:
+        out[:] = 0.0
+        out[0] = np.inf
+        return out
+    pairs = _pairs(n)
+    ii = np.array([p[0] for p in pairs])
+    jj = np.array([p[1] for p in pairs])
+    same = np.all(a.active[1:] == a.active[:-1], axis=1)
+    dt = np.diff(a.t_s)
+    for ks in _chunks(k_n - 1, len(pairs)):
+        kk = slice(ks.start, ks.stop + 1)  # one tick of overlap for the difference
+        d = np.linalg.norm(pos[kk, ii] - pos[kk, jj], axis=2)
+        both = a.active[ks.start + 1 : ks.stop + 1, ii] & a.active[ks.start + 1 : ks.stop + 1, jj]
+        dd = np.abs(np.diff(d, axis=0)) / dt[ks, None]
+        val = np.where(both, dd, 0.0).max(axis=1)
+        out[ks.start + 1 : ks.stop + 1] = np.where(same[ks], val, np.inf)
+    # Smooth over ~0.5 s so estimate noise does not flicker the flag.
+    w = max(1, int(round(0.5 / max(float(np.median(np.diff(a.t_s))), 1e-6))))
+    if w > 1:
+        finite = np.where(np.isfinite(out), out, 1e3)
+        kern = np.ones(w) / w
+        sm = np.convolve(finite, kern, mode="full")[:k_n]
+        out = np.where(np.isfinite(out), sm, np.inf)
+    return out
+
+
+def _lyapunov_max_increase(a: TraceArrays) -> float | None:
+    h = a.lyapunov
+    ok = np.isfinite(h[1:]) & np.isfinite(h[:-1]) & np.all(a.active[1:] == a.active[:-1], axis=1)
+    if not ok.any():
+        return None
+    return float(np.max(np.diff(h)[ok]))
+
+
+def _failures(a: TraceArrays) -> list[dict]:
+    """One row per UAV that failed: injected (fault_injected event) and/or detected."""
+    tt = track_time(a)
+    t0 = float(a.t_s[0] - tt[0]) if len(tt) and np.isfinite(tt[0]) else None
+    rows: dict[str, dict] = {}
+    for e in a.events:
+        if e.kind not in ("fault_injected", "failure_detected") or e.uav is None:
+            continue
+        r = rows.setdefault(e.uav, {"uav": e.uav, "t_fail_s": None, "t_detected_s": None, "reason": None})
+        tt = float(e.t_s - t0) if t0 is not None else None
+        if e.kind == "fault_injected" and r["t_fail_s"] is None:
+            r["t_fail_s"] = tt
+        elif e.kind == "failure_detected" and r["t_detected_s"] is None:
+            r["t_detected_s"] = tt
+            r["reason"] = e.message
+    return list(rows.values())
+
+
+def final_mode_counts(a: TraceArrays) -> dict[str, int]:
+    if not len(a.mode):
+        return {}
+    last = a.mode[-1]
+    out: dict[str, int] = {}
+    for c in last:
+        m = MODES_BY_CODE[int(c)]
+        out[m.value] = out.get(m.value, 0) + 1
+    return out
+
+
+def is_safe(summary: dict) -> bool:
+    return not summary["collisions"]
+
+
+__all__ = ["summarize", "is_safe", "final_mode_counts", "UavMode"]

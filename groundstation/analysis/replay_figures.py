@@ -1,0 +1,150 @@
+"""`gs replay`'s own figures (beside the paper's, groundstation/analysis/figures.py): pairwise distances,
+velocity errors, H over time and tick timing. matplotlib Agg backend: no display needed.
+
+Long logs are drawn decimated to at most MAX_POINTS samples per line (every k-th sample, after
+the post-filter, so no aliasing of what is plotted beyond what the filter removed); minimum
+distances are drawn from per-bin minima, so a near-miss never disappears from the plot.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from groundstation.record.trace import TraceArrays
+
+MAX_POINTS = 4000
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _step(k: int) -> int:
+    return max(1, int(np.ceil(k / MAX_POINTS)))
+
+
+def _binned_min(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    s = _step(len(t))
+    if s == 1:
+        return t, y
+    m = len(t) // s * s
+    yb = y[:m].reshape(-1, s, *y.shape[1:])
+    with np.errstate(invalid="ignore"):
+        all_nan = np.all(np.isnan(yb), axis=1)
+        yb = np.where(np.isnan(yb), np.inf, yb).min(axis=1)
+    return t[:m:s], np.where(all_nan, np.nan, yb)
+
+
+def pair_distances(a: TraceArrays) -> tuple[list[tuple[str, str]], np.ndarray]:
+    """(pairs, (K, P) distances of each pair, NaN unless both UAVs are active)."""
+    pos = a.best_pos_m
+    n = len(a.names)
+    i, j = np.triu_indices(n, 1)
+    d = np.linalg.norm(pos[:, i] - pos[:, j], axis=2)
+    both = a.active[:, i] & a.active[:, j]
+    return [(a.names[p], a.names[q]) for p, q in zip(i, j)], np.where(both, d, np.nan)
+
+
+def velocity_errors(a: TraceArrays) -> np.ndarray:
+    """(K, N) |v_i - v_target| in the x-y plane, NaN where the UAV is not active."""
+    err = np.linalg.norm(a.est_vel_m_s[..., :2] - a.target_vel_m_s[:, None, :2], axis=2)
+    return np.where(a.active, err, np.nan)
+
+
+def write_replay_figures(a: TraceArrays, out_dir, config=None, raw: TraceArrays | None = None) -> list[Path]:
+    """Write figures/{pair_distances,velocity_errors,lyapunov,tick_timing}.png; return the paths.
+    `a`: the (possibly post-filtered) arrays to plot; `raw`: the unfiltered ones, for timing and H."""
+    plt = _plt()
+    raw = raw if raw is not None else a
+    fig_dir = Path(out_dir) / "figures"
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    paths: list[Path] = []
+    if len(a.t_s) == 0:
+        return paths
+    t = a.t_track_s
+    s = _step(len(t))
+    safety = getattr(config, "safety", None)
+
+    def save(fig, name):
+        p = fig_dir / name
+        fig.tight_layout()
+        fig.savefig(p, dpi=100)
+        plt.close(fig)
+        paths.append(p)
+
+    pairs, d = pair_distances(a)
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    tb, db = _binned_min(t, d)
+    show_labels = len(pairs) <= 10
+    for p, (u, v) in enumerate(pairs):
+        ax.plot(tb, db[:, p], lw=0.8, label=f"{u}-{v}" if show_labels else None)
+    if safety is not None:
+        ax.axhline(safety.min_separation_m, color="orange", ls="--", lw=1, label="min separation")
+        ax.axhline(safety.collision_distance_m, color="red", ls="--", lw=1, label="collision")
+    ax.set_xlabel("time since tracking started [s]")
+    ax.set_ylabel("distance [m]")
+    ax.set_title("pairwise distances of active UAVs")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=4, loc="upper right")
+    save(fig, "pair_distances.png")
+
+    ve = velocity_errors(a)
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    for i, name in enumerate(a.names):
+        ax.plot(t[::s], ve[::s, i], lw=0.8, label=name)
+    ax.set_xlabel("time since tracking started [s]")
+    ax.set_ylabel("|v_i - v_target| (x-y) [m/s]")
+    ax.set_title("velocity errors")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=5)
+    save(fig, "velocity_errors.png")
+
+    fig, ax = plt.subplots(figsize=(9, 4.5))
+    h = raw.lyapunov
+    ax.plot(raw.t_track_s[::s], h[::s], lw=1)
+    if np.any(np.isfinite(h)) and np.nanmin(h) > 0 and np.nanmax(h) / np.nanmin(h) > 100:
+        ax.set_yscale("log")
+    for e in raw.events:
+        if e.kind == "failure_detected":
+            k = min(int(np.searchsorted(raw.t_s, e.t_s)), len(raw.t_s) - 1)
+            ax.axvline(raw.t_track_s[k], color="k", ls=":", lw=1)
+            ax.annotate(
+                f"{e.uav} fails",
+                (raw.t_track_s[k], np.nanmax(h) if np.any(np.isfinite(h)) else 0),
+                fontsize=8,
+                rotation=90,
+                va="top",
+            )
+    ax.set_xlabel("time since tracking started [s]")
+    ax.set_ylabel("H")
+    ax.set_title("Lyapunov function H over the active UAVs (eq. 9)")
+    ax.grid(alpha=0.3)
+    save(fig, "lyapunov.png")
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [3, 1]})
+    late, work = raw.lateness_s * 1e3, raw.work_s * 1e3
+    tt = raw.t_s - raw.t_s[0]
+    ax1.plot(tt[::s], late[::s], lw=0.7, label="lateness")
+    ax1.plot(tt[::s], work[::s], lw=0.7, label="work (previous tick)")
+    rate = getattr(getattr(config, "scheduler", None), "rate_hz", None)
+    if rate:
+        ax1.axhline(1e3 / rate, color="red", ls="--", lw=1, label="tick period")
+    ax1.set_xlabel("run time [s]")
+    ax1.set_ylabel("[ms]")
+    ax1.set_title("scheduler timing")
+    ax1.grid(alpha=0.3)
+    ax1.legend(fontsize=8)
+    fin = np.isfinite(work)
+    if fin.any():
+        ax2.hist(work[fin], bins=50, orientation="horizontal", color="C1")
+    ax2.set_xlabel("ticks")
+    ax2.set_title("work per tick")
+    save(fig, "tick_timing.png")
+    return paths

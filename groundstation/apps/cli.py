@@ -1,0 +1,407 @@
+"""The `gs` command line: one parser built by `build_parser()`, one function per subcommand.
+
+  gs sim     the mission in virtual time on the in-process simulated world (sim://)
+  gs fly     the mission in real time through cflib (the mock radio unless radio:// URIs are set)
+  gs mock    serve simulated Crazyflies (and a simulated Turtlebot3) on loopback until Ctrl-C
+  gs replay  read a flight log, print and write its summary and figures
+  gs bench   check a swarm on the bench with motors off
+
+Errors a user can cause (bad scenario, key or value) print one line and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime as _dt
+import logging
+import sys
+from pathlib import Path
+
+from groundstation import __version__
+from groundstation.apps.runner import (  # noqa: F401 - the run API, re-exported for scripts
+    EXIT_OK,
+    EXIT_UNSAFE,
+    EXIT_USAGE,
+    Console,
+    LoggedTrace,
+    Signals,
+    close_all,
+    finish_run,
+    print_summary,
+    run_fly,
+    run_recorders,
+    run_sim,
+    sim_uris,
+    write_summary,
+)
+from groundstation.core.errors import GsError
+
+log = logging.getLogger("gs")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2 (argparse's own convention too)
+        # An argument may contain a newline or another control character: escape it, keep one line.
+        one_line = "".join(c if c.isprintable() else repr(c)[1:-1] for c in message)
+        self.exit(EXIT_USAGE, f"gs: error: {one_line}\n")
+
+
+def _add_run_args(p: argparse.ArgumentParser, *, sim: bool) -> None:
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--scenario", metavar="NAME", help="a shipped scenario (config/scenarios/NAME.yaml)")
+    p.add_argument("--config", metavar="FILE", help="a YAML config file layered over the scenario")
+    p.add_argument("--uavs", type=int, metavar="N", help="fly N UAVs (the first N of the config; more are generated)")
+    p.add_argument("--fail-at", type=float, metavar="T", help="make one UAV fail T s after tracking starts")
+    p.add_argument("--fail-uav", metavar="NAME", help="the UAV that fails (default: the last)")
+    p.add_argument("--fail-mode", choices=("land", "motors", "link"), help="how it fails (default: land)")
+    p.add_argument("--duration", type=float, metavar="S", help="length of the tracking phase [s]")
+    if sim:
+        p.add_argument("--seed", type=int, metavar="K", help="random seed of the simulated world")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override any config key (dotted path, YAML value); repeatable",
+    )
+    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<UTC time>/)")
+    p.add_argument("--quiet", action="store_true", help="no live terminal status")
+    p.add_argument(
+        "--viz",
+        nargs="?",
+        const="spawn",
+        metavar="MODE",
+        help="Rerun live view: spawn (default), rrd:FILE, or web (served on 127.0.0.1)",
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="gs", description="Ground station: Crazyflies tracking a Turtlebot3 without collisions.")
+    p.add_argument("--version", action="version", version=f"gs {__version__}")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    s = sub.add_parser("sim", help="run the mission in virtual time on the simulated world")
+    _add_run_args(s, sim=True)
+    mc = s.add_argument_group("Monte Carlo (randomized campaigns; groundstation/apps/campaign.py)")
+    mc.add_argument(
+        "--monte-carlo",
+        type=int,
+        metavar="RUNS",
+        help="fly RUNS randomized missions in parallel; writes runs.csv, report.md/json, figures",
+    )
+    mc.add_argument("--monte-carlo-run", metavar="SEED:INDEX", help="fly one campaign run again, exactly")
+    mc.add_argument("--break-map", action="store_true", help="sweep gains/limits/latency: where does it break?")
+    mc.add_argument("--jobs", type=int, metavar="J", help="worker processes (default: the CPU count)")
+    mc.add_argument("--executor", metavar="E", help="process (default), serial, dask, or dask://HOST:PORT")
+    s.set_defaults(func=cmd_sim)
+
+    f = sub.add_parser(
+        "fly", help="fly the mission in real time through cflib (the mock radio unless radio:// URIs are configured)"
+    )
+    _add_run_args(f, sim=False)
+    f.add_argument(
+        "--console",
+        action="store_true",
+        help="read operator commands from stdin even when it is not a terminal (land|hold|resume|kill [UAV|all])",
+    )
+    f.set_defaults(func=cmd_fly)
+
+    m = sub.add_parser("mock", help="serve simulated Crazyflies and a simulated Turtlebot3 on loopback until Ctrl-C")
+    m.add_argument("--config", metavar="FILE", help="a YAML config file")
+    m.add_argument("--uavs", type=int, metavar="N", help="serve N Crazyflies")
+    m.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
+    m.add_argument("--no-robot", action="store_true", help="no simulated Turtlebot3")
+    m.set_defaults(func=cmd_mock, scenario=None)
+
+    b = sub.add_parser(
+        "bench",
+        help="check a swarm on the bench with motors off (link, logging, setpoint "
+        "round trip, battery, deck, estimator)",
+    )
+    b.add_argument("--config", metavar="FILE", help="a YAML config file (radio:// URIs for real Crazyflies)")
+    b.add_argument("--uavs", type=int, metavar="N", help="check N UAVs")
+    b.add_argument("--duration", type=float, metavar="S", help="measuring window [s] (default bench.duration_s)")
+    b.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
+    b.add_argument("--out", metavar="DIR", help="where bench.json goes (default: runs/<UTC time>/)")
+    b.add_argument("--quiet", action="store_true", help="only the FAIL lines")
+    b.set_defaults(func=cmd_bench, scenario=None)
+
+    r = sub.add_parser("replay", help="read a flight log: print and write its summary and figures")
+    r.add_argument("log", metavar="LOG", help="a log.mcap written by gs sim / gs fly (also one cut short by a crash)")
+    r.add_argument("--out", metavar="DIR", help="where summary.json and figures/ go (default: next to the log)")
+    r.add_argument("--no-filter", action="store_true", help="plot raw data (default: the paper's Butterworth low-pass)")
+    r.add_argument(
+        "--recompute",
+        action="store_true",
+        help="re-run the controller on the logged inputs and report the largest difference",
+    )
+    r.add_argument(
+        "--rerun", action="store_true", help="send the log to a Rerun viewer (spawned; an .rrd without a display)"
+    )
+    r.add_argument("--rrd", metavar="FILE", help="with --rerun: write a Rerun recording instead")
+    r.add_argument("--web", action="store_true", help="with --rerun: serve the Rerun web viewer on 127.0.0.1")
+    r.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    r.set_defaults(func=cmd_replay)
+    return p
+
+
+# --- shared plumbing ---------------------------------------------------------------------------
+
+
+def run_overrides(args) -> list[str]:
+    """The CLI flags as `--set` overrides, applied after the user's own --set."""
+    out = list(args.set)
+    if args.fail_at is not None:
+        out.append(f"failure.at_s={args.fail_at}")
+    if args.fail_uav is not None:
+        out.append(f"failure.uav={args.fail_uav}")
+    if args.fail_mode is not None:
+        out.append(f"failure.mode={args.fail_mode}")
+    if args.duration is not None:
+        out.append(f"mission.duration_s={args.duration}")
+    if getattr(args, "seed", None) is not None:
+        out.append(f"sim.seed={args.seed}")
+    return out
+
+
+def load_run_config(args):
+    from groundstation.config import load_config
+
+    return load_config(scenario=args.scenario, file=args.config, overrides=run_overrides(args), uavs=args.uavs)
+
+
+def out_dir(args) -> Path:
+    if args.out:
+        d = Path(args.out)
+    else:
+        d = Path("runs") / _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    d.mkdir(parents=True, exist_ok=True)
+    return d
+
+
+# --- gs sim ------------------------------------------------------------------------------------
+
+
+def campaign_base(args) -> dict:
+    """The layers every campaign run starts from (each run then adds its own draws)."""
+    return {"scenario": args.scenario, "file": args.config, "overrides": list(args.set)}
+
+
+def cmd_campaign(args) -> int:
+    from groundstation.apps import campaign
+    from groundstation.core.errors import ConfigError
+
+    clash = [
+        f
+        for f, v in (
+            ("--uavs", args.uavs),
+            ("--fail-at", args.fail_at),
+            ("--fail-uav", args.fail_uav),
+            ("--fail-mode", args.fail_mode),
+        )
+        if v is not None
+    ]
+    if clash:
+        raise ConfigError(f"{', '.join(clash)}: not with --monte-carlo/--break-map (each run draws its own)")
+    d = out_dir(args)
+    common = dict(
+        seed=args.seed if args.seed is not None else 1,
+        jobs=args.jobs,
+        base=campaign_base(args),
+        executor=args.executor or "process",
+        progress=None if args.quiet else sys.stderr,
+    )
+    if args.break_map:
+        campaign.run_break_map(d, seeds=3, duration_s=args.duration or 40.0, **common)
+        if not args.quiet:
+            print(f"wrote the break map to {d}/")
+        return EXIT_OK
+    rep = campaign.run_campaign(
+        args.monte_carlo,
+        out_dir=d,
+        duration_s=args.duration if args.duration is not None else campaign.DEFAULT_DURATION_S,
+        **common,
+    )
+    if not args.quiet:
+        print(
+            f"{args.monte_carlo} runs: {rep['collisions']['runs_with_collision']} with a collision; "
+            f"wrote {d}/report.md, runs.csv, figures/"
+        )
+    return EXIT_OK if rep["collisions"]["runs_with_collision"] == 0 and not rep["errors"] else EXIT_UNSAFE
+
+
+def cmd_sim(args) -> int:
+    import time
+
+    if args.monte_carlo is not None or args.break_map:
+        return cmd_campaign(args)
+    if args.monte_carlo_run:
+        from groundstation.apps import campaign
+
+        cfg = campaign.monte_carlo_run_config(args.monte_carlo_run, args.duration, campaign_base(args))
+    else:
+        cfg = load_run_config(args)
+    d = out_dir(args)
+    if not args.quiet:
+        print(f"gs sim: {cfg.name} with {len(cfg.uavs)} UAVs, {cfg.mission.duration_s:g} s tracking -> {d}/")
+    wall0 = time.perf_counter()
+    result, trace = run_sim(cfg, make_recorders=run_recorders(args, cfg, d, "progress", realtime=False))
+    wall = time.perf_counter() - wall0
+    sim_s = trace.arrays().t_s[-1] - trace.arrays().t_s[0] if trace._rows else 0.0
+    return finish_run(
+        d, cfg, trace, result, {"wall_s": wall, "realtime_factor": sim_s / wall if wall > 0 else None}, quiet=args.quiet
+    )
+
+
+# --- gs fly -------------------------------------------------------------------------------------
+
+
+def cmd_fly(args) -> int:
+    from groundstation.apps.radio_budget import budget, format_budget
+    from groundstation.apps.radio_budget import warnings as budget_warnings
+
+    cfg = load_run_config(args)
+    d = out_dir(args)
+    rows = budget(cfg)  # the expected packet budget per radio, before anything takes off
+    if not args.quiet:
+        print(format_budget(rows))
+    for w in budget_warnings(rows):
+        log.warning("radio budget: %s", w)
+    if not args.quiet:
+        print(f"gs fly: {cfg.name} with {len(cfg.uavs)} UAVs, {cfg.mission.duration_s:g} s tracking -> {d}/")
+    console = sys.stdin if (args.console or (sys.stdin is not None and sys.stdin.isatty())) else None
+    result, trace, extra = run_fly(
+        cfg,
+        quiet=args.quiet,
+        make_recorders=run_recorders(args, cfg, d, "table", realtime=True),
+        console=console,
+        log_path=d / "log.mcap" if cfg.recording.enabled else None,
+    )
+    a = trace.arrays()
+    if len(a.lateness_s):
+        k = int(a.lateness_s.argmax())
+        extra["worst_tick"] = {
+            "phase": str(a.phase[k]),
+            "t_s": float(a.t_track_s[k]),
+            "lateness_ms": float(a.lateness_s[k] * 1e3),
+        }
+    extra["signals"] = result.signals
+    extra["radio_budget"] = [dataclasses.asdict(r) for r in rows]
+    code = finish_run(d, cfg, trace, result, extra, quiet=args.quiet)
+    if result.signals and code == EXIT_OK:  # landed cleanly, but on request: say so
+        return 128 + {"SIGINT": 2, "SIGTERM": 15}.get(result.signals[0], 0)
+    return code
+
+
+# --- gs mock ------------------------------------------------------------------------------------
+
+
+def cmd_mock(args) -> int:
+    import threading
+
+    from groundstation.config import load_config
+    from gs_drivers.sim.crazyflie.mock import start_mock
+
+    cfg = load_config(file=args.config, overrides=args.set, uavs=args.uavs)
+    stop = threading.Event()
+    servers = []
+    try:
+        mock = start_mock(cfg)
+        servers.append(mock)
+        print("simulated Crazyflies (cflib URIs):")
+        for name, uri in mock.uris.items():
+            print(f"  {name}: {uri}")
+        if not args.no_robot:
+            from gs_drivers.sim.turtlebot.server import start_rosbridge_sim
+
+            robot = start_rosbridge_sim(cfg)
+            servers.append(robot)
+            print(f"simulated Turtlebot3 (rosbridge v2): {robot.url}  (odometry on {cfg.target.topic})")
+        print("Ctrl-C to stop.", flush=True)
+        import signal
+
+        signal.signal(signal.SIGTERM, lambda *a: stop.set())
+        try:
+            while not stop.wait(0.5):
+                pass
+        except KeyboardInterrupt:
+            pass
+    finally:
+        for srv in reversed(servers):
+            srv.stop()
+    return EXIT_OK
+
+
+# --- gs bench -----------------------------------------------------------------------------------
+
+
+def cmd_bench(args) -> int:
+    from groundstation.apps.bench import run_bench
+    from groundstation.config import load_config
+
+    cfg = load_config(file=args.config, overrides=args.set, uavs=args.uavs)
+    return run_bench(cfg, args.duration, out_dir(args), quiet=args.quiet)
+
+
+# --- gs replay ----------------------------------------------------------------------------------
+
+
+def cmd_replay(args) -> int:
+    from groundstation.analysis.replay import run_replay
+
+    mode = None
+    if args.rerun or args.rrd or args.web:
+        mode = f"rrd:{args.rrd}" if args.rrd else ("web" if args.web else "spawn")
+    viewer = None
+    if mode:
+
+        def viewer(log_path, arrays, out, epoch_offset_ns):
+            from groundstation.apps.liveview import send_log_to_rerun
+
+            sent = send_log_to_rerun(
+                log_path, arrays, mode, out_dir=out, wait=bool(args.web), epoch_offset_ns=epoch_offset_ns
+            )
+            live = sent.pop("_viewer", None)
+            if live is not None:
+                live.close()
+            return sent
+
+    s = run_replay(args.log, args.out, filter=not args.no_filter, recompute=args.recompute, viewer=viewer)
+    if not args.quiet:
+        print_summary(s)
+        rp = s.get("replay", {})
+        if not rp.get("complete", True):
+            print("log: cut short (no summary section) — read up to its last complete chunk", file=sys.stdout)
+        if args.recompute and rp.get("recompute"):
+            rc = rp["recompute"]
+            print(
+                f"recompute: largest |u - logged u| = {rc.get('max_abs_diff_u_m_s2')} m/s² "
+                f"({'reproduced' if rc.get('reproduced') else 'NOT reproduced'})"
+            )
+        where = Path(args.out) if args.out else Path(args.log).parent
+        print(f"wrote {where / 'summary.json'} and {where / 'figures'}/")
+    return EXIT_OK
+
+
+# --- entry point -------------------------------------------------------------------------------
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    level = logging.WARNING - 10 * min(args.verbose, 2)
+    logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return int(args.func(args) or 0)
+    except GsError as exc:
+        print(f"gs: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("gs: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

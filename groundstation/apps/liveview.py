@@ -1,0 +1,437 @@
+"""Rerun: the live view (a `Recorder`) and sending a flight log to a Rerun viewer.
+
+The only module that imports rerun. Three sinks, chosen by a mode string:
+
+* `spawn` — a native viewer window. Without a display (no DISPLAY / WAYLAND_DISPLAY on Linux)
+  it falls back to an .rrd file (`fallback_rrd`) with a warning, so a headless run never fails.
+* `rrd:FILE` — record to an .rrd file (open later with `rerun FILE`).
+* `web` — the web viewer, served by a `rerun --serve-web --bind 127.0.0.1` child process (the
+  SDK's own `serve_grpc`/`serve_web_viewer` bind every interface and cannot be told otherwise),
+  fed over gRPC on loopback. Open the printed http://127.0.0.1:PORT URL (use an SSH tunnel from
+  another machine). The child is stopped when the view is closed.
+
+Live view content (timeline `message_log_time`, as in an MCAP import, so live .rrd files and
+replays line up; plus `t_track` in seconds since tracking started when known):
+`/world/uav/<name>` (position, coloured by mode), `/world/uav/<name>/setpoint`, `/world/trails`,
+`/world/target` (+ trail), `/world/centre`; plots `/health/<name>/{battery_v,link_age_s,error_m}`,
+`/swarm/{lyapunov,centroid_error_m,min_distance_m,n_active}`, `/timing/{lateness_ms,work_ms}`;
+events as `/events` text log. Logging runs on a worker thread that drops ticks when it falls
+behind: the 20 Hz loop only enqueues.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from groundstation.core.errors import GsError
+from groundstation.core.types import UavMode
+from groundstation.record.trace import Event, TickRecord, TraceArrays
+
+log = logging.getLogger(__name__)
+
+APP_ID = "gs"
+TIMELINE = "message_log_time"
+MODE_COLOURS = {
+    UavMode.IDLE: (150, 150, 150),
+    UavMode.TAKING_OFF: (80, 160, 255),
+    UavMode.TRACKING: (40, 200, 80),
+    UavMode.HOLDING: (240, 200, 40),
+    UavMode.FAILED: (230, 40, 40),
+    UavMode.LANDING: (200, 120, 255),
+    UavMode.LANDED: (110, 110, 110),
+}
+_STOP = object()
+
+
+class VizError(GsError):
+    """The Rerun view cannot be started (bad mode, viewer missing)."""
+
+
+def has_display() -> bool:
+    if sys.platform != "linux":
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def rerun_executable() -> str:
+    """The `rerun` CLI of this environment (beside the Python, else on PATH)."""
+    beside = Path(sys.executable).with_name("rerun")
+    if beside.exists():
+        return str(beside)
+    found = shutil.which("rerun")
+    if not found:
+        raise VizError("the rerun CLI is not installed (pip install rerun-sdk)")
+    return found
+
+
+class WebViewer:
+    """A `rerun --serve-web` child bound to 127.0.0.1: web viewer on `web_port`, gRPC on `grpc_port`."""
+
+    def __init__(
+        self,
+        files: tuple[str, ...] = (),
+        web_port: int | None = None,
+        grpc_port: int | None = None,
+        memory_limit: str = "512MiB",
+        timeout_s: float = 15.0,
+    ):
+        self.host = "127.0.0.1"
+        self.web_port = web_port or free_port()
+        self.grpc_port = grpc_port or free_port()
+        cmd = [
+            rerun_executable(),
+            "--serve-web",
+            "--bind",
+            self.host,
+            "--port",
+            str(self.grpc_port),
+            "--web-viewer-port",
+            str(self.web_port),
+            "--server-memory-limit",
+            memory_limit,
+            *files,
+        ]
+        self.proc = subprocess.Popen(
+            cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
+        )
+        self._wait_listening(timeout_s)
+        self.grpc_url = f"rerun+http://{self.host}:{self.grpc_port}/proxy"
+        self.url = (
+            f"http://{self.host}:{self.web_port}/?url=rerun%2Bhttp%3A%2F%2F{self.host}%3A{self.grpc_port}%2Fproxy"
+        )
+        log.warning("Rerun web viewer (loopback only): %s", self.url)
+
+    def _wait_listening(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                err = self.proc.stderr.read().decode(errors="replace")[-500:]
+                raise VizError(f"rerun --serve-web exited with {self.proc.returncode}: {err}")
+            try:
+                with socket.create_connection((self.host, self.web_port), timeout=0.2):
+                    return
+            except OSError:
+                time.sleep(0.1)
+        self.close()
+        raise VizError(f"rerun --serve-web did not listen on {self.host}:{self.web_port} within {timeout_s} s")
+
+    def wait(self) -> None:
+        """Block until the viewer process ends or Ctrl-C."""
+        try:
+            self.proc.wait()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        """Stop the viewer: its whole process group (the `rerun` entry point is a Python wrapper
+        around the real binary, which would outlive a plain terminate)."""
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            try:
+                os.killpg(self.proc.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                self.proc.wait(timeout=5)
+                if not _group_alive(self.proc.pid):
+                    break
+            except subprocess.TimeoutExpired:
+                continue
+            time.sleep(0.2)
+        if self.proc.stderr:
+            self.proc.stderr.close()
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _recording(recording_id: str):
+    import rerun as rr
+
+    return rr.RecordingStream(APP_ID, recording_id=recording_id)
+
+
+def _blueprint(names):
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="/world", name="swarm"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="/swarm", name="swarm"),
+                rrb.TimeSeriesView(origin="/health", name="health"),
+                rrb.TimeSeriesView(origin="/timing", name="timing"),
+                rrb.TextLogView(origin="/events", name="events"),
+            ),
+            column_shares=[3, 2],
+        )
+    )
+
+
+def connect_sink(rec, mode: str, fallback_rrd: Path | None, blueprint=None) -> dict:
+    """Attach `rec` to the sink `mode`; returns what was opened ({mode, rrd?, url?, viewer?})."""
+    if mode == "spawn" and not has_display():
+        target = fallback_rrd or Path("live.rrd")
+        log.warning(
+            "no display for a Rerun window: recording the view to %s instead (open it with `rerun %s`)", target, target
+        )
+        mode = f"rrd:{target}"
+    if mode == "spawn":
+        rec.spawn(default_blueprint=blueprint)
+        return {"mode": "spawn"}
+    if mode.startswith("rrd:"):
+        path = Path(mode[4:])
+        if not mode[4:]:
+            raise VizError("--viz rrd:FILE needs a file name")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        rec.save(path, default_blueprint=blueprint)
+        return {"mode": "rrd", "rrd": str(path)}
+    if mode == "web":
+        viewer = WebViewer()
+        rec.connect_grpc(viewer.grpc_url, default_blueprint=blueprint)
+        return {"mode": "web", "url": viewer.url, "viewer": viewer}
+    raise VizError(f"viz mode {mode!r} is not one of spawn, rrd:FILE, web")
+
+
+class RerunLiveView:
+    """A `Recorder` drawing the run live in Rerun (see the module docstring)."""
+
+    def __init__(
+        self,
+        names,
+        mode: str = "spawn",
+        *,
+        fallback_rrd: str | Path | None = None,
+        trail_s: float = 10.0,
+        rate_hz: float = 20.0,
+        recording_id: str | None = None,
+        queue_max: int = 100,
+    ):
+        import rerun as rr
+
+        self._rr = rr
+        self.names = tuple(names)
+        self.rec = _recording(recording_id or f"live-{time.strftime('%Y%m%dT%H%M%S')}")
+        self.sink = connect_sink(self.rec, mode, Path(fallback_rrd) if fallback_rrd else None, _blueprint(self.names))
+        self._trail = {n: deque(maxlen=max(2, int(trail_s * rate_hz))) for n in (*self.names, "target")}
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_max)
+        self.dropped = 0
+        self._offset_ns: int | None = None
+        self._closed = False
+        self.rec.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self._thread = threading.Thread(target=self._run, name="rerun-live", daemon=True)
+        self._thread.start()
+
+    # Recorder protocol
+    def put(self, record: TickRecord) -> None:
+        self._offer(("tick", record))
+
+    def event(self, event: Event) -> None:
+        self._offer(("event", event))
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._queue.put(_STOP)
+        self._thread.join(timeout=10)
+        try:
+            self.rec.flush()
+        finally:
+            self.rec.disconnect()
+            viewer = self.sink.get("viewer")
+            if viewer is not None:
+                viewer.close()
+
+    def _offer(self, item) -> None:
+        if self._closed:
+            return
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1  # a live view may skip frames; the log has them all
+
+    def _run(self) -> None:
+        while True:
+            item = self._queue.get()
+            if item is _STOP:
+                return
+            try:
+                if item[0] == "tick":
+                    self._log_tick(item[1])
+                else:
+                    self._log_event(item[1])
+            except Exception:  # noqa: BLE001 - a broken view must not take the run down
+                log.exception("live view: cannot log a %s; view stops updating", item[0])
+                return
+
+    def _time(self, t_s: float, t_track_s: float | None = None) -> None:
+        if self._offset_ns is None:
+            self._offset_ns = time.time_ns() - int(t_s * 1e9)
+        self.rec.set_time(TIMELINE, timestamp=np.datetime64(self._offset_ns + int(t_s * 1e9), "ns"))
+        if t_track_s is not None and np.isfinite(t_track_s):
+            self.rec.set_time("t_track", duration=t_track_s)
+
+    def _log_event(self, e: Event) -> None:
+        rr = self._rr
+        self._time(e.t_s)
+        level = {"info": rr.TextLogLevel.INFO, "warning": rr.TextLogLevel.WARN, "error": rr.TextLogLevel.ERROR}.get(
+            e.level, rr.TextLogLevel.INFO
+        )
+        self.rec.log("/events", rr.TextLog(f"{e.uav or 'gs'}: {e.kind}: {e.message}", level=level))
+
+    def _log_tick(self, r: TickRecord) -> None:
+        rr, rec = self._rr, self.rec
+        self._time(r.t_s, r.t_track_s)
+        s = r.snapshot
+        active = np.asarray(r.active, bool)
+        strips = []
+        sp_idx = {n: k for k, n in enumerate(r.setpoints.names)} if r.setpoints is not None else {}
+        for i, name in enumerate(self.names):
+            p = s.pos_m[i]
+            if np.all(np.isfinite(p)):
+                self._trail[name].append(p.copy())
+                rec.log(
+                    f"/world/uav/{name}", rr.Points3D([p], radii=0.05, colors=[MODE_COLOURS[r.modes[i]]], labels=[name])
+                )
+            if len(self._trail[name]) > 1:
+                strips.append(np.array(self._trail[name]))
+            k = sp_idx.get(name)
+            if k is not None:
+                rec.log(
+                    f"/world/uav/{name}/setpoint",
+                    rr.Points3D([r.setpoints.pos_m[k]], radii=0.02, colors=[(255, 255, 255)]),
+                )
+            rec.log(f"/health/{name}/battery_v", rr.Scalars(float(s.battery_v[i])))
+            rec.log(f"/health/{name}/link_age_s", rr.Scalars(float(min(s.t_s - s.stamp_s[i], 10.0))))
+            if r.terms is not None and active[i]:
+                rec.log(f"/health/{name}/error_m", rr.Scalars(float(np.linalg.norm(r.terms.e_m[i]))))
+        if strips:
+            rec.log("/world/trails", rr.LineStrips3D(strips, radii=0.005))
+        tg = r.target.pos_m
+        if np.all(np.isfinite(tg)):
+            self._trail["target"].append(np.asarray(tg, float).copy())
+            rec.log("/world/target", rr.Points3D([tg], radii=0.1, colors=[(255, 80, 0)], labels=["target"]))
+            if len(self._trail["target"]) > 1:
+                rec.log(
+                    "/world/target/trail",
+                    rr.LineStrips3D([np.array(self._trail["target"])], radii=0.01, colors=[(255, 80, 0)]),
+                )
+        pts = s.pos_m[active]
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if len(pts):
+            c = pts.mean(axis=0)
+            rec.log("/world/centre", rr.Points3D([c], radii=0.04, colors=[(255, 0, 255)], labels=["centre"]))
+            rec.log("/swarm/centroid_error_m", rr.Scalars(float(np.linalg.norm(c[:2] - np.asarray(tg)[:2]))))
+        if len(pts) > 1:
+            d = np.linalg.norm(pts[:, None] - pts[None], axis=2)
+            rec.log("/swarm/min_distance_m", rr.Scalars(float(d[np.triu_indices(len(pts), 1)].min())))
+        rec.log("/swarm/n_active", rr.Scalars(float(active.sum())))
+        if r.terms is not None:
+            rec.log("/swarm/lyapunov", rr.Scalars(float(r.terms.lyapunov)))
+        rec.log("/timing/lateness_ms", rr.Scalars(r.lateness_s * 1e3))
+        rec.log("/timing/work_ms", rr.Scalars(r.work_s * 1e3))
+
+
+def open_live_view(names, mode: str, *, out_dir: str | Path | None = None, rate_hz: float = 20.0) -> RerunLiveView:
+    """The `--viz[=MODE]` live view; headless `spawn` falls back to OUT_DIR/live.rrd."""
+    fallback = Path(out_dir) / "live.rrd" if out_dir is not None else None
+    return RerunLiveView(names, mode, fallback_rrd=fallback, rate_hz=rate_hz)
+
+
+# --- replay ------------------------------------------------------------------------------------
+
+
+def _columns_from_arrays(rec, a: TraceArrays, epoch_offset_ns: int | None) -> None:
+    """The project's own data as scalar plots, sent column-wise (fast for long logs)."""
+    import rerun as rr
+
+    k = len(a.t_s)
+    if k == 0:
+        return
+    indexes = [rr.TimeColumn("run_time", duration=a.t_s - a.t_s[0])]  # dense (t_track_s may be NaN)
+    if epoch_offset_ns is not None:
+        ns = epoch_offset_ns + np.round(a.t_s * 1e9).astype(np.int64)
+        indexes.append(rr.TimeColumn("message_publish_time", timestamp=ns.astype("datetime64[ns]")))
+
+    def send(path: str, values: np.ndarray) -> None:
+        rec.send_columns(path, indexes=indexes, columns=rr.Scalars.columns(scalars=np.asarray(values, float)))
+
+    for i, name in enumerate(a.names):
+        send(f"/plots/{name}/battery_v", a.battery_v[:, i])
+        send(f"/plots/{name}/link_age_s", np.clip(a.t_s - a.stamp_s[:, i], 0, 10))
+        send(f"/plots/{name}/u_m_s2", a.u_m_s2[:, i, :])
+        send(f"/plots/{name}/active", a.active[:, i].astype(float))
+        send(f"/plots/{name}/mode", a.mode[:, i].astype(float))
+        err = np.linalg.norm(a.est_pos_m[:, i, :2] - a.sp_pos_m[:, i, :2], axis=1)
+        send(f"/plots/{name}/setpoint_error_xy_m", err)
+    send("/plots/swarm/lyapunov", a.lyapunov)
+    act = a.active
+    cnt = act.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cen = np.where(act[..., None], a.est_pos_m, 0).sum(axis=1) / cnt[:, None]
+    send("/plots/swarm/centroid_error_xy_m", np.linalg.norm(cen[:, :2] - a.target_pos_m[:, :2], axis=1))
+    send("/plots/swarm/n_active", cnt.astype(float))
+    send("/plots/timing/lateness_ms", a.lateness_s * 1e3)
+    send("/plots/timing/work_ms", a.work_s * 1e3)
+
+
+def send_log_to_rerun(
+    log_path,
+    arrays: TraceArrays,
+    mode: str,
+    *,
+    epoch_offset_ns: int | None = None,
+    out_dir: str | Path | None = None,
+    wait: bool = False,
+) -> dict:
+    """Send a flight log to Rerun: the MCAP itself (poses, /tf, events, gs.* structs via Rerun's
+    importer) plus the project's data as scalar plots under `/plots`. `mode` as for the live view;
+    a headless `spawn` writes LOG.rrd next to the log. `wait` (web): serve until Ctrl-C."""
+    import rerun as rr
+
+    log_path = Path(log_path)
+    rec = _recording(f"replay-{log_path.parent.name}-{log_path.stem}")
+    fallback = (Path(out_dir) if out_dir else log_path.parent) / f"{log_path.stem}.rrd"
+    sink = connect_sink(rec, mode, fallback)
+    for name in arrays.names:
+        rec.log(f"/{name}/pose", rr.Boxes3D(half_sizes=[[0.05, 0.05, 0.015]]), static=True)
+    rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    rec.log_file_from_path(log_path)
+    _columns_from_arrays(rec, arrays, epoch_offset_ns)
+    rec.flush()
+    viewer = sink.pop("viewer", None)
+    if viewer is not None and wait:
+        viewer.wait()
+    rec.disconnect()
+    if viewer is not None and not wait:
+        sink["pid"] = viewer.proc.pid
+        sink["_viewer"] = viewer
+    return sink

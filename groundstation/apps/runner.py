@@ -1,0 +1,313 @@
+"""Wiring one run: the backends by URI, the mission, the recorders, the summary and figures.
+
+`run_sim` (virtual time, the in-process simulated world) and `run_fly` (real time through cflib,
+simulated hardware started for UAVs without a URI) are what `gs sim`, `gs fly`, the campaign and
+the tests call; the command line (groundstation.apps.cli) only parses arguments and calls them.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+
+from groundstation import __version__
+from groundstation.core.errors import GsError
+
+log = logging.getLogger("gs")
+
+EXIT_OK, EXIT_UNSAFE, EXIT_USAGE = 0, 1, 2
+
+
+def write_summary(d: Path, summary: dict) -> Path:
+    p = d / "summary.json"
+    p.write_text(json.dumps(summary, indent=2, default=str) + "\n")
+    return p
+
+
+def print_summary(s: dict, stream=sys.stdout) -> None:
+    ms = s["min_separation_m"]
+    sep = f"{ms['distance_m']:.3f} m ({'-'.join(ms['pair'])} at {ms['t_s']:.1f} s)" if ms["distance_m"] else "n/a"
+    fmt = lambda v, f="{:.3f}": "n/a" if v is None else f.format(v)  # noqa: E731
+    lines = [
+        f"uavs: {', '.join(s['uavs'])}   tracking: {s['duration_s']:.1f} s   ticks: {s['ticks']} (late {s['late_ticks']})",
+        f"min separation: {sep}   collisions: {len(s['collisions'])}",
+        f"centroid error: rms {fmt(s['centroid_error_rms_m'])} m, final {fmt(s['centroid_error_final_m'])} m;"
+        f" converged at {fmt(s['converged_at_s'], '{:.1f}')} s",
+    ]
+    for f in s["failures"]:
+        lines.append(
+            f"failure: {f['uav']} at {fmt(f['t_fail_s'], '{:.2f}')} s, detected {fmt(f['t_detected_s'], '{:.2f}')} s,"
+            f" re-converged {fmt(f['t_reconverged_s'], '{:.1f}')} s"
+        )
+    lines.append(f"active at the end: {', '.join(s.get('active_final') or []) or 'none'}")
+    print("\n".join(lines), file=stream)
+
+
+def run_recorders(args, cfg, d: Path, style: str, realtime: bool):
+    """The recorders a CLI run adds to its in-memory trace: the log, the live view, the status.
+    In real time the log is written on its own thread (the tick never waits on the disk); in
+    virtual time nothing waits, so it is written inline and no record can be dropped."""
+
+    def make(names, clock):
+        out = []
+        if cfg.recording.enabled:
+            from groundstation.record.mcap_log import open_recorder
+
+            out.append(open_recorder(d / "log.mcap", cfg, names, clock=clock, threaded=realtime))
+        if args.viz:
+            from groundstation.apps.liveview import open_live_view
+
+            view = open_live_view(names, args.viz, out_dir=d, rate_hz=cfg.scheduler.rate_hz)
+            url = getattr(view, "sink", {}).get("url")
+            if url and not args.quiet:
+                print(f"gs: Rerun web viewer on {url}")
+            out.append(view)
+        if not args.quiet:
+            from groundstation.apps.status import open_status
+
+            out.append(open_status(names, style=style, stream=sys.stderr, duration_s=cfg.mission.duration_s))
+        return out
+
+    return make
+
+
+def close_all(recorders) -> list[str]:
+    """Close every recorder; a failing one must not hide the run's result (its error is returned)."""
+    errors = []
+    for r in recorders:
+        try:
+            r.close()
+        except GsError as exc:
+            errors.append(f"{type(r).__name__}: {exc}")
+            log.error("closing %s: %s", type(r).__name__, exc)
+    return errors
+
+
+def finish_run(d: Path, cfg, trace, result, extra: dict | None = None, quiet: bool = False) -> int:
+    from groundstation.analysis.figures import write_figures
+    from groundstation.analysis.metrics import summarize
+
+    arrays = trace.arrays()
+    summary = summarize(arrays, cfg)
+    summary.update(
+        {
+            "scenario": cfg.name,
+            "completed": result.completed,
+            "aborted_reason": result.aborted_reason,
+            "connect_errors": result.connect_errors,
+            "final_modes": {k: v.value for k, v in result.final_modes.items()},
+            "preflight": result.preflight,
+            "version": __version__,
+            "log": str(d / "log.mcap") if cfg.recording.enabled else None,
+            "recording_errors": getattr(result, "recording_errors", []),
+            **(extra or {}),
+        }
+    )
+    if result.timing:
+        summary.update({k: v for k, v in result.timing.items() if k.startswith("state_to_setpoint")})
+    write_summary(d, summary)
+    write_figures(arrays, d, cfg)
+    if not quiet:
+        print_summary(summary)
+        print(f"wrote {d / 'summary.json'} and {d / 'figures'}/")
+    safe = result.completed and not summary["collisions"] and not summary["recording_errors"]
+    return EXIT_OK if safe else EXIT_UNSAFE
+
+
+def sim_uris(cfg) -> tuple[dict[str, str], str]:
+    uris = {n: (u.uri or f"sim://{n}") for n, u in cfg.uavs.items()}
+    return uris, cfg.target.source or "sim://turtlebot"
+
+
+def run_sim(cfg, recorders=(), make_recorders=None):
+    """Run one mission in virtual time; returns (MissionResult, Trace). Used by `gs sim` and tests.
+    `make_recorders(names, clock)` adds recorders once the link's names are known."""
+    from groundstation.apps.backends import RunContext, open_swarm, open_target
+    from groundstation.core.clock import VirtualClock
+    from groundstation.mission import Mission
+    from groundstation.record.trace import Trace
+
+    clock = VirtualClock()
+    ctx = RunContext(cfg, clock)
+    uris, target_uri = sim_uris(cfg)
+    link = open_swarm(uris, ctx)
+    target = open_target(target_uri, ctx)
+    trace = Trace(link.names, cfg.controller.k1, cfg.controller.k2)
+    recorders = list(recorders) + (make_recorders(link.names, clock) if make_recorders else [])
+    try:
+        result = Mission(
+            cfg,
+            link,
+            target,
+            clock,
+            [trace, *recorders],
+            uav_truth=link.true_positions,
+            target_truth=target.true_state,
+            on_track_start=[link.arm_events],
+        ).run()
+    finally:
+        errors = close_all(recorders)
+        link.close()
+        target.close()
+    result.recording_errors = errors
+    return result, trace
+
+
+class Signals:
+    """First Ctrl-C / SIGTERM: land every UAV (the mission lands them and ends cleanly).
+    A second one: emergency stop every UAV (motors off, latched), at once from the handler."""
+
+    def __init__(self, mission, link):
+        import signal
+
+        self.mission = mission
+        self.link = link
+        self.received: list[str] = []
+        self._old = {sig: signal.signal(sig, self._handle) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def _handle(self, signum, frame):
+        import signal
+
+        self.received.append(signal.Signals(signum).name)
+        if len(self.received) == 1:
+            print(f"gs: {self.received[0]}: landing every UAV (again to kill the motors)", file=sys.stderr)
+            self.mission.request("land")
+        else:
+            print("gs: second stop: emergency stop (motors off, latched)", file=sys.stderr)
+            self.link.emergency_stop(self.link.names)
+            self.mission.request("kill")
+
+    def restore(self):
+        import signal
+
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+class Console:
+    """Operator commands typed on stdin while flying: `land|hold|resume|kill [UAV|all]`."""
+
+    HELP = "operator commands: land|hold|resume|kill [UAV|all]  (e.g. 'hold cf2', 'land all')"
+
+    def __init__(self, mission, stream):
+        import threading
+
+        self.mission = mission
+        self.stream = stream
+        self.thread = threading.Thread(target=self._run, name="gs-console", daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        for line in self.stream:
+            words = line.split()
+            if not words:
+                continue
+            cmd, who = words[0].lower(), (words[1] if len(words) > 1 else "all")
+            try:
+                self.mission.request(cmd, None if who == "all" else who)
+            except ValueError as exc:
+                print(f"gs: {exc}; {self.HELP}", file=sys.stderr)
+
+
+class LoggedTrace:
+    """The run's arrays read back from its log after the flight, so a long real-time flight keeps
+    no per-tick history in memory (the log on disk is the history)."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self._arrays = None
+
+    def put(self, r):  # the recorder writing the log is separate; nothing kept here
+        pass
+
+    def event(self, e):
+        pass
+
+    def close(self):
+        pass
+
+    def arrays(self):
+        if self._arrays is None:
+            from groundstation.record.mcap_log import read_log
+
+            self._arrays = read_log(self.path)[0]
+        return self._arrays
+
+
+def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None, console=None, log_path=None):
+    """Fly one mission in real time through cflib; simulated hardware is started for UAVs without a
+    URI (groundstation.apps.hardware.cflib_uris) and for a missing target source. Returns
+    (MissionResult, trace, extra summary fields); the trace is read back from `log_path` when the
+    run is recorded there, else kept in memory."""
+    import contextlib
+    import threading
+
+    from groundstation.apps.backends import RunContext, open_swarm, open_target
+    from groundstation.apps.hardware import cflib_uris, simulated_names
+    from groundstation.core.clock import RealClock
+    from groundstation.core.realtime import settle_heap
+    from groundstation.mission import Mission
+    from groundstation.record.trace import Trace
+
+    clock = RealClock()
+    ctx = RunContext(cfg, clock)
+    recorders = list(recorders)
+    with contextlib.ExitStack() as stack:  # closed in reverse: recorders, target, link, then the simulators
+        uris = stack.enter_context(cflib_uris(cfg, ctx))
+        mock = ctx.shared.get("mock")
+        if mock is not None and not quiet:
+            print(f"gs fly: simulated Crazyflies on {', '.join(mock.uris.values())}")
+        server = None
+        target_uri = cfg.target.source
+        if not target_uri:
+            from gs_drivers.sim.turtlebot.server import start_rosbridge_sim
+
+            server = stack.enter_context(start_rosbridge_sim(cfg, port=0, drive="cmd_vel"))
+            target_uri = server.url
+            if not quiet:
+                print(f"gs fly: simulated Turtlebot3 (rosbridge) on {target_uri}")
+        link = open_swarm(uris, ctx)
+        stack.callback(link.close)
+        target = open_target(target_uri, ctx)
+        stack.callback(target.close)
+        if hasattr(target, "wait_ready"):
+            target.wait_ready(cfg.target.connect_timeout_s)
+        trace = LoggedTrace(log_path) if log_path else Trace(link.names, cfg.controller.k1, cfg.controller.k2)
+        recorders += make_recorders(link.names, clock) if make_recorders else []
+        closed = []
+        stack.callback(lambda: closed or close_all(recorders))
+        uav_truth = None
+        if mock is not None and len(simulated_names(cfg)) == len(cfg.uavs):
+            order = [mock.names.index(n) for n in link.names]
+            uav_truth = lambda: mock.true_positions()[order]  # noqa: E731
+        mission = Mission(
+            cfg,
+            link,
+            target,
+            clock,
+            [trace, *recorders],
+            stop_event=stop_event,
+            uav_truth=uav_truth,
+            target_truth=server.true_state if server else None,
+            on_track_start=[mock.arm_events] if mock is not None else [],
+            on_connected=[settle_heap],
+        )
+        signals = Signals(mission, link) if threading.current_thread() is threading.main_thread() else None
+        if console is not None:
+            Console(mission, console)
+            if not quiet:
+                print(f"gs fly: {Console.HELP}", file=sys.stderr)
+        try:
+            result = mission.run()
+        finally:
+            if signals:
+                signals.restore()
+        result.signals = signals.received if signals else []
+        result.recording_errors = close_all(recorders)  # before reading the log back
+        closed.append(True)
+        extra = {"timing": result.timing, "link_health": link.health()}
+        if hasattr(target, "health"):
+            extra["target_health"] = target.health()
+        return result, trace, extra
