@@ -1,0 +1,25 @@
+"""The wheel's package list in pyproject.toml names every package folder, and only those."""
+
+import tomllib
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _installed_name(folder: Path) -> str:
+    parts = folder.relative_to(ROOT).parts
+    if parts[0] == "drivers":  # the folder drivers/ installs as gs_drivers
+        parts = ("gs_drivers", *parts[1:])
+    return ".".join(parts)
+
+
+def test_every_package_folder_is_listed_for_the_wheel_and_every_listed_package_exists():
+    setuptools = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed = set(setuptools["packages"])
+    found = {
+        _installed_name(p.parent) for top in ("groundstation", "drivers") for p in (ROOT / top).rglob("__init__.py")
+    }
+    data = {name for name in listed if name.startswith("groundstation.defaults")}  # config/, shipped as data
+    assert found == listed - data
+    assert setuptools["package-dir"] == {"gs_drivers": "drivers", "groundstation.defaults": "config"}
+    assert (ROOT / "config" / "default.yaml").is_file() and (ROOT / "config" / "scenarios").is_dir()
