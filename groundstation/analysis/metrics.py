@@ -20,8 +20,6 @@ import numpy as np
 from groundstation.core.types import UavMode
 from groundstation.record.trace import MODES_BY_CODE, TraceArrays
 
-LANDED_Z_M = 0.05
-
 
 def _pairs(n: int):
     return list(itertools.combinations(range(n), 2))
@@ -63,49 +61,92 @@ def track_time(a: TraceArrays) -> np.ndarray:
 
 
 def summarize(a: TraceArrays, config) -> dict:
+    """The run's summary.json (module docstring): safety, tracking, the final state, timing."""
     cfg = config
-    names = a.names
-    n = len(names)
     t = track_time(a)
     track = a.phase == "track"
     pos = a.best_pos_m
     tgt_pos = np.where(np.isfinite(a.target_true_pos_m), a.target_true_pos_m, a.target_pos_m)
-    tgt_vel = np.where(np.isfinite(a.target_true_vel_m_s), a.target_true_vel_m_s, a.target_vel_m_s)
-    vel = a.est_vel_m_s
+    min_sep, collisions = _separation(a, pos, t, cfg)
+    cen_err = _centroid_error(a, pos, tgt_pos)
+    conv, failures, rms = _convergence(a, pos, t, track, cen_err, cfg.metrics)
+    final = _final_state(a, pos, tgt_pos, track, cen_err)
+    late = a.lateness_s
+    dt = float(np.median(np.diff(a.t_s))) if len(a.t_s) > 1 else 0.05
+    duration = float(t[track][-1] - t[track][0] + dt) if track.any() else 0.0
+    first = ("centroid_error_final_m", "velocity_error_final_m_s")
+    out = {
+        "uavs": list(a.names),
+        "duration_s": round(duration, 6),
+        "min_separation_m": min_sep,
+        "collisions": collisions,
+        "centroid_error_rms_m": rms,
+        **({k: final.get(k) for k in first}),
+        "converged_at_s": conv,
+        "failures": failures,
+        **{k: v for k, v in final.items() if k not in first},
+        "lyapunov_max_increase": _lyapunov_max_increase(a),
+        "ticks": int(len(t)),
+        "late_ticks": int(np.sum(late > 0.5 * dt)),
+        "tick_lateness_ms": {
+            "p50": _f(np.percentile(late, 50) * 1e3) if len(late) else None,
+            "p99": _f(np.percentile(late, 99) * 1e3) if len(late) else None,
+            "max": _f(late.max() * 1e3) if len(late) else None,
+        },
+        "ground_truth": a.has_truth,
+    }
+    tv = np.isfinite(a.target_true_pos_m[:, 0]) & track
+    if tv.any():
+        out["target_estimate_error"] = {
+            "pos_rms_m": _rms_norm(a.target_pos_m[tv] - a.target_true_pos_m[tv]),
+            "vel_rms_m_s": _rms_norm(a.target_vel_m_s[tv] - a.target_true_vel_m_s[tv]),
+            "acc_rms_m_s2": _rms_norm(a.target_acc_m_s2[tv] - a.target_true_acc_m_s2[tv]),
+        }
+    return out
 
-    # --- safety over the whole flight, among UAVs in the air ---
-    in_air = pos[..., 2] > LANDED_Z_M
-    pairs = _pairs(n)
+
+def _rms_norm(d: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
+
+
+def _separation(a: TraceArrays, pos: np.ndarray, t: np.ndarray, cfg) -> tuple[dict, list[dict]]:
+    """The closest pair over the whole flight and every pair closer than the collision distance,
+    among UAVs in the air (above `detection.landed_z_m`)."""
+    names = a.names
+    in_air = pos[..., 2] > cfg.detection.landed_z_m
+    pairs = _pairs(len(names))
     min_sep = {"distance_m": None, "pair": None, "t_s": None}
     collisions = []
     cd = cfg.safety.collision_distance_m
-    if pairs and len(t):
-        ii = np.array([p[0] for p in pairs])
-        jj = np.array([p[1] for p in pairs])
-        best = (np.inf, 0, 0)
-        first_close: dict[int, tuple[float, float]] = {}  # pair -> (t of first contact, closest distance)
-        for ks in _chunks(len(t), len(pairs)):  # bounded memory: K x P gets large for 100 UAVs
-            d = np.linalg.norm(pos[ks, ii] - pos[ks, jj], axis=2)  # (k, P)
-            dm = np.where(in_air[ks, ii] & in_air[ks, jj] & np.isfinite(d), d, np.inf)
-            k, p = np.unravel_index(np.argmin(dm), dm.shape)
-            if dm[k, p] < best[0]:
-                best = (float(dm[k, p]), int(p), int(ks.start + k))
-            for p in np.flatnonzero((dm < cd).any(axis=0)):
-                col = dm[:, p]
-                close = np.flatnonzero(col < cd)
-                t_first, dmin = first_close.get(int(p), (float(t[ks.start + close[0]]), np.inf))
-                first_close[int(p)] = (t_first, min(dmin, float(col[close].min())))
-        if np.isfinite(best[0]):
-            _, p, k = best
-            min_sep = {"distance_m": best[0], "pair": [names[ii[p]], names[jj[p]]], "t_s": float(t[k])}
-        for p, (t_first, dmin) in sorted(first_close.items()):
-            collisions.append({"pair": [names[ii[p]], names[jj[p]]], "t_s": t_first, "distance_m": dmin})
+    if not (pairs and len(t)):
+        return min_sep, collisions
+    ii = np.array([p[0] for p in pairs])
+    jj = np.array([p[1] for p in pairs])
+    best = (np.inf, 0, 0)
+    first_close: dict[int, tuple[float, float]] = {}  # pair -> (t of first contact, closest distance)
+    for ks in _chunks(len(t), len(pairs)):  # bounded memory: K x P gets large for 100 UAVs
+        d = np.linalg.norm(pos[ks, ii] - pos[ks, jj], axis=2)  # (k, P)
+        dm = np.where(in_air[ks, ii] & in_air[ks, jj] & np.isfinite(d), d, np.inf)
+        k, p = np.unravel_index(np.argmin(dm), dm.shape)
+        if dm[k, p] < best[0]:
+            best = (float(dm[k, p]), int(p), int(ks.start + k))
+        for p in np.flatnonzero((dm < cd).any(axis=0)):
+            col = dm[:, p]
+            close = np.flatnonzero(col < cd)
+            t_first, dmin = first_close.get(int(p), (float(t[ks.start + close[0]]), np.inf))
+            first_close[int(p)] = (t_first, min(dmin, float(col[close].min())))
+    if np.isfinite(best[0]):
+        _, p, k = best
+        min_sep = {"distance_m": best[0], "pair": [names[ii[p]], names[jj[p]]], "t_s": float(t[k])}
+    for p, (t_first, dmin) in sorted(first_close.items()):
+        collisions.append({"pair": [names[ii[p]], names[jj[p]]], "t_s": t_first, "distance_m": dmin})
+    return min_sep, collisions
 
-    # --- tracking ---
-    cen_err = _centroid_error(a, pos, tgt_pos)
+
+def _convergence(a: TraceArrays, pos, t, track, cen_err, mc) -> tuple[float | None, list[dict], float | None]:
+    """(converged_at_s, failures with t_reconverged_s, centroid error RMS over the settled part)."""
     failures = _failures(a)
     t_first_fail = min((f["t_detected_s"] for f in failures if f["t_detected_s"] is not None), default=np.inf)
-    mc = cfg.metrics
     ok = np.zeros(len(t), bool)
     if len(t) > 1:
         rate = _pair_rate(a, pos)
@@ -123,67 +164,37 @@ def summarize(a: TraceArrays, config) -> dict:
             start = f["t_fail_s"] if f["t_fail_s"] is not None else f["t_detected_s"]
             settled &= ~((t >= start) & (t < end))
     rms = float(np.sqrt(np.mean(cen_err[settled] ** 2))) if settled.any() else None
+    return conv, failures, rms
 
+
+def _final_state(a: TraceArrays, pos, tgt_pos, track, cen_err) -> dict:
+    """The last tracking tick with an active UAV: errors, positions, distances, the residual."""
+    names = a.names
     k_end = np.flatnonzero(track & a.active.any(axis=1))
-    k_end = int(k_end[-1]) if len(k_end) else None
-    final = {}
-    if k_end is not None:
-        act = a.active[k_end]
-        ai = np.flatnonzero(act)
-        vel_err = np.linalg.norm(vel[k_end, ai] - tgt_vel[k_end], axis=1) if len(ai) else np.array([])
-        pd = {
-            f"{names[i]}-{names[j]}": float(np.linalg.norm(pos[k_end, i] - pos[k_end, j]))
-            for i, j in pairs
-            if act[i] and act[j]
-        }
-        resid = a.residual[k_end, ai]
-        final = {
-            "centroid_error_final_m": _f(cen_err[k_end]),
-            "velocity_error_final_m_s": float(vel_err.mean()) if len(vel_err) else None,
-            "active_final": [names[i] for i in ai],
-            "final_positions_m": {names[i]: [round(float(x), 4) for x in pos[k_end, i]] for i in range(n)},
-            "final_target_m": [round(float(x), 4) for x in tgt_pos[k_end]],
-            "pairwise_distances_final_m": pd,
-            "equilibrium_residual": float(np.max(np.linalg.norm(resid, axis=1)))
-            if len(ai) and np.isfinite(resid).all()
-            else None,
-        }
-    lyap_inc = _lyapunov_max_increase(a)
-    late = a.lateness_s
-    dt = float(np.median(np.diff(a.t_s))) if len(a.t_s) > 1 else 0.05
-    duration = float(t[track][-1] - t[track][0] + dt) if track.any() else 0.0
-    out = {
-        "uavs": list(names),
-        "duration_s": round(duration, 6),
-        "min_separation_m": min_sep,
-        "collisions": collisions,
-        "centroid_error_rms_m": rms,
-        **({k: final.get(k) for k in ("centroid_error_final_m", "velocity_error_final_m_s")}),
-        "converged_at_s": conv,
-        "failures": failures,
-        **{k: v for k, v in final.items() if k not in ("centroid_error_final_m", "velocity_error_final_m_s")},
-        "lyapunov_max_increase": lyap_inc,
-        "ticks": int(len(t)),
-        "late_ticks": int(np.sum(late > 0.5 * dt)),
-        "tick_lateness_ms": {
-            "p50": _f(np.percentile(late, 50) * 1e3) if len(late) else None,
-            "p99": _f(np.percentile(late, 99) * 1e3) if len(late) else None,
-            "max": _f(late.max() * 1e3) if len(late) else None,
-        },
-        "ground_truth": a.has_truth,
+    if not len(k_end):
+        return {}
+    k_end = int(k_end[-1])
+    tgt_vel = np.where(np.isfinite(a.target_true_vel_m_s), a.target_true_vel_m_s, a.target_vel_m_s)
+    act = a.active[k_end]
+    ai = np.flatnonzero(act)
+    vel_err = np.linalg.norm(a.est_vel_m_s[k_end, ai] - tgt_vel[k_end], axis=1) if len(ai) else np.array([])
+    pd = {
+        f"{names[i]}-{names[j]}": float(np.linalg.norm(pos[k_end, i] - pos[k_end, j]))
+        for i, j in _pairs(len(names))
+        if act[i] and act[j]
     }
-    tv = np.isfinite(a.target_true_pos_m[:, 0]) & track
-    if tv.any():
-        out["target_estimate_error"] = {
-            "pos_rms_m": float(np.sqrt(np.mean(np.sum((a.target_pos_m[tv] - a.target_true_pos_m[tv]) ** 2, axis=1)))),
-            "vel_rms_m_s": float(
-                np.sqrt(np.mean(np.sum((a.target_vel_m_s[tv] - a.target_true_vel_m_s[tv]) ** 2, axis=1)))
-            ),
-            "acc_rms_m_s2": float(
-                np.sqrt(np.mean(np.sum((a.target_acc_m_s2[tv] - a.target_true_acc_m_s2[tv]) ** 2, axis=1)))
-            ),
-        }
-    return out
+    resid = a.residual[k_end, ai]
+    return {
+        "centroid_error_final_m": _f(cen_err[k_end]),
+        "velocity_error_final_m_s": float(vel_err.mean()) if len(vel_err) else None,
+        "active_final": [names[i] for i in ai],
+        "final_positions_m": {names[i]: [round(float(x), 4) for x in pos[k_end, i]] for i in range(len(names))},
+        "final_target_m": [round(float(x), 4) for x in tgt_pos[k_end]],
+        "pairwise_distances_final_m": pd,
+        "equilibrium_residual": float(np.max(np.linalg.norm(resid, axis=1)))
+        if len(ai) and np.isfinite(resid).all()
+        else None,
+    }
 
 
 def _f(x):
