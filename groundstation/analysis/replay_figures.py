@@ -65,23 +65,32 @@ def write_replay_figures(a: TraceArrays, out_dir, config=None, raw: TraceArrays 
     raw = raw if raw is not None else a
     fig_dir = Path(out_dir) / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
-    paths: list[Path] = []
     if len(a.t_s) == 0:
-        return paths
-    t = a.t_track_s
-    s = _step(len(t))
-    safety = getattr(config, "safety", None)
-
-    def save(fig, name):
-        p = fig_dir / name
+        return []
+    s = _step(len(a.t_track_s))
+    figures = (
+        ("pair_distances.png", _pair_distances_figure(plt, a, getattr(config, "safety", None))),
+        ("velocity_errors.png", _velocity_errors_figure(plt, a, s)),
+        ("lyapunov.png", _lyapunov_figure(plt, raw, s)),
+        (
+            "tick_timing.png",
+            _tick_timing_figure(plt, raw, s, getattr(getattr(config, "scheduler", None), "rate_hz", None)),
+        ),
+    )
+    paths = []
+    for name, fig in figures:
+        path = fig_dir / name
         fig.tight_layout()
-        fig.savefig(p, dpi=100)
+        fig.savefig(path, dpi=100)
         plt.close(fig)
-        paths.append(p)
+        paths.append(path)
+    return paths
 
+
+def _pair_distances_figure(plt, a: TraceArrays, safety):
     pairs, d = pair_distances(a)
     fig, ax = plt.subplots(figsize=(9, 4.5))
-    tb, db = _binned_min(t, d)
+    tb, db = _binned_min(a.t_track_s, d)
     show_labels = len(pairs) <= 10
     for p, (u, v) in enumerate(pairs):
         ax.plot(tb, db[:, p], lw=0.8, label=f"{u}-{v}" if show_labels else None)
@@ -93,8 +102,11 @@ def write_replay_figures(a: TraceArrays, out_dir, config=None, raw: TraceArrays 
     ax.set_title("pairwise distances of active UAVs")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=4, loc="upper right")
-    save(fig, "pair_distances.png")
+    return fig
 
+
+def _velocity_errors_figure(plt, a: TraceArrays, s: int):
+    t = a.t_track_s
     ve = velocity_errors(a)
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for i, name in enumerate(a.names):
@@ -104,8 +116,10 @@ def write_replay_figures(a: TraceArrays, out_dir, config=None, raw: TraceArrays 
     ax.set_title("velocity errors")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=5)
-    save(fig, "velocity_errors.png")
+    return fig
 
+
+def _lyapunov_figure(plt, raw: TraceArrays, s: int):
     fig, ax = plt.subplots(figsize=(9, 4.5))
     h = raw.lyapunov
     ax.plot(raw.t_track_s[::s], h[::s], lw=1)
@@ -126,16 +140,17 @@ def write_replay_figures(a: TraceArrays, out_dir, config=None, raw: TraceArrays 
     ax.set_ylabel("H")
     ax.set_title("Lyapunov function H over the active UAVs (eq. 9)")
     ax.grid(alpha=0.3)
-    save(fig, "lyapunov.png")
+    return fig
 
+
+def _tick_timing_figure(plt, raw: TraceArrays, s: int, rate_hz: float | None):
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [3, 1]})
     late, work = raw.lateness_s * 1e3, raw.work_s * 1e3
     tt = raw.t_s - raw.t_s[0]
     ax1.plot(tt[::s], late[::s], lw=0.7, label="lateness")
     ax1.plot(tt[::s], work[::s], lw=0.7, label="work (previous tick)")
-    rate = getattr(getattr(config, "scheduler", None), "rate_hz", None)
-    if rate:
-        ax1.axhline(1e3 / rate, color="red", ls="--", lw=1, label="tick period")
+    if rate_hz:
+        ax1.axhline(1e3 / rate_hz, color="red", ls="--", lw=1, label="tick period")
     ax1.set_xlabel("run time [s]")
     ax1.set_ylabel("[ms]")
     ax1.set_title("scheduler timing")
@@ -146,5 +161,4 @@ def write_replay_figures(a: TraceArrays, out_dir, config=None, raw: TraceArrays 
         ax2.hist(work[fin], bins=50, orientation="horizontal", color="C1")
     ax2.set_xlabel("ticks")
     ax2.set_title("work per tick")
-    save(fig, "tick_timing.png")
-    return paths
+    return fig
