@@ -35,10 +35,24 @@ def write_figures(a, out_dir, config=None, title: str | None = None) -> list[Pat
     fig_dir.mkdir(parents=True, exist_ok=True)
     pos = a.best_pos_m
     tgt = np.where(np.isfinite(a.target_true_pos_m), a.target_true_pos_m, a.target_pos_m)
-    flying = a.phase != "connect"
-    paths = []
     title = title or (getattr(config, "name", "") if config is not None else "")
+    paths = []
+    drawings = (
+        ("xy_tracks.png", lambda: _tracks_figure(plt, a, pos, tgt, title)),
+        ("centroid.png", lambda: _centroid_figure(plt, a, pos, tgt)),
+    )
+    for name, draw in drawings:  # one open figure at a time
+        fig = draw()
+        path = fig_dir / name
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths
 
+
+def _tracks_figure(plt, a, pos, tgt, title: str):
+    flying = a.phase != "connect"
     fig, ax = plt.subplots(figsize=(7, 6))
     ax.plot(tgt[flying, 0], tgt[flying, 1], "k--", lw=2, label="target")
     for i, name in enumerate(a.names):
@@ -56,11 +70,11 @@ def write_figures(a, out_dir, config=None, title: str | None = None) -> list[Pat
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     ax.set_title(f"{title}: x-y tracks of the target and UAVs".strip(": "))
-    p = fig_dir / "xy_tracks.png"
-    fig.tight_layout()
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
+    return fig
+
+
+def _centroid_figure(plt, a, pos, tgt):
+    from groundstation.analysis.metrics import track_time
 
     track = a.phase == "track"
     act = a.active
@@ -70,7 +84,7 @@ def write_figures(a, out_dir, config=None, title: str | None = None) -> list[Pat
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 5))
     ax1.plot(tgt[track, 0], tgt[track, 1], "k--", lw=2, label="target")
     ax1.plot(cen[track, 0], cen[track, 1], "r", lw=1.5, label="formation centre")
-    for name, k in _failure_points(a):
+    for _, k in _failure_points(a):
         if track[k]:
             ax1.plot(cen[k, 0], cen[k, 1], "o", mfc="none", mec="k", ms=10, mew=2)
     ax1.set_aspect("equal", adjustable="datalim")
@@ -80,19 +94,12 @@ def write_figures(a, out_dir, config=None, title: str | None = None) -> list[Pat
     ax1.legend(fontsize=8)
     ax1.set_title("formation centre vs target (x-y)")
     err = np.linalg.norm(cen[:, :2] - tgt[:, :2], axis=1)
-    from groundstation.analysis.metrics import track_time
-
     tt = track_time(a)
     ax2.plot(tt[track], err[track], "r")
-    for name, k in _failure_points(a):
+    for _, k in _failure_points(a):
         ax2.axvline(tt[k], color="k", ls=":", lw=1)
     ax2.set_xlabel("time since tracking started [s]")
     ax2.set_ylabel("|centre - target| (x-y) [m]")
     ax2.grid(alpha=0.3)
     ax2.set_title("formation centre error")
-    p = fig_dir / "centroid.png"
-    fig.tight_layout()
-    fig.savefig(p, dpi=110)
-    plt.close(fig)
-    paths.append(p)
-    return paths
+    return fig
