@@ -77,6 +77,8 @@ def _add_run_args(p: argparse.ArgumentParser, *, sim: bool) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    # Longer than our ~60-line aim: one declaration per subcommand and flag, read top to bottom like
+    # `gs --help`; splitting it would scatter the CLI's one definition.
     p = _Parser(prog="gs", description="Ground station: Crazyflies tracking a Turtlebot3 without collisions.")
     p.add_argument("--version", action="version", version=f"gs {__version__}")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv for debug)")

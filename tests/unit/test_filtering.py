@@ -75,3 +75,11 @@ def test_a_cutoff_at_or_above_nyquist_or_a_bad_order_raises_config_error():
         butterworth_lowpass(np.zeros(100), FS, 10.0, ORDER)
     with pytest.raises(ConfigError, match="filter_order"):
         butterworth_lowpass(np.zeros(100), FS, FC, 0)
+
+
+def test_the_promised_name_groundstation_filtering_butterworth_lowpass_still_works_by_keyword():
+    from groundstation import filtering
+
+    x = np.sin(np.linspace(0, 20, 400)) + 0.1 * np.cos(np.linspace(0, 900, 400))
+    got = filtering.butterworth_lowpass(x, fs_hz=20.0, cutoff_hz=5.0, order=4)
+    assert np.array_equal(got, butterworth_lowpass(x, 20.0, 5.0, 4))
