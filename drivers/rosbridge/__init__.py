@@ -3,6 +3,8 @@
 * `ros_json` — rosbridge JSON ↔ our types (pure; shared with the simulated server);
 * `client` — `RosbridgeClient` (background asyncio thread) and `RosbridgeTarget` (the
   `TargetSource` for `ws://` / `wss://` URIs, with the estimator and optional /cmd_vel driving).
+
+Imports groundstation.core only; `client` is one of the two modules that import websockets.
 """
 
 

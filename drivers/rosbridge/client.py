@@ -1,16 +1,13 @@
 """The rosbridge v2 client and the `ws://` target source built on it.
 
-`RosbridgeClient` is a thin client on `websockets` (no roslibpy: it drags in Twisted and a
-process-wide reactor). It runs its own asyncio loop on a daemon thread, (re)connects with a
-0.25 → 2 s backoff, and on every connect re-sends its subscription and advertisement (rosbridge
-keeps no per-client state across connections). Every frame is stamped with the ground-station
-clock on arrival. Bad frames (binary/CBOR, bad JSON, wrong types, NaN, unknown ops) are counted
-by reason and dropped with a rate-limited warning; they never end the connection.
-
-`RosbridgeTarget` is the `TargetSource`: odometry → world frame (`target.odom_origin_in_world`)
-→ `TargetEstimator` (locked: fed on the client thread, read on the tick thread). With
-`target.drive: cmd_vel`, `start(t_s)` streams the scripted (v, ω) profile on /cmd_vel at
-`cmd_vel_rate_hz` (as the paper's lab drove its robot), and `close()` sends a zero command first.
+`RosbridgeClient`: a thin client on `websockets` (not roslibpy, which brings Twisted and a
+process-wide reactor) on its own asyncio daemon thread. It reconnects with a 0.25 → 2 s backoff and
+re-sends its subscription and advertisement each time (rosbridge keeps no per-client state), stamps
+every frame with the station clock on arrival, and counts and drops bad frames by reason without
+ending the connection. `RosbridgeTarget`, the `TargetSource`: odometry → world frame →
+`TargetEstimator` (locked: fed on the client thread, read on the tick thread); with
+`target.drive: cmd_vel` it streams the scripted (v, ω) profile on /cmd_vel and sends a zero command
+on close.
 """
 
 from __future__ import annotations

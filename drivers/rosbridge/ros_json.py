@@ -1,13 +1,9 @@
 """rosbridge v2 JSON ↔ our types: the only place that knows ROS message layouts.
 
-Small `x_from_y` functions, pure and shared by the client (drivers/rosbridge/client.py) and the
-simulated server (drivers/sim/turtlebot/server.py):
-* stamps: ROS 2 `{"sec", "nanosec"}` and ROS 1 `{"secs", "nsecs"}` both parse; `null` (rosbridge's
-  NaN/Inf) becomes NaN and is rejected by the caller;
-* nav_msgs/Odometry → `OdomSample` (odom frame pose, twist in the child/body frame) and back;
-* `sample_world_from_odom`: the odom frame placed in the world by a fixed 2-D transform;
-* geometry_msgs/Twist and TwistStamped;
-* op builders (subscribe, advertise, publish, unadvertise, status).
+Small pure `x_from_y` functions shared by the client and the simulated Turtlebot3's server: ROS 2
+and ROS 1 stamps (`null`, rosbridge's NaN/Inf, becomes NaN for the caller to reject),
+nav_msgs/Odometry ↔ `OdomSample`, the odom frame placed in the world (`sample_world_from_odom`),
+Twist and TwistStamped, and the op builders (subscribe, advertise, publish, unadvertise, status).
 """
 
 from __future__ import annotations

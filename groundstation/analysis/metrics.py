@@ -1,14 +1,9 @@
 """summary.json: what a run achieved, computed from its `TraceArrays` (live or replayed alike).
 
-All times are seconds since the tracking phase started (the clock `--fail-at` uses). Safety
-numbers (separation, collisions) use true positions when the backend offers ground truth and the
-estimates otherwise, over the whole flight, among UAVs in the air. Tracking numbers use the UAVs
-that are active (in the controller's sum).
-
-Convergence: at time t the formation is converged when the centre of the active UAVs is within
-`metrics.centroid_tol_m` of the target (x-y) and every pairwise distance changes slower than
-`metrics.rate_tol_m_s`, continuously for `metrics.hold_s`. `converged_at_s` is the first such t
-before the first failure; `t_reconverged_s` the first after a failure was detected.
+Times are seconds since tracking started. Safety numbers use true positions when the backend has
+them and the estimates otherwise; tracking numbers use the active UAVs. `converged_at_s` is the
+first convergence before the first failure, `t_reconverged_s` the first after a failure was
+detected.
 """
 
 from __future__ import annotations

@@ -1,10 +1,9 @@
 """`gs replay log.mcap`: summary, figures, controller re-run and Rerun view of a flight log.
 
-Metrics are computed on the raw logged data, exactly as the run computed them (so a replay's
-summary equals the run's). The Butterworth post-filter (`replay.filter_order`, `replay.cutoff_hz`,
-zero phase; see groundstation/core/filtering.py) is applied, as in the paper, only to the measured
-series that are plotted: the UAV estimates and ground truth (position, velocity) and the target
-estimate. Commands, H and timing are plotted raw. `filter=False` plots everything raw, to compare.
+Metrics are computed on the raw logged data, as the run computed them, so a replay's summary
+equals the run's. The post-filter (groundstation.core.filtering) smooths only the plotted measured
+series (estimates, ground truth, the target estimate); commands, H and timing are plotted raw, and
+`filter=False` plots everything raw.
 """
 
 from __future__ import annotations

@@ -1,9 +1,8 @@
-"""`gs replay`'s own figures (beside the paper's, groundstation/analysis/figures.py): pairwise distances,
-velocity errors, H over time and tick timing. matplotlib Agg backend: no display needed.
+"""`gs replay`'s own figures, beside the paper's (groundstation.analysis.figures): pairwise distances,
+velocity errors, H over time and tick timing (matplotlib Agg: no display needed).
 
-Long logs are drawn decimated to at most MAX_POINTS samples per line (every k-th sample, after
-the post-filter, so no aliasing of what is plotted beyond what the filter removed); minimum
-distances are drawn from per-bin minima, so a near-miss never disappears from the plot.
+Long logs are drawn decimated to at most MAX_POINTS samples per line (after the post-filter);
+minimum distances are drawn from per-bin minima, so a near-miss never disappears from the plot.
 """
 
 from __future__ import annotations

@@ -1,10 +1,5 @@
-"""The `gs` command line: one parser built by `build_parser()`, one function per subcommand.
-
-  gs sim     the mission in virtual time on the in-process simulated world (sim://)
-  gs fly     the mission in real time through cflib (the mock radio unless radio:// URIs are set)
-  gs mock    serve simulated Crazyflies (and a simulated Turtlebot3) on loopback until Ctrl-C
-  gs replay  read a flight log, print and write its summary and figures
-  gs bench   check a swarm on the bench with motors off
+"""The `gs` command line: one parser built by `build_parser()`, one function per subcommand (sim, fly,
+mock, replay, bench), each loading the config and handing over to the code that runs it.
 
 Errors a user can cause (bad scenario, key or value) print one line and exit 2.
 """

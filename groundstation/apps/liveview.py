@@ -1,22 +1,10 @@
-"""Rerun: the live view (a `Recorder`) and sending a flight log to a Rerun viewer.
+"""Rerun: the live view (a `Recorder`) and sending a flight log to a Rerun viewer. The only module
+that imports rerun.
 
-The only module that imports rerun. Three sinks, chosen by a mode string:
-
-* `spawn` — a native viewer window. Without a display (no DISPLAY / WAYLAND_DISPLAY on Linux)
-  it falls back to an .rrd file (`fallback_rrd`) with a warning, so a headless run never fails.
-* `rrd:FILE` — record to an .rrd file (open later with `rerun FILE`).
-* `web` — the web viewer, served by a `rerun --serve-web --bind 127.0.0.1` child process (the
-  SDK's own `serve_grpc`/`serve_web_viewer` bind every interface and cannot be told otherwise),
-  fed over gRPC on loopback. Open the printed http://127.0.0.1:PORT URL (use an SSH tunnel from
-  another machine). The child is stopped when the view is closed.
-
-Live view content (timeline `message_log_time`, as in an MCAP import, so live .rrd files and
-replays line up; plus `t_track` in seconds since tracking started when known):
-`/world/uav/<name>` (position, coloured by mode), `/world/uav/<name>/setpoint`, `/world/trails`,
-`/world/target` (+ trail), `/world/centre`; plots `/health/<name>/{battery_v,link_age_s,error_m}`,
-`/swarm/{lyapunov,centroid_error_m,min_distance_m,n_active}`, `/timing/{lateness_ms,work_ms}`;
-events as `/events` text log. Logging runs on a worker thread that drops ticks when it falls
-behind: the 20 Hz loop only enqueues.
+Three sinks, by mode string: `spawn` (a viewer window; an .rrd file when there is no display),
+`rrd:FILE`, and `web`: a `rerun --serve-web --bind 127.0.0.1` child process fed over gRPC on
+loopback, because the SDK's own servers bind every interface. Logging runs on a worker thread that
+drops ticks when it falls behind: the 20 Hz loop only enqueues. What is logged: docs/logging.md.
 """
 
 from __future__ import annotations

@@ -1,23 +1,10 @@
-"""The expected packet budget per Crazyradio, from the configured URIs and rates (before takeoff).
+"""The expected packet budget per Crazyradio, from the configured URIs and rates, printed before takeoff.
 
-    for line in format_budget(budget(cfg)).splitlines(): print(line)
-
-UAVs are grouped by (radio index, channel, data rate) of their `radio://N/CHANNEL/RATE[/ADDR]`
-URI; every other URI (`udp://`, `sim://`, `mock://`, none: the simulated Crazyflies) goes into
-one "loopback" group with no radio limit, and `usb://` into a "usb" group (a cable, no radio).
-Per UAV and second, with the rates the cflib driver streams at (drivers/cflib/link.py):
-
-* up (host → Crazyflie): setpoints at `scheduler.rate_hz`, plus the keepalive echo request;
-* down (Crazyflie → host): the state log block, the status log block, the keepalive echo answer.
-
-A Crazyradio is the master of every exchange (a Crazyflie's packet rides on the acknowledgement
-of one the radio sends), and cflib 0.1.34 switches address with a USB control transfer between
-Crazyflies on one dongle, so one dongle carries about `radio.budget_packets_per_s` packets in total
-(crazyflie-swarm-notes §4: ≈300/s without inline mode). We count up + down against that budget,
-as if no answer rode on a setpoint's acknowledgement: the conservative reading, which matches the
-field reports of trouble beyond 3-5 Crazyflies per radio at 20 Hz. A dongle serving several channels
-shares one budget; the warnings are per dongle. Two dongles on the same channel collide, and at
-2M channels closer than 2 apart interfere (swarm notes §5.8): warned as well.
+UAVs are grouped by (radio index, channel, data rate) of their `radio://N/CHANNEL/RATE[/ADDR]` URI;
+`udp://`, `sim://`, `mock://` and no URI go into one "loopback" group with no limit, `usb://` into
+"usb". Packets up (setpoints, keepalive echo) and down (state and status log blocks, echo answer)
+are counted per dongle against `radio.budget_packets_per_s`, conservatively; a dongle over it, or
+two dongles on the same or adjacent 2M channels, are warned. The model: docs/design.md ("Scale").
 """
 
 from __future__ import annotations

@@ -3,21 +3,11 @@
     u_i = -k1 (e_i + λ ė_i) + m ẍ_t - k2 Σ_{j≠i, j active} (1 - a / r_ij²) (x_i - x_j) / r_ij
     e_i = x_i - (x_t + altitude · ẑ)
 
-Arrays in, arrays out: no I/O, no clock, no hidden state. Inactive (failed, landed) UAVs are
-excluded from every other UAV's sum and get a zero command. The pairwise sum uses one distance
-matrix (scipy's cdist) and two matrix products, so the cost is O(N²) in C, not in Python.
-
-Planar (default): the pairwise potential is computed on x-y distances only, and z is the PD term
-alone, pulling every UAV to the formation altitude. The paper's analysis holds unchanged in the
-plane (it is dimension-free) and z is an independent stable loop, so the guarantees carry over;
-and since an x-y distance never exceeds the 3-D one, the separation guarantee holds in 3-D too.
-Why: in full 3-D (`planar: false`, the paper read literally) four or more UAVs do not settle into a
-flat ring: the flat ring is a saddle of H and any asymmetry (sensor noise) tips it into a
-non-planar shape (a tetrahedron for N = 4), stacking Crazyflies in each other's downwash.
-
-Limits: the commanded acceleration of each UAV is clamped in norm to `max_accel_m_s2` (0: off).
-This is the one place in the controller where the paper's guarantee can weaken: near-collisions
-ask for a repulsion that grows like 1/r², and a clamp caps it. `terms.accel_limited` says when.
+Arrays in, arrays out: no I/O, no clock, no hidden state. Inactive (failed, landed) UAVs are out of
+every other UAV's sum and get a zero command; the pairwise sum is one distance matrix (scipy's
+cdist) and two matrix products. `planar` (the default) puts the potential on x-y distances and
+leaves z to the PD term; `max_accel_m_s2` clamps each command (`terms.accel_limited` says when).
+Why, and where this departs from the paper's proof: docs/design.md.
 """
 
 from __future__ import annotations

@@ -1,16 +1,8 @@
 """The paper's post-filter: a zero-phase Butterworth low-pass for logged series.
 
-What "-3 dB at the cut-off" means here: `cutoff_hz` is the -3 dB point of the *designed*
-Butterworth filter, |H(f_c)| = 1/sqrt(2), exactly as `scipy.signal.butter` and MATLAB's `butter`
-define it. The filter is then run forward and backward (`sosfiltfilt`, like MATLAB's `filtfilt`,
-which is how the paper's "zero-phase 5 Hz Butterworth" is made), so the applied amplitude
-response is |H(f)|^2: exactly 1/2 at f_c, i.e. the designed filter's -3 dB in power becomes
--6.02 dB in amplitude after the two passes, with zero phase at every frequency.
-
-NaN handling: a NaN would spread through the whole series, so each column is filtered one
-finite stretch at a time; NaNs stay NaN where they were. A stretch too short to filter (not
-longer than the filter's edge padding, 3·(2·sections+1) samples; 27 for order 4) is returned
-unfiltered.
+`cutoff_hz` is the -3 dB point of the designed filter, which runs forward and backward
+(`sosfiltfilt`), so the applied amplitude is 1/2 there. NaNs stay where they were: each finite
+stretch is filtered on its own, and one too short for the edge padding is returned unfiltered.
 """
 
 from __future__ import annotations

@@ -1,13 +1,9 @@
 """Process settings for a real-time run: the tick thread must never wait on the interpreter.
 
-At 100 UAVs, cflib holds a few hundred thousand long-lived objects (one `Crazyflie` per link with
-its TOCs, params and log configs). CPython's cyclic garbage collector then and again walks all of
-them in a generation-2 collection, with the GIL held: 55-86 ms each in `tools/bench_radio.py`
-(N=100 over udp://), which is one or more late ticks. `settle_heap()`, called once the links are
-up and before the first tick, collects once and then freezes every object alive at that point
-(`gc.freeze`): later collections only walk what the flight itself allocates. The link process
-(drivers/cflib/linkproc.py) does the same after connecting, so such a pause never delays the setpoints it
-hands to cflib, and the simulated fleet's child process after starting.
+`settle_heap()`, called once the links are up and before the first tick, collects once and freezes
+every object alive (`gc.freeze`), so a later generation-2 collection never walks cflib's long-lived
+objects with the GIL held (a late tick at 100 UAVs). The link process and the simulated fleet's
+child process do the same. Why: docs/design.md ("Threads and the link process").
 """
 
 from __future__ import annotations

@@ -1,20 +1,11 @@
 """From the controller's acceleration command to setpoints a Crazyflie can follow.
 
-Crazyflies take position setpoints (optionally with velocity/acceleration feedforward), not
-accelerations. Two ways to close the loop, chosen by `controller.feedback`:
-
-* `measured` — u is computed from each UAV's *measured* state (the paper, literally) and turned
-  into the state the UAV should have one tick later: vel = v + u·dt, pos = x + v·dt + ½u·dt²,
-  acc = u. With `setpoint: position` (no feedforward) the position is led by vel/kp so that the
-  firmware's P position loop asks for that velocity.
-* `reference` — u drives a per-UAV reference double integrator seeded from the measured state when
-  tracking starts; the reference (pos, vel, acc = u) is streamed as the setpoint, so the paper's
-  closed loop runs exactly on the reference and the Crazyflie only has to follow a smooth
-  trajectory. The measured state supervises it: a deviation beyond `deviation_alarm_m` raises an
-  alarm and (by default) re-seeds that UAV's reference from its estimate.
-
-Speed limit: the velocity a setpoint asks for is clamped in norm to `max_speed_m_s` (0: off).
-All functions are pure; the reference state is a value the mission owns and passes in.
+`controller.feedback` chooses how: `measured` turns u into the state the UAV should have one tick
+later (vel = v + u·dt, pos = x + v·dt + ½u·dt², acc = u; with `setpoint: position`, no feedforward,
+the position leads by vel/kp so the firmware's P loop asks for that velocity); `reference`
+integrates u on a per-UAV reference seeded from the estimate, streams it, and re-seeds it on a
+deviation alarm. Velocities are clamped to `max_speed_m_s`. Pure: the mission owns the reference
+state and passes it in. Why `reference` is the default: docs/design.md.
 """
 
 from __future__ import annotations

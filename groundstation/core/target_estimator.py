@@ -1,25 +1,11 @@
 """Target position, velocity and acceleration at the tick time, from odometry samples.
 
-Pure core: no I/O, no clock, no threads (the rosbridge driver locks around it). It owns
-* `TargetSample` — one odometry sample already in the world frame: pose in the world, twist in the
-  robot's body frame (x forward, y left), stamped on the robot's clock;
-* `ClockSync` — the robot-to-station clock offset as the sliding minimum of (receive − stamp);
-* `TargetEstimator` — p, v, a at a query time on the station clock, extrapolated along the arc
-  for at most `max_extrapolate_s`, `valid=False` once the newest sample is older than `stale_s`.
-
-Methods (`method=`), measured by tools/bench_target.py:
-* `unicycle` (default): forward speed through an α-β filter (gives v̇), ω as sampled; world
-  a = v̇·t̂ + v·ω·n̂. The centripetal part needs no differentiation, so it has almost no lag.
-* `centripetal`: the same with v̇ = 0 (best for piecewise-constant (v, ω) paths).
-* `fd_vel_avg`, `fd_vel`, `fd_pos`: finite differences of (pair-averaged) world velocity or of
-  position, for comparison only: on the real TB3 they amplify the 20/50 ms read beat ~17×.
-`pair_average` averages each twist with the one before (100 ms window): it cancels the TB3's
-±20 % beat noise at the cost of half a sample of lag, which the query extrapolation removes.
-
-Timing: stamps (not arrival times) give dt; ages use stamp + clock offset, so they are on the
-station clock. Duplicates and out-of-order samples are dropped; a gap longer than `gap_reset_s`
-restarts the derivative filters (pose kept); a robot clock step beyond `clock_jump_s` (backward:
-dt < −clock_jump_s; forward: receive − stamp drops below the tracked offset) also resets the sync.
+`TargetSample` (one sample in the world frame, twist in the robot's body frame, robot clock),
+`ClockSync` (the robot-to-station offset, the sliding minimum of receive − stamp) and
+`TargetEstimator` (p, v, a at a station-clock time, extrapolated along the arc for at most
+`max_extrapolate_s`, invalid once the newest sample is older than `stale_s`). Methods: `unicycle`
+(default), `centripetal`, and finite differences for comparison (see docs/design.md). Pure: no
+I/O, no clock, no threads (the rosbridge driver locks around it).
 """
 
 from __future__ import annotations

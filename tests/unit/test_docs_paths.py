@@ -1,6 +1,8 @@
 """The docs cite only what the repo holds: every path, link, anchor and `file.py::test` in README.md
-and docs/*.md exists, every docs page is linked from the README, and the README stays a short guide."""
+and docs/*.md exists, and every path a module docstring cites; every docs page is linked from the
+README, and the README stays a short guide."""
 
+import ast
 import re
 from pathlib import Path
 
@@ -11,16 +13,20 @@ PAGES = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 # Top-level folders of the repo: a word starting with one of them is a cited path.
 ROOTS = (".ci", "benchmarks", "config", "docs", "drivers", "groundstation", "tests", "tools")
 ROOTED = re.compile(r"(?<![\w./:<>-])((?:" + "|".join(re.escape(r) for r in ROOTS) + r")/[\w./-]*)")
-ANY_PY = re.compile(r"(?<![\w./:-])([\w.-]+(?:/[\w.-]+)+\.py)\b")
+EXT = "py|md|proto"  # sources and docs; a .json or .png is as often a run's output as a repo file
+ANY_FILE = re.compile(r"(?<![\w./:-])([\w.-]+(?:/[\w.-]+)+\.(?:" + EXT + r"))\b")
 TEST_ID = re.compile(r"((?:[\w.-]+/)*test_\w+\.py)::(\w+)")
 LINK = re.compile(r"\]\(([^)\s]+)\)")
 HEADING = re.compile(r"^#{1,6} (.+)$", re.M)
+PLACEHOLDER = re.compile(r"(?:^|/)[A-Z]{2,}(?:\.\w+)?(?:/|$)")  # config/scenarios/NAME.yaml
 
 
 def cited_paths(text: str) -> set[str]:
-    """Repo paths a page cites in its text: rooted words (config/..., groundstation/...) and any
-    slash-separated name ending in .py; trailing punctuation is not part of the path."""
-    return {m.rstrip(".,;") for m in ROOTED.findall(text)} | set(ANY_PY.findall(text))
+    """Repo paths a text cites: rooted words (config/..., groundstation/...) and any slash-separated
+    file name (.py, .md, .proto); trailing punctuation is not part of the path, and a NAME in
+    capitals or a `...` is a placeholder, not a file."""
+    found = {m.rstrip(".,;") for m in ROOTED.findall(text)} | set(ANY_FILE.findall(text))
+    return {p for p in found if not PLACEHOLDER.search(p) and "..." not in p}
 
 
 def slug(heading: str) -> str:
@@ -33,26 +39,33 @@ def anchors(page: Path) -> set[str]:
     return {slug(h) for h in HEADING.findall(page.read_text())}
 
 
-def missing_paths(text: str) -> list[str]:
-    return sorted(p for p in cited_paths(text) if not (ROOT / p).exists())
+def missing_paths(text: str, here: Path = ROOT) -> list[str]:
+    """Cited paths that exist neither from the repo's root nor from the citing page's folder."""
+    return sorted(p for p in cited_paths(text) if not (ROOT / p).exists() and not (here / p).exists())
 
 
 def page_id(page: Path) -> str:
     return str(page.relative_to(ROOT))
 
 
-def test_the_extractor_finds_rooted_paths_python_files_and_flags_what_is_missing():
+def test_the_extractor_finds_rooted_paths_and_file_names_and_flags_what_is_missing():
     text = (
         "see `groundstation/core/safety.py: limit_setpoints`, drivers/rosbridge/, "
-        "cflib/crazyflie/__init__.py and groundstation/core/nothing_here.py, not runs/x/summary.json."
+        "cflib/crazyflie/__init__.py and groundstation/core/nothing_here.py, not runs/x/summary.json "
+        "nor config/scenarios/NAME.yaml, runs/.../bench.json; but shared/notes.md."
     )
     assert cited_paths(text) == {
         "groundstation/core/safety.py",
         "drivers/rosbridge/",
         "cflib/crazyflie/__init__.py",
         "groundstation/core/nothing_here.py",
+        "shared/notes.md",
     }
-    assert missing_paths(text) == ["cflib/crazyflie/__init__.py", "groundstation/core/nothing_here.py"]
+    assert missing_paths(text) == [
+        "cflib/crazyflie/__init__.py",
+        "groundstation/core/nothing_here.py",
+        "shared/notes.md",
+    ]
 
 
 def test_slugs_follow_githubs_anchor_rule():
@@ -64,7 +77,22 @@ def test_slugs_follow_githubs_anchor_rule():
 
 @pytest.mark.parametrize("page", PAGES, ids=page_id)
 def test_every_path_a_page_cites_exists_in_the_repo(page):
-    assert missing_paths(page.read_text()) == []
+    assert missing_paths(page.read_text(), page.parent) == []
+
+
+MODULES = sorted(
+    f
+    for folder in ("groundstation", "drivers", "tools")
+    for f in (ROOT / folder).rglob("*.py")
+    if not f.name.endswith("_pb2.py")
+)
+
+
+def test_every_path_a_module_docstring_cites_exists_in_the_repo():
+    missing = {
+        page_id(f): m for f in MODULES if (m := missing_paths(ast.get_docstring(ast.parse(f.read_text())) or ""))
+    }
+    assert missing == {}
 
 
 @pytest.mark.parametrize("page", PAGES, ids=page_id)

@@ -1,20 +1,11 @@
 """What a Turtlebot3 Burger's `/odom` looks like: the truth model plus a sensor and network model.
 
-`SimOdometry` wraps the unicycle (drivers/sim/turtlebot/model.py) and produces odometry the way
-turtlebot3_node does (reference: shared/reference/target-odometry-notes.md §4, §7.2), preset `tb3`:
-* wheel encoders with 4096 ticks/rev, per-wheel radius error (left ×0.997, right ×1.004) and
-  Ornstein–Uhlenbeck slip (σ 1 % of wheel speed, 1 s correlation);
-* heading from the IMU: true yaw + ∫(random-walk gyro bias) + 0.5 mrad white noise;
-* the OpenCR control table refreshed every 20 ms (random phase), read by the host every 50 ms
-  (half-normal jitter σ 2 ms): each read spans 2 or 3 refreshes → ±20 % beat in v and ω;
-* distance lags one read (joint_states carries the delta up to the previous read);
-* v = Δs/Δt, ω = Δθ/Δt over successive host stamps; pose integrated like odometry.cpp;
-* network: 3 ms + Exp(4 ms), 1 % chance of an 80 ms stall, FIFO like one TCP stream.
-Preset `ideal`: the exact truth in the odom frame at exactly `rate_hz`, no latency.
-
-The odom frame is the robot's start pose (odometry resets at boot). Everything runs on one time
-axis given by the caller (`advance_to(t)`), so the same code serves the real-time rosbridge server
-and fast offline runs (tests, tools/bench_target.py via `simulate_odometry`).
+`SimOdometry` wraps the unicycle (gs_drivers.sim.turtlebot.model) and produces odometry the way
+turtlebot3_node does: preset `tb3` (encoders, wheel-radius error, slip, gyro bias, the control
+table's read beat, network delay and stalls; the parameters are in docs/design.md) or `ideal` (the
+exact truth, no latency). The odom frame is the robot's start pose. Everything runs on one time
+axis given by the caller (`advance_to(t)`), so the real-time server and fast offline runs
+(`simulate_odometry`) share it.
 """
 
 from __future__ import annotations

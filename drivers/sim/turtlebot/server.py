@@ -1,26 +1,12 @@
 """A simulated Turtlebot3 behind a rosbridge-v2-compatible websocket (default ws://127.0.0.1:9090).
 
 One daemon thread runs an asyncio loop with the websocket server and a physics task that steps
-`SimOdometry` (truth + TB3 sensor and network model, drivers/sim/turtlebot/odometry.py) on real
-`time.monotonic()` time and publishes `target.topic` (/odom, nav_msgs/Odometry) and
-`/sim/ground_truth` (exact world-frame pose and body twist) at `odom_rate_hz`. Stamps are on the
-"robot clock": wall clock + `clock_offset_s` (+ injected clock jumps), in the configured ROS dialect.
-
-Protocol subset (what a stock rosbridge client uses): `subscribe` (int checks on throttle_rate /
-queue_length / fragment_size, topic-type check, throttle drop semantics, compression `none`
-only), `unsubscribe` (by id or topic), `advertise` (type mismatch → error status), `unadvertise`,
-`publish` on the cmd_vel topic (Twist or TwistStamped, per `target.cmd_vel_type`), `set_level`,
-`call_service /rosapi/topics`, and `status` replies filtered by level. /cmd_vel is quantised like
-turtlebot3_node (int(v·100)/100) and clamped to the Burger's limits.
-
-Drive (`drive=`): `cmd_vel` — stand still until /cmd_vel arrives (ROS 2 holds the last command;
-`cmd_vel_timeout_s` > 0 stops like ROS 1); `profile` — play `target.profile` from the server's
-start (restart it with `start_profile`); `idle` — never move.
-
-Faults, from config (`target.sim_server.events`, t_s after the drive started) or at run time
-(`set_fault`): `stall` (no /odom for value s; samples meanwhile are lost), `disconnect` (drop
-every client, refuse new ones for value s), `clock_jump` (add value s to every later stamp),
-`reorder` (swap the next value pairs of messages), `malformed` (send value bad frames).
+`SimOdometry` on `time.monotonic()` and publishes `target.topic` (/odom) and `/sim/ground_truth`,
+stamped on a "robot clock" (wall clock + `clock_offset_s` + injected jumps). It serves the subset
+of the protocol a stock rosbridge client uses, drives the robot by /cmd_vel, by `target.profile`
+(restart it with `start_profile`) or not at all, and injects faults from config or `set_fault`
+(stall, disconnect, clock_jump, reorder, malformed). The protocol subset and the faults in detail:
+docs/design.md ("Simulated hardware").
 """
 
 from __future__ import annotations
