@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import math
+import re
 import shlex
 
 import numpy as np
@@ -12,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from groundstation.apps import campaign as c
+from groundstation.apps.campaign.params import _unicycle_inside
 from groundstation.config import load_config
 from groundstation.core.errors import ConfigError
 from groundstation.core.profiles import resolve_profile
@@ -80,7 +82,7 @@ def test_the_target_path_stays_inside_the_fence_with_room_for_the_formation():
     fz, m = CFG.safety.fence, c.RANGES["path_margin_m"]
     lo, hi = (fz.min_m[0] + m, fz.min_m[1] + m), (fz.max_m[0] - m, fz.max_m[1] - m)
     for p in DRAWS:
-        assert c._unicycle_inside(p.profile, 0.0, 0.0, math.radians(p.target_start_yaw_deg), lo, hi)
+        assert _unicycle_inside(p.profile, 0.0, 0.0, math.radians(p.target_start_yaw_deg), lo, hi)
 
 
 @pytest.mark.parametrize("p", DRAWS[:10], ids=lambda p: f"run{p.index}")
@@ -140,15 +142,58 @@ def test_an_unknown_executor_or_base_key_is_a_config_error():
         c.Base.of({"scenrio": "lab-s1"})
 
 
-def test_the_progress_bar_on_a_plain_stream_is_rate_limited_and_ends_with_the_total():
+class TickingClock:
+    """A clock that advances one second each time it is read: a campaign where every run takes ~1 s."""
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        self.t += 1.0
+        return self.t
+
+
+def _redraws(text: str) -> list[str]:
+    """The bar states tqdm wrote (each redraw starts with a carriage return)."""
+    return [s for s in re.split(r"[\r\n]", text) if s.strip()]
+
+
+def test_the_progress_bar_on_a_plain_stream_is_rate_limited_and_ends_with_the_total(monkeypatch):
+    import tqdm.std
+
+    monkeypatch.setattr(tqdm.std, "time", TickingClock())
     buf = io.StringIO()
     bar = c.TextProgress(500, buf, "runs", line_interval_s=3600)
     for _ in range(500):
+        bar.update(1, "collisions 0")
+    bar.close()
+    lines = _redraws(buf.getvalue())
+    assert 1 <= len(lines) <= 2  # ~1,000 s of runs: the opening state and the final one, nothing between
+    assert "500/500" in lines[-1] and "collisions 0" in lines[-1]
+    assert buf.getvalue().endswith("\n")
+
+
+def test_the_progress_bar_on_a_plain_stream_redraws_once_per_line_interval(monkeypatch):
+    import tqdm.std
+
+    monkeypatch.setattr(tqdm.std, "time", TickingClock())
+    buf = io.StringIO()
+    bar = c.TextProgress(500, buf, "runs", interval_s=0.0, line_interval_s=100)
+    for _ in range(500):
         bar.update()
     bar.close()
-    lines = buf.getvalue().splitlines()
-    assert 1 <= len(lines) <= 2
+    lines = _redraws(buf.getvalue())
+    # tqdm reads the clock up to twice per update: 500 updates span 500 to 1,000 s, so 5 to 10 redraws
+    # in between (an unlimited bar, or one using interval_s on a plain stream, would make ~500).
+    assert 5 + 2 <= len(lines) <= 10 + 2
     assert "500/500" in lines[-1]
+
+
+def test_no_stream_means_no_progress_output(capsys):
+    bar = c.TextProgress(3, None)
+    bar.update(3)
+    bar.close()
+    assert capsys.readouterr() == ("", "")
 
 
 def test_runs_build_from_the_snapshot_taken_at_start_not_from_files_edited_later(tmp_path, monkeypatch):
