@@ -1,9 +1,10 @@
 """A live terminal status (a `Recorder`): per-UAV state, battery, link age, tracking error.
 
-Two styles: `table` (gs fly: a block of one line per UAV, redrawn in place on a terminal, printed
-as a new block otherwise) and `progress` (gs sim: one line, rewritten with `\\r` on a terminal).
-Output is rate-limited by wall time (`refresh_hz`, a few times a second), so the cost per tick is
-one clock read unless a refresh is due; events are printed as they come, with level and UAV. The
+Two styles: `table` (gs fly: a head line and a table of one row per UAV) and `progress` (gs sim: one
+line). On an interactive terminal rich redraws it in place (a `rich.live.Live`); on anything else
+(a log file, a pipe, TERM=dumb) each refresh is printed as plain lines. Output is rate-limited by
+wall time (`refresh_hz`, a few times a second), so the cost per tick is one clock read unless a
+refresh is due; events are printed as they come, with level and UAV, above the live display. The
 CLI decides whether to use it at all (`--quiet` turns it off) and which stream it writes to.
 """
 
@@ -16,12 +17,30 @@ from collections.abc import Callable
 from typing import TextIO
 
 import numpy as np
+from rich.console import Console, Group, RenderableType
+from rich.live import Live
+from rich.table import Table
+from rich.text import Text
 
 from groundstation.core.records import Event, TickRecord
+
+_COLUMNS = (("uav", "left"), ("state", "left"), ("batt V", "right"), ("link ms", "right"), ("err m", "right"))
 
 
 def _fmt(v: float, spec: str = ".2f", width: int = 6) -> str:
     return f"{v:{width}{spec}}" if v is not None and math.isfinite(v) else f"{'-':>{width}}"
+
+
+def _cell(v: float, spec: str) -> str:
+    return f"{v:{spec}}" if v is not None and math.isfinite(v) else "-"
+
+
+class _Console(Console):
+    """A rich Console that leaves the cursor alone (Live hides it while drawing): a run killed
+    mid-flight leaves the terminal as it found it, as the status always has."""
+
+    def show_cursor(self, show: bool = True) -> bool:
+        return True
 
 
 class TerminalStatus:
@@ -45,9 +64,11 @@ class TerminalStatus:
         self.duration_s = duration_s
         self._now = wall_clock
         self.tty = self.stream.isatty() if tty is None else tty
+        self.console = _Console(file=self.stream, force_terminal=self.tty, highlight=False, markup=False)
+        self.live = self.console.is_interactive  # False on TERM=dumb: plain lines there too
+        self._live: Live | None = None
         self._next = -math.inf
         self._last: TickRecord | None = None
-        self._drawn_lines = 0
         self._late = 0
         self.refreshes = 0
 
@@ -63,31 +84,23 @@ class TerminalStatus:
         self._draw(record)
 
     def event(self, e: Event) -> None:
-        self._clear()
         who = f" {e.uav}" if e.uav else ""
-        self.stream.write(f"[{e.level.upper():7s}] t={e.t_s:8.2f}{who} {e.kind}: {e.message}\n")
-        self.stream.flush()
-        self._drawn_lines = 0
+        line = Text(f"[{e.level.upper():7s}] t={e.t_s:8.2f}{who} {e.kind}: {e.message}")
+        # While the live display runs, rich prints above it and redraws it (wrapped to the terminal,
+        # like the display itself); plain lines are never wrapped.
+        self.console.print(line, soft_wrap=not self.live)
 
     def close(self) -> None:
         if self._last is not None:
             self._draw(self._last)
-        if self.style == "progress" and self.tty and self._drawn_lines:
-            self.stream.write("\n")
-        self._drawn_lines = 0
+        if self._live is not None:
+            self._live.stop()  # leaves the last drawing on screen and ends its line
+            self._live = None
         self.stream.flush()
 
-    # drawing
-    def _clear(self) -> None:
-        if not self.tty or not self._drawn_lines:
-            return
-        if self.style == "progress":
-            self.stream.write("\r\x1b[2K")
-        else:
-            self.stream.write(f"\x1b[{self._drawn_lines}F\x1b[J")
-
-    def lines(self, r: TickRecord) -> list[str]:
-        """The status text for one record (what `table` draws)."""
+    # what is drawn
+    def head(self, r: TickRecord) -> str:
+        """The table's head line: phase, time, active UAVs, centre error, target age, H, late ticks."""
         s = r.snapshot
         active = np.asarray(r.active, bool)
         tg = r.target
@@ -95,20 +108,33 @@ class TerminalStatus:
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         cerr = float(np.linalg.norm(pts.mean(axis=0)[:2] - np.asarray(tg.pos_m)[:2])) if len(pts) else float("nan")
         h = r.terms.lyapunov if r.terms is not None else float("nan")
-        head = (
+        return (
             f"{r.phase:9s} t_track {_fmt(r.t_track_s, '.1f', 7)} s  active {int(active.sum())}/{len(self.names)}"
             f"  centre err {_fmt(cerr, '.3f')} m  target age {_fmt(tg.age_s, '.2f', 5)} s"
             f"{'' if tg.valid else ' (INVALID)'}  H {_fmt(h, '.2f', 7)}  late ticks {self._late}"
         )
-        rows = [head, f"{'uav':6s} {'state':11s} {'batt V':>6s} {'link ms':>7s} {'err m':>6s}"]
+
+    def rows(self, r: TickRecord) -> list[tuple[str, str, str, str, str]]:
+        """One row per UAV: name, state, battery [V], link age [ms], tracking error [m]."""
+        s = r.snapshot
+        active = np.asarray(r.active, bool)
+        out = []
         for i, n in enumerate(self.names):
             age_ms = (s.t_s - s.stamp_s[i]) * 1e3
             err = float(np.linalg.norm(r.terms.e_m[i])) if r.terms is not None and active[i] else float("nan")
-            rows.append(
-                f"{n:6s} {r.modes[i].value:11s} {_fmt(float(s.battery_v[i]))} "
-                f"{_fmt(age_ms, '.0f', 7)} {_fmt(err, '.3f')}"
+            out.append(
+                (n, r.modes[i].value, _cell(float(s.battery_v[i]), ".2f"), _cell(age_ms, ".0f"), _cell(err, ".3f"))
             )
-        return rows
+        return out
+
+    def table(self, r: TickRecord) -> RenderableType:
+        """What the `table` style draws: the head line over the UAV table."""
+        t = Table(box=None, pad_edge=False, padding=(0, 1), header_style="bold")
+        for name, justify in _COLUMNS:
+            t.add_column(name, justify=justify, no_wrap=True)
+        for row in self.rows(r):
+            t.add_row(*row)
+        return Group(Text(self.head(r)), t)
 
     def progress_line(self, r: TickRecord) -> str:
         active = int(np.asarray(r.active, bool).sum())
@@ -121,16 +147,17 @@ class TerminalStatus:
 
     def _draw(self, r: TickRecord) -> None:
         self.refreshes += 1
-        self._clear()
-        if self.style == "progress":
-            line = self.progress_line(r)
-            self.stream.write(line if self.tty else line + "\n")
-            self._drawn_lines = 1
+        what = Text(self.progress_line(r)) if self.style == "progress" else self.table(r)
+        if not self.live:
+            self.console.print(what, soft_wrap=True)
+            return
+        if self._live is None:
+            self._live = Live(
+                what, console=self.console, auto_refresh=False, redirect_stdout=False, redirect_stderr=False
+            )
+            self._live.start(refresh=True)
         else:
-            rows = self.lines(r)
-            self.stream.write("\n".join(rows) + "\n")
-            self._drawn_lines = len(rows)
-        self.stream.flush()
+            self._live.update(what, refresh=True)
 
 
 def open_status(

@@ -43,7 +43,10 @@ def test_the_status_table_shows_each_uav_its_state_battery_link_age_and_error():
     text = out.getvalue()
     assert "cf1" in text and "cf2" in text and "tracking" in text
     assert "batt V" in text and "link ms" in text and "err m" in text
-    assert "4.0" in text  # battery voltage around 4.07 V
+    rows = {line.split()[0]: line.split() for line in text.splitlines() if line.startswith("cf")}
+    for i, name in enumerate(names_for(2)):  # each row's battery cell is that UAV's voltage, to 10 mV
+        assert rows[name][2] == f"{recs[25].snapshot.battery_v[i]:.2f}"
+    assert 3.0 < float(rows["cf1"][2]) < 4.3  # a voltage (V), not a link age in ms or an error in m
 
 
 def test_events_are_printed_with_level_and_uav():
@@ -113,3 +116,53 @@ def rrd_entities(path) -> dict[str, int]:
         if not ch.is_static:
             counts[ch.entity_path] = counts.get(ch.entity_path, 0) + ch.num_rows
     return counts
+
+
+def test_the_status_on_a_plain_stream_is_plain_lines_without_escape_codes():
+    wall, out = FakeWall(), io.StringIO()
+    st = TerminalStatus(names_for(3), out, refresh_hz=4.0, wall_clock=wall, tty=False)
+    recs = [r for r in synthetic_records(3, 30) if isinstance(r, TickRecord)]
+    st.put(recs[20])
+    st.event(Event(3.0, "failure_detected", "cf2", "cf2 dropped " + "x" * 120, "warning"))
+    wall.t += 1.0
+    st.put(recs[21])
+    st.close()
+    text = out.getvalue()
+    assert "\x1b" not in text and "\r" not in text
+    lines = text.splitlines()
+    assert len(lines) == 3 * (2 + 3) + 1  # three drawings (the last at close) of head, header, 3 UAVs; the event
+    assert lines[5].startswith("[WARNING]") and lines[5].endswith("x" * 120)  # one line, never wrapped
+    assert lines[0].startswith("track") and "late ticks" in lines[0]
+
+
+def test_the_table_on_a_terminal_is_redrawn_in_place_with_events_printed_above_it():
+    out = io.StringIO()
+    st = TerminalStatus(names_for(3), out, refresh_hz=1000.0, wall_clock=FakeWall(), tty=True)
+    recs = [r for r in synthetic_records(3, 30) if isinstance(r, TickRecord)]
+    st.put(recs[20])
+    first = out.getvalue()
+    height = first.count("\n") + 1  # the drawing ends without a newline: the cursor stays on its last line
+    assert "cf3" in first.splitlines()[-1]
+    st.event(Event(3.0, "failure_detected", "cf2", "cf2 dropped", "warning"))
+    after = out.getvalue()[len(first) :]
+    erase = "\r\x1b[2K" + "\x1b[1A\x1b[2K" * (height - 1)  # back to the drawing's first line, clearing it
+    assert after.startswith(erase + "[WARNING]")
+    assert "cf1" in after.split("cf2 dropped", 1)[1]  # the table comes back below the event
+    st.close()
+    assert out.getvalue().endswith("\n")
+
+
+def test_quiet_adds_no_status_and_otherwise_a_status_on_stderr(tmp_path):
+    import sys
+    from types import SimpleNamespace
+
+    from groundstation.apps.runner import run_recorders
+    from groundstation.config import load_config
+
+    cfg = load_config(overrides=["recording.enabled=false"])
+    for quiet, expected in ((True, 0), (False, 1)):
+        args = SimpleNamespace(quiet=quiet, viz=None)
+        recs = run_recorders(args, cfg, tmp_path, "progress", realtime=False)(names_for(2), None)
+        status = [r for r in recs if isinstance(r, TerminalStatus)]
+        assert len(status) == expected
+        assert all(s.stream is sys.stderr and s.style == "progress" for s in status)
