@@ -81,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("sim", help="run the mission in virtual time on the simulated world")
     _add_run_args(s, sim=True)
-    mc = s.add_argument_group("Monte Carlo (randomized campaigns; groundstation/apps/campaign.py)")
+    mc = s.add_argument_group("Monte Carlo (randomized campaigns; groundstation/apps/campaign/)")
     mc.add_argument(
         "--monte-carlo",
         type=int,
