@@ -131,6 +131,8 @@ radio:                       # gs fly prints the expected packets per Crazyradio
   budget_packets_per_s: 300.0  # up + down per Crazyradio on cflib 0.1.34 (no inline mode); over it: a warning
   link_process: true         # cflib's links run in a child process, so the 20 Hz tick never waits for
                              # cflib's ~3 threads per link to hand back the GIL; false: in gs's process
+  start_method: spawn        # how the link process starts: spawn | fork | forkserver | null (the platform's
+                             # default: macOS and Windows spawn); spawn copies no thread or socket of gs
 
 metrics:                     # what "converged" means in summary.json
   centroid_tol_m: 0.1        # formation centre within this of the target (x-y)

@@ -116,7 +116,7 @@ def compare(n_uavs: int, window_s: float, mock: MockProcess | None = None, in_pr
     gs runs as configured by default (`radio.link_process: true`: cflib in a child process);
     `in_process_too` also runs gs with cflib in its own process (`gs_in_process`), for comparison."""
     from groundstation.config import load_config
-    from gs_drivers.cflib.link import toc_cache_dir
+    from gs_drivers.cflib.wire import toc_cache_dir
 
     logging.getLogger("cflib").setLevel(logging.ERROR)
     cfg = load_config(uavs=n_uavs)
@@ -241,9 +241,9 @@ def run_bare(mock: MockProcess, cfg, names, window_s: float, cache_dir: str) -> 
     from cflib.crazyflie.log import LogConfig
     from cflib.crazyflie.swarm import CachedCfFactory, Swarm
 
-    from gs_drivers.cflib.link import _close_links, _init_cflib
+    from gs_drivers.cflib.wire import close_links, init_cflib
 
-    _init_cflib()
+    init_cflib()
     uris = [mock.uris[n] for n in names]
     counts = {u: 0 for u in uris}
     swarm = Swarm(uris, factory=CachedCfFactory(rw_cache=cache_dir))
@@ -296,7 +296,7 @@ def run_bare(mock: MockProcess, cfg, names, window_s: float, cache_dir: str) -> 
         c1 = dict(counts)
         sleep_late = sleeper.result()
     finally:
-        _close_links([scf.cf for scf in swarm._cfs.values()])  # side by side: Swarm closes one by one (~1 s each)
+        close_links([scf.cf for scf in swarm._cfs.values()])  # side by side: Swarm closes one by one (~1 s each)
     state_hz = min((c1[u] - c0[u]) / wall for u in uris)
     sp_hz = min((sp1[n] - sp0[n]) / wall for n in names)
     return {
@@ -326,7 +326,7 @@ def main(argv=None) -> int:
     logging.basicConfig(level=logging.ERROR)
     ladder = [int(x) for x in args.ladder.split(",")]
     from groundstation.config import load_config
-    from gs_drivers.cflib.link import toc_cache_dir
+    from gs_drivers.cflib.wire import toc_cache_dir
 
     n_max = max(ladder + [20])
     cfg = load_config(uavs=n_max)

@@ -6,7 +6,7 @@ For every configured UAV (its `radio://`/`udp://` URI, or a simulated Crazyflie 
 see groundstation/apps/hardware.py) this connects through the cflib driver, waits up to
 `preflight.timeout_s` for the pre-flight checks to pass (the estimator converges after the reset
 that connecting does), then measures for `duration_s`, all UAVs at once
-(`link.bench_probe`, see drivers/cflib/link.py for what goes over the air):
+(`link.bench_probe`, see drivers/cflib/bench_probe.py for what goes over the air):
 
 * link echo latency, median and p99, and the share of echo requests answered (packet loss);
 * the log rate achieved against the rate requested, over every log block of the UAV;
@@ -327,10 +327,7 @@ def run_bench(cfg, duration_s: float | None = None, out_dir=None, quiet: bool = 
                 f"gs bench measures a radio link; {sorted(set(uris.values()))} have none "
                 f"(use radio:// or udp:// URIs, or none for simulated Crazyflies)"
             )
-        shown_uris = dict(uris)
-        mock = ctx.shared.get("mock")
-        if mock is not None:
-            shown_uris.update({n: mock.uris[n] for n in mock.names})
+        shown_uris = dict(uris)  # simulated UAVs' URIs are already their mock's udp:// ones
         if not quiet:
             print(
                 f"gs bench: {len(uris)} UAVs, motors off, {duration:g} s: "

@@ -73,7 +73,7 @@ class RadioBudget:
 
 def per_uav_packets_per_s(setpoint_rate_hz: float) -> tuple[float, float]:
     """(up, down) packets per second of one UAV streamed by the cflib driver."""
-    from gs_drivers.cflib.link import KEEPALIVE_PERIOD_S, STATE_LOG_PERIOD_MS, STATUS_LOG_PERIOD_MS
+    from gs_drivers.cflib.wire import KEEPALIVE_PERIOD_S, STATE_LOG_PERIOD_MS, STATUS_LOG_PERIOD_MS
 
     keepalive_hz = 1.0 / KEEPALIVE_PERIOD_S
     up = setpoint_rate_hz + keepalive_hz

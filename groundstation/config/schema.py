@@ -236,6 +236,9 @@ class RadioConfig:
 
     budget_packets_per_s: float = _check(positive)  # up + down packets one Crazyradio carries with cflib
     link_process: bool  # cflib's links in a child process (drivers/cflib/linkproc.py), off the tick's GIL
+    start_method: str | None = field(
+        metadata={"choices": (None, "spawn", "fork", "forkserver")}
+    )  # null: the platform's
 
 
 @dataclass(frozen=True)

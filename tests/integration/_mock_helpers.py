@@ -21,6 +21,15 @@ def wait_until(predicate, timeout_s: float, poll_s: float = 0.005) -> bool:
         time.sleep(poll_s)
 
 
+def mock_shared(mock) -> dict:
+    """`RunContext.shared` as groundstation.apps.hardware fills it for a run on this mock: the mock,
+    and the fault injector through which the cflib driver makes `motors` and `link` faults real."""
+    from gs_drivers.cflib.settings import FAULT_INJECTOR_KEY
+    from gs_drivers.sim.crazyflie.faults import MockFaults
+
+    return {"mock": mock, FAULT_INJECTOR_KEY: MockFaults(mock)}
+
+
 def mock_config(n_uavs: int = 3, overrides=()):
     """The default config with `n_uavs` UAVs at different starting places, deterministic seeds."""
     return load_config(uavs=n_uavs, overrides=["sim.seed=7", *overrides])
@@ -30,9 +39,9 @@ def open_raw_cf(uri: str, rw_cache: str | None = None, timeout_s: float = CONNEC
     """A plain cflib Crazyflie, fully connected (all params read), or raise AssertionError."""
     from cflib.crazyflie import Crazyflie
 
-    from gs_drivers.cflib.link import _init_cflib
+    from gs_drivers.cflib.wire import init_cflib
 
-    _init_cflib()
+    init_cflib()
     cf = Crazyflie(rw_cache=rw_cache)
     done = threading.Event()
     failure = []

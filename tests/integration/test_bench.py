@@ -19,7 +19,7 @@ from groundstation.core.clock import RealClock
 from groundstation.core.interfaces import RunContext
 from gs_drivers.cflib.factory import open_cflib_swarm
 from gs_drivers.sim.crazyflie.mock import start_mock
-from tests.integration._mock_helpers import CONNECT_TIMEOUT_S, mock_config, wait_until
+from tests.integration._mock_helpers import CONNECT_TIMEOUT_S, mock_config, mock_shared, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -49,7 +49,7 @@ def mock_link():
     def make(n_uavs=2, overrides=()):
         cfg = mock_config(n_uavs, overrides)
         mock = start_mock(cfg, base_port=0)
-        ctx = RunContext(cfg, RealClock(), {"mock": mock})
+        ctx = RunContext(cfg, RealClock(), mock_shared(mock))
         link = open_cflib_swarm(mock.uris, ctx)
         opened.append((link, mock))
         assert all(e is None for e in link.connect(CONNECT_TIMEOUT_S).values())

@@ -20,7 +20,7 @@ from gs_drivers.cflib.factory import open_cflib_swarm
 from gs_drivers.sim.crazyflie import crtp
 from gs_drivers.sim.crazyflie.mock import start_mock
 from gs_drivers.sim.crazyflie.toc import LOG_TOC_CRC, PARAM_TOC_CRC
-from tests.integration._mock_helpers import CONNECT_TIMEOUT_S, mock_config, open_raw_cf, wait_until
+from tests.integration._mock_helpers import CONNECT_TIMEOUT_S, mock_config, mock_shared, open_raw_cf, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -54,14 +54,20 @@ def raw_cfs():
         cf.close_link()
 
 
-@pytest.fixture(params=[True, False], ids=["link_process", "in_process"])
+@pytest.fixture(
+    params=[(True, "spawn"), (True, "fork"), (False, None)],
+    ids=["link_process-spawn", "link_process-fork", "in_process"],
+)
 def make_link(request):
-    """The cflib driver both ways: in a child process (radio.link_process, the default) and in this one."""
+    """The cflib driver both ways: in a child process (radio.link_process, the default), started with
+    either start method (radio.start_method), and in this one."""
     links = []
+    link_process, start_method = request.param
 
     def make(cfg, mock, shared_mock=True):
-        cfg = dataclasses.replace(cfg, radio=dataclasses.replace(cfg.radio, link_process=request.param))
-        ctx = RunContext(cfg, RealClock(), {"mock": mock} if shared_mock else {})
+        radio = dataclasses.replace(cfg.radio, link_process=link_process, start_method=start_method)
+        cfg = dataclasses.replace(cfg, radio=radio)
+        ctx = RunContext(cfg, RealClock(), mock_shared(mock) if shared_mock else {})
         link = open_cflib_swarm(mock.uris, ctx)
         links.append(link)
         return link, ctx

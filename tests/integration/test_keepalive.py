@@ -8,8 +8,9 @@ import pytest
 
 from groundstation.config import load_config
 from groundstation.core.clock import RealClock
-from groundstation.core.interfaces import RunContext
-from gs_drivers.cflib.link import KEEPALIVE_PERIOD_S, CflibSwarmLink
+from gs_drivers.cflib.link import CflibSwarmLink
+from gs_drivers.cflib.settings import LinkSettings
+from gs_drivers.cflib.wire import KEEPALIVE_PERIOD_S
 from gs_drivers.sim.crazyflie.mock import start_mock
 
 pytestmark = pytest.mark.integration
@@ -18,7 +19,8 @@ pytestmark = pytest.mark.integration
 def test_each_uav_gets_keepalive_echoes_at_4_hz_and_health_reports_their_p95():
     cfg = load_config(uavs=2)
     with start_mock(cfg, base_port=0) as mock:
-        link = CflibSwarmLink(mock.uris, RunContext(cfg, RealClock()))  # in this process: its threads are read
+        settings = LinkSettings.from_config(cfg, mock.uris)
+        link = CflibSwarmLink(mock.uris, settings, RealClock())  # in this process: its threads are read
         try:
             assert link.connect(10.0) == {"cf1": None, "cf2": None}
             time.sleep(1.0)

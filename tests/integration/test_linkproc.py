@@ -24,22 +24,23 @@ from gs_drivers.cflib.factory import open_cflib_swarm
 from gs_drivers.cflib.linkproc import LinkProcess
 from gs_drivers.sim.crazyflie import crtp
 from gs_drivers.sim.crazyflie.mock import start_mock
-from tests.integration._mock_helpers import CONNECT_TIMEOUT_S, mock_config, wait_until
+from tests.integration._mock_helpers import CONNECT_TIMEOUT_S, mock_config, mock_shared, wait_until
 
 pytestmark = pytest.mark.integration
 
 
-@pytest.fixture
-def flying():
-    """A mock with 2 simulated Crazyflies and a connected LinkProcess, both closed afterwards."""
+@pytest.fixture(params=["spawn", "fork"])
+def flying(request):
+    """A mock with 2 simulated Crazyflies and a connected LinkProcess (started with each start
+    method), both closed afterwards."""
     made = []
 
     def make(n_uavs=2):
-        cfg = mock_config(n_uavs)
+        cfg = mock_config(n_uavs, [f"radio.start_method={request.param}"])
         mock = start_mock(cfg, base_port=0)
         made.append(mock)
-        ctx = RunContext(cfg, RealClock(), {"mock": mock})
-        link = open_cflib_swarm({n: f"mock://{n}" for n in cfg.uav_names}, ctx)
+        ctx = RunContext(cfg, RealClock(), mock_shared(mock))
+        link = open_cflib_swarm({n: mock.uris[n] for n in cfg.uav_names}, ctx)
         made.append(link)
         assert isinstance(link, LinkProcess)  # radio.link_process is the default
         assert link.connect(CONNECT_TIMEOUT_S) == {n: None for n in cfg.uav_names}
@@ -137,7 +138,7 @@ CHILD_OF_A_DYING_PARENT = textwrap.dedent("""
     from tests.integration._mock_helpers import mock_config
 
     if __name__ == "__main__":
-        cfg = mock_config(2)
+        cfg = mock_config(2, ["radio.start_method=" + sys.argv[3]])
         link = open_cflib_swarm({{"cf1": sys.argv[1], "cf2": sys.argv[2]}}, RunContext(cfg, RealClock()))
         assert link.connect(10.0) == {{"cf1": None, "cf2": None}}
         link.takeoff(["cf1"], 0.5, 1.0)  # cf2 stays on the ground
@@ -157,14 +158,15 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_when_the_ground_station_dies_the_link_process_lands_what_flies_then_exits(tmp_path):
+@pytest.mark.parametrize("start_method", ["spawn", "fork"])
+def test_when_the_ground_station_dies_the_link_process_lands_what_flies_then_exits(tmp_path, start_method):
     cfg = mock_config(2)
     with start_mock(cfg, base_port=0) as mock:
         script = tmp_path / "dying_parent.py"
         root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         script.write_text(CHILD_OF_A_DYING_PARENT.format(root=root))
         proc = subprocess.Popen(
-            [sys.executable, str(script), mock.uris["cf1"], mock.uris["cf2"]],
+            [sys.executable, str(script), mock.uris["cf1"], mock.uris["cf2"], start_method],
             stdout=subprocess.PIPE,
             stderr=subprocess.DEVNULL,
             text=True,

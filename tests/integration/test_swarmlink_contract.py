@@ -16,7 +16,7 @@ from groundstation.core.types import FailMode, SetpointBatch, SetpointKind
 from gs_drivers.cflib.factory import open_cflib_swarm
 from gs_drivers.sim.backend import open_sim_swarm
 from gs_drivers.sim.crazyflie.mock import start_mock
-from tests.integration._mock_helpers import CONNECT_TIMEOUT_S, mock_config
+from tests.integration._mock_helpers import CONNECT_TIMEOUT_S, mock_config, mock_shared
 
 pytestmark = pytest.mark.integration
 
@@ -45,7 +45,7 @@ def _udp(cfg, refuse):
     if refuse:
         cfg = mock_config(len(cfg.uavs), [f"mock.uavs={{{n}: {{faults: {{refuse: true}}}}}}" for n in refuse])
     mock = start_mock(cfg, base_port=0)
-    ctx = RunContext(cfg, RealClock(), {"mock": mock})
+    ctx = RunContext(cfg, RealClock(), mock_shared(mock))
     link = open_cflib_swarm(mock.uris, ctx)
 
     def cleanup():

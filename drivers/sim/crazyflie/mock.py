@@ -7,8 +7,8 @@
 
 Faults come from `config.mock.faults`, then `config.mock.uavs.<name>.faults`; timed
 `config.mock.events` count from the start of the mock, or from `arm_events(t0_s)` (e.g. when
-tracking starts). Put the MockServer into `RunContext.shared["mock"]` so the cflib driver can
-inject `motors` and `link` failures through it.
+tracking starts). `MockFaults(mock)` (drivers/sim/crazyflie/faults.py) is the fault injector
+through which the cflib driver makes `motors` and `link` failures real on it.
 
 `start_mock(config, process=True)` serves the same fleet from a child process (`MockProcess`, the
 same methods): the simulated Crazyflies' per-packet Python work and their 100 Hz physics then run
