@@ -4,17 +4,19 @@
 Why locks: a reader in one process may see another process's plain stores in any order on a weakly
 ordered CPU (ARM: Apple Silicon, Raspberry Pi), so a sequence counter written with numpy stores
 (a seqlock) only works under x86-64's store order. Here every block of data is written and read
-only while holding that block's multiprocessing Lock (a POSIX semaphore, a named one on macOS);
+only while holding that block's multiprocessing Lock (a POSIX semaphore, or a Windows one);
 taking and releasing it are full memory barriers on every CPU, so whatever a reader copies under
 the lock is exactly what one writer left there. Nothing depends on the order of plain stores.
 
 The tick never blocks on the child:
 * rows: one lock per block (`state`, `status`); the child's cflib threads write a row under it,
   the tick copies the block under it, waiting at most READ_WAIT_S (the child holds it for one row's
-  copy, microseconds). If the lock stays busy (a child preempted or killed mid-write) the tick keeps
-  the rows of its previous read: estimates one sample older, with their own older stamps, so ages
-  stay true. A child's write that finds the lock busy beyond WRITE_WAIT_S is kept and written with
-  that block's next row (latest value wins), so the child is never stuck behind a dead reader.
+  copy, microseconds; macOS has no timed semaphore wait and Python polls in millisecond steps
+  there, so a busy lock costs the tick about a millisecond more). If the lock stays busy (a child
+  preempted or killed mid-write) the tick keeps the rows of its previous read: estimates one sample
+  older, with their own older stamps, so ages stay true. A child's write that finds the lock busy
+  beyond WRITE_WAIT_S is kept and written with that block's next row (latest value wins), so the
+  child is never stuck behind a dead reader.
 * setpoints: two slots, each with its own lock and batch number. The tick writes into the slot
   not holding the newest batch (so the newest stays readable while it writes) and takes it with
   acquire(block=False); the child holds at most one slot at a time, so one is always free. The
