@@ -4,7 +4,6 @@ the tick (it keeps its previous read) nor the child (a row is carried over)."""
 
 import multiprocessing as mp
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -84,10 +83,11 @@ def test_the_child_gets_the_newest_batch_and_the_tick_writes_beside_a_slot_the_c
         block.close()
 
 
-def _hammer_rows(handle, stop, n_writes):
+def _hammer_rows(handle, started, stop, n_writes):
     """A child process writing rows whose 7 values are all k, k = 1, 2, ... as fast as it can."""
     block = SharedBlock.attach(handle)
     state, _ = block.row_writers()
+    started.set()
     k = 0
     while not stop.is_set() and k < n_writes:
         k += 1
@@ -119,15 +119,13 @@ def test_a_reader_never_sees_a_torn_row_while_another_process_hammers_the_block(
     n = 64  # 3.5 kB of rows: a copy far longer than one store
     block = SharedBlock.create(n, ctx)
     block.lay.state[:] = 0.0  # before the writer starts: no lock needed yet
-    stop = ctx.Event()
-    writer = ctx.Process(target=_hammer_rows, args=(block.handle, stop, 5000), daemon=True)
+    started, stop = ctx.Event(), ctx.Event()
+    writer = ctx.Process(target=_hammer_rows, args=(block.handle, started, stop, 5000), daemon=True)
     writer.start()
     try:
         last = np.zeros((n, 7))
         seen, k_last = set(), 0.0
-        deadline = time.monotonic() + 30.0
-        while block.read_state(last)[0, 0] == 0.0 and time.monotonic() < deadline:
-            time.sleep(0.001)  # the writer process is still starting
+        assert started.wait(30.0)
         for _ in range(3000):
             rows = block.read_state(last)
             assert np.all(rows == rows[:, :1]), rows  # every row whole: its 7 values equal
@@ -145,9 +143,8 @@ def test_a_reader_never_sees_a_torn_row_while_another_process_hammers_the_block(
         block.close()
 
 
-@pytest.mark.parametrize("method", ["spawn"])
-def test_the_child_never_sees_a_torn_setpoint_batch_while_the_tick_hammers_the_slots(method):
-    ctx = mp.get_context(method)
+def test_the_child_never_sees_a_torn_setpoint_batch_while_the_tick_hammers_the_slots():
+    ctx = mp.get_context("spawn")
     n = 64
     block = SharedBlock.create(n, ctx)
     stop, out = ctx.Event(), ctx.Queue()
