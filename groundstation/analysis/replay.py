@@ -22,6 +22,7 @@ from groundstation.config import build_config, config_dir, deep_merge, read_yaml
 from groundstation.core.controller import ControlParams, control
 from groundstation.core.errors import ConfigError, RecordingError
 from groundstation.core.filtering import butterworth_lowpass
+from groundstation.core.obstacles import failed_obstacles, out_of_formation
 from groundstation.record.mcap_log import read_controller_terms, read_log
 from groundstation.record.trace import TraceArrays
 
@@ -72,8 +73,6 @@ def recompute_controller(arrays: TraceArrays, terms: dict, config) -> dict:
     has = terms["has_terms"]
     worst = {"u_m_s2": 0.0, "pd_m_s2": 0.0, "ff_m_s2": 0.0, "avoid_m_s2": 0.0, "h": 0.0, "e_m": 0.0, "lyapunov": 0.0}
     worst_tick = None
-    from groundstation.mission import failed_obstacles, out_of_formation
-
     for k in np.flatnonzero(has):
         obstacles = failed_obstacles(
             arrays.est_pos_m[k], arrays.t_s[k] - arrays.stamp_s[k], out_of_formation(arrays.mode[k]), config

@@ -10,7 +10,7 @@ from groundstation.core.controller import ControlParams, control
 from groundstation.core.safety import close_pairs
 from groundstation.core.setpoints import Reference, clamp_norm, step_reference
 from groundstation.core.types import UavMode
-from groundstation.mission.machine import _In
+from groundstation.mission.modes import _In
 
 coords = st.floats(-3, 3, allow_nan=False, allow_infinity=False)
 PARAMS = ControlParams(k1=1.0, k2=1.0, lam=1.5, a=1.0, altitude_m=0.5, max_accel_m_s2=2.0)
