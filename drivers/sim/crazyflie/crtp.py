@@ -1,9 +1,9 @@
 """CRTP packet layouts the simulated Crazyflie speaks: ports, channels, decoders, encoders.
 
 Pure functions and constants only (no sockets, no model), so every layout can be unit-tested
-against what cflib 0.1.34 packs. Layouts follow the firmware (crtp_commander_generic.c,
-crtp_commander_high_level.c, supervisor.c, log.c, param.c, quatcompress.h); all little-endian.
-A packet is `bytes`: header byte, then up to 30 payload bytes.
+against what cflib 0.1.34 packs. Layouts follow the firmware's generic and high-level commanders,
+supervisor, log and param subsystems and its quaternion compression (docs/crtp-sim.md describes
+them); all little-endian. A packet is `bytes`: header byte, then up to 30 payload bytes.
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ SUP_CMD_EMERGENCY_STOP = 0x03
 SUP_CMD_EMERGENCY_STOP_WATCHDOG = 0x04
 SUP_RESPONSE = 0x80
 
-# Supervisor bitfield bits (firmware supervisor.h, cflib supervisor.py).
+# Supervisor bitfield bits (as the firmware's supervisor and cflib's Supervisor number them).
 SB_CAN_BE_ARMED = 0
 SB_IS_ARMED = 1
 SB_AUTO_ARM = 2
@@ -166,7 +166,7 @@ _FFFF = struct.Struct("<ffff")
 
 
 def decompress_quaternion(comp: int) -> tuple[float, float, float, float]:
-    """Firmware quatcompress.h: 2 bits index of the largest component, 3 × (sign bit, 9-bit magnitude)."""
+    """The firmware's quaternion compression: 2 bits index of the largest component, 3 × (sign bit, 9-bit magnitude)."""
     i_largest = comp >> 30
     q = [0.0, 0.0, 0.0, 0.0]
     sum_squares = 0.0

@@ -12,8 +12,8 @@ Flight (`model="crazyflie"`), like the firmware's cascaded PID:
 `model="ideal"` is the paper's own: a double integrator driven by the setpoint's acceleration
 (exact for a held acceleration), perfect state; high-level plans are followed exactly.
 
-Commander rules kept from the firmware (crazyflie-firmware commander.c, crtp_commander_high_level.c,
-supervisor.c): a streamed setpoint overrides and stops a high-level plan; `notify_setpoint_stop`
+Commander rules kept from the firmware (its commander, high-level commander and supervisor):
+a streamed setpoint overrides and stops a high-level plan; `notify_setpoint_stop`
 hands control back to the high-level commander, which outputs motors-off unless a high-level
 command follows at once; a streamed setpoint older than 0.5 s levels the UAV (roll/pitch zero,
 height kept), older than 2 s cuts the motors and locks it; the high-level `stop` and the stop
