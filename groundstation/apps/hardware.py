@@ -59,8 +59,8 @@ def cflib_uris(cfg, ctx) -> Iterator[dict[str, str]]:
         yield resolve_mock_uris(uris, None)
         return
     from gs_drivers.cflib.settings import FAULT_INJECTOR_KEY
-    from gs_drivers.sim.crazyflie.faults import MockFaults
     from gs_drivers.sim.crazyflie.mock import start_mock
+    from gs_drivers.sim.crazyflie.mock_faults import MockFaults
 
     process = len(need) >= cfg.mock.process_min_uavs
     mock = start_mock(cfg, need, process=process)

@@ -25,7 +25,7 @@ def mock_shared(mock) -> dict:
     """`RunContext.shared` as groundstation.apps.hardware fills it for a run on this mock: the mock,
     and the fault injector through which the cflib driver makes `motors` and `link` faults real."""
     from gs_drivers.cflib.settings import FAULT_INJECTOR_KEY
-    from gs_drivers.sim.crazyflie.faults import MockFaults
+    from gs_drivers.sim.crazyflie.mock_faults import MockFaults
 
     return {"mock": mock, FAULT_INJECTOR_KEY: MockFaults(mock)}
 

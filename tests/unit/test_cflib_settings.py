@@ -1,5 +1,5 @@
 """What the cflib driver is given (drivers/cflib/settings.py), the mock's fault injector
-(drivers/sim/crazyflie/faults.py) and the `mock://` resolution of groundstation/apps/hardware.py:
+(drivers/sim/crazyflie/mock_faults.py) and the `mock://` resolution of groundstation/apps/hardware.py:
 the driver itself knows nothing of the simulated Crazyflies."""
 
 import pickle
@@ -12,8 +12,8 @@ from groundstation.config import load_config
 from groundstation.core.errors import ConfigError, LinkError, NotSupportedError
 from groundstation.core.types import FailMode
 from gs_drivers.cflib.settings import LinkSettings, UavStart, inject_hardware_fault
-from gs_drivers.sim.crazyflie.faults import MockFaults
 from gs_drivers.sim.crazyflie.mock import MockServer
+from gs_drivers.sim.crazyflie.mock_faults import MockFaults
 
 
 def _mock(uris):

@@ -7,7 +7,7 @@
 
 Faults come from `config.mock.faults`, then `config.mock.uavs.<name>.faults`; timed
 `config.mock.events` count from the start of the mock, or from `arm_events(t0_s)` (e.g. when
-tracking starts). `MockFaults(mock)` (drivers/sim/crazyflie/faults.py) is the fault injector
+tracking starts). `MockFaults(mock)` (drivers/sim/crazyflie/mock_faults.py) is the fault injector
 through which the cflib driver makes `motors` and `link` failures real on it.
 
 `start_mock(config, process=True)` serves the same fleet from a child process (`MockProcess`, the
