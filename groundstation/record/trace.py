@@ -1,66 +1,91 @@
 """The in-memory trace of a run: `Trace` (a `Recorder`) stacks every `TickRecord` into `TraceArrays`.
 
 Metrics and figures read `TraceArrays` at the end of a run; a log read back by `gs replay`
-becomes the same `TraceArrays`, so a replay computes the same metrics.
+becomes the same `TraceArrays`, so a replay computes the same metrics. Both are built by
+`trace_arrays_from_columns`, and the class itself from the tick's field table (schema).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from groundstation.core.records import MODE_CODES, MODES_BY_CODE, PHASES, Event, Recorder, TickRecord
+from groundstation.record.schema import SHAPE_TEXT, TICK_FIELDS, TickField, columns_from_records, trace_columns
 
-__all__ = ["MODE_CODES", "MODES_BY_CODE", "PHASES", "Event", "Recorder", "TickRecord", "Trace", "TraceArrays"]
+__all__ = [
+    "MODE_CODES",
+    "MODES_BY_CODE",
+    "PHASES",
+    "Event",
+    "Recorder",
+    "TickRecord",
+    "Trace",
+    "TraceArrays",
+    "trace_arrays_class",
+    "trace_arrays_from_columns",
+]
+
+_SHAPE_DOC = {"": "(K,)", **{k: "(K, " + v.strip("()").rstrip(",") + ")" for k, v in SHAPE_TEXT.items()}}
+_IDENTITY_MODES = np.arange(len(MODE_CODES), dtype=np.int64)  # MODE_CODES -> MODE_CODES
 
 
-@dataclass(frozen=True)
-class TraceArrays:
-    """A whole run as arrays: K ticks × N UAVs. NaN where a value does not exist."""
+def _has_truth(self) -> bool:
+    return bool(np.isfinite(self.true_pos_m).any())
 
-    names: tuple[str, ...]
-    t_s: np.ndarray  # (K,)
-    t_track_s: np.ndarray  # (K,)
-    phase: np.ndarray  # (K,) str
-    est_pos_m: np.ndarray  # (K, N, 3)
-    est_vel_m_s: np.ndarray
-    stamp_s: np.ndarray  # (K, N)
-    battery_v: np.ndarray  # (K, N)
-    true_pos_m: np.ndarray  # (K, N, 3), NaN without ground truth
-    mode: np.ndarray  # (K, N) int codes into MODES_BY_CODE
-    active: np.ndarray  # (K, N) bool
-    ctrl_pos_m: np.ndarray  # (K, N, 3)
-    ctrl_vel_m_s: np.ndarray
-    u_m_s2: np.ndarray  # (K, N, 3)
-    pd_m_s2: np.ndarray
-    ff_m_s2: np.ndarray
-    avoid_m_s2: np.ndarray
-    lyapunov: np.ndarray  # (K,)
-    residual: np.ndarray  # (K, N, 3): K1 e + K2 h
-    sp_pos_m: np.ndarray  # (K, N, 3), NaN where no setpoint was sent
-    sp_vel_m_s: np.ndarray
-    sp_acc_m_s2: np.ndarray
-    target_pos_m: np.ndarray  # (K, 3)
-    target_vel_m_s: np.ndarray
-    target_acc_m_s2: np.ndarray
-    target_valid: np.ndarray  # (K,) bool
-    target_age_s: np.ndarray  # (K,)
-    target_true_pos_m: np.ndarray  # (K, 3) NaN without ground truth
-    target_true_vel_m_s: np.ndarray
-    target_true_acc_m_s2: np.ndarray
-    lateness_s: np.ndarray  # (K,)
-    work_s: np.ndarray  # (K,)
-    events: tuple[Event, ...] = ()
 
-    @property
-    def has_truth(self) -> bool:
-        return bool(np.isfinite(self.true_pos_m).any())
+def _best_pos_m(self) -> np.ndarray:
+    """True positions where known, else the estimates (for safety metrics)."""
+    return self.true_pos_m if self.has_truth else self.est_pos_m
 
-    @property
-    def best_pos_m(self) -> np.ndarray:
-        """True positions where known, else the estimates (for safety metrics)."""
-        return self.true_pos_m if self.has_truth else self.est_pos_m
+
+@functools.cache
+def trace_arrays_class(fields: tuple[TickField, ...] = TICK_FIELDS) -> type:
+    """The frozen dataclass `TraceArrays` for a field table: `names`, one (K, ...) array per trace
+    field, `residual` (K, N, 3) = k1 e + k2 h, `events`."""
+    attrs = [("names", tuple[str, ...])]
+    attrs += [(f.name, np.ndarray) for f in fields if f.trace]
+    attrs += [("residual", np.ndarray), ("events", tuple[Event, ...], field(default=()))]
+    doc = ["A whole run as arrays: K ticks × N UAVs. NaN where a value does not exist.", ""]
+    doc += [f"{f.name} {_SHAPE_DOC[f.shape]} <- TickRecord.{f.source}" for f in fields if f.trace]
+    doc += ["residual (K, N, 3) = k1 e + k2 h", "", "mode: int codes into MODES_BY_CODE; active, target_valid: bool."]
+    namespace = {"has_truth": property(_has_truth), "best_pos_m": property(_best_pos_m), "__doc__": "\n".join(doc)}
+    cls = dataclasses.make_dataclass("TraceArrays", attrs, frozen=True, namespace=namespace)
+    cls.__module__ = __name__
+    return cls
+
+
+TraceArrays = trace_arrays_class()
+
+
+def trace_arrays_from_columns(
+    names: tuple[str, ...],
+    cols: Mapping[str, np.ndarray],
+    *,
+    k1: float,
+    k2: float,
+    events: Sequence[Event] = (),
+    mode_remap: np.ndarray = _IDENTITY_MODES,
+    fields: tuple[TickField, ...] = TICK_FIELDS,
+):
+    """TraceArrays from the columns of `trace_columns(fields)` (stacked records or a decoded
+    log). `mode_remap`: logged mode code -> MODE_CODES code (the log's own table)."""
+    kw = {}
+    for f in fields:
+        if not f.trace:
+            continue
+        c = cols[f.name]
+        if f.kind == "mode":
+            c = mode_remap[c]
+        elif f.kind == "bool" and f.shape:
+            c = c.astype(bool)
+        kw[f.name] = c
+    residual = k1 * cols["e_m"] + k2 * cols["h"]
+    return trace_arrays_class(tuple(fields))(names=names, **kw, residual=residual, events=tuple(events))
 
 
 @dataclass
@@ -72,59 +97,10 @@ class Trace:
     k2: float = 1.0
     _rows: list = field(default_factory=list)
     events: list = field(default_factory=list)
+    fields: tuple[TickField, ...] = field(default=TICK_FIELDS, repr=False)
 
     def put(self, r: TickRecord) -> None:
         self._rows.append(r)  # records are immutable: keep them, stack at the end (off the tick)
-
-    def _row(self, r: TickRecord, nan3: np.ndarray) -> tuple:
-        s = r.snapshot
-        sp_p = sp_v = sp_a = nan3
-        if r.setpoints is not None and len(r.setpoints.names):
-            sp_p, sp_v, sp_a = nan3.copy(), nan3.copy(), nan3.copy()
-            idx = [self._index[x] for x in r.setpoints.names]
-            sp_p[idx], sp_v[idx], sp_a[idx] = r.setpoints.pos_m, r.setpoints.vel_m_s, r.setpoints.acc_m_s2
-        t = r.terms
-        if t is not None:
-            terms = (
-                t.u_m_s2,
-                t.pd_m_s2,
-                t.feedforward_m_s2,
-                t.avoidance_m_s2,
-                t.lyapunov,
-                self.k1 * t.e_m + self.k2 * t.h,
-            )
-        else:
-            terms = (nan3, nan3, nan3, nan3, np.nan, nan3)
-        tt = r.target_true
-        nan_t = np.full(3, np.nan)
-        return (
-            r.t_s,
-            r.t_track_s,
-            r.phase,
-            s.pos_m,
-            s.vel_m_s,
-            s.stamp_s,
-            s.battery_v,
-            r.true_pos_m if r.true_pos_m is not None else nan3,
-            np.array([MODE_CODES[m] for m in r.modes]),
-            np.array(r.active, bool),
-            r.ctrl_pos_m if r.ctrl_pos_m is not None else nan3,
-            r.ctrl_vel_m_s if r.ctrl_vel_m_s is not None else nan3,
-            *terms,
-            sp_p,
-            sp_v,
-            sp_a,
-            r.target.pos_m,
-            r.target.vel_m_s,
-            r.target.acc_m_s2,
-            r.target.valid,
-            r.target.age_s,
-            tt.pos_m if tt is not None else nan_t,
-            tt.vel_m_s if tt is not None else nan_t,
-            tt.acc_m_s2 if tt is not None else nan_t,
-            r.lateness_s,
-            r.work_s,
-        )
 
     def event(self, e: Event) -> None:
         self.events.append(e)
@@ -132,50 +108,10 @@ class Trace:
     def close(self) -> None:
         pass
 
-    def arrays(self) -> TraceArrays:
-        n = len(self.names)
-        self._index = {x: i for i, x in enumerate(self.names)}
-        nan3 = np.full((n, 3), np.nan)
-        cols = list(zip(*(self._row(r, nan3) for r in self._rows))) if self._rows else None
-        if cols is None:
-            e3 = np.zeros((0, n, 3))
-            e1 = np.zeros((0, n))
-            z = np.zeros(0)
-            return TraceArrays(
-                self.names,
-                z,
-                z,
-                np.array([], str),
-                e3,
-                e3,
-                e1,
-                e1,
-                e3,
-                e1.astype(int),
-                e1.astype(bool),
-                e3,
-                e3,
-                e3,
-                e3,
-                e3,
-                e3,
-                z,
-                e3,
-                e3,
-                e3,
-                e3,
-                np.zeros((0, 3)),
-                np.zeros((0, 3)),
-                np.zeros((0, 3)),
-                z.astype(bool),
-                z,
-                np.zeros((0, 3)),
-                np.zeros((0, 3)),
-                np.zeros((0, 3)),
-                z,
-                z,
-                tuple(self.events),
-            )
-        arr = [np.asarray(c) for c in cols]
-        arr[2] = np.asarray(cols[2], dtype=str)
-        return TraceArrays(self.names, *arr, events=tuple(self.events))
+    def arrays(self):
+        """The run so far as a TraceArrays (of `trace_arrays_class(self.fields)`)."""
+        names = tuple(self.names)
+        cols = columns_from_records(self._rows, names, trace_columns(self.fields))
+        return trace_arrays_from_columns(
+            self.names, cols, k1=self.k1, k2=self.k2, events=self.events, fields=self.fields
+        )
