@@ -33,73 +33,81 @@ def synthetic_records(
     dt = 1.0 / rate_hz
     params = params or ControlParams(k1=1.0, k2=1.0, lam=1.5, a=1.0)
     fail_at = n_ticks // 2 if fail_at_tick is None else fail_at_tick
-    ang = 2 * np.pi * np.arange(n_uav) / n_uav
     for k in range(n_ticks):
         t = 100.0 + k * dt
-        tp = np.array([np.cos(0.05 * k * dt), np.sin(0.05 * k * dt), 0.0])
-        tv = 0.05 * np.array([-tp[1], tp[0], 0.0])
-        ta = -0.0025 * np.array([tp[0], tp[1], 0.0])
-        ring = 0.6 + 0.05 * np.sin(0.3 * k * dt)
-        pos = tp + np.c_[ring * np.cos(ang), ring * np.sin(ang), np.full(n_uav, 0.5)]
-        pos = pos + rng.normal(0, 0.01, pos.shape)
-        vel = np.tile(tv, (n_uav, 1)) + rng.normal(0, 0.02, pos.shape)
-        stamp = t - rng.uniform(0.0, 0.03, n_uav)
-        modes = [UavMode.TRACKING] * n_uav
-        active = np.ones(n_uav, bool)
-        if k >= fail_at:
-            modes[-1] = UavMode.LANDING if k < fail_at + 20 else UavMode.LANDED
-            active[-1] = False
-        if k < 5:
-            stamp[0] = -np.inf  # never heard from yet
-            pos[0] = vel[0] = np.nan
-        snap = SwarmSnapshot(
-            t,
-            names,
-            frozen_array(pos),
-            frozen_array(vel),
-            frozen_array(stamp),
-            frozen_array(4.1 - 0.001 * k + rng.normal(0, 0.01, n_uav)),
-            frozen_array(active, bool),
-            frozen_array(np.zeros(n_uav), bool),
-            frozen_array(np.zeros(n_uav), bool),
-        )
-        target = TargetState(
-            t, tp, tv, ta, age_s=float(rng.uniform(0, 0.1)), valid=k % 97 != 50, reason="" if k % 97 != 50 else "stale"
-        )
-        ctrl_pos = np.where(np.isfinite(pos), pos, 0.0)
-        ctrl_vel = np.where(np.isfinite(vel), vel, 0.0)
-        terms = control(ctrl_pos, ctrl_vel, active, tp, tv, ta, params) if k % 50 != 3 else None
-        sent = [i for i in range(n_uav) if active[i]]
-        sp = (
-            SetpointBatch(
-                tuple(names[i] for i in sent),
-                SetpointKind.FULL_STATE,
-                ctrl_pos[sent] + 0.01,
-                ctrl_vel[sent],
-                (terms.u_m_s2[sent] if terms else np.zeros((len(sent), 3))),
-                np.zeros(len(sent)),
-            )
-            if k % 50 != 4
-            else None
-        )
         if k == fail_at:
             yield Event(t, "failure_detected", names[-1], f"{names[-1]} dropped out of the formation", "warning")
-        yield TickRecord(
-            tick=k,
-            t_s=t,
-            t_track_s=k * dt - 1.0,
-            phase="takeoff" if k < 20 else "track",
-            snapshot=snap,
-            modes=tuple(modes),
-            active=active,
-            target=target,
-            true_pos_m=(pos + 0.002) if truth else None,
-            target_true=TargetState(t, tp + 0.001, tv, ta, 0.0) if truth else None,
-            ctrl_pos_m=ctrl_pos,
-            ctrl_vel_m_s=ctrl_vel,
-            terms=terms,
-            setpoints=sp,
-            lateness_s=float(rng.uniform(0, 0.002)),
-            work_s=float(rng.uniform(0.0005, 0.003)),
-        )
+        yield _tick(rng, k, t, dt, names, fail_at, truth, params)
     yield Event(100.0 + n_ticks * dt, "landed", None, "all UAVs landed")
+
+
+def _tick(rng, k: int, t: float, dt: float, names, fail_at: int, truth: bool, params: ControlParams) -> TickRecord:
+    """Tick k (the random draws in a fixed order, so a seed always gives the same records)."""
+    tp = np.array([np.cos(0.05 * k * dt), np.sin(0.05 * k * dt), 0.0])
+    tv = 0.05 * np.array([-tp[1], tp[0], 0.0])
+    ta = -0.0025 * np.array([tp[0], tp[1], 0.0])
+    snap, modes, active = _swarm(rng, k, t, dt, names, tp, tv, fail_at)
+    valid = k % 97 != 50
+    target = TargetState(t, tp, tv, ta, age_s=float(rng.uniform(0, 0.1)), valid=valid, reason="" if valid else "stale")
+    ctrl_pos = np.where(np.isfinite(snap.pos_m), snap.pos_m, 0.0)
+    ctrl_vel = np.where(np.isfinite(snap.vel_m_s), snap.vel_m_s, 0.0)
+    terms = control(ctrl_pos, ctrl_vel, active, tp, tv, ta, params) if k % 50 != 3 else None
+    return TickRecord(
+        tick=k,
+        t_s=t,
+        t_track_s=k * dt - 1.0,
+        phase="takeoff" if k < 20 else "track",
+        snapshot=snap,
+        modes=modes,
+        active=active,
+        target=target,
+        true_pos_m=(snap.pos_m + 0.002) if truth else None,
+        target_true=TargetState(t, tp + 0.001, tv, ta, 0.0) if truth else None,
+        ctrl_pos_m=ctrl_pos,
+        ctrl_vel_m_s=ctrl_vel,
+        terms=terms,
+        setpoints=_setpoints(k, names, active, ctrl_pos, ctrl_vel, terms),
+        lateness_s=float(rng.uniform(0, 0.002)),
+        work_s=float(rng.uniform(0.0005, 0.003)),
+    )
+
+
+def _swarm(rng, k: int, t: float, dt: float, names, tp, tv, fail_at: int):
+    """The snapshot (a noisy ring above the target; UAV 1 unheard for 5 ticks), modes and active."""
+    n = len(names)
+    ang = 2 * np.pi * np.arange(n) / n
+    ring = 0.6 + 0.05 * np.sin(0.3 * k * dt)
+    pos = tp + np.c_[ring * np.cos(ang), ring * np.sin(ang), np.full(n, 0.5)]
+    pos = pos + rng.normal(0, 0.01, pos.shape)
+    vel = np.tile(tv, (n, 1)) + rng.normal(0, 0.02, pos.shape)
+    stamp = t - rng.uniform(0.0, 0.03, n)
+    modes = [UavMode.TRACKING] * n
+    active = np.ones(n, bool)
+    if k >= fail_at:
+        modes[-1] = UavMode.LANDING if k < fail_at + 20 else UavMode.LANDED
+        active[-1] = False
+    if k < 5:
+        stamp[0] = -np.inf  # never heard from yet
+        pos[0] = vel[0] = np.nan
+    battery = 4.1 - 0.001 * k + rng.normal(0, 0.01, n)
+    flags = [frozen_array(active, bool), frozen_array(np.zeros(n), bool), frozen_array(np.zeros(n), bool)]
+    snap = SwarmSnapshot(
+        t, names, frozen_array(pos), frozen_array(vel), frozen_array(stamp), frozen_array(battery), *flags
+    )
+    return snap, tuple(modes), active
+
+
+def _setpoints(k: int, names, active, ctrl_pos, ctrl_vel, terms) -> SetpointBatch | None:
+    """Full-state setpoints for the active UAVs; none on every 50th tick (+4)."""
+    if k % 50 == 4:
+        return None
+    sent = [i for i in range(len(names)) if active[i]]
+    acc = terms.u_m_s2[sent] if terms else np.zeros((len(sent), 3))
+    return SetpointBatch(
+        tuple(names[i] for i in sent),
+        SetpointKind.FULL_STATE,
+        ctrl_pos[sent] + 0.01,
+        ctrl_vel[sent],
+        acc,
+        np.zeros(len(sent)),
+    )
