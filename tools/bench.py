@@ -359,7 +359,7 @@ def fly_memory(n_uavs: int, duration_s: float, warmup_s: float) -> dict:
     summary = json.loads(summary_path.read_text()) if summary_path.exists() else None
     late_shared = late_at = None
     try:
-        from groundstation.record.mcap_log import read_log
+        from groundstation.record.reader import read_log
 
         sleep_late = sleeper.result()
         arrays = read_log(out_dir / "run" / "log.mcap")[0]

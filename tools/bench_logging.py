@@ -27,9 +27,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from groundstation.config import load_config  # noqa: E402
 from groundstation.core.controller import ControlParams, control  # noqa: E402
-from groundstation.record.mcap_log import open_recorder, read_log  # noqa: E402
+from groundstation.record.reader import read_log  # noqa: E402
 from groundstation.record.synthetic import names_for, synthetic_records  # noqa: E402
 from groundstation.record.trace import TickRecord, Trace  # noqa: E402
+from groundstation.record.writer import open_recorder  # noqa: E402
 
 
 def pct(x, q):

@@ -22,7 +22,7 @@ from groundstation.config import build_config, config_dir, deep_merge, read_yaml
 from groundstation.core.controller import ControlParams, control
 from groundstation.core.errors import ConfigError, RecordingError
 from groundstation.core.filtering import butterworth_lowpass
-from groundstation.record.mcap_log import read_controller_terms, read_log
+from groundstation.record.reader import read_controller_terms, read_log
 from groundstation.record.trace import TraceArrays
 
 log = logging.getLogger(__name__)

@@ -53,7 +53,7 @@ def run_recorders(args, cfg, d: Path, style: str, realtime: bool):
     def make(names, clock):
         out = []
         if cfg.recording.enabled:
-            from groundstation.record.mcap_log import open_recorder
+            from groundstation.record.writer import open_recorder
 
             out.append(open_recorder(d / "log.mcap", cfg, names, clock=clock, threaded=realtime))
         if args.viz:
@@ -230,7 +230,7 @@ class LoggedTrace:
 
     def arrays(self):
         if self._arrays is None:
-            from groundstation.record.mcap_log import read_log
+            from groundstation.record.reader import read_log
 
             self._arrays = read_log(self.path)[0]
         return self._arrays

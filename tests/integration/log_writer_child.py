@@ -5,9 +5,9 @@ import sys
 
 from groundstation.config import load_config
 from groundstation.core.clock import RealClock
-from groundstation.record.mcap_log import open_recorder
 from groundstation.record.synthetic import names_for, synthetic_records
 from groundstation.record.trace import TickRecord
+from groundstation.record.writer import open_recorder
 
 
 def main(path: str, n_uav: int, n_ticks: int) -> None:

@@ -26,7 +26,7 @@ import pytest
 import yaml
 
 from groundstation.apps.cli import main
-from groundstation.record.mcap_log import read_log
+from groundstation.record.reader import read_log
 from tests.integration._mock_helpers import mock_config, wait_until
 
 pytestmark = pytest.mark.integration

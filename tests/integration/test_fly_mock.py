@@ -47,7 +47,7 @@ def test_gs_fly_detects_a_silent_link_and_a_motor_failure_by_itself(tmp_path, mo
 def test_stale_odometry_in_gs_fly_holds_the_formation_then_lands_it(tmp_path):
     """The simulated Turtlebot3 stops publishing /odom 3 s into tracking (a stall): after
     target.stale_hold_s the UAVs hold in place, after target.stale_land_s they land."""
-    from groundstation.record.mcap_log import read_log
+    from groundstation.record.reader import read_log
 
     code, s = fly(
         tmp_path,

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from groundstation.record.mcap_log import read_log
+from groundstation.record.reader import read_log
 
 pytestmark = pytest.mark.integration
 

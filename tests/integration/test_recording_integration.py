@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 
 from groundstation.config import load_config
-from groundstation.record.mcap_log import open_recorder, read_log
+from groundstation.record.reader import read_log
 from groundstation.record.synthetic import names_for, synthetic_records
 from groundstation.record.trace import TickRecord, Trace
+from groundstation.record.writer import open_recorder
 
 pytestmark = pytest.mark.integration
 

@@ -194,7 +194,7 @@ def test_a_hundred_uavs_keep_their_distance_with_the_auto_neighbour_radius():
 def test_replay_recompute_reproduces_a_run_with_failed_uavs_as_obstacles(tmp_path):
     from groundstation.analysis.replay import run_replay
     from groundstation.apps import campaign
-    from groundstation.record.mcap_log import open_recorder
+    from groundstation.record.writer import open_recorder
 
     cfg = campaign.monte_carlo_run_config("1:528", 25.0, {"scenario": None, "file": None, "overrides": []})
     run_sim(

@@ -21,9 +21,10 @@ from hypothesis import strategies as st
 from groundstation.apps.cli import build_parser, main
 from groundstation.config import Config, config_dir, load_config, read_yaml, ring_radius_m
 from groundstation.core.errors import ConfigError, RecordingError
-from groundstation.record.mcap_log import open_recorder, read_log
+from groundstation.record.reader import read_log
 from groundstation.record.synthetic import names_for, synthetic_records
 from groundstation.record.trace import TickRecord
+from groundstation.record.writer import open_recorder
 from gs_drivers.rosbridge.ros_json import MessageError, OdomSample, odom_sample_from_ros, odom_to_ros
 
 FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])

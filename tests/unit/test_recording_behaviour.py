@@ -10,9 +10,10 @@ import pytest
 from groundstation.analysis.replay import config_from_log, recompute_controller
 from groundstation.config import load_config
 from groundstation.core.errors import RecordingError
-from groundstation.record.mcap_log import open_recorder, read_controller_terms, read_log
+from groundstation.record.reader import read_controller_terms, read_log
 from groundstation.record.synthetic import names_for, synthetic_records
 from groundstation.record.trace import TickRecord
+from groundstation.record.writer import open_recorder
 
 
 @pytest.fixture(scope="module")

@@ -12,9 +12,11 @@ from groundstation.config import load_config
 from groundstation.core.errors import RecordingError
 from groundstation.core.types import SwarmSnapshot, TargetState, UavMode, frozen_array
 from groundstation.record.logproto import classes, proto_text
-from groundstation.record.mcap_log import log_info, open_recorder, read_log, tick_arrays_from_record
+from groundstation.record.reader import log_info, read_log
 from groundstation.record.synthetic import names_for, synthetic_records
+from groundstation.record.tick_codec import tick_arrays_from_record
 from groundstation.record.trace import Event, TickRecord, Trace
+from groundstation.record.writer import open_recorder
 
 
 @pytest.fixture(scope="module")
@@ -227,7 +229,7 @@ def test_any_sequence_of_tick_records_reads_back_equal_to_the_trace(tmp_path_fac
 def test_chunk_indexes_are_packed_in_memory_and_still_index_every_message(tmp_path):
     from mcap.reader import make_reader
 
-    from groundstation.record.mcap_log import PackedOffsets
+    from groundstation.record.writer import PackedOffsets
 
     cfg = load_config(overrides=["recording.viewer_rate_hz=20", "recording.chunk_size_bytes=20000"])
     names = names_for(5)
