@@ -43,6 +43,9 @@ def _scatter_setpoints(r: TickRecord, index: dict[str, int], n: int) -> dict[str
     sp = r.setpoints
     if sp is None or not len(sp.names):
         return None
+    if len(sp.names) == n and all(index.get(x) == i for i, x in enumerate(sp.names)):  # all, in order
+        keys = ("pos_m", "vel_m_s", "acc_m_s2", "yaw_deg")
+        return {"sent": np.ones(n, bool), **{k: np.asarray(getattr(sp, k), np.float64) for k in keys}}
     idx = np.fromiter((index[x] for x in sp.names), np.intp, len(sp.names))
     out = {"sent": np.zeros(n, bool), "yaw_deg": np.full(n, np.nan)}
     out["sent"][idx] = True
@@ -81,6 +84,7 @@ def _lyapunov(v: TickView) -> float:
     return math.nan if v.record.terms is None else v.record.terms.lyapunov
 
 
+_DIMS = {"": lambda n: (), "n": lambda n: (n,), "n3": lambda n: (n, 3), "3": lambda n: (3,)}
 _DTYPES = {"f64": np.float64, "u64": np.uint64, "u32": np.uint32, "mode": np.uint8}
 
 
@@ -119,7 +123,8 @@ class TickField:
         return " ".join(x for x in (SHAPE_TEXT.get(self.shape, ""), self.note) if x)
 
     def dims(self, n: int) -> tuple[int, ...]:
-        return {"": (), "n": (n,), "n3": (n, 3), "3": (3,)}[self.shape]
+        """One tick's shape with n UAVs."""
+        return _DIMS[self.shape](n)
 
     @property
     def dtype(self):
@@ -199,11 +204,17 @@ def trace_columns(fields: Sequence[TickField] = TICK_FIELDS) -> tuple[TickField,
     return tuple(f for f in fields if f.trace or f.name in RESIDUAL_INPUTS)
 
 
-def check_shapes(values: Sequence, fields: Sequence[TickField], tick: int, n: int) -> None:
+def shape_checks(fields: Sequence[TickField], n: int) -> tuple[tuple[int, str, tuple[int, ...]], ...]:
+    """(position in `fields`, source, expected shape) of every array field, for `check_shapes`."""
+    return tuple((i, f.source, f.dims(n)) for i, f in enumerate(fields) if f.shape)
+
+
+def check_shapes(values: Sequence, checks: Sequence[tuple[int, str, tuple[int, ...]]], tick: int) -> None:
     """Refuse a malformed record (`values` taken from it, one per field) before any of it is written."""
-    for f, v in zip(fields, values):
-        if f.shape and v is not None and np.shape(v) != f.dims(n):
-            raise RecordingError(f"tick {tick}: {f.source} has shape {np.shape(v)}, expected {f.dims(n)}")
+    for i, source, want in checks:
+        v = values[i]
+        if v is not None and (v.shape if isinstance(v, np.ndarray) else np.shape(v)) != want:
+            raise RecordingError(f"tick {tick}: {source} has shape {np.shape(v)}, expected {want}")
 
 
 def columns_from_records(

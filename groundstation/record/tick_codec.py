@@ -10,7 +10,7 @@ import numpy as np
 
 from groundstation.core.errors import RecordingError
 from groundstation.record.logproto import classes
-from groundstation.record.schema import TICK_FIELDS, TickField, TickView, check_shapes, trace_columns
+from groundstation.record.schema import TICK_FIELDS, TickField, TickView, check_shapes, shape_checks, trace_columns
 
 DECODE_BLOCK_TICKS = 256  # ticks decoded per block into the preallocated arrays
 
@@ -42,12 +42,13 @@ class TickEncoder:
         self._cls = msg_cls or classes().TickArrays
         self._fields = tuple(fields)
         self._steps = tuple((f.name, f.take, _to_proto(f)) for f in self._fields)
+        self._checks = shape_checks(self._fields, len(self.names))
 
     def __call__(self, r):
         """The message for one record; RecordingError (before anything is built) if it is malformed."""
         view = TickView(r, self.names, self._index)
         values = [take(view) for _, take, _ in self._steps]
-        check_shapes(values, self._fields, r.tick, len(self.names))
+        check_shapes(values, self._checks, r.tick)
         return self._cls(**{name: conv(v) for (name, _, conv), v in zip(self._steps, values) if v is not None})
 
 
