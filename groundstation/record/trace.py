@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from groundstation.core.records import MODE_CODES, MODES_BY_CODE, PHASES, Event, Recorder, TickRecord
-from groundstation.record.schema import SHAPE_TEXT, TICK_FIELDS, TickField, columns_from_records, trace_columns
+from groundstation.record.schema import TICK_FIELDS, TickField, columns_from_records, trace_columns
 
 __all__ = [
     "MODE_CODES",
@@ -30,7 +30,7 @@ __all__ = [
     "trace_arrays_from_columns",
 ]
 
-_SHAPE_DOC = {"": "(K,)", **{k: "(K, " + v.strip("()").rstrip(",") + ")" for k, v in SHAPE_TEXT.items()}}
+_SHAPE_DOC = {"": "(K,)", "n": "(K, N)", "n3": "(K, N, 3)", "3": "(K, 3)"}
 _IDENTITY_MODES = np.arange(len(MODE_CODES), dtype=np.int64)  # MODE_CODES -> MODE_CODES
 
 
@@ -43,10 +43,14 @@ def _best_pos_m(self) -> np.ndarray:
     return self.true_pos_m if self.has_truth else self.est_pos_m
 
 
-@functools.cache
-def trace_arrays_class(fields: tuple[TickField, ...] = TICK_FIELDS) -> type:
+def trace_arrays_class(fields: Sequence[TickField] = TICK_FIELDS) -> type:
     """The frozen dataclass `TraceArrays` for a field table: `names`, one (K, ...) array per trace
-    field, `residual` (K, N, 3) = k1 e + k2 h, `events`."""
+    field, `residual` (K, N, 3) = k1 e + k2 h, `events`. One class per table."""
+    return _trace_arrays_class(tuple(fields))
+
+
+@functools.cache
+def _trace_arrays_class(fields: tuple[TickField, ...]) -> type:
     attrs = [("names", tuple[str, ...])]
     attrs += [(f.name, np.ndarray) for f in fields if f.trace]
     attrs += [("residual", np.ndarray), ("events", tuple[Event, ...], field(default=()))]
@@ -70,7 +74,7 @@ def trace_arrays_from_columns(
     k2: float,
     events: Sequence[Event] = (),
     mode_remap: np.ndarray = _IDENTITY_MODES,
-    fields: tuple[TickField, ...] = TICK_FIELDS,
+    fields: Sequence[TickField] = TICK_FIELDS,
 ):
     """TraceArrays from the columns of `trace_columns(fields)` (stacked records or a decoded
     log). `mode_remap`: logged mode code -> MODE_CODES code (the log's own table)."""
@@ -85,7 +89,7 @@ def trace_arrays_from_columns(
             c = c.astype(bool)
         kw[f.name] = c
     residual = k1 * cols["e_m"] + k2 * cols["h"]
-    return trace_arrays_class(tuple(fields))(names=names, **kw, residual=residual, events=tuple(events))
+    return trace_arrays_class(fields)(names=names, **kw, residual=residual, events=tuple(events))
 
 
 @dataclass

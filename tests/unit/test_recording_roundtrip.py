@@ -15,7 +15,7 @@ from groundstation.record.logproto import classes, proto_text
 from groundstation.record.reader import log_info, read_log
 from groundstation.record.synthetic import names_for, synthetic_records
 from groundstation.record.tick_codec import tick_arrays_from_record
-from groundstation.record.trace import Event, TickRecord, Trace
+from groundstation.record.trace import Event, TickRecord, Trace, TraceArrays
 from groundstation.record.writer import open_recorder
 
 
@@ -54,6 +54,7 @@ def test_a_log_reads_back_into_exactly_the_arrays_the_trace_built(tmp_path, cfg)
     want = record_both(tmp_path / "log.mcap", cfg, synthetic_records(4, 150), names)
     got, config_dict, meta = read_log(tmp_path / "log.mcap")
     assert_arrays_equal(got, want)
+    assert type(got) is type(want) is TraceArrays
     assert config_dict == cfg.to_dict()
     assert meta["read"]["complete"] == "true"
     assert meta["session"]["gs_version"]

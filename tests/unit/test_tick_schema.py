@@ -75,6 +75,13 @@ def test_a_field_added_to_the_table_appears_in_the_message_encoder_decoder_and_t
     assert not hasattr(Trace(NAMES).arrays(), "battery_mv")  # the shipped table is untouched
 
 
+def test_the_trace_builds_instances_of_the_one_trace_arrays_class():
+    assert type(Trace(NAMES).arrays()) is TraceArrays
+    trace = Trace(NAMES)
+    trace.put(RECORDS[0])
+    assert type(trace.arrays()) is TraceArrays
+
+
 def test_an_empty_trace_has_every_array_with_zero_ticks_and_its_dtype():
     a = Trace(NAMES).arrays()
     assert a.est_pos_m.shape == (0, 3, 3) and a.stamp_s.shape == (0, 3) and a.target_pos_m.shape == (0, 3)
