@@ -242,10 +242,9 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None,
     (MissionResult, trace, extra summary fields); the trace is read back from `log_path` when the
     run is recorded there, else kept in memory."""
     import contextlib
-    import threading
 
     from groundstation.apps.backends import RunContext, open_swarm, open_target
-    from groundstation.apps.hardware import cflib_uris, simulated_names
+    from groundstation.apps.hardware import cflib_uris
     from groundstation.core.clock import RealClock
     from groundstation.core.realtime import settle_heap
     from groundstation.mission import Mission
@@ -259,15 +258,7 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None,
         mock = ctx.shared.get("mock")
         if mock is not None and not quiet:
             print(f"gs fly: simulated Crazyflies on {', '.join(mock.uris.values())}")
-        server = None
-        target_uri = cfg.target.source
-        if not target_uri:
-            from gs_drivers.sim.turtlebot.server import start_rosbridge_sim
-
-            server = stack.enter_context(start_rosbridge_sim(cfg, port=0, drive="cmd_vel"))
-            target_uri = server.url
-            if not quiet:
-                print(f"gs fly: simulated Turtlebot3 (rosbridge) on {target_uri}")
+        target_uri, server = _target_uri(stack, cfg, quiet)
         link = open_swarm(uris, ctx)
         stack.callback(link.close)
         target = open_target(target_uri, ctx)
@@ -278,10 +269,6 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None,
         recorders += make_recorders(link.names, clock) if make_recorders else []
         closed = []
         stack.callback(lambda: closed or close_all(recorders))
-        uav_truth = None
-        if mock is not None and len(simulated_names(cfg)) == len(cfg.uavs):
-            order = [mock.names.index(n) for n in link.names]
-            uav_truth = lambda: mock.true_positions()[order]  # noqa: E731
         mission = Mission(
             cfg,
             link,
@@ -289,25 +276,57 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None,
             clock,
             [trace, *recorders],
             stop_event=stop_event,
-            uav_truth=uav_truth,
+            uav_truth=_mock_truth(mock, cfg, link.names),
             target_truth=server.true_state if server else None,
             on_track_start=[mock.arm_events] if mock is not None else [],
             on_connected=[settle_heap],
         )
-        signals = Signals(mission, link) if threading.current_thread() is threading.main_thread() else None
-        if console is not None:
-            Console(mission, console)
-            if not quiet:
-                print(f"gs fly: {Console.HELP}", file=sys.stderr)
-        try:
-            result = mission.run()
-        finally:
-            if signals:
-                signals.restore()
-        result.signals = signals.received if signals else []
+        result = _run_with_operator(mission, link, console, quiet)
         result.recording_errors = close_all(recorders)  # before reading the log back
         closed.append(True)
         extra = {"timing": result.timing, "link_health": link.health()}
         if hasattr(target, "health"):
             extra["target_health"] = target.health()
         return result, trace, extra
+
+
+def _target_uri(stack, cfg, quiet: bool):
+    """(the target's URI, the simulated Turtlebot3's server or None): `target.source`, or a simulated
+    robot behind a rosbridge server on loopback, stopped when `stack` closes."""
+    if cfg.target.source:
+        return cfg.target.source, None
+    from gs_drivers.sim.turtlebot.server import start_rosbridge_sim
+
+    server = stack.enter_context(start_rosbridge_sim(cfg, port=0, drive="cmd_vel"))
+    if not quiet:
+        print(f"gs fly: simulated Turtlebot3 (rosbridge) on {server.url}")
+    return server.url, server
+
+
+def _mock_truth(mock, cfg, names):
+    """The simulated Crazyflies' true positions in the link's order, when every UAV is simulated."""
+    from groundstation.apps.hardware import simulated_names
+
+    if mock is None or len(simulated_names(cfg)) != len(cfg.uavs):
+        return None
+    order = [mock.names.index(n) for n in names]
+    return lambda: mock.true_positions()[order]
+
+
+def _run_with_operator(mission, link, console, quiet: bool):
+    """Run the mission with Ctrl-C/SIGTERM handled (on the main thread) and, if given, operator
+    commands read from `console`; the signals received are in the result."""
+    import threading
+
+    signals = Signals(mission, link) if threading.current_thread() is threading.main_thread() else None
+    if console is not None:
+        Console(mission, console)
+        if not quiet:
+            print(f"gs fly: {Console.HELP}", file=sys.stderr)
+    try:
+        result = mission.run()
+    finally:
+        if signals:
+            signals.restore()
+    result.signals = signals.received if signals else []
+    return result
