@@ -117,12 +117,7 @@ def evaluate(
     estimate_finite: bool | None,
 ) -> UavBench:
     """Apply the `bench:` thresholds (and, if enabled, the pre-flight checks) to one UAV."""
-    b = cfg.bench
     r = UavBench(name, uri)
-
-    def miss(key, value, limit, text):
-        r.misses.append(Miss(f"bench.{key}", value, limit, f"{name}: {text} (bench.{key})"))
-
     if connect_error is not None:
         r.misses.append(Miss("connect", connect_error, None, f"{name}: not connected: {connect_error}"))
         return r
@@ -130,8 +125,33 @@ def evaluate(
         why = (probe or {}).get("error") or "not measured"
         r.misses.append(Miss("probe", why, None, f"{name}: could not be measured: {why}"))
         return r
-    m = probe_metrics(probe)
-    r.metrics = m
+    r.metrics = probe_metrics(probe)
+    r.misses += _link_misses(name, r.metrics, cfg.bench)
+    facts = dict(facts or {})
+    var = facts.get("kalman_var_m2")
+    r.metrics.update(
+        {
+            "battery_v": facts.get("battery_v"),
+            "flow_deck": facts.get("flow_deck"),
+            "protocol_version": facts.get("protocol_version"),
+            "kalman_var_max_m2": float(np.max(var)) if var is not None else None,
+            "can_fly": facts.get("can_fly"),
+            "estimate_finite": estimate_finite,
+        }
+    )
+    if cfg.bench.preflight:
+        checks = preflight_checks(facts, cfg, cfg.uav_type(name))
+        r.checks = [{"name": c.name, "ok": c.ok, "detail": c.detail} for c in checks]
+        r.misses += _preflight_misses(name, checks, estimate_finite)
+    return r
+
+
+def _link_misses(name: str, m: dict, b) -> list[Miss]:
+    """The link, log and setpoint thresholds of `bench:` that the measured metrics `m` miss."""
+    misses = []
+
+    def miss(key, value, limit, text):
+        misses.append(Miss(f"bench.{key}", value, limit, f"{name}: {text} (bench.{key})"))
 
     def upper(key, value, limit, what, unit):
         if value is None or not value <= limit:
@@ -148,76 +168,44 @@ def evaluate(
     lower("min_echo_ratio", m["echo_ratio"], b.min_echo_ratio, "echo answered ratio (packet loss)")
     lower("min_log_rate_ratio", m["log_rate_ratio"], b.min_log_rate_ratio, "log rate achieved/requested")
     if not m["has_ctrltarget"]:
-        miss(
-            "min_setpoint_seen_ratio",
-            None,
-            b.min_setpoint_seen_ratio,
-            "no ctrltarget.roll in the log TOC: the setpoint round trip cannot be measured",
-        )
+        text = "no ctrltarget.roll in the log TOC: the setpoint round trip cannot be measured"
+        miss("min_setpoint_seen_ratio", None, b.min_setpoint_seen_ratio, text)
     else:
         upper("max_roundtrip_ms", m["roundtrip_ms_median"], b.max_roundtrip_ms, "setpoint round trip median", "ms")
         upper("max_roundtrip_p99_ms", m["roundtrip_ms_p99"], b.max_roundtrip_p99_ms, "setpoint round trip p99", "ms")
-        lower(
-            "min_setpoint_seen_ratio",
-            m["setpoint_seen_ratio"],
-            b.min_setpoint_seen_ratio,
-            "setpoints read back in ctrltarget",
-        )
+        seen = "setpoints read back in ctrltarget"
+        lower("min_setpoint_seen_ratio", m["setpoint_seen_ratio"], b.min_setpoint_seen_ratio, seen)
         if m["ctrltarget_mismatches"]:
-            r.misses.append(
-                Miss(
-                    "setpoint_value",
-                    m["ctrltarget_mismatches"],
-                    0,
-                    f"{name}: {m['ctrltarget_mismatches']} ctrltarget samples hold a value never sent "
-                    f"(the firmware replaced the setpoint: not ready to fly?)",
-                )
+            text = (
+                f"{name}: {m['ctrltarget_mismatches']} ctrltarget samples hold a value never sent "
+                f"(the firmware replaced the setpoint: not ready to fly?)"
             )
+            misses.append(Miss("setpoint_value", m["ctrltarget_mismatches"], 0, text))
     if m["max_thrust"] > 0 or m["flying_seen"] or m["aborted"]:
-        r.misses.append(
-            Miss(
-                "motors_off",
-                m["max_thrust"],
-                0.0,
-                f"{name}: motors not off during the bench (thrust {m['max_thrust']:g}, flying "
-                f"{m['flying_seen']}): {m['aborted'] or 'check the rig'}",
-            )
+        text = (
+            f"{name}: motors not off during the bench (thrust {m['max_thrust']:g}, flying "
+            f"{m['flying_seen']}): {m['aborted'] or 'check the rig'}"
         )
-    facts = dict(facts or {})
-    var = facts.get("kalman_var_m2")
-    r.metrics.update(
-        {
-            "battery_v": facts.get("battery_v"),
-            "flow_deck": facts.get("flow_deck"),
-            "protocol_version": facts.get("protocol_version"),
-            "kalman_var_max_m2": float(np.max(var)) if var is not None else None,
-            "can_fly": facts.get("can_fly"),
-            "estimate_finite": estimate_finite,
-        }
-    )
-    if cfg.bench.preflight:
-        checks = preflight_checks(facts, cfg, cfg.uav_type(name))
-        r.checks = [{"name": c.name, "ok": c.ok, "detail": c.detail} for c in checks]
-        for c in checks:
-            if not c.ok:
-                r.misses.append(
-                    Miss(
-                        f"preflight.{c.name}",
-                        c.detail,
-                        None,
-                        f"{name}: pre-flight check '{c.name}' failed: {c.detail} (bench.preflight)",
-                    )
-                )
-        if not estimate_finite:
-            r.misses.append(
-                Miss(
-                    "preflight.estimate finite",
-                    estimate_finite,
-                    True,
-                    f"{name}: pre-flight check 'estimate finite' failed: the state estimate is NaN (bench.preflight)",
-                )
-            )
-    return r
+        misses.append(Miss("motors_off", m["max_thrust"], 0.0, text))
+    return misses
+
+
+def _preflight_misses(name: str, checks, estimate_finite: bool | None) -> list[Miss]:
+    """The failed pre-flight checks (bench.preflight), and a NaN state estimate."""
+    misses = [
+        Miss(
+            f"preflight.{c.name}",
+            c.detail,
+            None,
+            f"{name}: pre-flight check '{c.name}' failed: {c.detail} (bench.preflight)",
+        )
+        for c in checks
+        if not c.ok
+    ]
+    if not estimate_finite:
+        text = f"{name}: pre-flight check 'estimate finite' failed: the state estimate is NaN (bench.preflight)"
+        misses.append(Miss("preflight.estimate finite", estimate_finite, True, text))
+    return misses
 
 
 # --- output ------------------------------------------------------------------------------------
