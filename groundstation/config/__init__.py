@@ -1,13 +1,28 @@
 """Configuration: YAML layered (default → scenario → file → --set), parsed once into frozen,
 validated objects; every bad key or value names the key, the value and the file it came from.
 
-Imports groundstation.core only. Everything else imports config through this package.
+schema.py declares the types (pydantic dataclasses), messages.py says pydantic's errors in our
+words, checks.py checks across keys, loading.py reads and layers the YAML. The package imports
+groundstation.core only, and yaml, pydantic, scipy. Everything else imports config through here.
 """
 
-from groundstation.config.schema import (  # noqa: F401
-    AUTO_A_UAVS_PER_M2,
-    CONFIG_VERSION,
+from groundstation.config.checks import AUTO_A_UAVS_PER_M2, auto_a_m2, ring_radius_m
+from groundstation.config.loading import (
     REPLACED_WHOLE,
+    apply_override,
+    build_config,
+    config_dir,
+    deep_merge,
+    generate_uavs,
+    load_config,
+    parse_override,
+    read_yaml,
+    scenario_names,
+    scenario_path,
+)
+from groundstation.config.messages import Origin
+from groundstation.config.schema import (
+    CONFIG_VERSION,
     BenchConfig,
     Config,
     ControllerConfig,
@@ -19,7 +34,6 @@ from groundstation.config.schema import (  # noqa: F401
     MissionConfig,
     MockConfig,
     MockEventConfig,
-    Origin,
     PreflightConfig,
     RadioConfig,
     RecordingConfig,
@@ -34,23 +48,48 @@ from groundstation.config.schema import (  # noqa: F401
     TargetSimServerConfig,
     UavConfig,
     UavTypeConfig,
-    apply_override,
-    auto_a_m2,
-    auto_or,
-    build_config,
-    config_dir,
-    deep_merge,
-    generate_uavs,
-    load_config,
-    nonneg,
-    parse_override,
-    positive,
-    probability,
-    read_yaml,
-    ring_radius_m,
-    scenario_names,
-    scenario_path,
-    vec2,
-    vec3,
-    xy_yaw,
 )
+
+__all__ = [
+    "AUTO_A_UAVS_PER_M2",
+    "CONFIG_VERSION",
+    "REPLACED_WHOLE",
+    "BenchConfig",
+    "Config",
+    "ControllerConfig",
+    "DetectionConfig",
+    "FailureConfig",
+    "FaultsConfig",
+    "FenceConfig",
+    "MetricsConfig",
+    "MissionConfig",
+    "MockConfig",
+    "MockEventConfig",
+    "Origin",
+    "PreflightConfig",
+    "RadioConfig",
+    "RecordingConfig",
+    "ReplayConfig",
+    "SafetyConfig",
+    "SchedulerConfig",
+    "SimConfig",
+    "SwarmConfig",
+    "TargetConfig",
+    "TargetEstimatorConfig",
+    "TargetSimEventConfig",
+    "TargetSimServerConfig",
+    "UavConfig",
+    "UavTypeConfig",
+    "apply_override",
+    "auto_a_m2",
+    "build_config",
+    "config_dir",
+    "deep_merge",
+    "generate_uavs",
+    "load_config",
+    "parse_override",
+    "read_yaml",
+    "ring_radius_m",
+    "scenario_names",
+    "scenario_path",
+]
