@@ -50,6 +50,7 @@ import socket
 import struct
 import threading
 import time
+import typing
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -90,7 +91,7 @@ VBAT_NOISE_V = 0.004
 STREAMED_IN = {(crtp.PORT_GENERIC, 0), (crtp.PORT_COMMANDER, 0), (crtp.PORT_LINK, crtp.CH_LINK_ECHO)}
 STREAMED_OUT = {(crtp.PORT_LOG, crtp.CH_LOG_DATA), (crtp.PORT_LINK, crtp.CH_LINK_ECHO)}
 FAULT_KEYS = tuple(f.name for f in dataclasses.fields(FaultsConfig))
-BOOL_FAULTS = frozenset(f.name for f in dataclasses.fields(FaultsConfig) if f.type in (bool, "bool"))
+BOOL_FAULTS = frozenset(k for k, tp in typing.get_type_hints(FaultsConfig).items() if tp is bool)
 NO_FAULTS = FaultsConfig(**{k: (False if k in BOOL_FAULTS else 0.0) for k in FAULT_KEYS})
 LINK_SOURCE_REPLY = crtp.LINK_SOURCE_MAGIC.ljust(crtp.MAX_PAYLOAD, b"\0")
 
