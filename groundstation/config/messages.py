@@ -90,7 +90,8 @@ class _Where:
         self.rank: list[tuple] = []
         self.path, self.section, self.meta = "", None, []
         tp = root
-        for key in self.loc:
+        bad_key = self.loc[-1:] == ("[key]",)  # (..., mapping, key, "[key]"): said at the mapping
+        for key in self.loc[:-2] if bad_key else self.loc:
             tp, data = self._step(tp, data, key)
         self.tp, self.meta = _strip(tp, self.meta)
         if kind in _LAST:
@@ -118,12 +119,12 @@ class _Where:
             self.meta = []
             item = data[key] if isinstance(data, (list, tuple)) and key < len(data) else None
             return args[0], item
-        if origin in (Mapping, dict) and key != "[key]":
+        if origin in (Mapping, dict):
             self.rank.append((1, list(data).index(key) if isinstance(data, Mapping) and key in data else 0))
             self.path = f"{self.path}.{key}" if self.path else str(key)
             self.meta = []
             return args[1], sub
-        self.rank.append((1, 0))  # a mapping's key, a union's member: nothing below to order
+        self.rank.append((1, 0))  # a union's member: nothing below to order
         return Any, None
 
 

@@ -84,6 +84,10 @@ def test_a_python_field_name_is_not_a_yaml_key(tmp_path, key):
         ("mock.uavs={cf1: {faults: {latency_ms: -3, zz: 1}}}", "mock.uavs.cf1.faults.latency_ms: -3 must be >= 0"),
         ("mock.uavs={cf1: {faults: {zz: 1, latency_ms: -3}}}", "unknown key mock.uavs.cf1.faults.zz (valid keys"),
         ("mock.events=[{t_s: 1, uav: null, fault: loss, value: 2}]", "mock.events[0].value: 2 must be between 0 and 1"),
+        (
+            "uav_types={1: {battery_warn_v: 3.6, battery_critical_v: 3.3}}",
+            "uav_types: 1 is not a valid key: must be a string",
+        ),
     ],
 )
 def test_pydantic_errors_are_said_in_one_line_naming_key_value_and_the_first_bad_one(override, message):
