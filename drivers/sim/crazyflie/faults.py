@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import typing
 from collections.abc import Sequence
 
 import numpy as np
@@ -25,7 +26,7 @@ from gs_drivers.sim.crazyflie.transport import UdpTransport
 log = logging.getLogger(__name__)
 
 FAULT_KEYS = tuple(f.name for f in dataclasses.fields(FaultsConfig))
-BOOL_FAULTS = frozenset(f.name for f in dataclasses.fields(FaultsConfig) if f.type in (bool, "bool"))
+BOOL_FAULTS = frozenset(k for k, tp in typing.get_type_hints(FaultsConfig).items() if tp is bool)
 NO_FAULTS = FaultsConfig(**{k: (False if k in BOOL_FAULTS else 0.0) for k in FAULT_KEYS})
 
 
