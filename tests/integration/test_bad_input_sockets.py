@@ -70,6 +70,8 @@ def _echo(sock) -> bool:
 def test_random_and_truncated_crtp_packets_never_stop_the_simulated_crazyflie(cf_mock, packet):
     mock, sock = cf_mock
     sock.send(packet)
+    assert _echo(sock), packet  # it still answers, after every packet
+    assert mock.server._thread.is_alive()
 
 
 def test_after_a_flood_of_garbage_the_simulated_crazyflie_counts_it_and_still_serves_real_cflib(cf_mock):
@@ -184,8 +186,8 @@ def test_random_wrongly_typed_nan_and_huge_rosbridge_frames_are_counted_drops_an
         assert dropped >= 40, h["drops"]  # most bad frames are counted by reason
         assert {"bad_json", "bad_msg", "not_finite"} <= set(h["drops"]), h["drops"]
         assert h["connected"]
-        n0 = h["accepted"] if "accepted" in h else h["messages"]
         assert wait_until(lambda: client.health()["messages"] > h["messages"] + 10, 5.0)  # still flowing
+        assert wait_until(lambda: client.health()["accepted"] > h["accepted"] + 10, 5.0)  # as odometry it takes
     finally:
         client.close()
         bridge.stop()

@@ -13,13 +13,15 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, example, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from groundstation.apps.cli import build_parser, main
 from groundstation.config import Config, config_dir, load_config, read_yaml, ring_radius_m
+from groundstation.core.controller import ControlParams, control
 from groundstation.core.errors import ConfigError, RecordingError
 from groundstation.record.mcap_log import open_recorder, read_log
 from groundstation.record.synthetic import names_for, synthetic_records
@@ -128,32 +130,84 @@ def test_a_yaml_merge_key_may_still_be_overridden_explicitly():
     assert cfg.controller.k1 == 3.0
 
 
+def _loads_only_if_empty_else_refused_by_name(data: bytes) -> None:
+    """A config file of random content: an empty YAML document (nothing, blanks, a comment) loads
+    the defaults; anything else is a ConfigError naming the file and, for a mapping, its bad key."""
+    try:
+        doc = yaml.safe_load(data.decode())
+    except (UnicodeDecodeError, yaml.YAMLError):
+        doc = data  # unreadable: refused as such
+    if isinstance(doc, dict):
+        assume(not set(doc) <= set(DEFAULT))  # a real config, not random input
+        assume(_sortable(doc))  # unknown keys of mixed types: a product bug, see the xfail test below
+    with tempfile.TemporaryDirectory() as d:
+        f = Path(d) / "user.yaml"
+        f.write_bytes(data)
+        if doc is None:
+            assert load_config(file=f).to_dict() == load_config().to_dict()
+            return
+        with pytest.raises(ConfigError) as e:
+            load_config(file=f)
+    assert "user.yaml" in str(e.value), e.value
+    if isinstance(doc, dict):
+        message = str(e.value).replace(str(f), "")  # the key, not a digit of the temporary folder
+        assert any(str(k) in message for k in doc), e.value
+
+
+def _sortable(doc: dict) -> bool:
+    try:
+        sorted(doc)
+    except TypeError:
+        return False
+    return True
+
+
 @FAST
 @given(st.text(max_size=200))
+@example("")
+@example("# only a comment\n")
+@example("{a: 1, b: 2}")
+@example("{7: 1, 8: 2}")
+@example("- 1\n- 2\n")
+@example("version: 1\nversion: 1\n")
 def test_random_text_as_a_config_file_loads_or_is_refused_with_a_config_error(text):
-    try:
-        load_text(text)
-    except ConfigError:
-        pass
+    _loads_only_if_empty_else_refused_by_name(text.encode())
 
 
 @FAST
 @given(st.binary(max_size=100))
+@example(b"\xff\xfe")
+@example(b"\x00: 1")
 def test_random_bytes_as_a_config_file_are_refused_with_a_config_error(data):
-    with tempfile.TemporaryDirectory() as d:
-        f = Path(d) / "user.yaml"
-        f.write_bytes(data)
-        try:
-            load_config(file=f)
-        except ConfigError:
-            pass
+    _loads_only_if_empty_else_refused_by_name(data)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=TypeError,
+    reason="product bug: config schema _build sorts the unknown keys, so two of different types "
+    "(a string and a number) raise TypeError instead of a ConfigError naming one",
+)
+def test_unknown_keys_of_mixed_types_are_refused_naming_one_of_them():
+    with pytest.raises(ConfigError) as e:
+        load_text("version: 1\nzz: 1\n7: 2\n")
+    assert "unknown key zz" in str(e.value) or "unknown key 7" in str(e.value)
 
 
 @pytest.mark.parametrize("n", [2, 3, 4, 5, 8])
 def test_the_ring_radius_is_the_papers_equilibrium_spacing(n):
-    # config/default.yaml: spacing 0.84 m for 2 UAVs, 0.88 for 3, 0.80 for 4, 0.72 for 5, 0.54 for 8.
-    spacing = {2: 0.84, 3: 0.88, 4: 0.80, 5: 0.72, 8: 0.54}[n]
-    assert 2 * ring_radius_m(n, 1.0, 1.0, 1.0) * math.sin(math.pi / n) == pytest.approx(spacing, abs=0.005)
+    # The paper's law itself (core.controller.control, k1 = k2 = a = 1, every pair) is at rest on a
+    # regular ring of that radius, and only there: 1 % wider pulls every UAV in, 1 % narrower pushes out.
+    def radial_u_m_s2(r):
+        ang = 2 * np.pi * np.arange(n) / n
+        pos = np.stack([r * np.cos(ang), r * np.sin(ang), np.full(n, 0.5)], axis=1)
+        zero = np.zeros(3)
+        u = control(pos, np.zeros_like(pos), np.ones(n, bool), zero, zero, zero, ControlParams(1.0, 1.0, 1.5, 1.0))
+        return np.sum(u.u_m_s2[:, :2] * pos[:, :2], axis=1) / r
+
+    r = ring_radius_m(n, 1.0, 1.0, 1.0)
+    assert np.allclose(radial_u_m_s2(r), 0.0, atol=1e-9)
+    assert np.all(radial_u_m_s2(1.01 * r) < 0) and np.all(radial_u_m_s2(0.99 * r) > 0)
 
 
 @FAST
