@@ -141,11 +141,11 @@ def test_gs_sim_writes_a_log_that_replays_to_its_summary(tmp_path):
     from groundstation.apps.cli import main
 
     out = tmp_path / "run"
-    assert main(["sim", "--scenario", "matlab-s2", "--out", str(out), "--quiet"]) in (0, 1)
-    if not (out / "log.mcap").exists():
-        pytest.skip("gs sim does not write log.mcap yet (recorder not wired into the CLI)")
+    assert main(["sim", "--scenario", "matlab-s2", "--out", str(out), "--quiet"]) == 0  # completed, no collision
+    assert (out / "log.mcap").is_file()
     want = json.loads((out / "summary.json").read_text())
-    got = run_replay(out / "log.mcap", tmp_path / "replay", figures=False)
+    replayed = run_replay(out / "log.mcap", tmp_path / "replay", figures=False)
+    assert replayed["replay"]["complete"] and replayed["replay"]["ticks"] == want["ticks"]
     got = json.loads((tmp_path / "replay" / "summary.json").read_text())
     metric_keys = [k for k in got if k in want and k not in ("replay", "scenario")]
     assert len(metric_keys) > 10
