@@ -6,8 +6,10 @@ Everything talks to 127.0.0.1 on free ports; every wait has a deadline.
 from __future__ import annotations
 
 import dataclasses
+import json
 import socket
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -162,6 +164,37 @@ def test_param_writes_are_echoed_and_reset_estimation_uses_the_initial_position(
         cf.param.set_value("deck.bcFlow2", "0")  # read-only in the TOC, as on a real Crazyflie
 
 
+QUATCOMPRESS = Path("/work/shared/reference/firmware/quatcompress.json")  # firmware golden data (its README)
+
+
+def _quatcompress_bound(data: dict) -> float:
+    """The largest error (any element, q or -q) of the firmware's own quatcompress -> quatdecompress
+    over its golden records: 1.37e-3 (the all-equal edge case), one 9-bit step is 1.38e-3."""
+    worst = 0.0
+    for r in data["records"] + data["edge_cases"]:
+        q, d = np.array(r["q_xyzw"], float), np.array(r["decompressed_xyzw"], float)
+        worst = max(worst, min(np.abs(d - q).max(), np.abs(d + q).max()))
+    return worst
+
+
+def test_a_full_state_quaternion_arrives_within_the_firmwares_quatcompress_bound(make_mock, raw_cfs):
+    if not QUATCOMPRESS.is_file():
+        pytest.skip(f"firmware golden data {QUATCOMPRESS} is absent: no quatcompress bound to check against")
+    data = json.loads(QUATCOMPRESS.read_text())
+    bound = _quatcompress_bound(data)
+    _, mock = make_mock(1)
+    cf = raw_cfs(mock.uris["cf1"])
+    sent_xyzw = [(0.0, 0.0, 0.3827, 0.9239)] + [tuple(r["q_xyzw"]) for r in data["records"][:5]]
+    for k, q in enumerate(sent_xyzw):
+        x_m = 0.01 * (k + 1)  # tells this setpoint from the previous one
+        cf.commander.send_full_state_setpoint([x_m, 0.0, 0.5], [0.0] * 3, [0.0] * 3, list(q), 0.0, 0.0, 0.0)
+        got = lambda: (sp := _last(mock, "cf1", crtp.FullStateSetpoint)()) and sp.pos_m[0] == pytest.approx(x_m) and sp
+        assert wait_until(got, 2.0)
+        sent = np.array(q) / np.linalg.norm(q)  # cflib normalises before compressing
+        rx = np.array(got().quat_xyzw)
+        assert min(np.abs(rx - sent).max(), np.abs(rx + sent).max()) <= bound, (q, rx)  # q or -q: one rotation
+
+
 def test_every_setpoint_type_is_decoded_as_the_firmware_would(make_mock, raw_cfs):
     _, mock = make_mock(1)
     cf = raw_cfs(mock.uris["cf1"])
@@ -179,7 +212,7 @@ def test_every_setpoint_type_is_decoded_as_the_firmware_would(make_mock, raw_cfs
     assert sp.pos_m == pytest.approx((0.123, -0.5, 0.75))  # cflib truncates to mm
     assert sp.vel_m_s == pytest.approx((0.2, -0.1, 0.05), abs=1e-3)
     assert sp.acc_m_s2 == pytest.approx((0.5, 0.0, -0.25))
-    assert sp.quat_xyzw == pytest.approx((0.0, 0.0, 0.3833, 0.9236), abs=2e-3)
+    assert sp.quat_xyzw == pytest.approx((0.0, 0.0, 0.3827, 0.9239), abs=np.sqrt(0.5) / 511)  # one 9-bit step
     assert sp.rates_rad_s == pytest.approx((0.0, 0.0, 0.5))  # "0.5 deg/s" arrives as 0.5 rad/s
 
     c.send_velocity_world_setpoint(0.1, 0.2, -0.1, 10.0)
