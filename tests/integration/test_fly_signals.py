@@ -116,4 +116,7 @@ def test_a_sigkilled_gs_fly_leaves_a_log_that_reads_up_to_its_last_flush(tmp_pat
     track = arrays.phase == "track"
     assert track.sum() >= 20  # at least ~1 s of the 2.5 s of tracking survived the kill
     assert arrays.t_s[-1] - arrays.t_s[np.flatnonzero(track)[0]] >= 1.0
+    # t_s is the child's time.monotonic(), the same clock as killed_at: nothing after the kill, and at most
+    # recording.flush_interval_s (1 s) lost. Today 0.56 s; the bound (3 s) only breaks if flushing stops.
+    assert 0 < killed_at - arrays.t_s[-1] < 3.0
     assert not (tmp_path / "summary.json").exists()
