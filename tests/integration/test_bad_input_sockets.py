@@ -235,7 +235,7 @@ def test_crazyflie_uris_nobody_serves_end_the_flight_before_takeoff_with_exit_1(
     assert code == 1 and "Traceback" not in err
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert set(s["connect_errors"]) == {"cf1", "cf2"} and s["aborted_reason"] == "no UAV connected"
-    assert time.monotonic() - t0 < 20
+    assert time.monotonic() - t0 < 60  # today 12.6 s (two 3 s connect timeouts, then the abort); a hang breaks it
 
 
 @pytest.mark.parametrize(

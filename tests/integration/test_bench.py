@@ -67,6 +67,7 @@ def test_the_bench_passes_on_a_clean_mock_and_writes_every_measure(tmp_path):
     assert report["passed"] and report["failures"] == []
     for name in ("cf1", "cf2"):
         m = report["uavs"][name]["metrics"]
+        # today: latency median 0.7-0.9 ms, round trip 4.1-4.7 ms (bounds 11x and 5x)
         assert m["latency_ms_median"] < 10 and m["echo_ratio"] >= 0.9
         assert m["roundtrip_ms_median"] < 25 and m["setpoint_seen_ratio"] >= 0.9
         assert m["ctrltarget_mismatches"] == 0 and m["log_rate_ratio"] >= 0.9

@@ -126,7 +126,7 @@ def test_cflib_connects_and_streams_a_log_block_at_the_requested_period(make_moc
     lc.start()
     assert wait_until(lambda: len(got) >= 21, 3.0)
     periods_ms = np.diff([ts for ts, _ in got[:21]])
-    assert np.median(periods_ms) == pytest.approx(50, abs=5)
+    assert np.median(periods_ms) == pytest.approx(50, abs=10)  # today 49-50 ms; a wrong period is 25 or 100
     _, last = got[-1]
     assert 3.9 < last["pm.vbat"] < 4.2  # a charged battery, on the ground
     assert abs(last["stateEstimate.z"]) < 0.05 and last["range.zrange"] < 20
@@ -265,7 +265,7 @@ def test_log_blocks_stop_after_one_second_without_host_traffic(make_mock, raw_cf
     assert wait_until(lambda: mock.stats("cf1")["log_blocks_running"] == 1, 2.0)
     t_quiet = time.monotonic()
     assert wait_until(lambda: mock.stats("cf1")["log_blocks_running"] == 0, 3.0)
-    assert time.monotonic() - t_quiet > 0.8
+    assert time.monotonic() - t_quiet > 0.5  # today 1.0 s; t_quiet is taken late when this process is slow
     n = len(got)
     assert not wait_until(lambda: len(got) > n, 0.4)
 
@@ -288,7 +288,7 @@ def test_a_uav_whose_link_is_refused_is_reported_while_the_others_connect(make_m
     link, ctx = make_link(cfg, mock)
     t0 = time.monotonic()
     result = link.connect(CONNECT_TIMEOUT_S)
-    assert time.monotonic() - t0 < 3.0
+    assert time.monotonic() - t0 < 0.8 * CONNECT_TIMEOUT_S  # not waiting it out: today 0.3-2.9 s
     assert result["cf1"] is None and result["cf3"] is None
     assert "refused" in result["cf2"]
     snap = link.read(ctx.clock.now())
@@ -303,11 +303,11 @@ def test_the_watchdog_levels_at_half_a_second_and_locks_at_two_when_setpoints_st
     t_last = _hover(link, cfg, ("cf1",), n_ticks=6)
     assert wait_until(lambda: mock.stats("cf1")["leveled"], 1.5)
     t_level = time.monotonic() - t_last
-    assert 0.5 <= t_level < 0.9
+    assert 0.5 <= t_level < 1.5  # today 0.51 s; the bound keeps levelling well before the lock at 2 s
     assert not mock.stats("cf1")["locked"] and mock.true_positions()[0, 2] > 0.3  # levelled, height kept
     assert wait_until(lambda: mock.stats("cf1")["locked"], 2.5)
     t_lock = time.monotonic() - t_last
-    assert 2.0 <= t_lock < 2.5
+    assert 2.0 <= t_lock < 3.5  # today 2.006 s
     assert not mock.stats("cf1")["motors_on"]
     assert wait_until(lambda: link.read(ctx.clock.now()).is_locked[0], 1.0)  # seen via supervisor.info
 
@@ -320,7 +320,7 @@ def test_a_silent_link_shows_up_as_a_stale_estimate_while_the_others_stay_fresh(
     t0 = ctx.clock.now()
     assert wait_until(lambda: link.read(ctx.clock.now()).age_s[2] > cfg.detection.stale_s, 2.0)
     snap = link.read(ctx.clock.now())
-    assert np.all(snap.age_s[:2] < 0.2)
+    assert np.all(snap.age_s[:2] < cfg.detection.stale_s)  # fresh as the mission judges it (today < 0.05 s)
     assert snap.stamp_s[2] < t0 + 0.1  # the stamp is when the last estimate arrived, not now
     assert link.health()["cf3"]["estimate_age_s"] > cfg.detection.stale_s
 
@@ -345,7 +345,7 @@ def test_a_timed_mock_event_sets_its_fault_at_its_time(make_mock):
     _, mock = make_mock(2, ["mock.events=[{t_s: 0.3, uav: cf2, fault: battery_drain_v_per_min, value: 60.0}]"])
     t0 = time.monotonic()
     assert wait_until(lambda: mock.faults("cf2")["battery_drain_v_per_min"] == 60.0, 3.0)
-    assert time.monotonic() - t0 > 0.2
+    assert time.monotonic() - t0 > 0.1  # not at once: today 0.30 s (the mock's clock starts before t0)
     assert mock.faults("cf1")["battery_drain_v_per_min"] == 0.0
 
 

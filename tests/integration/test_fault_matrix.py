@@ -349,7 +349,7 @@ def test_a_uav_whose_motors_fail_during_takeoff_is_failed_and_the_others_track(t
     assert f["reason"] == ev.message and f["t_detected_s"] == pytest.approx(t_detected)  # the summary has it
     assert f["t_detected_s"] < 0  # before tracking began: during the takeoff
     detect = ev.t_s - fault_t[0]
-    assert 0 < detect <= 3.0  # at the latest when the takeoff ends (takeoff_duration_s 2.5 s)
+    assert 0 < detect <= 3.0  # at the latest when the takeoff ends (takeoff_duration_s 2.5 s); today 0.35 s
     assert r.s["final_modes"] == {"cf1": "landed", "cf2": "landed", "cf3": "failed"}
     assert r.s["active_final"] == ["cf1", "cf2"] and r.code == 0
     add_row(

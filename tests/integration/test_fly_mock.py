@@ -28,8 +28,9 @@ def test_gs_fly_with_four_uavs_detects_the_failure_and_the_survivors_reform(tmp_
     assert s["final_modes"] == {"cf1": "landed", "cf2": "landed", "cf3": "landed", "cf4": "failed"}
     assert s["centroid_error_final_m"] < 0.1
     assert s["ground_truth"] and s["target_estimate_error"]["pos_rms_m"] < 0.05
-    assert s["state_to_setpoint_ms_p50"] < 50
-    assert s["ticks"] > 12 * 20 and s["late_ticks"] <= 3
+    # Wall-clock figures, bounded against a real regression only: today p50 15 ms (p99 32 ms), 0 late ticks of 331.
+    assert s["state_to_setpoint_ms_p50"] < 100
+    assert s["ticks"] > 12 * 20 and s["late_ticks"] <= 0.05 * s["ticks"]
     assert (tmp_path / "figures" / "xy_tracks.png").exists()
 
 

@@ -74,7 +74,7 @@ def test_a_stop_signal_during_tracking_lands_every_uav_and_closes_the_log(tmp_pa
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["signals"] == [signal.Signals(sig).name]
     assert s["final_modes"] == {"cf1": "landed", "cf2": "landed", "cf3": "landed"}
-    assert s["duration_s"] < 10
+    assert s["duration_s"] < 10  # tracking stopped at the signal (1 s in), not the 30 s asked: today 1.05 s
     arrays, _, meta = read_log(tmp_path / "log.mcap")
     assert arrays.phase[-1] == "land" and len(arrays.t_s) == s["ticks"]
     assert any(e.kind == "operator" for e in arrays.events)

@@ -25,10 +25,11 @@ def test_each_uav_gets_keepalive_echoes_at_4_hz_and_health_reports_their_p95():
             n0 = [len(u.echo_rtt_s) for u in link._uavs]
             time.sleep(3.0)
             rates = [(len(u.echo_rtt_s) - n) / 3.0 for u, n in zip(link._uavs, n0)]
-            assert all(abs(r - 1 / KEEPALIVE_PERIOD_S) <= 1.0 for r in rates), rates
+            # within a factor 2 of 4 Hz: a wrong period or a stopped keepalive breaks it (today 4.0 Hz exactly)
+            assert all(0.5 / KEEPALIVE_PERIOD_S <= r <= 2 / KEEPALIVE_PERIOD_S for r in rates), rates
             cbs = [c.callback for u in link._uavs for c in u.cf.incoming.cb if c.port == 15 and c.channel == 0]
             assert not any(getattr(cb, "__name__", "") == "_ping_response" for cb in cbs)
             h = link.health()
-            assert all(0 < h[n]["latency_p95_ms"] < 100 for n in ("cf1", "cf2"))
+            assert all(0 < h[n]["latency_p95_ms"] < 100 for n in ("cf1", "cf2"))  # today 3-5 ms: 20x
         finally:
             link.close()

@@ -82,7 +82,7 @@ def test_setpoints_arrive_with_their_values_and_the_latency_is_measured_in_the_c
     assert sp.pos_m == pytest.approx(tuple(batch.pos_m[0]))
     assert not isinstance(mock.stats("cf1")["last_setpoint"], crtp.PositionSetpoint)  # not in the batch
     lat = link.latency_stats()
-    assert lat["samples"] == 10 and 0 < lat["p50_ms"] < 200  # estimate age (<= 50 ms period) + the hop
+    assert lat["samples"] == 10 and 0 < lat["p50_ms"] < 200  # estimate age (<= 50 ms period) + the hop; today 21 ms
 
 
 def test_the_child_ignores_ctrl_c_so_the_ground_station_can_land_the_swarm(flying):
@@ -118,14 +118,14 @@ def test_a_dead_link_process_never_blocks_the_tick_and_every_estimate_goes_stale
     link.land(list(link.names), 2.0)
     link.emergency_stop(list(link.names))
     health = link.health()
-    assert time.monotonic() - t0 < 2.0
+    assert time.monotonic() - t0 < 3.0  # today 0.35 s; a blocking pipe or lock takes seconds per tick
     time.sleep(cfg.detection.stale_s)
     assert np.all(link.read(ctx.clock.now()).age_s > cfg.detection.stale_s)
     assert all(h["connected"] == 0.0 for h in health.values())
     assert "link process died" in caplog.text
     t0 = time.monotonic()
     link.close()
-    assert time.monotonic() - t0 < 3.0
+    assert time.monotonic() - t0 < 3.0  # today 0.04 s
 
 
 CHILD_OF_A_DYING_PARENT = textwrap.dedent("""

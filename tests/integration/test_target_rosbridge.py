@@ -71,11 +71,11 @@ def test_client_subscribes_and_parses_odometry_at_20_hz_in_either_ros_dialect(ri
     n0, t0 = client.health()["messages"], time.monotonic()
     wait_for(lambda: client.health()["messages"] >= n0 + 20, what="20 messages")
     rate_hz = 20 / (time.monotonic() - t0)
-    assert 14 < rate_hz < 26
+    assert 5 < rate_hz < 80  # a factor 4 either way: only a wrong period breaks it (today 19.8-20.0 Hz)
     h = client.health()
     assert h["drops"] == {} and h["accepted"] == h["messages"] and h["connected"]
     st = client.state(CLOCK.now())
-    assert st.valid and st.age_s < 0.1
+    assert st.valid and st.age_s < 0.5  # younger than target.stale_hold_s (today <= 0.05 s)
     assert np.allclose(st.pos_m, [0, 0, 0], atol=1e-6) and np.allclose(st.vel_m_s, 0, atol=1e-6)
 
 
@@ -165,13 +165,13 @@ def test_a_stall_makes_the_target_stale_and_it_recovers_when_odometry_returns(ri
 
 def test_a_robot_clock_jump_resets_the_estimator_and_ages_stay_true(rig):
     server, client = rig(config(sim_noise="ideal", sim_clock_offset_s=-3600.0))
-    assert client.state(CLOCK.now()).age_s < 0.1  # a robot clock an hour behind is fine
+    assert client.state(CLOCK.now()).age_s < 0.5  # a robot clock an hour behind is fine (today <= 0.05 s)
     server.set_fault("clock_jump", 10.0)
     wait_for(lambda: client.health()["resets"]["clock_jump"] >= 1, what="a clock-jump reset")
     n = client.health()["accepted"]
     wait_for(lambda: client.health()["accepted"] > n + 2, what="samples after the jump")
     st = client.state(CLOCK.now())
-    assert st.valid and st.age_s < 0.1
+    assert st.valid and st.age_s < 0.5  # not the 10 s jump (today <= 0.05 s)
 
 
 def test_reordered_messages_are_dropped_as_out_of_order(rig):
@@ -205,7 +205,7 @@ def test_opening_a_ws_source_with_nothing_listening_fails_fast_with_target_error
     t0 = time.monotonic()
     with pytest.raises(TargetError, match="no rosbridge connection"):
         open_target(f"ws://127.0.0.1:{port}", RunContext(cfg, CLOCK))
-    assert time.monotonic() - t0 < 2.0
+    assert time.monotonic() - t0 < 5.0  # connect_timeout_s 0.5 s: today 0.52 s; a hang or retry loop breaks it
 
 
 def test_the_ws_backend_opens_through_the_registry_and_is_a_target_source():

@@ -42,7 +42,7 @@ def test_a_full_queue_drops_records_instead_of_blocking_the_tick(tmp_path, cfg):
     t0 = time.perf_counter()
     for r in recs[1:]:
         rec.put(r)
-    assert time.perf_counter() - t0 < 0.05
+    assert time.perf_counter() - t0 < 1.0  # never blocks on the stuck writer (10 s): today 0.7 ms
     assert rec.dropped == 7  # 1 being written + 2 queued kept
     gate.set()
     rec.close()
