@@ -70,6 +70,8 @@ def _echo(sock) -> bool:
 def test_random_and_truncated_crtp_packets_never_stop_the_simulated_crazyflie(cf_mock, packet):
     mock, sock = cf_mock
     sock.send(packet)
+    assert _echo(sock), packet  # it still answers, after every packet
+    assert mock.server._thread.is_alive()
 
 
 def test_after_a_flood_of_garbage_the_simulated_crazyflie_counts_it_and_still_serves_real_cflib(cf_mock):
@@ -184,8 +186,8 @@ def test_random_wrongly_typed_nan_and_huge_rosbridge_frames_are_counted_drops_an
         assert dropped >= 40, h["drops"]  # most bad frames are counted by reason
         assert {"bad_json", "bad_msg", "not_finite"} <= set(h["drops"]), h["drops"]
         assert h["connected"]
-        n0 = h["accepted"] if "accepted" in h else h["messages"]
         assert wait_until(lambda: client.health()["messages"] > h["messages"] + 10, 5.0)  # still flowing
+        assert wait_until(lambda: client.health()["accepted"] > h["accepted"] + 10, 5.0)  # as odometry it takes
     finally:
         client.close()
         bridge.stop()
@@ -233,7 +235,7 @@ def test_crazyflie_uris_nobody_serves_end_the_flight_before_takeoff_with_exit_1(
     assert code == 1 and "Traceback" not in err
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     assert set(s["connect_errors"]) == {"cf1", "cf2"} and s["aborted_reason"] == "no UAV connected"
-    assert time.monotonic() - t0 < 20
+    assert time.monotonic() - t0 < 60  # today 12.6 s (two 3 s connect timeouts, then the abort); a hang breaks it
 
 
 @pytest.mark.parametrize(

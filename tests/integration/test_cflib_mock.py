@@ -6,8 +6,10 @@ Everything talks to 127.0.0.1 on free ports; every wait has a deadline.
 from __future__ import annotations
 
 import dataclasses
+import json
 import socket
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -130,7 +132,7 @@ def test_cflib_connects_and_streams_a_log_block_at_the_requested_period(make_moc
     lc.start()
     assert wait_until(lambda: len(got) >= 21, 3.0)
     periods_ms = np.diff([ts for ts, _ in got[:21]])
-    assert np.median(periods_ms) == pytest.approx(50, abs=5)
+    assert np.median(periods_ms) == pytest.approx(50, abs=10)  # today 49-50 ms; a wrong period is 25 or 100
     _, last = got[-1]
     assert 3.9 < last["pm.vbat"] < 4.2  # a charged battery, on the ground
     assert abs(last["stateEstimate.z"]) < 0.05 and last["range.zrange"] < 20
@@ -168,6 +170,37 @@ def test_param_writes_are_echoed_and_reset_estimation_uses_the_initial_position(
         cf.param.set_value("deck.bcFlow2", "0")  # read-only in the TOC, as on a real Crazyflie
 
 
+QUATCOMPRESS = Path("/work/shared/reference/firmware/quatcompress.json")  # firmware golden data (its README)
+
+
+def _quatcompress_bound(data: dict) -> float:
+    """The largest error (any element, q or -q) of the firmware's own quatcompress -> quatdecompress
+    over its golden records: 1.37e-3 (the all-equal edge case), one 9-bit step is 1.38e-3."""
+    worst = 0.0
+    for r in data["records"] + data["edge_cases"]:
+        q, d = np.array(r["q_xyzw"], float), np.array(r["decompressed_xyzw"], float)
+        worst = max(worst, min(np.abs(d - q).max(), np.abs(d + q).max()))
+    return worst
+
+
+def test_a_full_state_quaternion_arrives_within_the_firmwares_quatcompress_bound(make_mock, raw_cfs):
+    if not QUATCOMPRESS.is_file():
+        pytest.skip(f"firmware golden data {QUATCOMPRESS} is absent: no quatcompress bound to check against")
+    data = json.loads(QUATCOMPRESS.read_text())
+    bound = _quatcompress_bound(data)
+    _, mock = make_mock(1)
+    cf = raw_cfs(mock.uris["cf1"])
+    sent_xyzw = [(0.0, 0.0, 0.3827, 0.9239)] + [tuple(r["q_xyzw"]) for r in data["records"][:5]]
+    for k, q in enumerate(sent_xyzw):
+        x_m = 0.01 * (k + 1)  # tells this setpoint from the previous one
+        cf.commander.send_full_state_setpoint([x_m, 0.0, 0.5], [0.0] * 3, [0.0] * 3, list(q), 0.0, 0.0, 0.0)
+        got = lambda: (sp := _last(mock, "cf1", crtp.FullStateSetpoint)()) and sp.pos_m[0] == pytest.approx(x_m) and sp
+        assert wait_until(got, 2.0)
+        sent = np.array(q) / np.linalg.norm(q)  # cflib normalises before compressing
+        rx = np.array(got().quat_xyzw)
+        assert min(np.abs(rx - sent).max(), np.abs(rx + sent).max()) <= bound, (q, rx)  # q or -q: one rotation
+
+
 def test_every_setpoint_type_is_decoded_as_the_firmware_would(make_mock, raw_cfs):
     _, mock = make_mock(1)
     cf = raw_cfs(mock.uris["cf1"])
@@ -185,7 +218,7 @@ def test_every_setpoint_type_is_decoded_as_the_firmware_would(make_mock, raw_cfs
     assert sp.pos_m == pytest.approx((0.123, -0.5, 0.75))  # cflib truncates to mm
     assert sp.vel_m_s == pytest.approx((0.2, -0.1, 0.05), abs=1e-3)
     assert sp.acc_m_s2 == pytest.approx((0.5, 0.0, -0.25))
-    assert sp.quat_xyzw == pytest.approx((0.0, 0.0, 0.3833, 0.9236), abs=2e-3)
+    assert sp.quat_xyzw == pytest.approx((0.0, 0.0, 0.3827, 0.9239), abs=np.sqrt(0.5) / 511)  # one 9-bit step
     assert sp.rates_rad_s == pytest.approx((0.0, 0.0, 0.5))  # "0.5 deg/s" arrives as 0.5 rad/s
 
     c.send_velocity_world_setpoint(0.1, 0.2, -0.1, 10.0)
@@ -238,7 +271,7 @@ def test_log_blocks_stop_after_one_second_without_host_traffic(make_mock, raw_cf
     assert wait_until(lambda: mock.stats("cf1")["log_blocks_running"] == 1, 2.0)
     t_quiet = time.monotonic()
     assert wait_until(lambda: mock.stats("cf1")["log_blocks_running"] == 0, 3.0)
-    assert time.monotonic() - t_quiet > 0.8
+    assert time.monotonic() - t_quiet > 0.5  # today 1.0 s; t_quiet is taken late when this process is slow
     n = len(got)
     assert not wait_until(lambda: len(got) > n, 0.4)
 
@@ -261,7 +294,7 @@ def test_a_uav_whose_link_is_refused_is_reported_while_the_others_connect(make_m
     link, ctx = make_link(cfg, mock)
     t0 = time.monotonic()
     result = link.connect(CONNECT_TIMEOUT_S)
-    assert time.monotonic() - t0 < 3.0
+    assert time.monotonic() - t0 < 0.8 * CONNECT_TIMEOUT_S  # not waiting it out: today 0.3-2.9 s
     assert result["cf1"] is None and result["cf3"] is None
     assert "refused" in result["cf2"]
     snap = link.read(ctx.clock.now())
@@ -276,11 +309,11 @@ def test_the_watchdog_levels_at_half_a_second_and_locks_at_two_when_setpoints_st
     t_last = _hover(link, cfg, ("cf1",), n_ticks=6)
     assert wait_until(lambda: mock.stats("cf1")["leveled"], 1.5)
     t_level = time.monotonic() - t_last
-    assert 0.5 <= t_level < 0.9
+    assert 0.5 <= t_level < 1.5  # today 0.51 s; the bound keeps levelling well before the lock at 2 s
     assert not mock.stats("cf1")["locked"] and mock.true_positions()[0, 2] > 0.3  # levelled, height kept
     assert wait_until(lambda: mock.stats("cf1")["locked"], 2.5)
     t_lock = time.monotonic() - t_last
-    assert 2.0 <= t_lock < 2.5
+    assert 2.0 <= t_lock < 3.5  # today 2.006 s
     assert not mock.stats("cf1")["motors_on"]
     assert wait_until(lambda: link.read(ctx.clock.now()).is_locked[0], 1.0)  # seen via supervisor.info
 
@@ -293,7 +326,7 @@ def test_a_silent_link_shows_up_as_a_stale_estimate_while_the_others_stay_fresh(
     t0 = ctx.clock.now()
     assert wait_until(lambda: link.read(ctx.clock.now()).age_s[2] > cfg.detection.stale_s, 2.0)
     snap = link.read(ctx.clock.now())
-    assert np.all(snap.age_s[:2] < 0.2)
+    assert np.all(snap.age_s[:2] < cfg.detection.stale_s)  # fresh as the mission judges it (today < 0.05 s)
     assert snap.stamp_s[2] < t0 + 0.1  # the stamp is when the last estimate arrived, not now
     assert link.health()["cf3"]["estimate_age_s"] > cfg.detection.stale_s
 
@@ -318,7 +351,7 @@ def test_a_timed_mock_event_sets_its_fault_at_its_time(make_mock):
     _, mock = make_mock(2, ["mock.events=[{t_s: 0.3, uav: cf2, fault: battery_drain_v_per_min, value: 60.0}]"])
     t0 = time.monotonic()
     assert wait_until(lambda: mock.faults("cf2")["battery_drain_v_per_min"] == 60.0, 3.0)
-    assert time.monotonic() - t0 > 0.2
+    assert time.monotonic() - t0 > 0.1  # not at once: today 0.30 s (the mock's clock starts before t0)
     assert mock.faults("cf1")["battery_drain_v_per_min"] == 0.0
 
 

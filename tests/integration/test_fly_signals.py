@@ -74,7 +74,7 @@ def test_a_stop_signal_during_tracking_lands_every_uav_and_closes_the_log(tmp_pa
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["signals"] == [signal.Signals(sig).name]
     assert s["final_modes"] == {"cf1": "landed", "cf2": "landed", "cf3": "landed"}
-    assert s["duration_s"] < 10
+    assert s["duration_s"] < 10  # tracking stopped at the signal (1 s in), not the 30 s asked: today 1.05 s
     arrays, _, meta = read_log(tmp_path / "log.mcap")
     assert arrays.phase[-1] == "land" and len(arrays.t_s) == s["ticks"]
     assert any(e.kind == "operator" for e in arrays.events)
@@ -116,4 +116,7 @@ def test_a_sigkilled_gs_fly_leaves_a_log_that_reads_up_to_its_last_flush(tmp_pat
     track = arrays.phase == "track"
     assert track.sum() >= 20  # at least ~1 s of the 2.5 s of tracking survived the kill
     assert arrays.t_s[-1] - arrays.t_s[np.flatnonzero(track)[0]] >= 1.0
+    # t_s is the child's time.monotonic(), the same clock as killed_at: nothing after the kill, and at most
+    # recording.flush_interval_s (1 s) lost. Today 0.56 s; the bound (3 s) only breaks if flushing stops.
+    assert 0 < killed_at - arrays.t_s[-1] < 3.0
     assert not (tmp_path / "summary.json").exists()
