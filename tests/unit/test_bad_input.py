@@ -140,7 +140,6 @@ def _loads_only_if_empty_else_refused_by_name(data: bytes) -> None:
         doc = data  # unreadable: refused as such
     if isinstance(doc, dict):
         assume(not set(doc) <= set(DEFAULT))  # a real config, not random input
-        assume(_sortable(doc))  # unknown keys of mixed types: a product bug, see the xfail test below
     with tempfile.TemporaryDirectory() as d:
         f = Path(d) / "user.yaml"
         f.write_bytes(data)
@@ -153,14 +152,6 @@ def _loads_only_if_empty_else_refused_by_name(data: bytes) -> None:
     if isinstance(doc, dict):
         message = str(e.value).replace(str(f), "")  # the key, not a digit of the temporary folder
         assert any(str(k) in message for k in doc), e.value
-
-
-def _sortable(doc: dict) -> bool:
-    try:
-        sorted(doc)
-    except TypeError:
-        return False
-    return True
 
 
 @FAST
@@ -183,16 +174,12 @@ def test_random_bytes_as_a_config_file_are_refused_with_a_config_error(data):
     _loads_only_if_empty_else_refused_by_name(data)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=TypeError,
-    reason="product bug: config schema _build sorts the unknown keys, so two of different types "
-    "(a string and a number) raise TypeError instead of a ConfigError naming one",
-)
 def test_unknown_keys_of_mixed_types_are_refused_naming_one_of_them():
+    # Regression: the hand-written schema sorted the unknown keys, and a string and a number
+    # (`zz`, `7`) raised TypeError instead of a ConfigError.
     with pytest.raises(ConfigError) as e:
         load_text("version: 1\nzz: 1\n7: 2\n")
-    assert "unknown key zz" in str(e.value) or "unknown key 7" in str(e.value)
+    assert "user.yaml: 7: 7 is not valid" in str(e.value) or "unknown key zz" in str(e.value)
 
 
 @pytest.mark.parametrize("n", [2, 3, 4, 5, 8])
