@@ -26,7 +26,7 @@ MACHINE_ARRAYS = ("lateness_s", "work_s")
 
 def _read_log(path: Path):
     try:
-        from groundstation.record.mcap_log import read_log
+        from groundstation.record.reader import read_log
     except ImportError:  # the layout before the restructuring
         from groundstation.recording import read_log
     return read_log(path)
