@@ -170,7 +170,9 @@ def test_param_writes_are_echoed_and_reset_estimation_uses_the_initial_position(
         cf.param.set_value("deck.bcFlow2", "0")  # read-only in the TOC, as on a real Crazyflie
 
 
-QUATCOMPRESS = Path("/work/shared/reference/firmware/quatcompress.json")  # firmware golden data (its README)
+# Firmware golden data (see its README), in the shared folder beside the checkout; absent in a
+# user's clone, where the test that needs it skips.
+QUATCOMPRESS = Path(__file__).resolve().parents[3] / "shared" / "reference" / "firmware" / "quatcompress.json"
 
 
 def _quatcompress_bound(data: dict) -> float:
