@@ -307,7 +307,6 @@ def run_bench(cfg, duration_s: float | None = None, out_dir=None, quiet: bool = 
     out.mkdir(parents=True, exist_ok=True)
     clock = RealClock()
     ctx = RunContext(cfg, clock)
-    b = cfg.bench
     with cflib_uris(cfg, ctx) as uris:
         link = open_swarm(uris, ctx)
         if not hasattr(link, "bench_probe"):
@@ -324,32 +323,9 @@ def run_bench(cfg, duration_s: float | None = None, out_dir=None, quiet: bool = 
                 flush=True,
             )
         try:
-            errors = link.connect(cfg.mission.connect_timeout_s)
-            up = [n for n in link.names if errors.get(n) is None]
-            _wait_preflight(link, up, cfg, clock)
-            probes = (
-                link.bench_probe(
-                    up,
-                    duration,
-                    echo_hz=b.echo_rate_hz,
-                    setpoint_hz=b.setpoint_rate_hz,
-                    answer_timeout_s=b.answer_timeout_s,
-                )
-                if up
-                else {}
-            )
-            facts = link.preflight_info(up) if up else {}
-            snap = link.read(clock.now())
+            errors, probes, facts, finite = _measure(link, cfg, clock, duration)
         finally:
             link.close()
-    finite = (
-        {
-            n: bool(np.isfinite(snap.pos_m[i]).all() and np.isfinite(snap.vel_m_s[i]).all())
-            for i, n in enumerate(snap.names)
-        }
-        if up
-        else {}
-    )
     results = [
         evaluate(n, shown_uris[n], cfg, errors.get(n), probes.get(n), facts.get(n), finite.get(n)) for n in link.names
     ]
@@ -366,3 +342,24 @@ def run_bench(cfg, duration_s: float | None = None, out_dir=None, quiet: bool = 
         print(f"gs bench: {verdict}; wrote {path}", file=stream, flush=True)
     log.info("bench: %s", "pass" if not failures else "; ".join(failures))
     return EXIT_OK if not failures else EXIT_FAILED
+
+
+def _measure(link, cfg, clock, duration_s: float):
+    """Connect, wait for the pre-flight facts, probe the connected UAVs for `duration_s`:
+    (connect errors, probes, pre-flight facts, whether each estimate is finite), by UAV name."""
+    b = cfg.bench
+    errors = link.connect(cfg.mission.connect_timeout_s)
+    up = [n for n in link.names if errors.get(n) is None]
+    if not up:
+        return errors, {}, {}, {}
+    _wait_preflight(link, up, cfg, clock)
+    probes = link.bench_probe(
+        up, duration_s, echo_hz=b.echo_rate_hz, setpoint_hz=b.setpoint_rate_hz, answer_timeout_s=b.answer_timeout_s
+    )
+    facts = link.preflight_info(up)
+    snap = link.read(clock.now())
+    finite = {
+        n: bool(np.isfinite(snap.pos_m[i]).all() and np.isfinite(snap.vel_m_s[i]).all())
+        for i, n in enumerate(snap.names)
+    }
+    return errors, probes, facts, finite

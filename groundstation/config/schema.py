@@ -269,7 +269,7 @@ class MockConfig:
 
 @section
 class RecordingConfig:
-    """Flight recording: the MCAP log (see groundstation/record/mcap_log.py)."""
+    """Flight recording: the MCAP log (see groundstation/record/layout.py)."""
 
     enabled: Bool
     compression: Literal["zstd", "lz4", "none"]

@@ -11,7 +11,7 @@ import pytest
 
 from groundstation.apps import campaign as c
 from groundstation.apps.cli import main
-from groundstation.record.mcap_log import read_log
+from groundstation.record.reader import read_log
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
