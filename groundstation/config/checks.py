@@ -10,8 +10,6 @@ import dataclasses
 import math
 from collections.abc import Mapping
 
-from scipy.optimize import brentq
-
 from groundstation.config.messages import bad_value, of, validate
 from groundstation.config.schema import CONFIG_VERSION, Config, FaultsConfig, MockConfig
 from groundstation.core.errors import ConfigError
@@ -44,6 +42,8 @@ def ring_radius_m(n_uavs: int, k1: float, k2: float, a: float) -> float:
         return lo
     while f(hi) < 0:
         hi *= 2
+    from scipy.optimize import brentq  # not at the top: scipy.optimize takes ~0.8 s to import
+
     return brentq(f, lo, hi, xtol=1e-13)  # default rtol: 4 machine epsilons
 
 

@@ -57,8 +57,11 @@ def raw_cfs():
 
 
 @pytest.fixture(
-    params=[(True, "spawn"), (True, "fork"), (False, None)],
-    ids=["link_process-spawn", "link_process-fork", "in_process"],
+    params=[
+        pytest.param((True, "spawn"), id="link_process-spawn"),
+        pytest.param((True, "fork"), id="link_process-fork", marks=pytest.mark.slow),  # Linux's default: -m slow
+        pytest.param((False, None), id="in_process"),
+    ],
 )
 def make_link(request):
     """The cflib driver both ways: in a child process (radio.link_process, the default), started with

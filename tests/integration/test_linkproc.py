@@ -29,7 +29,12 @@ from tests.integration._mock_helpers import CONNECT_TIMEOUT_S, mock_config, mock
 pytestmark = pytest.mark.integration
 
 
-@pytest.fixture(params=["spawn", "fork"])
+# spawn (the default start method, and the only one on macOS and Windows) runs by default; fork
+# (Linux's default) with `pytest -m slow`, to keep the default run under 10 minutes.
+START_METHODS = ["spawn", pytest.param("fork", marks=pytest.mark.slow)]
+
+
+@pytest.fixture(params=START_METHODS)
 def flying(request):
     """A mock with 2 simulated Crazyflies and a connected LinkProcess (started with each start
     method), both closed afterwards."""
@@ -158,7 +163,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
-@pytest.mark.parametrize("start_method", ["spawn", "fork"])
+@pytest.mark.parametrize("start_method", START_METHODS)
 def test_when_the_ground_station_dies_the_link_process_lands_what_flies_then_exits(tmp_path, start_method):
     cfg = mock_config(2)
     with start_mock(cfg, base_port=0) as mock:
