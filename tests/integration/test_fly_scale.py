@@ -16,7 +16,9 @@ import pytest
 
 from groundstation.apps.cli import main
 
-pytestmark = pytest.mark.integration
+# slow: at 100 UAVs the mock's child process on this 2-core machine (2026-12-17) lets some
+# estimates go more than 1 s stale mid-flight (cf23 in one CI run), so the run is not reliably clean.
+pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 
 def test_gs_fly_with_100_generated_uavs_connects_takes_off_tracks_and_lands_them_all(tmp_path):
