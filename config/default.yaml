@@ -58,6 +58,7 @@ controller:
   max_accel_m_s2: 2.0        # about 11 deg of tilt
   feedback: reference        # reference | measured (see README: "Closing the loop")
   setpoint: full_state       # full_state (pos+vel+acc feedforward) | position
+  onboard: mellinger         # the Crazyflie's controller, set at connect: pid (firmware default) | mellinger
   position_gain_1_s: 2.0     # the firmware PID's xy position gain, used by `measured` to lead the setpoint
   deviation_alarm_m: 0.3     # reference mode: |reference - estimate| above this raises an alarm
   reseed_on_deviation: true  # ... and re-seeds that UAV's reference from its estimate

@@ -100,6 +100,7 @@ class ControllerConfig:
     neighbour_radius_m: NonNegOrAuto  # see controller.py
     feedback: Literal["reference", "measured"]
     setpoint: SetpointKind
+    onboard: Literal["pid", "mellinger"]  # the Crazyflie's own controller, set at connect (stabilizer.controller)
     position_gain_1_s: Positive  # the firmware's xy position P gain, for `measured`
     deviation_alarm_m: Positive
     reseed_on_deviation: Bool
