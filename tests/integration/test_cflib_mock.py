@@ -261,24 +261,61 @@ def test_every_setpoint_type_is_decoded_as_the_firmware_would(make_mock, raw_cfs
     assert wait_until(lambda: cf.supervisor.read_bitfield() & (1 << crtp.SB_IS_LOCKED), 2.0)
 
 
-def test_log_blocks_stop_after_one_second_without_host_traffic(make_mock, raw_cfs):
+def _quiet_log_client(raw_cfs, mock, period_ms=100):
+    """A cflib program that starts one log block and then only listens (no ping, no setpoints)."""
     from cflib.crazyflie.log import LogConfig
 
-    _, mock = make_mock(1)
     cf = raw_cfs(mock.uris["cf1"])
-    cf.link_statistics.stop()  # no 10 Hz ping: the host goes quiet after starting the block
+    cf.link_statistics.stop()  # no 10 Hz ping: the host sends nothing once the block runs
     got = []
-    lc = LogConfig("t", period_in_ms=100)
+    lc = LogConfig("t", period_in_ms=period_ms)
     lc.add_variable("stateEstimate.x")
-    lc.data_received_cb.add_callback(lambda ts, data, conf: got.append(ts))
+    lc.data_received_cb.add_callback(lambda ts, data, conf: got.append(time.monotonic()))
     cf.log.add_config(lc)
     lc.start()
-    assert wait_until(lambda: mock.stats("cf1")["log_blocks_running"] == 1, 2.0)
-    t_quiet = time.monotonic()
+    assert wait_until(lambda: len(got) >= 2, 3.0)
+    return cf, got
+
+
+@pytest.mark.parametrize("listen_s", [2.5, pytest.param(6.0, marks=pytest.mark.slow)])
+def test_a_program_that_only_listens_keeps_getting_log_data_and_a_silent_link_still_resets_it(
+    make_mock, raw_cfs, listen_s
+):
+    # On a radio the Crazyradio polls while the link is open, so the firmware never sees a quiet
+    # host; cflib's udp driver does not poll, and the mock polls in its place (timers.py). Before,
+    # the blocks were reset 1 s after the last packet from the host. 2.5 s is over twice that.
+    _, mock = make_mock(1)
+    rx0 = mock.stats("cf1")["rx"]
+    _, got = _quiet_log_client(raw_cfs, mock)
+    t0 = got[-1]
+    time.sleep(listen_s)
+    recent = [t for t in got if t > t0]
+    assert mock.stats("cf1")["log_blocks_running"] == 1
+    assert len(recent) >= 0.8 * listen_s * 10  # 10 Hz, less 20 % for a slow machine
+    assert recent[-1] > time.monotonic() - 0.5
+    assert mock.stats("cf1")["rx"] - rx0 < 200  # the host really is quiet (only the connect's packets)
+    mock.set_fault("cf1", "silent", True)  # the radio link breaks: the firmware hears nothing
+    t_silent = time.monotonic()
     assert wait_until(lambda: mock.stats("cf1")["log_blocks_running"] == 0, 3.0)
-    assert time.monotonic() - t_quiet > 0.5  # today 1.0 s; t_quiet is taken late when this process is slow
-    n = len(got)
-    assert not wait_until(lambda: len(got) > n, 0.4)
+    assert time.monotonic() - t_silent > 0.8  # the firmware's 1 s, less the tick and thread timing
+
+
+def test_log_blocks_stop_one_second_after_the_host_closes_its_socket(make_mock):
+    # A program that ended (killed, or its link closed) leaves a closed port: the mock's next log
+    # packet to it bounces (ICMP port unreachable) and from then on the host is silent.
+    _, mock = make_mock(1)
+    port = int(mock.uris["cf1"].rsplit(":", 1)[1])
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.settimeout(2.0)
+    s.connect(("127.0.0.1", port))
+    create = (crtp.LOG_CREATE_BLOCK_V2, 1, 7, 0, 0)  # block 1: TOC variable 0 fetched as float
+    s.send(bytes((crtp.header(crtp.PORT_LOG, crtp.CH_LOG_CONTROL), *create)))
+    s.send(bytes((crtp.header(crtp.PORT_LOG, crtp.CH_LOG_CONTROL), crtp.LOG_START, 1, 5)))  # 5 x 10 ms
+    assert wait_until(lambda: mock.stats("cf1")["log_blocks_running"] == 1, 2.0)
+    s.close()
+    t_closed = time.monotonic()
+    assert wait_until(lambda: mock.stats("cf1")["log_blocks_running"] == 0, 3.0)
+    assert 0.8 < time.monotonic() - t_closed < 2.0  # the firmware's 1 s after the host's last sign of life
 
 
 def test_the_driver_connects_every_uav_in_the_world_frame_from_different_starts(make_mock, make_link):

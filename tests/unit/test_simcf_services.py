@@ -231,3 +231,40 @@ def test_the_transport_loses_only_streamed_packets_both_ways_and_silent_drops_ev
         client.close()
         transport.close_all()
         transport.close()
+
+
+def test_the_transport_sees_a_closed_host_socket_by_the_bounce_and_a_quiet_open_one_keeps_its_blocks(rig):
+    ep = Endpoint("cf1", 0, dataclasses.asdict(NO_FAULTS), random.Random(0))
+    transport = UdpTransport("127.0.0.1", [ep], lambda e, data, now: None, lambda e: None)
+    transport.bind_all(0)
+    if not transport.detects_closed_host:
+        transport.close_all()
+        transport.close()
+        pytest.skip("no IP_RECVERR on this platform: a quiet host counts as gone")
+    client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        client.sendto(b"\xff", ("127.0.0.1", ep.port))
+        select.select([ep.sock], [], [], 2.0)
+        transport._drain(ep, 0.0)
+        assert ep.host_open
+        client.close()
+        for _ in range(3):  # loopback reports the port unreachable at once; the 2nd send sees it
+            transport.send(ep, crtp.PORT_LOG, crtp.CH_LOG_DATA, b"\x01", 0.0)
+        assert not ep.host_open
+    finally:
+        client.close()
+        transport.close_all()
+        transport.close()
+    # The timers: an open host is polled (its blocks survive silence), a `silent` one is not.
+    u = rig.uavs[0]
+    rig.ask(LogService, crtp.CH_LOG_CONTROL, bytes((crtp.LOG_CREATE_BLOCK_V2, 1)) + _triplet(7, 0))
+    rig.ask(LogService, crtp.CH_LOG_CONTROL, bytes((crtp.LOG_START_V2, 1)) + struct.pack("<H", 100), now=0.0)
+    u.last_rx_s, u.link.host_open = 0.0, True
+    timers = FirmwareTimers(
+        rig.uavs, rig.fleet, FaultInjector(rig.uavs, rig.fleet, transport, (), 0.0), LogService(rig.fw), 0.0
+    )
+    timers.tick(3 * HOST_TIMEOUT_S)
+    assert 1 in u.blocks
+    u.faults["silent"] = True
+    timers.tick(4.0 * HOST_TIMEOUT_S + 0.02)
+    assert u.blocks == {}

@@ -5,6 +5,14 @@ drift faults and the emergency-stop watchdog (no renewal within ESTOP_WATCHDOG_S
 the physics steps to now; then per UAV the host timeout (no packet from the host for
 HOST_TIMEOUT_S: every log block is dropped, as the firmware's radio link timeout resets logging)
 and the log blocks whose period is due, whose data packets the log service sends from one sample.
+
+The firmware's link is "connected" while a radio packet arrived in the last second
+(radiolink.c, RADIO_ACTIVITY_TIMEOUT_MS), and the log task resets logging when it is not. On a
+radio the host never falls quiet while its program runs: the Crazyradio driver polls with a null
+packet whenever it has nothing to send. cflib's udp driver sends only what the program sends, so
+the mock polls in the radio's place while the host's socket is open (`Endpoint.host_open`: it
+wrote to us and no datagram to it bounced) and the link is not `silent`. A program that ended or
+closed its link, or a `silent` link, is silence, and its log blocks go HOST_TIMEOUT_S later.
 A block's next deadline advances by its period, or restarts from now if the server fell behind.
 """
 
@@ -66,6 +74,8 @@ class FirmwareTimers:
         for u in self.uavs:
             if not u.blocks:
                 continue
+            if u.link.host_open and not u.faults["silent"]:
+                u.last_rx_s = now  # the radio's poll (see the module docstring)
             if now - u.last_rx_s > HOST_TIMEOUT_S:
                 log.info("mock %s: no host traffic for %.1f s: log blocks reset", u.name, HOST_TIMEOUT_S)
                 u.blocks.clear()

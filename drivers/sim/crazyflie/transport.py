@@ -2,9 +2,14 @@
 
 UAV k listens on its own port (`base_port + k`, or a free one); one CRTP packet per datagram,
 answered to the newest client address (cflib's `udp://` driver connects a fresh socket on every
-reconnect). `UdpTransport.serve` is the single serving thread's loop: it waits on every socket
-with a selector, hands each received packet to `on_packet`, sends the packets a latency fault held
-back once they are due, and calls `on_tick` every `tick_s` (never bursting to catch up).
+reconnect). The host counts as present (`Endpoint.host_open`) from its first packet until a datagram
+to it bounces: on Linux the sockets ask for ICMP errors (IP_RECVERR), so a program that ended or
+closed its link is noticed at the next log packet, while one that only listens stays connected, as
+it would on a Crazyradio, which polls the Crazyflie for as long as the link is open (timers.py).
+
+`UdpTransport.serve` is the single serving thread's loop: it waits on every socket with a selector,
+hands each received packet to `on_packet`, sends the packets a latency fault held back once due,
+and calls `on_tick` every `tick_s` (never bursting to catch up).
 
 Link faults live here: `silent` drops everything; `loss` drops streamed traffic (the STREAMED_*
 sets) with that probability each way (request/response traffic is acknowledged and retried on a
@@ -18,6 +23,7 @@ import logging
 import random
 import selectors
 import socket
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -34,6 +40,10 @@ log = logging.getLogger(__name__)
 STREAMED_IN = {(crtp.PORT_GENERIC, 0), (crtp.PORT_COMMANDER, 0), (crtp.PORT_LINK, crtp.CH_LINK_ECHO)}
 STREAMED_OUT = {(crtp.PORT_LOG, crtp.CH_LOG_DATA), (crtp.PORT_LINK, crtp.CH_LINK_ECHO)}
 
+# Linux's IP_RECVERR (11; Python 3.12 names it): ICMP errors for an unconnected UDP socket are queued
+# with the address they were sent to. Elsewhere the mock cannot tell a quiet host from a gone one.
+IP_RECVERR = getattr(socket, "IP_RECVERR", 11 if sys.platform.startswith("linux") else None)
+
 
 @dataclass
 class Endpoint:
@@ -46,6 +56,7 @@ class Endpoint:
     port: int = 0
     sock: socket.socket | None = None
     client: tuple | None = None
+    host_open: bool = False  # the client's socket is open: it wrote to us and nothing to it bounced
     rx: int = 0
     tx: int = 0
     dropped: int = 0
@@ -69,6 +80,7 @@ class UdpTransport:
         self._delayed: list = []  # heap of (due_s, seq, "in" | "out", endpoint, data)
         self._seq = 0
         self._pending_socket_ops: list[tuple[Endpoint, bool]] = []
+        self.detects_closed_host = False  # set by `_open` when the kernel reports bounced datagrams
 
     # --- sockets --------------------------------------------------------------------------------
 
@@ -96,8 +108,15 @@ class UdpTransport:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             sock.bind((self.host, ep.port))
         sock.setblocking(False)
+        if IP_RECVERR is not None:
+            try:
+                sock.setsockopt(socket.IPPROTO_IP, IP_RECVERR, 1)
+                self.detects_closed_host = True
+            except OSError as exc:
+                log.debug("mock %s: no IP_RECVERR (%s): a quiet host counts as gone", ep.name, exc)
         ep.sock = sock
         ep.client = None
+        ep.host_open = False
         self._sel.register(sock, selectors.EVENT_READ, ep)
 
     def _close(self, ep: Endpoint) -> None:
@@ -105,6 +124,7 @@ class UdpTransport:
             self._sel.unregister(ep.sock)
             ep.sock.close()
             ep.sock = None
+            ep.host_open = False
             self._on_closed(ep)
 
     def close_all(self) -> None:
@@ -164,6 +184,7 @@ class UdpTransport:
                 self._sendto(ep, data)
 
     def _drain(self, ep: Endpoint, now: float) -> None:
+        self._read_bounces(ep)
         while ep.sock is not None:
             try:
                 data, addr = ep.sock.recvfrom(64)
@@ -171,6 +192,8 @@ class UdpTransport:
                 return
             except OSError as exc:  # ICMP errors from a vanished client surface here
                 log.debug("mock %s: recv: %s", ep.name, exc)
+                if self._read_bounces(ep):
+                    continue
                 return
             if not data:
                 continue
@@ -183,6 +206,7 @@ class UdpTransport:
                 ep.dropped += 1  # never heard: it does not count as host traffic either
                 continue
             ep.client = addr  # always answer the newest source: every reconnect has a new port
+            ep.host_open = self.detects_closed_host
             ep.rx += 1
             if f["latency_ms"] > 0:
                 self._delay(now + f["latency_ms"] * 1e-3, "in", ep, data)
@@ -215,5 +239,21 @@ class UdpTransport:
         try:
             ep.sock.sendto(data, ep.client)
             ep.tx += 1
-        except OSError as exc:
+        except OSError as exc:  # on loopback an earlier datagram's ICMP error is reported at once
             log.debug("mock %s: send: %s", ep.name, exc)
+            self._read_bounces(ep)
+
+    def _read_bounces(self, ep: Endpoint) -> int:
+        """Read the socket's queued ICMP errors; one for the current client means its socket is closed."""
+        if not self.detects_closed_host or ep.sock is None:
+            return 0
+        n = 0
+        while True:
+            try:
+                _, _, _, addr = ep.sock.recvmsg(64, 512, socket.MSG_ERRQUEUE)
+            except OSError:  # BlockingIOError: the queue is empty
+                return n
+            n += 1
+            if addr == ep.client and ep.host_open:
+                ep.host_open = False
+                log.info("mock %s: the host at %s:%d is gone (its datagrams bounce)", ep.name, *addr[:2])
