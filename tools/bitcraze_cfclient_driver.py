@@ -102,6 +102,10 @@ def main(uri: str, seconds: float, screenshot: str, fly: bool) -> int:
             "log_blocks": {b.name: {"started": bool(b.started), "valid": bool(b.valid)} for b in cf.log.log_blocks},
             "log_packets": packets,
             "pressed": pressed,
+            "supervisor_at_end": {
+                "text": flight_tab._supervisor_state.text() if flight_tab else None,
+                "info_bitfield": getattr(flight_tab, "_supervisor_info_bitfield", None),
+            },
             "exceptions": exceptions,
             "warnings": records.lines,
             "screenshot": screenshot,

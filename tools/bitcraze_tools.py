@@ -91,6 +91,7 @@ class Example:
     expect: tuple[str, ...] = ()  # regexes its stdout must match
     min_lines: tuple[str, int] = ("", 0)  # (regex, count): a log example prints this many samples
     flies_to_m: float | None = None  # the true height it must reach, then come back below 0.1 m
+    min_xy_span_m: float = 0.0  # x extent + y extent of the true path (a figure 8 is not a hover)
     args: tuple[str, ...] = ()
     why: str = ""
 
@@ -138,14 +139,29 @@ EXAMPLES = (
         (r"\{'stateEstimate.x'", 200),
         flies_to_m=0.4,
     ),
-    Example("motion_commander_demo", "autonomy/motion_commander_demo.py", 90, ("Doing other work",), flies_to_m=0.25),
-    Example("autonomous_sequence", "autonomy/autonomous_sequence.py", 90, ("success!",), flies_to_m=0.4),
+    Example(
+        "motion_commander_demo",
+        "autonomy/motion_commander_demo.py",
+        90,
+        ("Doing other work",),
+        flies_to_m=0.25,
+        min_xy_span_m=1.5,  # forward 0.8 m and back, a half circle of 0.5 m radius, ... (2.6 m seen)
+    ),
+    Example(
+        "autonomous_sequence",
+        "autonomy/autonomous_sequence.py",
+        90,
+        ("success!",),
+        flies_to_m=1.1,  # its position setpoints climb to 1.2 m
+        min_xy_span_m=1.5,  # then a 1 m box at that height (2.0 m seen)
+    ),
     Example(
         "autonomous_sequence_high_level",
         "autonomy/autonomous_sequence_high_level.py",
         60,
         (r"The sequence is 7\.\d seconds long",),
         flies_to_m=0.9,
+        min_xy_span_m=2.0,  # the figure 8 is about 2 m by 1 m (3.0 m seen)
         why="uploads the figure 8 to trajectory memory, takes off to 1 m, flies it, lands",
     ),
 )
@@ -236,6 +252,8 @@ def _judge(ex: Example, o: Outcome, truth: list) -> None:
             o.problems.append(f"never flew: true height at most {o.max_z_m:.2f} m, expected >= {ex.flies_to_m} m")
         elif o.final_z_m > 0.1:
             o.problems.append(f"did not come down: true height {o.final_z_m:.2f} m at the end")
+    if o.xy_span_m < ex.min_xy_span_m:
+        o.problems.append(f"true path spans {o.xy_span_m:.2f} m in x + y, expected >= {ex.min_xy_span_m} m")
     o.ok = not o.problems
 
 
@@ -310,7 +328,10 @@ def _cmd_run(names: list[str]) -> int:
             o = run_example(ex, uri, mock)
             failed += not o.ok
             verdict = "ok  " if o.ok else "FAIL"
-            print(f"{verdict} {ex.name:32s} {o.elapsed_s:5.1f} s  max z {o.max_z_m:4.2f} m  {'; '.join(o.problems)}")
+            print(
+                f"{verdict} {ex.name:32s} {o.elapsed_s:5.1f} s  max z {o.max_z_m:4.2f} m  "
+                f"xy span {o.xy_span_m:4.2f} m  {'; '.join(o.problems)}"
+            )
     finally:
         mock.stop()
     return 1 if failed else 0

@@ -36,7 +36,8 @@ def test_cfclient_arms_takes_off_and_lands_from_its_flight_tab(tools, tools_mock
     # the 20 Hz sampling and a slow machine), below 0.1 m 2.5 s after Land.
     s = tools.run_cfclient(tools_mock.uris["cf1"], 4.0, tmp_path / "cfclient.png", tools_mock, fly=True)
     assert s["connected"] and s["tracebacks"] == [], s
-    assert s["pressed"]["armButton"]["enabled"], s["pressed"]
+    arm = s["pressed"]["armButton"]
+    assert arm["enabled"] or arm["text"] == "Auto armed", s["pressed"]  # a Crazyflie 2.1 arms itself
     assert s["pressed"]["commanderTakeOffButton"]["enabled"], s["pressed"]
     assert s["max_z_m"] > 0.4 and s["final_z_m"] < 0.1, (s["max_z_m"], s["final_z_m"], s["pressed"])
     assert (tmp_path / "cfclient-flight.png").is_file()
