@@ -1,7 +1,7 @@
 """The firmware state of one simulated Crazyflie that its port services and timers share.
 
 `UavState` holds what the firmware keeps per UAV besides the physics (which is one row of
-`CrazyflieFleet`): the parameter values, the log blocks, the emergency-stop watchdog's deadline,
+`CrazyflieFleet`): the parameter values (and the persistent ones stored), the log blocks, the emergency-stop watchdog's deadline,
 the time of the last host packet, the live faults and the counters `CrtpServer.stats` reports.
 `link` is its UDP endpoint in the transport (socket, client address, rx/tx counters).
 """
@@ -50,7 +50,8 @@ class UavState:
     link: Endpoint
     last_rx_s: float = -math.inf
     blocks: dict[int, LogBlock] = field(default_factory=dict)
-    params: list[float] = field(default_factory=lambda: [p.default for p in PARAMS])
+    params: list[float] = field(default_factory=lambda: [p.boot_value for p in PARAMS])
+    stored: dict[int, float] = field(default_factory=dict)  # persistent params stored (param index -> value)
     reset_s: float = 0.0  # when the estimator was last reset
     estop_deadline_s: float = math.inf
     drift_dir: tuple[float, float] = (1.0, 0.0)

@@ -1,40 +1,62 @@
 """The simulated Crazyflie's log and param tables of contents (TOC v2) and their CRCs.
 
-The entries are the ones a Crazyflie 2.1 with a Flow deck v2 offers and `gs` or common cflib
-scripts use; names and types follow the firmware. The CRC is a zlib.crc32 chained over each
-entry's type, group and name, salted per TOC so the log and param TOCs never share a cache file
-(cflib's TOC cache is keyed only by the CRC); it changes whenever an entry changes.
+The tables are the firmware's own for a Crazyflie 2.1 with a Flow deck v2 (the cf2 build of
+crazyflie-firmware 2026.08, every group of the default build including the drivers of decks that
+are not attached): `tables/cf2-2026.08.json`, written by tools/import_firmware_tables.py from the
+firmware's tables. Names, TOC type bytes and flags (core, read-only, persistent), the firmware's
+default of every param and the value it holds after boot.
+
+Indices count entries in table order, as the firmware's TOC does. The CRC is the firmware's
+(log.c logInit, param_logic.c paramLogicInit): a CRC-32 chained over every table entry, group
+markers included, each step over [previous CRC u32 LE, type byte, name] (a group start is named
+after the group with type 0x81, its end `stop_<group>` with 0x80). cflib keys its TOC cache by it.
 """
 
 from __future__ import annotations
 
+import json
 import struct
 import zlib
 from dataclasses import dataclass
+from pathlib import Path
 
 from gs_drivers.sim.crazyflie.crtp import LOG_TYPES, PARAM_CORE, PARAM_RO, PARAM_TYPES
 
+TABLES_FILE = Path(__file__).resolve().parent / "tables" / "cf2-2026.08.json"
+
 U8, U16, U32, I8, I16, I32, FLOAT, FP16 = 1, 2, 3, 4, 5, 6, 7, 8
 P_U8, P_U16, P_U32, P_I8, P_I16, P_I32, P_FLOAT = 0x08, 0x09, 0x0A, 0x00, 0x01, 0x02, 0x06
+LOG_TYPE_MASK = 0x0F  # log.c: the TOC item carries the type without the core/by-function flags
+LOG_CORE = 0x20
+PARAM_EXTENDED = 0x10  # the param has an extended type (bit 0: persistent)
+EXTENDED_PERSISTENT = 0x01
+GROUP_START, GROUP_STOP = 0x81, 0x80  # LOG_GROUP / PARAM_GROUP | START, | STOP
 
 
 @dataclass(frozen=True)
 class LogVar:
     group: str
     name: str
-    type_id: int
+    type_id: int  # LOG_UINT8 .. LOG_FP16 (what the TOC item and a log block carry)
+    flags: int = 0  # LOG_CORE 0x20, LOG_BY_FUNCTION 0x40 (part of the CRC, not of the TOC item)
 
     @property
     def full_name(self) -> str:
         return f"{self.group}.{self.name}"
+
+    @property
+    def type_byte(self) -> int:
+        return self.type_id | self.flags
 
 
 @dataclass(frozen=True)
 class ParamDef:
     group: str
     name: str
-    type_byte: int  # type nibble | flags
-    default: float
+    type_byte: int  # type nibble | PARAM_EXTENDED | PARAM_CORE | PARAM_RO, as the TOC item carries it
+    default: float | None  # what MISC_GET_DEFAULT_VALUE reports; None for read-only params (ENOENT)
+    extended_type: int = 0
+    value: float | None = None  # the value after boot (None: the default)
 
     @property
     def full_name(self) -> str:
@@ -45,77 +67,53 @@ class ParamDef:
         return bool(self.type_byte & PARAM_RO)
 
     @property
+    def core(self) -> bool:
+        return bool(self.type_byte & PARAM_CORE)
+
+    @property
+    def persistent(self) -> bool:
+        return bool(self.type_byte & PARAM_EXTENDED) and bool(self.extended_type & EXTENDED_PERSISTENT)
+
+    @property
     def code(self) -> str:
         return "<" + PARAM_TYPES[self.type_byte & 0x0F]
 
+    @property
+    def is_float(self) -> bool:
+        return self.code[1] in "fed"
 
-LOG_VARS: tuple[LogVar, ...] = (
-    LogVar("stateEstimate", "x", FLOAT),
-    LogVar("stateEstimate", "y", FLOAT),
-    LogVar("stateEstimate", "z", FLOAT),
-    LogVar("stateEstimate", "vx", FLOAT),
-    LogVar("stateEstimate", "vy", FLOAT),
-    LogVar("stateEstimate", "vz", FLOAT),
-    LogVar("stateEstimate", "yaw", FLOAT),  # degrees
-    LogVar("stateEstimate", "roll", FLOAT),
-    LogVar("stateEstimate", "pitch", FLOAT),
-    LogVar("stateEstimateZ", "x", I16),  # mm
-    LogVar("stateEstimateZ", "y", I16),
-    LogVar("stateEstimateZ", "z", I16),
-    LogVar("stabilizer", "roll", FLOAT),  # degrees
-    LogVar("stabilizer", "pitch", FLOAT),
-    LogVar("stabilizer", "yaw", FLOAT),
-    LogVar("stabilizer", "thrust", FLOAT),  # PWM units 0..65535
-    LogVar("pm", "vbat", FLOAT),  # volts
-    LogVar("pm", "state", I8),  # 0 battery, 1 charging, 2 charged, 3 low power, 4 shutdown
-    LogVar("pm", "batteryLevel", U8),  # percent
-    LogVar("ctrltarget", "x", FLOAT),
-    LogVar("ctrltarget", "y", FLOAT),
-    LogVar("ctrltarget", "z", FLOAT),
-    LogVar("ctrltarget", "roll", FLOAT),  # degrees: the attitude setpoint (0 under position control)
-    LogVar("ctrltarget", "pitch", FLOAT),
-    LogVar("kalman", "varPX", FLOAT),
-    LogVar("kalman", "varPY", FLOAT),
-    LogVar("kalman", "varPZ", FLOAT),
-    LogVar("range", "zrange", U16),  # mm
-    LogVar("motion", "squal", U8),
-    LogVar("motion", "deltaX", I16),
-    LogVar("motion", "deltaY", I16),
-    LogVar("supervisor", "info", U16),  # the supervisor bitfield
-)
-
-PARAMS: tuple[ParamDef, ...] = (
-    ParamDef("commander", "enHighLevel", P_U8 | PARAM_CORE, 1),
-    ParamDef("stabilizer", "estimator", P_U8 | PARAM_CORE, 2),  # 2: Kalman
-    ParamDef("stabilizer", "controller", P_U8 | PARAM_CORE, 1),  # 1: PID
-    ParamDef("stabilizer", "stop", P_U8, 0),
-    ParamDef("kalman", "resetEstimation", P_U8, 0),
-    ParamDef("kalman", "initialX", P_FLOAT, 0.0),
-    ParamDef("kalman", "initialY", P_FLOAT, 0.0),
-    ParamDef("kalman", "initialZ", P_FLOAT, 0.0),
-    ParamDef("kalman", "initialYaw", P_FLOAT, 0.0),  # radians
-    ParamDef("deck", "bcFlow2", P_U8 | PARAM_RO, 1),
-    ParamDef("deck", "bcZRanger2", P_U8 | PARAM_RO, 0),
-    ParamDef("pm", "lowVoltage", P_FLOAT, 3.2),
-    ParamDef("pm", "criticalLowVoltage", P_FLOAT, 3.0),
-    ParamDef("hlCommander", "groupmask", P_U8, 0),
-    ParamDef("hlCommander", "vtoff", P_FLOAT, 0.5),
-    ParamDef("hlCommander", "vland", P_FLOAT, 0.2),
-    ParamDef("supervisor", "tmblChckEn", P_U8, 1),
-    ParamDef("firmware", "revision0", P_U32 | PARAM_RO | PARAM_CORE, 0x2026_0800),
-    ParamDef("firmware", "modified", P_U8 | PARAM_RO | PARAM_CORE, 0),
-)
+    @property
+    def boot_value(self) -> float:
+        v = self.value if self.value is not None else self.default
+        return float(v if v is not None else 0)
 
 
-def _crc(salt: bytes, items) -> int:
-    crc = zlib.crc32(salt)
-    for type_byte, group, name in items:
-        crc = zlib.crc32(bytes((type_byte,)) + group.encode() + b"\0" + name.encode(), crc)
+def firmware_crc(blocks) -> int:
+    """The firmware's TOC CRC over [(group, [(name, type byte), ...]), ...] in table order."""
+    crc = 0
+    for group, entries in blocks:
+        rows = [(GROUP_START, group), *entries, (GROUP_STOP, f"stop_{group}")]
+        for type_byte, name in rows:
+            crc = zlib.crc32(struct.pack("<IB", crc, type_byte) + name.encode())
     return crc & 0xFFFFFFFF
 
 
-LOG_TOC_CRC = _crc(b"gs-simcf-log", ((v.type_id, v.group, v.name) for v in LOG_VARS))
-PARAM_TOC_CRC = _crc(b"gs-simcf-param", ((p.type_byte, p.group, p.name) for p in PARAMS))
+def _load(path: Path = TABLES_FILE):
+    data = json.loads(path.read_text())
+    log_vars = tuple(
+        LogVar(g, name, tb & LOG_TYPE_MASK, tb & ~LOG_TYPE_MASK) for g, rows in data["log"] for name, tb in rows
+    )
+    params = tuple(
+        ParamDef(g, name, tb, default, ext, value)
+        for g, rows in data["param"]
+        for name, tb, ext, default, value in rows
+    )
+    log_crc = firmware_crc((g, [(tb, name) for name, tb in rows]) for g, rows in data["log"])
+    param_crc = firmware_crc((g, [(r[1], r[0]) for r in rows]) for g, rows in data["param"])
+    return data["source"], log_vars, params, log_crc, param_crc
+
+
+TABLES_SOURCE, LOG_VARS, PARAMS, LOG_TOC_CRC, PARAM_TOC_CRC = _load()
 LOG_INDEX = {v.full_name: i for i, v in enumerate(LOG_VARS)}
 PARAM_INDEX = {p.full_name: i for i, p in enumerate(PARAMS)}
 
@@ -126,10 +124,12 @@ def toc_item(index: int, type_byte: int, group: str, name: str) -> bytes:
 
 
 def check_tables() -> None:
-    """Every entry fits a 30-byte reply and uses a known type (run by the unit tests)."""
+    """Every entry fits a 30-byte reply and uses a known type, every full name is unique (run by the unit tests)."""
     for v in LOG_VARS:
         if v.type_id not in LOG_TYPES or len(toc_item(0, v.type_id, v.group, v.name)) > 30:
             raise ValueError(f"log TOC entry {v.full_name} does not fit")
     for p in PARAMS:
         if p.type_byte & 0x0F not in PARAM_TYPES or len(toc_item(0, p.type_byte, p.group, p.name)) > 30:
             raise ValueError(f"param TOC entry {p.full_name} does not fit")
+    if len(LOG_INDEX) != len(LOG_VARS) or len(PARAM_INDEX) != len(PARAMS):
+        raise ValueError("a full name appears twice in a TOC")

@@ -1,11 +1,12 @@
 """The log port (5): the log TOC, log blocks and their periodic data packets.
 
 Channel 0 (TOC v2): info `[3]` -> `[3, count u16, crc u32, max blocks, max operations]`; item
-`[2, index u16]` -> the entry (`toc.toc_item`). Channel 1 (control) `[command, block id, ...]`:
-create/append v2 with (fetch type, var index u16) triplets, delete, start (period in 10 ms units)
-and start v2 (period in ms, at least 10), stop, reset; each answered `[command, block id, errno]`
-(unknown commands get no answer). Channel 2 (data), sent by `emit` when the firmware timers find a
-block due: `[block id, 24-bit ms timestamp, values in their fetch types]`.
+`[2, index u16]` -> the entry (`toc.toc_item`, its type without the core flag), `[2]` past the end.
+Channel 1 (control) `[command, block id, ...]`: create/append v2 with (fetch type, var index u16)
+triplets, delete, start (period in 10 ms units) and start v2 (period in ms, at least 10), stop,
+reset; each answered `[command, block id, errno]` (unknown commands get no answer). Channel 2
+(data), sent by `emit` when the firmware timers find a block due: `[block id, 24-bit ms timestamp,
+values in their fetch types]`.
 """
 
 from __future__ import annotations
@@ -51,6 +52,8 @@ class LogService(Service):
             if idx < len(LOG_VARS):
                 v = LOG_VARS[idx]
                 self.reply(u, crtp.PORT_LOG, 0, toc_item(idx, v.type_id, v.group, v.name), now)
+            else:
+                self.reply(u, crtp.PORT_LOG, 0, bytes((crtp.TOC_GET_ITEM_V2,)), now)  # log.c: past the end
 
     def _on_control(self, u: UavState, p: bytes, now: float) -> None:
         cmd = p[0]
