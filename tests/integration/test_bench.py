@@ -85,8 +85,22 @@ def test_twenty_percent_loss_fails_the_bench_naming_each_uav_and_the_loss_thresh
     assert "cf1: echo answered ratio (packet loss)" in text and "(bench.min_echo_ratio)" in text
 
 
-def test_thirty_ms_of_extra_latency_fails_the_bench_naming_the_uav_and_the_latency_threshold(tmp_path):
-    code, report, text = _bench(tmp_path, ["mock.uavs={cf2: {faults: {latency_ms: 30}}}"])
+def test_thirty_ms_of_extra_latency_fails_the_bench_naming_the_uav_and_the_latency_threshold(tmp_path, monkeypatch):
+    # The latency starts once cf2 is connected: 30 ms each way from the start would keep cflib's
+    # connect (about 500 request/reply round trips with the firmware's full tables) from finishing
+    # within the connect timeout (test_cli_bench shows that failure).
+    import groundstation.apps.bench as bench_app
+    import gs_drivers.sim.crazyflie.mock as mock_module
+
+    mocks, start, wait = [], mock_module.start_mock, bench_app._wait_preflight
+    monkeypatch.setattr(mock_module, "start_mock", lambda *a, **k: mocks.append(start(*a, **k)) or mocks[-1])
+
+    def slow_once_connected(*a, **k):
+        mocks[0].set_fault("cf2", "latency_ms", 30)
+        return wait(*a, **k)
+
+    monkeypatch.setattr(bench_app, "_wait_preflight", slow_once_connected)
+    code, report, text = _bench(tmp_path)
     assert code == 1
     assert report["uavs"]["cf1"]["passed"], report["uavs"]["cf1"]["misses"]
     missed = {m["threshold"] for m in report["uavs"]["cf2"]["misses"]}

@@ -37,7 +37,11 @@ def test_gs_bench_passes_on_a_clean_mock_and_writes_bench_json(tmp_path):
     assert set(report["uavs"]) == {"cf1", "cf2"}
 
 
-def test_gs_bench_fails_with_30_ms_extra_latency_naming_the_uav_and_threshold(tmp_path):
-    p = bench(tmp_path, "mock.faults.latency_ms=30")
+def test_gs_bench_fails_with_30_ms_extra_latency_naming_the_uav_and_the_connect_stage(tmp_path):
+    # With the firmware's full tables cflib makes about 500 request/reply round trips per connect
+    # (1,400 with a cold TOC cache): at 60 ms each the connect cannot finish, and the bench says
+    # where it stopped. (test_bench shows the latency threshold failing on a link that slows after
+    # connecting.) A 3 s connect timeout keeps the test short.
+    p = bench(tmp_path, "mock.faults.latency_ms=30", "mission.connect_timeout_s=3")
     assert p.returncode == 1
-    assert "FAIL cf1:" in p.stdout and "bench.max_latency_ms" in p.stdout
+    assert "FAIL cf1:" in p.stdout and "TOC and param download" in p.stdout
