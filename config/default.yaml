@@ -72,7 +72,7 @@ mission:
   takeoff_timeout_s: 6.0     # a UAV not at altitude by then is failed
   land_duration_s: 2.5
   land_timeout_s: 6.0
-  connect_timeout_s: 10.0
+  connect_timeout_s: 30.0    # cold-cache connect of 4 UAVs on one radio: 12.9 s median (tools/bench_connect.py)
   fly_with_missing: true     # fly the UAVs that connected when some did not
 
 failure:                     # a scripted failure (also --fail-at/--fail-uav/--fail-mode)
