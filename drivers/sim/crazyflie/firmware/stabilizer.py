@@ -1,0 +1,155 @@
+"""The stabilizer loop for a fleet: one numba kernel advancing N Crazyflies by k 1-ms ticks.
+
+Each tick, per UAV, in stabilizer.c's order: the state from ground truth (the controller sees the
+true state; only the gyro goes through the sensor driver's lpf2p, 80 Hz at 1 kHz), the controller
+chosen by the UAV's controller id (`controller_step`, the one dispatch), power distribution with
+battery compensation (battery voltage low-passed as stabilizer.c does) and capping, then 1 ms of
+rigid-body physics. A UAV whose motors are not enabled (supervisor: locked, stopped, failed) gets
+PWM 0 whatever the controller says. The firmware's stabilizerTask starts counting ticks at 1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from . import layout as L
+from .lpf2p import LPF2P_WIDTH, lpf2p_apply, lpf2p_init
+from .physics import physics_step
+from .pid import PID_STATE_WIDTH, pid_reset, pid_update
+from .power import BATTERY_LPF_B, motors_from_control
+
+try:  # helper "mellinger" adds firmware/mellinger.py; until then Mellinger falls back to the PID
+    from .mellinger import MEL_STATE_WIDTH, mellinger_reset, mellinger_update
+
+    HAVE_MELLINGER = True
+except ImportError:  # pragma: no cover - removed once mellinger.py lands
+    HAVE_MELLINGER = False
+    MEL_STATE_WIDTH = 1
+
+    @njit(cache=True)
+    def mellinger_reset(state):
+        state[:] = np.float32(0.0)
+
+    @njit(cache=True)
+    def mellinger_update(state, sp, st, tick, out):
+        pass
+
+
+FIRST_TICK = 1  # stabilizerTask: stabilizerStep starts at 1
+GYRO_LPF_HZ = 80.0
+SENSOR_RATE_HZ = 1000.0
+GYRO_LPF_WIDTH = 3 * LPF2P_WIDTH
+TICK_S = 0.001
+_DEG = 180.0 / np.pi
+
+
+@njit(cache=True)
+def controller_step(cid, pid_state, mel_state, sp, st, tick, out):
+    """The controller of one UAV for one tick (stabilizer.controller: PID or Mellinger)."""
+    if cid == L.CONTROLLER_MELLINGER and HAVE_MELLINGER:
+        mellinger_update(mel_state, sp, st, tick, out)
+    else:
+        pid_update(pid_state, sp, st, tick, out)
+
+
+@njit(cache=True)
+def controller_reset(cid, pid_state, mel_state):
+    """controllerInit of the selected controller (at boot, and when stabilizer.controller changes)."""
+    if cid == L.CONTROLLER_MELLINGER and HAVE_MELLINGER:
+        mellinger_reset(mel_state)
+    else:
+        pid_reset(pid_state)
+
+
+@njit(cache=True)
+def gyro_lpf_init(buf):
+    """Fresh sensor filters for every UAV: buf is (N, GYRO_LPF_WIDTH) float32."""
+    for i in range(buf.shape[0]):
+        for a in range(3):
+            lpf2p_init(buf[i], a * LPF2P_WIDTH, SENSOR_RATE_HZ, GYRO_LPF_HZ)
+
+
+@njit(cache=True)
+def fill_state(st, pos, vel, acc, q, omega, gyro_lpf):
+    """state_t + sensorData_t row of one UAV from its ground truth (the gyro filter steps once)."""
+    for k in range(3):
+        st[L.ST_POS + k] = pos[k]
+        st[L.ST_VEL + k] = vel[k]
+        st[L.ST_ACC + k] = acc[k] / 9.81
+    x, y, z, w = q[0], q[1], q[2], q[3]
+    st[L.ST_QUAT], st[L.ST_QUAT + 1], st[L.ST_QUAT + 2], st[L.ST_QUAT + 3] = x, y, z, w
+    st[L.ST_ATT] = np.arctan2(2.0 * (y * z + w * x), w * w - x * x - y * y + z * z) * _DEG
+    s = min(1.0, max(-1.0, 2.0 * (w * y - x * z)))
+    st[L.ST_ATT + 1] = -np.arcsin(s) * _DEG  # legacy CF2 pitch: positive = nose up
+    st[L.ST_ATT + 2] = np.arctan2(2.0 * (x * y + w * z), w * w + x * x - y * y - z * z) * _DEG
+    for k in range(3):
+        st[L.ST_GYRO + k] = lpf2p_apply(gyro_lpf, k * LPF2P_WIDTH, np.float32(omega[k] * _DEG))
+    # Specific force in the body frame [g]: R^T (acc + g).
+    fx, fy, fz = acc[0] / 9.81, acc[1] / 9.81, acc[2] / 9.81 + 1.0
+    st[L.ST_SENS_ACC] = (1 - 2 * (y * y + z * z)) * fx + 2 * (x * y + w * z) * fy + 2 * (x * z - w * y) * fz
+    st[L.ST_SENS_ACC + 1] = 2 * (x * y - w * z) * fx + (1 - 2 * (x * x + z * z)) * fy + 2 * (y * z + w * x) * fz
+    st[L.ST_SENS_ACC + 2] = 2 * (x * z + w * y) * fx + 2 * (y * z - w * x) * fy + (1 - 2 * (x * x + y * y)) * fz
+
+
+@njit(cache=True)
+def run_ticks(
+    n_ticks, tick, ctrl_id, sp, pid_state, mel_state, ctl, st, gyro_lpf,
+    pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact,
+):  # fmt: skip
+    """Advance every UAV by n_ticks stabilizer ticks of 1 ms.
+
+    Per UAV i: tick[i] (int64, the next stabilizerStep), ctrl_id[i], sp[i] (held for the whole
+    call), controller states, ctl[i] (control_t, kept across calls), st[i] (the last state row the
+    controller saw), gyro_lpf[i], the ground truth (float64), pwm[i] (int64 motor ratios, out),
+    enabled[i] (supervisor lets the motors run), battery_v[i] [V] and its low-passed copy
+    vbat_filt[i], impact[i] (most negative touchdown speed, updated).
+    """
+    n = tick.shape[0]
+    cmd = np.zeros(4, np.int64)
+    for i in range(n):
+        for _ in range(n_ticks):
+            fill_state(st[i], pos[i], vel[i], acc[i], quat[i], omega[i], gyro_lpf[i])
+            controller_step(ctrl_id[i], pid_state[i], mel_state[i], sp[i], st[i], tick[i], ctl[i])
+            vbat_filt[i] = vbat_filt[i] + BATTERY_LPF_B * (np.float32(battery_v[i]) - vbat_filt[i])
+            if enabled[i]:
+                motors_from_control(ctl[i], vbat_filt[i], cmd, pwm[i])
+            else:
+                pwm[i, :] = 0
+            physics_step(pos[i], vel[i], acc[i], quat[i], omega[i], motor_f[i], pwm[i], battery_v[i], TICK_S,
+                         params, impact[i:i + 1])  # fmt: skip
+            tick[i] += 1
+
+
+class StabilizerArrays:
+    """The kernel's per-UAV arrays for a fleet of n, at rest on the floor at initial_pos_m."""
+
+    def __init__(self, initial_pos_m):
+        p0 = np.asarray(initial_pos_m, float).reshape(-1, 3)
+        n = len(p0)
+        self.tick = np.full(n, FIRST_TICK, np.int64)
+        self.ctrl_id = np.full(n, L.CONTROLLER_PID, np.int64)
+        self.sp = np.zeros((n, L.SP_WIDTH), np.float32)
+        self.pid_state = np.zeros((n, PID_STATE_WIDTH), np.float32)
+        self.mel_state = np.zeros((n, MEL_STATE_WIDTH), np.float32)
+        for i in range(n):
+            pid_reset(self.pid_state[i])
+            mellinger_reset(self.mel_state[i])
+        self.ctl = np.zeros((n, L.CT_WIDTH), np.float32)
+        self.st = np.zeros((n, L.ST_WIDTH), np.float32)
+        self.gyro_lpf = np.zeros((n, GYRO_LPF_WIDTH), np.float32)
+        gyro_lpf_init(self.gyro_lpf)
+        self.quat = np.zeros((n, 4))
+        self.quat[:, 3] = 1.0
+        self.omega = np.zeros((n, 3))
+        self.motor_f = np.zeros((n, 4))
+        self.pwm = np.zeros((n, 4), np.int64)
+        self.enabled = np.zeros(n, np.bool_)
+        self.vbat_filt = np.full(n, 4.2, np.float32)  # stabilizer.c starts its filter at 4.2 V
+        self.impact = np.zeros(n)
+
+    def set_controller(self, i: int, cid: int) -> None:
+        """stabilizer.controller written: the firmware initialises the newly selected controller."""
+        if int(self.ctrl_id[i]) != cid:
+            self.ctrl_id[i] = cid
+            controller_reset(cid, self.pid_state[i], self.mel_state[i])
