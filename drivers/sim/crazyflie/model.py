@@ -5,10 +5,15 @@ It is the single model behind every simulated backend: the in-process `sim://` l
 directly on a virtual clock, and the CRTP server (`gs mock`) decodes cflib's packets into the
 same calls on a real clock.
 
-Flight (`model="crazyflie"`), like the firmware's cascaded PID:
-  position loop   v_cmd = kp_pos (p_sp - p) + v_ff, xy speed capped at `max_vel_xy_m_s` (1 m/s)
-  velocity loop   a_cmd = kv (v_cmd - v) + a_ff, xy tilt-limited to g·tan(max_tilt)
-  attitude lag    a ← a + (a_cmd - a) dt / τ
+Flight (`model="crazyflie"`): the firmware's own stabilizer, re-implemented in `firmware/`:
+every 1 ms tick the onboard controller (PID by default as on a Crazyflie 2.1, Mellinger when
+`set_controller` selects it), power distribution with battery compensation, motors with a lag
+and a rigid body with ground contact. Commands become firmware `setpoint_t` rows the way its
+commander decodes each packet: position -> modeAbs x/y/z + absolute yaw; full state ->
+modeAbs pos/vel/acc + the attitude quaternion (yaw) and rates; velocity world -> modeVelocity;
+the high-level planner's output -> modeAbs pos/vel/acc + yaw. The controller sees the ground
+truth (the Kalman estimator is not simulated); only the gyro passes the sensor low-pass. The
+`sim.*` gains, `substep_s` and `attitude_tau_s` no longer apply to this model.
 `model="ideal"` is the paper's own: a double integrator driven by the setpoint's acceleration
 (exact for a held acceleration), perfect state; high-level plans are followed exactly.
 
@@ -29,13 +34,22 @@ and an xy random-walk drift like the Flow deck's.
 from __future__ import annotations
 
 import enum
+import logging
 
 import numpy as np
+
+from gs_drivers.sim.crazyflie.firmware import layout as fw
+from gs_drivers.sim.crazyflie.firmware.physics import default_params
+from gs_drivers.sim.crazyflie.firmware.stabilizer import HAVE_MELLINGER, TICK_S, StabilizerArrays, run_ticks
+
+log = logging.getLogger(__name__)
 
 G = 9.81
 FREE_FALL_M_S2 = np.array([0.0, 0.0, -G])  # what an unpowered UAV does (the ideal model)
 FREE_FALL_M_S2.setflags(write=False)
 HANDOVER_GRACE_S = 0.02  # after notify_setpoint_stop, the next HL tick decides (firmware: 100 Hz)
+CHUNK_TICKS = 10  # setpoints are rebuilt every 10 ms (the firmware's commander/HL rate: 100 Hz)
+CONTROLLERS = {"pid": fw.CONTROLLER_PID, "mellinger": fw.CONTROLLER_MELLINGER}
 
 
 class Source(enum.IntEnum):
@@ -109,6 +123,10 @@ class CrazyflieFleet:
         self.extra_drain_rate_v_per_min = np.zeros(n)  # fault: extra drain while the motors run
         self.battery_v = np.full(n, cfg.battery_full_v)
         self.ctrl_target = p0.copy()  # what the controller is aiming at (ctrltarget.x/y/z)
+        # The onboard controller per UAV (stabilizer.controller), and the firmware's own state.
+        self.controller = np.full(n, fw.CONTROLLER_PID, np.int64)
+        if not self.ideal:
+            self._init_firmware(p0)
 
     # --- commands --------------------------------------------------------------------------
 
@@ -133,8 +151,11 @@ class CrazyflieFleet:
         self._low_level(i, t, _POS, pos_m, (0, 0, 0), (0, 0, 0))
         self.yaw_deg[i] = yaw_deg
 
-    def set_full_state(self, i: int, t: float, pos_m, vel_m_s, acc_m_s2) -> None:
+    def set_full_state(self, i: int, t: float, pos_m, vel_m_s, acc_m_s2, yaw_deg: float | None = None) -> None:
+        """yaw_deg: the packet's attitude quaternion as a yaw (None keeps the last one; gs sends 0)."""
         self._low_level(i, t, _FULL, pos_m, vel_m_s, acc_m_s2)
+        if yaw_deg is not None:
+            self.yaw_deg[i] = yaw_deg
 
     def set_velocity_world(self, i: int, t: float, vel_m_s) -> None:
         self._low_level(i, t, _VEL, self.pos[i], vel_m_s, (0, 0, 0))
@@ -209,6 +230,19 @@ class CrazyflieFleet:
         self.source[i] = _NONE
         self.motors_on[i] = False
         self.locked[i] = True
+
+    def set_controller(self, i: int, kind) -> None:
+        """stabilizer.controller: "pid" | "mellinger" (or the firmware's id, 0 = auto = PID)."""
+        cid = CONTROLLERS[kind] if isinstance(kind, str) else int(kind)
+        cid = fw.CONTROLLER_PID if cid == fw.CONTROLLER_AUTO else cid
+        if cid not in CONTROLLERS.values():
+            raise ValueError(f"unknown controller {kind!r}")
+        if cid == fw.CONTROLLER_MELLINGER and not HAVE_MELLINGER:
+            log.warning("Mellinger controller not available in this build: UAV %d keeps the PID", i)
+        if self.ideal:
+            self.controller[i] = cid
+        else:
+            self._stab.set_controller(i, cid)  # self.controller is a view of its ids
 
     def kalman_var_m2(self) -> np.ndarray:
         """(N, 3) position variances: large after a reset, settling within about a second."""
@@ -339,10 +373,7 @@ class CrazyflieFleet:
         if self.ideal:
             self._step_ideal(t_s, dt_total)
         else:
-            nsub = max(1, int(np.ceil(dt_total / c.substep_s - 1e-9)))
-            h = dt_total / nsub
-            for k in range(nsub):
-                self._step_pid(self.t_s + (k + 1) * h, h)
+            self._step_firmware(t_s)
         self.t_s = t_s
         on = self.motors_on
         self.flight_time_s[on] += dt_total
@@ -389,33 +420,68 @@ class CrazyflieFleet:
         self.ctrl_target = sp_p
         self._ground()
 
-    def _step_pid(self, t_s: float, h: float) -> None:
-        c = self.cfg
-        sp_p, sp_v, sp_a, level, vel_mode = self._targets(t_s)
-        kp = np.array([c.pos_gain_xy_1_s, c.pos_gain_xy_1_s, c.pos_gain_z_1_s])
-        kv = np.array([c.vel_gain_xy_1_s, c.vel_gain_xy_1_s, c.vel_gain_z_1_s])
-        v_cmd = kp * (sp_p - self.pos) + sp_v
-        if np.count_nonzero(vel_mode):  # (masked writes cost ~1 us each even with an empty mask)
-            v_cmd[vel_mode] = sp_v[vel_mode]
-        vxy = _row_norm(v_cmd[:, :2])
-        over = vxy > c.max_vel_xy_m_s
-        if np.count_nonzero(over):
-            v_cmd[over, :2] *= (c.max_vel_xy_m_s / vxy[over])[:, None]
-        v_cmd[:, 2] = np.clip(v_cmd[:, 2], -c.max_vel_z_m_s, c.max_vel_z_m_s)
-        a_cmd = kv * (v_cmd - self.vel) + sp_a
-        a_max = G * np.tan(np.radians(c.max_tilt_deg))
-        axy = _row_norm(a_cmd[:, :2])
-        over = axy > a_max
-        if np.count_nonzero(over):
-            a_cmd[over, :2] *= (a_max / axy[over])[:, None]
-        a_cmd[:, 2] = np.clip(a_cmd[:, 2], -0.8 * G, 1.0 * G)
-        if np.count_nonzero(level):
-            a_cmd[level, :2] = 0.0  # watchdog: level out, keep height
-        self.acc += (a_cmd - self.acc) * min(1.0, h / c.attitude_tau_s)
-        off = ~self.motors_on
-        if np.count_nonzero(off):
-            self.acc[off] = (0.0, 0.0, -G)
-        self.vel += self.acc * h
-        self.pos += self.vel * h
+    # --- the firmware model (model="crazyflie") --------------------------------------------
+
+    def _init_firmware(self, p0: np.ndarray) -> None:
+        self._stab = StabilizerArrays(p0)
+        self.controller = self._stab.ctrl_id
+        self._phys = default_params()
+        self._phys_t = self.t_s  # the physics runs on whole 1 ms ticks from here
+        self.quat = self._stab.quat  # (N, 4) x, y, z, w body -> world
+        self.omega = self._stab.omega  # (N, 3) body rates [rad/s]
+        self.pwm = self._stab.pwm  # (N, 4) motor ratios M1..M4
+
+    def _firmware_setpoints(self, t: float) -> None:
+        """setpoint_t rows for every UAV at time t, as the firmware's commander would hold them."""
+        sp_p, sp_v, sp_a, level, _ = self._targets(t)
+        S = self._stab.sp
+        S[:] = 0.0  # the decoders start from a zeroed setpoint; a UAV with nothing keeps the null one
+        on = self.motors_on
+        low = on & (self.source == _LOW)
+        hl = on & (self.source == _HL)
+        vel = low & (self.sp_kind == _VEL)
+        full = low & (self.sp_kind == _FULL)
+        absolute = hl | (low & ~vel)
+        S[:, fw.SP_POS : fw.SP_POS + 3] = sp_p
+        S[absolute, fw.SP_MODE_X : fw.SP_MODE_Z + 1] = fw.MODE_ABS
+        ff = full | hl | vel
+        S[ff, fw.SP_VEL : fw.SP_VEL + 3] = sp_v[ff]
+        S[full | hl, fw.SP_ACC : fw.SP_ACC + 3] = sp_a[full | hl]
+        yaw_abs = absolute & ~full
+        S[yaw_abs, fw.SP_MODE_YAW] = fw.MODE_ABS
+        S[yaw_abs, fw.SP_ATT + 2] = self.yaw_deg[yaw_abs]
+        if np.count_nonzero(full):  # the packet's quaternion: yaw only (gs flies level setpoints)
+            half = np.radians(self.yaw_deg[full]) / 2
+            S[full, fw.SP_MODE_QUAT] = fw.MODE_ABS
+            S[full, fw.SP_QUAT + 2] = np.sin(half)
+            S[full, fw.SP_QUAT + 3] = np.cos(half)
+        if np.count_nonzero(vel):
+            S[vel, fw.SP_MODE_X : fw.SP_MODE_Z + 1] = fw.MODE_VELOCITY
+            S[vel, fw.SP_MODE_YAW] = fw.MODE_VELOCITY  # yaw rate 0
+        level &= on
+        if np.count_nonzero(level):  # the commander's watchdog: level attitude, z as it was
+            S[level, fw.SP_MODE_X : fw.SP_MODE_Y + 1] = fw.MODE_DISABLE
+            S[level, fw.SP_MODE_ROLL : fw.SP_MODE_PITCH + 1] = fw.MODE_ABS
+            S[level, fw.SP_ATT : fw.SP_ATT + 2] = 0.0
+            S[level, fw.SP_MODE_YAW] = fw.MODE_VELOCITY
+            S[level, fw.SP_MODE_QUAT] = fw.MODE_DISABLE
+            S[level, fw.SP_ATT_RATE + 2] = 0.0
+        self._stab.enabled[:] = on & ~self.motor_failed & ~self.locked
         self.ctrl_target = sp_p
-        self._ground()
+
+    def _step_firmware(self, t_s: float) -> None:
+        """Run the stabilizer's 1 ms ticks up to t_s, rebuilding the setpoints every CHUNK_TICKS."""
+        a = self._stab
+        todo = int(np.floor((t_s - self._phys_t) / TICK_S + 1e-6))
+        while todo > 0:
+            k = min(todo, CHUNK_TICKS)
+            self._firmware_setpoints(self._phys_t)
+            run_ticks(k, a.tick, a.ctrl_id, a.sp, a.pid_state, a.mel_state, a.ctl, a.st, a.gyro_lpf,
+                      self.pos, self.vel, self.acc, a.quat, a.omega, a.motor_f, a.pwm, a.enabled,
+                      self.battery_v, a.vbat_filt, self._phys, a.impact)  # fmt: skip
+            self._phys_t += k * TICK_S
+            todo -= k
+        hard = a.impact < -1.0
+        if np.count_nonzero(hard):  # an unpowered fall onto the floor tumbles it
+            self.tumbled |= hard & self.motor_failed
+            a.impact[:] = 0.0
