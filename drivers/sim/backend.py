@@ -126,6 +126,7 @@ class SimSwarmLink:
                 continue
             i = self._idx[k]
             f.reset_estimator(i, None if self.local_frame else self.world.initial_pos_m[i])
+            f.set_controller(i, self.world.config.controller.onboard)  # param stabilizer.controller
             self.connected[k] = True
             out[name] = None
         return out

@@ -49,6 +49,7 @@ FREE_FALL_M_S2 = np.array([0.0, 0.0, -G])  # what an unpowered UAV does (the ide
 FREE_FALL_M_S2.setflags(write=False)
 HANDOVER_GRACE_S = 0.02  # after notify_setpoint_stop, the next HL tick decides (firmware: 100 Hz)
 CHUNK_TICKS = 10  # setpoints are rebuilt every 10 ms (the firmware's commander/HL rate: 100 Hz)
+_WARNED: list[bool] = []  # the Mellinger fallback is reported once per process
 CONTROLLERS = {"pid": fw.CONTROLLER_PID, "mellinger": fw.CONTROLLER_MELLINGER}
 
 
@@ -237,8 +238,9 @@ class CrazyflieFleet:
         cid = fw.CONTROLLER_PID if cid == fw.CONTROLLER_AUTO else cid
         if cid not in CONTROLLERS.values():
             raise ValueError(f"unknown controller {kind!r}")
-        if cid == fw.CONTROLLER_MELLINGER and not HAVE_MELLINGER:
-            log.warning("Mellinger controller not available in this build: UAV %d keeps the PID", i)
+        if cid == fw.CONTROLLER_MELLINGER and not HAVE_MELLINGER and not _WARNED:
+            _WARNED.append(True)
+            log.warning("Mellinger controller not available in this build: the simulated UAVs fly the PID")
         if self.ideal:
             self.controller[i] = cid
         else:
