@@ -33,7 +33,10 @@ def test_a_position_setpoint_is_followed_at_most_at_the_firmware_speed_cap(fleet
         t += 0.05
         fleet.step_to(t)
         speeds.append(np.linalg.norm(fleet.vel[0, :2]))
-    assert max(speeds) <= 1.0 * 1.05
+    # The firmware's position PID limits its velocity output to xVelMax * 1.1 = 1.1 m/s per axis; the
+    # velocity loop overshoots that briefly (about 15 % on the faithful model) and then cruises at it.
+    assert max(speeds) <= 1.1 * 1.2
+    assert np.median(speeds[10:40]) == pytest.approx(1.1, abs=0.05)
     assert fleet.pos[0, 0] == pytest.approx(3.0, abs=0.1)
 
 
@@ -44,7 +47,10 @@ def test_the_watchdog_levels_at_half_a_second_and_cuts_and_locks_at_two(fleet):
     assert not fleet.leveled[0] and fleet.motors_on[0]
     fleet.step_to(t + 0.6)
     assert fleet.leveled[0] and fleet.motors_on[0]
-    assert fleet.pos[0, 2] == pytest.approx(0.5, abs=0.05)  # height kept while level
+    # Height held while level, within 0.1 m: the handover to streaming and then the level setpoint
+    # each change the setpoint's mode, and the firmware's PID then resets every integrator, so the UAV
+    # sags (its 36000 thrust base is below a 32 g Crazyflie's hover) until the z integrators recover.
+    assert fleet.pos[0, 2] == pytest.approx(0.5, abs=0.1)
     fleet.step_to(t + 2.1)
     assert not fleet.motors_on[0] and fleet.locked[0]
     fleet.hl_takeoff(0, t + 3, 0.5, 2.0)  # locked: must be restarted
