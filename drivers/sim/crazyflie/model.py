@@ -39,8 +39,8 @@ import logging
 import numpy as np
 
 from gs_drivers.sim.crazyflie.firmware import layout as fw
-from gs_drivers.sim.crazyflie.firmware.physics import default_params
-from gs_drivers.sim.crazyflie.firmware.stabilizer import HAVE_MELLINGER, TICK_S, StabilizerArrays, run_ticks
+
+# The firmware kernels (numba) load only for model="crazyflie": the ideal model runs without them.
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +48,7 @@ G = 9.81
 FREE_FALL_M_S2 = np.array([0.0, 0.0, -G])  # what an unpowered UAV does (the ideal model)
 FREE_FALL_M_S2.setflags(write=False)
 HANDOVER_GRACE_S = 0.02  # after notify_setpoint_stop, the next HL tick decides (firmware: 100 Hz)
+TICK_S = 0.001  # the stabilizer's tick (firmware.stabilizer.TICK_S)
 CHUNK_TICKS = 10  # setpoints are rebuilt every 10 ms (the firmware's commander/HL rate: 100 Hz)
 _WARNED: list[bool] = []  # the Mellinger fallback is reported once per process
 CONTROLLERS = {"pid": fw.CONTROLLER_PID, "mellinger": fw.CONTROLLER_MELLINGER}
@@ -238,13 +239,15 @@ class CrazyflieFleet:
         cid = fw.CONTROLLER_PID if cid == fw.CONTROLLER_AUTO else cid
         if cid not in CONTROLLERS.values():
             raise ValueError(f"unknown controller {kind!r}")
+        if self.ideal:
+            self.controller[i] = cid
+            return
+        from gs_drivers.sim.crazyflie.firmware.stabilizer import HAVE_MELLINGER
+
         if cid == fw.CONTROLLER_MELLINGER and not HAVE_MELLINGER and not _WARNED:
             _WARNED.append(True)
             log.warning("Mellinger controller not available in this build: the simulated UAVs fly the PID")
-        if self.ideal:
-            self.controller[i] = cid
-        else:
-            self._stab.set_controller(i, cid)  # self.controller is a view of its ids
+        self._stab.set_controller(i, cid)  # self.controller is a view of its ids
 
     def kalman_var_m2(self) -> np.ndarray:
         """(N, 3) position variances: large after a reset, settling within about a second."""
@@ -425,6 +428,10 @@ class CrazyflieFleet:
     # --- the firmware model (model="crazyflie") --------------------------------------------
 
     def _init_firmware(self, p0: np.ndarray) -> None:
+        from gs_drivers.sim.crazyflie.firmware.physics import default_params
+        from gs_drivers.sim.crazyflie.firmware.stabilizer import StabilizerArrays, run_ticks
+
+        self._run_ticks = run_ticks
         self._stab = StabilizerArrays(p0)
         self.controller = self._stab.ctrl_id
         self._phys = default_params()
@@ -475,6 +482,7 @@ class CrazyflieFleet:
         """Run the stabilizer's 1 ms ticks up to t_s, rebuilding the setpoints every CHUNK_TICKS."""
         a = self._stab
         todo = int(np.floor((t_s - self._phys_t) / TICK_S + 1e-6))
+        run_ticks = self._run_ticks
         while todo > 0:
             k = min(todo, CHUNK_TICKS)
             self._firmware_setpoints(self._phys_t)

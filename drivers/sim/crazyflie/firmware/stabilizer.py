@@ -36,6 +36,10 @@ except ImportError:  # pragma: no cover - removed once mellinger.py lands
         pass
 
 
+# numba's cache keys a function on its own file only: a kernel compiled with the fallback above would
+# be reloaded unchanged once mellinger.py exists. So the functions that see HAVE_MELLINGER are cached
+# only when it is True (without it they compile in each process).
+_CACHE = HAVE_MELLINGER
 FIRST_TICK = 1  # stabilizerTask: stabilizerStep starts at 1
 GYRO_LPF_HZ = 80.0
 SENSOR_RATE_HZ = 1000.0
@@ -44,7 +48,7 @@ TICK_S = 0.001
 _DEG = 180.0 / np.pi
 
 
-@njit(cache=True)
+@njit(cache=_CACHE)
 def controller_step(cid, pid_state, mel_state, sp, st, tick, out):
     """The controller of one UAV for one tick (stabilizer.controller: PID or Mellinger)."""
     if cid == L.CONTROLLER_MELLINGER and HAVE_MELLINGER:
@@ -53,7 +57,7 @@ def controller_step(cid, pid_state, mel_state, sp, st, tick, out):
         pid_update(pid_state, sp, st, tick, out)
 
 
-@njit(cache=True)
+@njit(cache=_CACHE)
 def controller_reset(cid, pid_state, mel_state):
     """controllerInit of the selected controller (at boot, and when stabilizer.controller changes)."""
     if cid == L.CONTROLLER_MELLINGER and HAVE_MELLINGER:
@@ -92,7 +96,7 @@ def fill_state(st, pos, vel, acc, q, omega, gyro_lpf):
     st[L.ST_SENS_ACC + 2] = 2 * (x * z + w * y) * fx + 2 * (y * z - w * x) * fy + (1 - 2 * (x * x + y * y)) * fz
 
 
-@njit(cache=True)
+@njit(cache=_CACHE)
 def run_ticks(
     n_ticks, tick, ctrl_id, sp, pid_state, mel_state, ctl, st, gyro_lpf,
     pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact,
