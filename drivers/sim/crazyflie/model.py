@@ -49,7 +49,8 @@ FREE_FALL_M_S2 = np.array([0.0, 0.0, -G])  # what an unpowered UAV does (the ide
 FREE_FALL_M_S2.setflags(write=False)
 HANDOVER_GRACE_S = 0.02  # after notify_setpoint_stop, the next HL tick decides (firmware: 100 Hz)
 TICK_S = 0.001  # the stabilizer's tick (firmware.stabilizer.TICK_S)
-CHUNK_TICKS = 10  # setpoints are rebuilt every 10 ms (the firmware's commander/HL rate: 100 Hz)
+CHUNK_TICKS = 10  # setpoints are rebuilt every 10 ms while a high-level plan runs (the HL's 100 Hz)
+LONG_CHUNK_TICKS = 50  # ... else at least every 50 ms (the watchdog's thresholds are 0.5 and 2 s)
 _WARNED: list[bool] = []  # the Mellinger fallback is reported once per process
 CONTROLLERS = {"pid": fw.CONTROLLER_PID, "mellinger": fw.CONTROLLER_MELLINGER}
 
@@ -429,9 +430,12 @@ class CrazyflieFleet:
 
     def _init_firmware(self, p0: np.ndarray) -> None:
         from gs_drivers.sim.crazyflie.firmware.physics import default_params
+        from gs_drivers.sim.crazyflie.firmware.setpoints import SRC_HL, SRC_LOW, fill_setpoints
         from gs_drivers.sim.crazyflie.firmware.stabilizer import StabilizerArrays, run_ticks
 
+        assert (SRC_HL, SRC_LOW) == (_HL, _LOW)
         self._run_ticks = run_ticks
+        self._fill_setpoints = fill_setpoints
         self._stab = StabilizerArrays(p0)
         self.controller = self._stab.ctrl_id
         self._phys = default_params()
@@ -443,38 +447,8 @@ class CrazyflieFleet:
     def _firmware_setpoints(self, t: float) -> None:
         """setpoint_t rows for every UAV at time t, as the firmware's commander would hold them."""
         sp_p, sp_v, sp_a, level, _ = self._targets(t)
-        S = self._stab.sp
-        S[:] = 0.0  # the decoders start from a zeroed setpoint; a UAV with nothing keeps the null one
         on = self.motors_on
-        low = on & (self.source == _LOW)
-        hl = on & (self.source == _HL)
-        vel = low & (self.sp_kind == _VEL)
-        full = low & (self.sp_kind == _FULL)
-        absolute = hl | (low & ~vel)
-        S[:, fw.SP_POS : fw.SP_POS + 3] = sp_p
-        S[absolute, fw.SP_MODE_X : fw.SP_MODE_Z + 1] = fw.MODE_ABS
-        ff = full | hl | vel
-        S[ff, fw.SP_VEL : fw.SP_VEL + 3] = sp_v[ff]
-        S[full | hl, fw.SP_ACC : fw.SP_ACC + 3] = sp_a[full | hl]
-        yaw_abs = absolute & ~full
-        S[yaw_abs, fw.SP_MODE_YAW] = fw.MODE_ABS
-        S[yaw_abs, fw.SP_ATT + 2] = self.yaw_deg[yaw_abs]
-        if np.count_nonzero(full):  # the packet's quaternion: yaw only (gs flies level setpoints)
-            half = np.radians(self.yaw_deg[full]) / 2
-            S[full, fw.SP_MODE_QUAT] = fw.MODE_ABS
-            S[full, fw.SP_QUAT + 2] = np.sin(half)
-            S[full, fw.SP_QUAT + 3] = np.cos(half)
-        if np.count_nonzero(vel):
-            S[vel, fw.SP_MODE_X : fw.SP_MODE_Z + 1] = fw.MODE_VELOCITY
-            S[vel, fw.SP_MODE_YAW] = fw.MODE_VELOCITY  # yaw rate 0
-        level &= on
-        if np.count_nonzero(level):  # the commander's watchdog: level attitude, z as it was
-            S[level, fw.SP_MODE_X : fw.SP_MODE_Y + 1] = fw.MODE_DISABLE
-            S[level, fw.SP_MODE_ROLL : fw.SP_MODE_PITCH + 1] = fw.MODE_ABS
-            S[level, fw.SP_ATT : fw.SP_ATT + 2] = 0.0
-            S[level, fw.SP_MODE_YAW] = fw.MODE_VELOCITY
-            S[level, fw.SP_MODE_QUAT] = fw.MODE_DISABLE
-            S[level, fw.SP_ATT_RATE + 2] = 0.0
+        self._fill_setpoints(self._stab.sp, sp_p, sp_v, sp_a, level, on, self.source, self.sp_kind, self.yaw_deg)
         self._stab.enabled[:] = on & ~self.motor_failed & ~self.locked
         self.ctrl_target = sp_p
 
@@ -484,7 +458,8 @@ class CrazyflieFleet:
         todo = int(np.floor((t_s - self._phys_t) / TICK_S + 1e-6))
         run_ticks = self._run_ticks
         while todo > 0:
-            k = min(todo, CHUNK_TICKS)
+            # The high-level planner runs at 100 Hz; streamed setpoints hold between commands.
+            k = min(todo, CHUNK_TICKS if np.count_nonzero(self.source == _HL) else LONG_CHUNK_TICKS)
             self._firmware_setpoints(self._phys_t)
             run_ticks(k, a.tick, a.ctrl_id, a.sp, a.pid_state, a.mel_state, a.ctl, a.st, a.gyro_lpf,
                       self.pos, self.vel, self.acc, a.quat, a.omega, a.motor_f, a.pwm, a.enabled,
