@@ -153,6 +153,15 @@ def test_reset_estimation_moves_the_estimate_to_the_initial_position_and_reads_b
     assert u.param("kalman.resetEstimation") == 0.0
 
 
+def test_writing_stabilizer_controller_switches_the_simulated_controller(rig):
+    """The firmware defaults to the PID; a write of 2 selects Mellinger, 0 (auto) the PID again."""
+    assert rig.fleet.controller[1] == 1
+    rig.ask(ParamService, crtp.CH_WRITE, struct.pack("<HB", PARAM_INDEX["stabilizer.controller"], 2), k=1)
+    assert rig.fleet.controller[1] == 2 and rig.fleet.controller[0] == 1
+    rig.ask(ParamService, crtp.CH_WRITE, struct.pack("<HB", PARAM_INDEX["stabilizer.controller"], 0), k=1)
+    assert rig.fleet.controller[1] == 1
+
+
 def test_a_high_level_go_to_of_no_duration_is_refused_and_other_groups_are_ignored(rig):
     go_to = struct.pack("<BBBBfffff", crtp.HL_GO_TO_2, 0, 0, 0, 1.0, 0.0, 0.5, 0.0, 0.0)
     assert rig.ask(HighLevelCommanderService, 0, go_to) == [(crtp.PORT_HL, 0, go_to[:3] + bytes((22,)))]

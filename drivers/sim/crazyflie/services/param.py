@@ -70,6 +70,11 @@ class ParamService(Service):
         self.reply(u, crtp.PORT_PARAM, 2, p, now)  # the echo is cflib's acknowledgement
 
     def _written(self, u: UavState, full_name: str, value: float, now: float) -> None:
+        if full_name == "stabilizer.controller":  # the firmware switches (and initialises) its controller
+            try:
+                self.fleet.set_controller(u.index, int(value))
+            except ValueError:
+                log.warning("mock %s: controller %d not simulated, keeping the current one", u.name, int(value))
         if full_name == "kalman.resetEstimation" and value:
             initial = (u.param("kalman.initialX"), u.param("kalman.initialY"), u.param("kalman.initialZ"))
             self.fleet.reset_estimator(u.index, initial)
