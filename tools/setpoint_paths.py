@@ -2,7 +2,7 @@
 
 For each scenario (default lab-s2, gazebo-s2) and each (controller.onboard, controller.setpoint)
 pair, fly `gs sim` in-process on `sim.model: crazyflie` and print one table row: the tracking
-error of every UAV's true position to its reference (the mission's reference state, which the
+error of every UAV's true position to its reference (3-D, and xy only) (the mission's reference state, which the
 setpoint carries; a `position` setpoint is that reference led by v / position_gain): RMS and worst
 over all tracking UAVs, the lag (the delay of the true path behind the reference that maximises
 their velocity cross-correlation, median over UAVs), the mission's centroid tracking error (RMS)
@@ -89,7 +89,7 @@ def measure(scenario: str, onboard: str, setpoint: str, duration_s: float | None
     finally:
         undo()
     summary = summarize(trace.arrays(), cfg)
-    errs, lags = [], []
+    errs, errs_xy, lags = [], [], []
     uavs = sorted({i for _, i, _, _ in rec.rows})
     for i in uavs:
         rows = [r for r in rec.rows if r[1] == i]
@@ -97,10 +97,13 @@ def measure(scenario: str, onboard: str, setpoint: str, duration_s: float | None
         ref = np.array([r[2] for r in rows])
         true = np.array([r[3] for r in rows])
         errs.append(np.linalg.norm(true - ref, axis=1))
+        errs_xy.append(np.linalg.norm((true - ref)[:, :2], axis=1))
         lags.append(_lag_s(t, ref, true))
     e = np.concatenate(errs) if errs else np.array([np.nan])
+    exy = np.concatenate(errs_xy) if errs_xy else np.array([np.nan])
     return {
         "rms_mm": 1e3 * float(np.sqrt(np.mean(e * e))),
+        "rms_xy_mm": 1e3 * float(np.sqrt(np.mean(exy * exy))),
         "worst_mm": 1e3 * float(e.max()),
         "lag_ms": 1e3 * float(np.nanmedian(lags)),
         "centroid_rms_mm": 1e3 * float(summary["centroid_error_rms_m"]),
@@ -114,13 +117,13 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=None, help="tracking phase [s] (default: the scenario's)")
     args = ap.parse_args(argv)
     logging.disable(logging.WARNING)  # the missions' own deviation warnings would drown the table
-    head = f"{'scenario':10} {'onboard':9} {'setpoint':10} {'RMS mm':>7} {'worst mm':>8} {'lag ms':>7}"
+    head = f"{'scenario':10} {'onboard':9} {'setpoint':10} {'RMS mm':>7} {'xy RMS mm':>9} {'worst mm':>8} {'lag ms':>7}"
     print(head + f" {'centroid RMS mm':>15} {'closest m':>9}")
     for sc in args.scenarios:
         for onboard, setpoint in PAIRS:
             m = measure(sc, onboard, setpoint, args.duration)
             print(
-                f"{sc:10} {onboard:9} {setpoint:10} {m['rms_mm']:7.1f} {m['worst_mm']:8.1f} {m['lag_ms']:7.0f}"
+                f"{sc:10} {onboard:9} {setpoint:10} {m['rms_mm']:7.1f} {m['rms_xy_mm']:9.1f} {m['worst_mm']:8.1f} {m['lag_ms']:7.0f}"
                 f" {m['centroid_rms_mm']:15.1f} {m['closest_m']:9.3f}",
                 flush=True,
             )
