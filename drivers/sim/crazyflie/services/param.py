@@ -172,8 +172,10 @@ class ParamService(Service):
             log.debug("mock %s: estimator reset to %s", u.name, initial)
         elif full_name == "stabilizer.controller":
             kind = _resolve(u, full_name, value, old, CONTROLLER_TYPES, CONTROLLER_AUTO)
-            if hasattr(self.fleet, "set_controller"):
+            try:
                 self.fleet.set_controller(i, kind)
+            except ValueError:  # INDI, Brescianini, Lee: the firmware has them, the model does not
+                log.warning("mock %s: controller %d not simulated, the UAV keeps its controller", u.name, kind)
         elif full_name == "stabilizer.estimator":
             kind = _resolve(u, full_name, value, old, ESTIMATOR_TYPES, ESTIMATOR_AUTO)
             if hasattr(self.fleet, "set_estimator"):
