@@ -12,6 +12,8 @@ import math
 import struct
 from dataclasses import dataclass
 
+from gs_drivers.sim.crazyflie.firmware.quatcompress import quat_xyzw_from_word
+
 MAX_PAYLOAD = 30
 PROTOCOL_VERSION = 12
 LINK_SOURCE_MAGIC = b"Bitcraze Crazyflie"
@@ -166,21 +168,8 @@ _FFFF = struct.Struct("<ffff")
 
 
 def decompress_quaternion(comp: int) -> tuple[float, float, float, float]:
-    """The firmware's quaternion compression: 2 bits index of the largest component, 3 × (sign bit, 9-bit magnitude)."""
-    i_largest = comp >> 30
-    q = [0.0, 0.0, 0.0, 0.0]
-    sum_squares = 0.0
-    for i in range(3, -1, -1):
-        if i == i_largest:
-            continue
-        mag = comp & 0x1FF
-        negbit = (comp >> 9) & 1
-        comp >>= 10
-        v = mag / 511.0 * math.sqrt(0.5)
-        q[i] = -v if negbit else v
-        sum_squares += v * v
-    q[i_largest] = math.sqrt(max(0.0, 1.0 - sum_squares))
-    return q[0], q[1], q[2], q[3]
+    """The firmware's quatdecompress (float32, its largest element >= 0): firmware/quatcompress.py."""
+    return quat_xyzw_from_word(comp)
 
 
 def yaw_deg_from_quat(q: tuple[float, float, float, float]) -> float:

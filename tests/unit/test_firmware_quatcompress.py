@@ -1,0 +1,83 @@
+"""quatcompress / quatdecompress against the firmware's own code (golden data: 200 random + 10 edge cases).
+
+Tolerance: none. The words are integers and the decoded floats come from float32 arithmetic in the
+firmware's order, so both are compared bit for bit (the sign of zero included: the decoder returns
+-0.0 for the zero elements of a q whose largest element was negative). The README's 1e-5 relative
+float tolerance would also pass; exactness is what we get, and a change that loses it should show.
+"""
+
+import json
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gs_drivers.sim.crazyflie import crtp
+from gs_drivers.sim.crazyflie.firmware import quatcompress as qc
+
+_FIRMWARE_REF = next(
+    (d for p in Path(__file__).resolve().parents[2:5] if (d := p / "shared" / "reference" / "firmware").is_dir()),
+    Path("absent"),
+)
+GOLDEN = _FIRMWARE_REF / "quatcompress.json"
+
+
+def _records() -> list[dict]:
+    if not GOLDEN.is_file():
+        pytest.skip(f"firmware golden data {GOLDEN} is absent")
+    data = json.loads(GOLDEN.read_text())
+    assert len(data["records"]) == 200 and len(data["edge_cases"]) == 10
+    return data["records"] + data["edge_cases"]
+
+
+def _f32(values) -> np.ndarray:
+    return np.asarray(values, np.float64).astype(np.float32)
+
+
+def test_quatcompress_gives_the_firmwares_word_for_every_golden_quaternion():
+    for r in _records():
+        word = qc.quatcompress(_f32(r["q_xyzw"]))
+        assert word == r["compressed"], (r.get("label"), hex(word), r["compressed_hex"])
+        assert word >> 30 == r["i_largest"]
+
+
+def test_quatdecompress_gives_the_firmwares_floats_bit_for_bit_with_the_sign_of_zero():
+    for r in _records():
+        out = np.zeros(4, np.float32)
+        qc.quatdecompress(r["compressed"], out)
+        ref = _f32(r["decompressed_xyzw"])
+        assert out.tobytes() == ref.tobytes(), (r.get("label"), out, ref)
+
+
+def test_negative_identity_decodes_to_identity_with_negative_zeros():
+    out = np.zeros(4, np.float32)
+    qc.quatdecompress(qc.quatcompress(_f32([0.0, 0.0, 0.0, -1.0])), out)
+    assert out.tolist() == [0.0, 0.0, 0.0, 1.0] and np.signbit(out[:3]).all()
+
+
+def test_cflibs_compression_sends_the_firmwares_word_for_the_golden_quaternions():
+    """cflib 0.1.34 compresses in float64 after normalising; on these records it agrees with the
+    firmware's float32 word, or differs by one 9-bit step where a magnitude lands on a rounding boundary."""
+    from cflib.utils.encoding import compress_quaternion
+
+    for r in _records():
+        ours, theirs = qc.quatcompress(_f32(r["q_xyzw"])), compress_quaternion(r["q_xyzw"])
+        assert ours >> 30 == theirs >> 30
+        for shift in (0, 10, 20):
+            a, b = (ours >> shift) & 0x3FF, (theirs >> shift) & 0x3FF
+            assert a >> 9 == b >> 9 and abs((a & 0x1FF) - (b & 0x1FF)) <= 1, r.get("label")
+
+
+def test_the_mock_decodes_the_full_state_quaternion_as_the_firmware_does():
+    """What cflib's send_full_state_setpoint packs, decoded by crtp: the firmware's floats exactly."""
+    from cflib.utils.encoding import compress_quaternion
+
+    q = [0.0, 0.0, 0.38268343, 0.9238795]  # 45 deg yaw
+    word = compress_quaternion(q)
+    body = struct.pack("<BhhhhhhhhhIhhh", crtp.SP_FULL_STATE, 0, 0, 500, 0, 0, 0, 0, 0, 0, word, 0, 0, 0)
+    sp = crtp.decode_generic_setpoint(body)
+    out = np.zeros(4, np.float32)
+    qc.quatdecompress(word, out)
+    assert sp.quat_xyzw == tuple(float(v) for v in out)
+    assert sp.quat_xyzw == (0.0, 0.0, float(np.float32(0.38330445)), float(np.float32(0.9236221)))  # golden
