@@ -102,13 +102,23 @@ def test_mellinger_matches_the_firmwares_outputs_and_internals_at_every_tick(nam
     assert len(WHERE) == len(cols) - 2  # every output column but tick and controlMode is compared
 
 
-def test_feed_forward_changes_mellingers_output_as_in_the_firmware():
+@pytest.mark.parametrize("pair", [("fullstate_ff", "fullstate_noff"), ("fullstate_ff_small", "fullstate_noff_small")])
+def test_feed_forward_changes_mellingers_output_as_in_the_firmware(pair):
+    """Same position error, with and without vel/acc feed-forward: the desired z axis leans further
+    forward and the pitch command is stronger (negative: the legacy sign; the large pair saturates
+    at -32000), by the golden amount (int16 +-1, floats at the README tolerance)."""
     data = _golden()
     by_name = {c["name"]: c for c in data["cases"]}
-    ff, _ = run_case(by_name["fullstate_ff_small"])
-    noff, _ = run_case(by_name["fullstate_noff_small"])
-    pitch_diff = np.abs(ff[:, L.CT_PITCH] - noff[:, L.CT_PITCH]).max()
-    assert pitch_diff > 1000  # velocity + acceleration feed-forward tilts the UAV forward harder
+    cols = data["output_columns"]
+    (ff, ff_st), (noff, noff_st) = run_case(by_name[pair[0]]), run_case(by_name[pair[1]])
+    g_ff, g_noff = (np.asarray(by_name[n]["outputs"], np.float64) for n in pair)
+    pitch = cols.index("pitch")
+    assert (ff[:, L.CT_PITCH] < noff[:, L.CT_PITCH] - 1000).all()
+    np.testing.assert_allclose(ff[:, L.CT_PITCH] - noff[:, L.CT_PITCH], g_ff[:, pitch] - g_noff[:, pitch], atol=2)
+    zx, g_zx = mel.MEL_Z_AXIS_DES, cols.index("z_axis_desired_x")
+    assert (ff_st[:, zx] > noff_st[:, zx] + 0.04).all()
+    np.testing.assert_allclose(ff_st[:, zx] - noff_st[:, zx], g_ff[:, g_zx] - g_noff[:, g_zx], rtol=RTOL, atol=2 * ATOL)
+    assert (ff[:, L.CT_THRUST] == noff[:, L.CT_THRUST]).all()  # level body: the x feed-forward adds no thrust
 
 
 def test_odd_ticks_leave_the_control_row_untouched():

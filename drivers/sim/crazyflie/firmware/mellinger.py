@@ -25,7 +25,7 @@ import math
 import numpy as np
 from numba import njit
 
-from gs_drivers.sim.crazyflie.firmware import layout as L
+from . import layout as L
 
 # Gains (ctrlMel parameters), defaults below.
 MEL_MASS = 0  # kg

@@ -15,26 +15,10 @@ from numba import njit
 
 from . import layout as L
 from .lpf2p import LPF2P_WIDTH, lpf2p_apply, lpf2p_init
+from .mellinger import MEL_STATE_WIDTH, mellinger_reset, mellinger_reset_integrators, mellinger_update
 from .physics import physics_step
 from .pid import PID_STATE_WIDTH, pid_reset, pid_update
 from .power import BATTERY_LPF_B, motors_from_control
-
-try:  # helper "mellinger" adds firmware/mellinger.py; until then Mellinger falls back to the PID
-    from .mellinger import MEL_STATE_WIDTH, mellinger_reset, mellinger_update
-
-    HAVE_MELLINGER = True
-except ImportError:  # pragma: no cover - removed once mellinger.py lands
-    HAVE_MELLINGER = False
-    MEL_STATE_WIDTH = 1
-
-    @njit(cache=True)
-    def mellinger_reset(state):
-        state[:] = np.float32(0.0)
-
-    @njit(cache=True)
-    def mellinger_update(state, sp, st, tick, out):
-        pass
-
 
 FIRST_TICK = 1  # stabilizerTask: stabilizerStep starts at 1
 GYRO_LPF_HZ = 80.0
@@ -47,7 +31,7 @@ _DEG = 180.0 / np.pi
 @njit(cache=True)
 def controller_step(cid, pid_state, mel_state, sp, st, tick, out):
     """The controller of one UAV for one tick (stabilizer.controller: PID or Mellinger)."""
-    if cid == L.CONTROLLER_MELLINGER and HAVE_MELLINGER:
+    if cid == L.CONTROLLER_MELLINGER:
         mellinger_update(mel_state, sp, st, tick, out)
     else:
         pid_update(pid_state, sp, st, tick, out)
@@ -56,8 +40,8 @@ def controller_step(cid, pid_state, mel_state, sp, st, tick, out):
 @njit(cache=True)
 def controller_reset(cid, pid_state, mel_state):
     """controllerInit of the selected controller (at boot, and when stabilizer.controller changes)."""
-    if cid == L.CONTROLLER_MELLINGER and HAVE_MELLINGER:
-        mellinger_reset(mel_state)
+    if cid == L.CONTROLLER_MELLINGER:  # controllerMellingerInit: integrators to 0, ctrlMel gains kept
+        mellinger_reset_integrators(mel_state)
     else:
         pid_reset(pid_state)
 
