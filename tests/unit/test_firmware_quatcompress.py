@@ -69,15 +69,31 @@ def test_cflibs_compression_sends_the_firmwares_word_for_the_golden_quaternions(
             assert a >> 9 == b >> 9 and abs((a & 0x1FF) - (b & 0x1FF)) <= 1, r.get("label")
 
 
-def test_the_mock_decodes_the_full_state_quaternion_as_the_firmware_does():
-    """What cflib's send_full_state_setpoint packs, decoded by crtp: the firmware's floats exactly."""
-    from cflib.utils.encoding import compress_quaternion
+class _CapturingCrazyflie:
+    """Stands in for cflib's Crazyflie: keeps the packets its commander sends."""
 
-    q = [0.0, 0.0, 0.38268343, 0.9238795]  # 45 deg yaw
-    word = compress_quaternion(q)
-    body = struct.pack("<BhhhhhhhhhIhhh", crtp.SP_FULL_STATE, 0, 0, 500, 0, 0, 0, 0, 0, 0, word, 0, 0, 0)
-    sp = crtp.decode_generic_setpoint(body)
-    out = np.zeros(4, np.float32)
-    qc.quatdecompress(word, out)
-    assert sp.quat_xyzw == tuple(float(v) for v in out)
-    assert sp.quat_xyzw == (0.0, 0.0, float(np.float32(0.38330445)), float(np.float32(0.9236221)))  # golden
+    def __init__(self):
+        self.packets = []
+
+    def send_packet(self, pk):
+        self.packets.append(pk)
+
+
+def test_the_mock_decodes_cflibs_full_state_quaternion_as_the_firmware_does():
+    """The packet cflib 0.1.34's send_full_state_setpoint builds, decoded by crtp: the firmware's floats
+    exactly (the golden 45 deg yaw record), for q and for -q (one rotation: -q's word only adds the
+    sign bits of its zero elements, which come back as -0.0)."""
+    from cflib.crazyflie.commander import Commander
+
+    cf = _CapturingCrazyflie()
+    for q in ([0.0, 0.0, 0.38268343, 0.9238795], [0.0, 0.0, -0.38268343, -0.9238795]):
+        Commander(cf).send_full_state_setpoint([0.1, 0.0, 0.5], [0.0] * 3, [0.0] * 3, q, 0.0, 0.0, 0.0)
+    for pk, golden_word in zip(cf.packets, (0xC0000115, 0xE0080115), strict=True):
+        assert pk.port == crtp.PORT_GENERIC and pk.channel == 0
+        sp = crtp.decode_generic_setpoint(bytes(pk.data))
+        word = struct.unpack_from("<I", bytes(pk.data), 1 + 9 * 2)[0]
+        out = np.zeros(4, np.float32)
+        qc.quatdecompress(word, out)
+        assert word == golden_word
+        assert sp.quat_xyzw == tuple(float(v) for v in out)
+        assert sp.quat_xyzw == (0.0, 0.0, float(np.float32(0.38330445)), float(np.float32(0.9236221)))
