@@ -6,7 +6,9 @@ firmware's order, so both are compared bit for bit (the sign of zero included: t
 float tolerance would also pass; exactness is what we get, and a change that loses it should show.
 """
 
+import dataclasses
 import json
+import random
 import struct
 from pathlib import Path
 
@@ -97,3 +99,28 @@ def test_the_mock_decodes_cflibs_full_state_quaternion_as_the_firmware_does():
         assert word == golden_word
         assert sp.quat_xyzw == tuple(float(v) for v in out)
         assert sp.quat_xyzw == (0.0, 0.0, float(np.float32(0.38330445)), float(np.float32(0.9236221)))
+
+
+def test_the_mocks_commander_hands_the_full_state_quaternions_yaw_to_the_model():
+    """gs mock: cflib's full-state packet with a 30 deg yaw quaternion sets the model's setpoint yaw
+    (within one 9-bit step of the compression, about 0.1 deg here)."""
+    from cflib.crazyflie.commander import Commander
+
+    from groundstation.config import load_config
+    from gs_drivers.sim.crazyflie.faults import NO_FAULTS
+    from gs_drivers.sim.crazyflie.model import CrazyflieFleet
+    from gs_drivers.sim.crazyflie.services import Firmware, GenericCommanderService
+    from gs_drivers.sim.crazyflie.state import UavState
+    from gs_drivers.sim.crazyflie.transport import Endpoint
+
+    sim_cfg = load_config().sim
+    fleet = CrazyflieFleet([[0.0, 0.0, 0.0]], sim_cfg, np.random.default_rng(0))
+    fw = Firmware(fleet, sim_cfg, lambda *reply: None, 0.0)
+    faults = dataclasses.asdict(NO_FAULTS)
+    uav = UavState("cf1", 0, faults, Endpoint("cf1", 0, faults, random.Random(0)))
+    fleet.reset_estimator(0, (0.0, 0.0, 0.0))
+    cf = _CapturingCrazyflie()
+    h = np.radians(30.0) / 2
+    Commander(cf).send_full_state_setpoint([0.0, 0.0, 0.5], [0.0] * 3, [0.0] * 3, [0, 0, np.sin(h), np.cos(h)], 0, 0, 0)
+    GenericCommanderService(fw).handle(uav, 0, bytes(cf.packets[0].data), 0.0)
+    assert fleet.yaw_deg[0] == pytest.approx(30.0, abs=0.2)

@@ -20,6 +20,7 @@ from .physics import physics_step
 from .pid import PID_STATE_WIDTH, pid_reset, pid_update
 from .power import BATTERY_LPF_B, motors_from_control
 
+HAVE_MELLINGER = True  # firmware/mellinger.py is part of the package (callers may still ask)
 FIRST_TICK = 1  # stabilizerTask: stabilizerStep starts at 1
 GYRO_LPF_HZ = 80.0
 SENSOR_RATE_HZ = 1000.0

@@ -43,7 +43,8 @@ class GenericCommanderService(Service):
         if isinstance(sp, crtp.PositionSetpoint):
             f.set_position(i, now, self.fw.true_from_est(i, sp.pos_m), sp.yaw_deg)
         elif isinstance(sp, crtp.FullStateSetpoint):
-            f.set_full_state(i, now, self.fw.true_from_est(i, sp.pos_m), sp.vel_m_s, sp.acc_m_s2)
+            yaw_deg = crtp.yaw_deg_from_quat(sp.quat_xyzw)  # the firmware flies the quaternion's yaw
+            f.set_full_state(i, now, self.fw.true_from_est(i, sp.pos_m), sp.vel_m_s, sp.acc_m_s2, yaw_deg)
         elif isinstance(sp, crtp.VelocityWorldSetpoint):
             f.set_velocity_world(i, now, sp.vel_m_s)
         elif isinstance(sp, crtp.HoverSetpoint):
