@@ -123,3 +123,30 @@ def test_selecting_mellinger_again_zeroes_its_integrators_and_keeps_its_ctrlmel_
     assert a.mel_state[0, mel.MEL_KP_XY] == np.float32(0.6)
     assert a.mel_state[0, mel.MEL_MASS_THRUST] == 132000.0
     assert (a.mel_state[0, mel.MEL_I_ERR : mel.MEL_I_ERR + 3] == 0).all() and a.mel_state[0, mel.MEL_I_ERR_M + 2] == 0
+
+
+def test_on_the_fleet_mellinger_tracks_full_state_setpoints_where_the_pid_lags():
+    """CrazyflieFleet (the model behind sim:// and gs mock), stabilizer.controller = 2 on cf1 and the
+    default PID on cf2, both after a high-level takeoff, fed the same 20 Hz full-state stream of a
+    0.3 m / 0.3 m/s sweep: Mellinger uses the feed-forward (about 6 mm RMS here), the PID in modeAbs
+    ignores it and trails (about 0.1 m RMS), the firmware comparison of issue 13 item 1."""
+    from groundstation.config import load_config
+    from gs_drivers.sim.crazyflie.model import CrazyflieFleet
+
+    f = CrazyflieFleet([[0, 0, 0], [1, 0, 0]], load_config().sim, np.random.default_rng(0))
+    f.set_controller(0, "mellinger")
+    for i in (0, 1):
+        f.hl_takeoff(i, 0.0, 0.5, 2.0)
+    f.step_to(3.0)
+    t, amp, w, errs = 3.0, 0.3, 1.0, []
+    for k in range(120):
+        tau = 0.05 * k
+        for i in (0, 1):
+            pos = (i + amp * math.sin(w * tau), 0.0, 0.5)
+            f.set_full_state(i, t, pos, (amp * w * math.cos(w * tau), 0, 0), (-amp * w * w * math.sin(w * tau), 0, 0))
+        t += 0.05
+        f.step_to(t)
+        errs.append(f.pos[:, 0] - np.array([0.0, 1.0]) - amp * math.sin(w * (tau + 0.05)))
+    rms = np.sqrt(np.mean(np.array(errs)[20:] ** 2, axis=0))
+    assert rms[0] < 0.015  # Mellinger
+    assert rms[1] > 5 * rms[0]  # PID, no feed-forward in modeAbs
