@@ -208,3 +208,19 @@ def test_yaw_rate_mode_aims_at_the_current_yaw_plus_one_step():
     step = np.radians(90.0 * 0.002)
     m_z = 60000 * 2 * np.sin(step) + 12000 * np.radians(90.0) + 500 * (2 * np.sin(step) * 0.002)
     assert abs(out[L.CT_YAW] - (-m_z)) <= 1
+
+
+def test_the_ctrlmel_tables_name_every_firmware_parameter_and_log_with_its_default():
+    """toc-param.json / toc-log.json (the firmware's tables): the same ctrlMel names, and every
+    parameter's default bit for bit (float32) in a freshly reset controller."""
+    toc_param, toc_log = _FIRMWARE_REF / "toc-param.json", _FIRMWARE_REF / "toc-log.json"
+    if not (toc_param.is_file() and toc_log.is_file()):
+        pytest.skip(f"firmware tables in {_FIRMWARE_REF} are absent")
+    params = {v["name"]: v for v in json.loads(toc_param.read_text())["variables"] if v["group"] == "ctrlMel"}
+    logs = {v["name"] for v in json.loads(toc_log.read_text())["variables"] if v["group"] == "ctrlMel"}
+    assert set(params) == set(mel.CTRLMEL_PARAMS) and logs == set(mel.CTRLMEL_LOGS)
+    state = np.zeros(mel.MEL_STATE_WIDTH, np.float32)
+    mel.mellinger_reset(state)
+    for name, col in mel.CTRLMEL_PARAMS.items():
+        assert f"0x{state[col : col + 1].view(np.uint32)[0]:08x}" == params[name]["default_float32_bits"], name
+    assert len(set(mel.CTRLMEL_PARAMS.values()) | set(mel.CTRLMEL_LOGS.values())) == 33  # no column shared

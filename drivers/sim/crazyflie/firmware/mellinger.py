@@ -1,7 +1,8 @@
 """The firmware's Mellinger controller (controller_mellinger.c), re-implemented as numba kernels.
 
 One controller per UAV, its gains and helpers in a float32 row of width `MEL_STATE_WIDTH` (columns
-`MEL_*` below; the gains are the `ctrlMel.*` parameters, the helpers the `ctrlMel.*` log values).
+`MEL_*` below; `CTRLMEL_PARAMS` and `CTRLMEL_LOGS` map the firmware's ctrlMel parameter and log
+names to them).
 `mellinger_update` is the firmware's `controllerMellinger` for one UAV and one 1 kHz stabilizer tick:
 
 - it runs the whole controller at ATTITUDE_RATE (500 Hz: even ticks), the position integrators
@@ -67,6 +68,44 @@ MEL_DEFAULTS = {
     MEL_KI_M_Z: 500.0,
     MEL_I_RANGE_M_Z: 1500.0,
     MEL_KD_OMEGA_RP: 200.0,
+}
+# The ctrlMel parameter and log tables: firmware name -> column of the state row.
+CTRLMEL_PARAMS = {
+    "kp_xy": MEL_KP_XY,
+    "kd_xy": MEL_KD_XY,
+    "ki_xy": MEL_KI_XY,
+    "i_range_xy": MEL_I_RANGE_XY,
+    "kp_z": MEL_KP_Z,
+    "kd_z": MEL_KD_Z,
+    "ki_z": MEL_KI_Z,
+    "i_range_z": MEL_I_RANGE_Z,
+    "mass": MEL_MASS,
+    "massThrust": MEL_MASS_THRUST,
+    "kR_xy": MEL_KR_XY,
+    "kR_z": MEL_KR_Z,
+    "kw_xy": MEL_KW_XY,
+    "kw_z": MEL_KW_Z,
+    "ki_m_xy": MEL_KI_M_XY,
+    "ki_m_z": MEL_KI_M_Z,
+    "kd_omega_rp": MEL_KD_OMEGA_RP,
+    "i_range_m_xy": MEL_I_RANGE_M_XY,
+    "i_range_m_z": MEL_I_RANGE_M_Z,
+}
+CTRLMEL_LOGS = {
+    "cmd_thrust": MEL_CMD_THRUST,
+    "cmd_roll": MEL_CMD_ROLL,
+    "cmd_pitch": MEL_CMD_PITCH,
+    "cmd_yaw": MEL_CMD_YAW,
+    "r_roll": MEL_R_ROLL,
+    "r_pitch": MEL_R_PITCH,
+    "r_yaw": MEL_R_YAW,
+    "accelz": MEL_ACCELZ,
+    "zdx": MEL_Z_AXIS_DES,
+    "zdy": MEL_Z_AXIS_DES + 1,
+    "zdz": MEL_Z_AXIS_DES + 2,
+    "i_err_x": MEL_I_ERR,
+    "i_err_y": MEL_I_ERR + 1,
+    "i_err_z": MEL_I_ERR + 2,
 }
 _DEFAULT_ROW = np.zeros(MEL_STATE_WIDTH, np.float32)
 for _col, _value in MEL_DEFAULTS.items():
