@@ -15,31 +15,15 @@ from numba import njit
 
 from . import layout as L
 from .lpf2p import LPF2P_WIDTH, lpf2p_apply, lpf2p_init
+from .mellinger import MEL_STATE_WIDTH, mellinger_reset, mellinger_reset_integrators, mellinger_update
 from .physics import physics_step
 from .pid import PID_STATE_WIDTH, pid_reset, pid_update
 from .power import BATTERY_LPF_B, motors_from_control
 
-try:  # helper "mellinger" adds firmware/mellinger.py; until then Mellinger falls back to the PID
-    from .mellinger import MEL_STATE_WIDTH, mellinger_reset, mellinger_update
-
-    HAVE_MELLINGER = True
-except ImportError:  # pragma: no cover - removed once mellinger.py lands
-    HAVE_MELLINGER = False
-    MEL_STATE_WIDTH = 1
-
-    @njit(cache=True)
-    def mellinger_reset(state):
-        state[:] = np.float32(0.0)
-
-    @njit(cache=True)
-    def mellinger_update(state, sp, st, tick, out):
-        pass
-
-
-# numba's cache keys a function on its own file only: a kernel compiled with the fallback above would
-# be reloaded unchanged once mellinger.py exists. So the functions that see HAVE_MELLINGER are cached
-# only when it is True (without it they compile in each process).
-_CACHE = HAVE_MELLINGER
+HAVE_MELLINGER = True  # firmware/mellinger.py is part of the package (callers may still ask)
+# numba's cache keys a function on its own file only: after editing mellinger.py or pid.py, delete
+# this module's cache files (__pycache__/stabilizer.*.nbi/.nbc) or the old controller is reloaded.
+_CACHE = True
 FIRST_TICK = 1  # stabilizerTask: stabilizerStep starts at 1
 GYRO_LPF_HZ = 80.0
 SENSOR_RATE_HZ = 1000.0
@@ -51,7 +35,7 @@ _DEG = 180.0 / np.pi
 @njit(cache=_CACHE)
 def controller_step(cid, pid_state, mel_state, sp, st, tick, out):
     """The controller of one UAV for one tick (stabilizer.controller: PID or Mellinger)."""
-    if cid == L.CONTROLLER_MELLINGER and HAVE_MELLINGER:
+    if cid == L.CONTROLLER_MELLINGER:
         mellinger_update(mel_state, sp, st, tick, out)
     else:
         pid_update(pid_state, sp, st, tick, out)
@@ -60,8 +44,8 @@ def controller_step(cid, pid_state, mel_state, sp, st, tick, out):
 @njit(cache=_CACHE)
 def controller_reset(cid, pid_state, mel_state):
     """controllerInit of the selected controller (at boot, and when stabilizer.controller changes)."""
-    if cid == L.CONTROLLER_MELLINGER and HAVE_MELLINGER:
-        mellinger_reset(mel_state)
+    if cid == L.CONTROLLER_MELLINGER:  # controllerMellingerInit: integrators to 0, ctrlMel gains kept
+        mellinger_reset_integrators(mel_state)
     else:
         pid_reset(pid_state)
 
