@@ -1,0 +1,403 @@
+"""The high-level commander's planner: 7th-order takeoff/land/go-to segments and uploaded poly4d trajectories.
+
+Re-implemented from the firmware's planner.c and pptraj.c (read, not copied). Everything is float32, as
+the firmware's `float`, evaluated in the same order of operations, so a sample matches the firmware's
+own output to a few float32 ulps (tests/unit/test_fw_planner.py against the golden planner.json).
+
+Behaviour kept from the firmware:
+- states IDLE (motors off), FLYING (follow, then hover at the end), LANDING (follow, then IDLE),
+  DISABLED; `takeoff` is refused (1) unless IDLE, `land` only while LANDING; FLYING never returns to
+  IDLE by itself; when a landing is over, the first `current_goal` still returns its final sample and
+  switches to IDLE, later calls return the invalid sample (pos NaN);
+- takeoff/land/go-to aim for `curr + shortest_signed_angle(curr, target)` and the yaw is not wrapped;
+  a relative go-to counts from the current *goal* (`current_goal` at t); `go_to` on an IDLE planner
+  starts from NaN (the HL commander calls `go_to_from` with the state instead);
+- a piece is used while `t <= duration * timescale`; after the end the last piece is evaluated at its
+  unscaled duration with vel/acc/jerk/omega zeroed; omega comes from differential flatness;
+  `relative_yaw` rotates pos/vel/acc (not jerk, omega) and offsets the yaw.
+Times are float32 seconds (the HL commander passes usecTimestamp()/1e6), so precision drops with uptime.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+F = np.float32
+GRAV = F(9.81)
+PI_F = F(math.pi)
+TWO_PI_F = F(2.0) * PI_F
+PP_SIZE = 8  # 7th-order polynomials, coefficients in ascending powers of t
+
+
+class PlanState(enum.IntEnum):
+    IDLE = 0
+    FLYING = 1
+    LANDING = 3
+    DISABLED = 4
+
+
+def _v(x) -> np.ndarray:
+    return np.asarray(x, dtype=np.float32).reshape(3)
+
+
+def normalize_radians(a) -> np.float32:
+    a = F(a)
+    signed_pi = F(math.copysign(PI_F, a))
+    return F(np.fmod(a + signed_pi, TWO_PI_F) - signed_pi)
+
+
+def shortest_signed_angle(start, goal) -> np.float32:
+    diff = F(goal) - F(start)
+    x = diff + PI_F
+    return F(x - np.floor(x / TWO_PI_F) * TWO_PI_F - PI_F)
+
+
+@dataclass
+class TrajEval:
+    pos: np.ndarray
+    vel: np.ndarray
+    acc: np.ndarray
+    jerk: np.ndarray
+    omega: np.ndarray
+    yaw: np.float32
+
+    @property
+    def valid(self) -> bool:
+        return not bool(np.isnan(self.pos).any())
+
+
+def traj_eval_invalid() -> TrajEval:
+    nan = np.full(3, np.nan, np.float32)
+    return TrajEval(nan, nan.copy(), nan.copy(), nan.copy(), nan.copy(), F(np.nan))
+
+
+@dataclass
+class Trajectory:
+    """A piecewise poly4d trajectory: coeffs (n, 4, 8) for x, y, z, yaw; durations (n,) [s]."""
+
+    coeffs: np.ndarray
+    durations: np.ndarray
+    t_begin: np.float32 = F(0.0)
+    timescale: np.float32 = F(1.0)
+    shift: np.ndarray = field(default_factory=lambda: np.zeros(3, np.float32))
+    shift_yaw: np.float32 = F(0.0)
+
+    def __post_init__(self):
+        self.coeffs = np.asarray(self.coeffs, np.float32).reshape(-1, 4, PP_SIZE)
+        self.durations = np.asarray(self.durations, np.float32).reshape(-1)
+
+    @property
+    def duration(self) -> np.float32:
+        total = F(0.0)
+        for d in self.durations:
+            total = F(total + d)
+        return F(total * self.timescale)
+
+    def is_finished(self, t) -> bool:
+        return bool(F(F(t) - self.t_begin) >= self.duration)
+
+
+# --- polynomials -------------------------------------------------------------------------------
+
+
+def _poly7_nojerk(T, x0, dx0, ddx0, xf, dxf, ddxf) -> np.ndarray:
+    """Coefficients of the 7th-order polynomial from (x, dx, ddx) at 0 to (xf, dxf, ddxf) at T, zero
+    jerk at both ends (pptraj.c poly7_nojerk, evaluated left to right in float32)."""
+    T, x0, dx0, ddx0, xf, dxf, ddxf = (F(v) for v in (T, x0, dx0, ddx0, xf, dxf, ddxf))
+    p = np.zeros(PP_SIZE, np.float32)
+    if T <= 0:
+        p[0], p[1], p[2] = xf, dxf, ddxf / F(2)
+        return p
+    T2 = T * T
+    T3 = T2 * T
+    T4 = T3 * T
+    T5 = T4 * T
+    T6 = T5 * T
+    T7 = T6 * T
+    p[0], p[1], p[2] = x0, dx0, ddx0 / F(2)
+    a = F(14) * x0 - F(14) * xf + F(8) * T * dx0 + F(6) * T * dxf + F(2) * T2 * ddx0 - T2 * ddxf
+    p[4] = -(F(5) * a) / (F(2) * T4)
+    b = F(84) * x0 - F(84) * xf + F(45) * T * dx0 + F(39) * T * dxf + F(10) * T2 * ddx0 - F(7) * T2 * ddxf
+    p[5] = b / T5
+    c = F(140) * x0 - F(140) * xf + F(72) * T * dx0 + F(68) * T * dxf + F(15) * T2 * ddx0 - F(13) * T2 * ddxf
+    p[6] = -c / (F(2) * T6)
+    d = F(10) * x0 - F(10) * xf + F(5) * T * dx0 + F(5) * T * dxf + T2 * ddx0 - T2 * ddxf
+    p[7] = (F(2) * d) / T7
+    return p
+
+
+def plan_7th_order_no_jerk(duration, p0, y0, v0, dy0, a0, p1, y1, v1, dy1, a1) -> Trajectory:
+    """A one-piece trajectory (piecewise_plan_7th_order_no_jerk); the yaw has zero acceleration at both ends."""
+    p0, v0, a0, p1, v1, a1 = (_v(x) for x in (p0, v0, a0, p1, v1, a1))
+    coeffs = np.stack(
+        [_poly7_nojerk(duration, p0[k], v0[k], a0[k], p1[k], v1[k], a1[k]) for k in range(3)]
+        + [_poly7_nojerk(duration, y0, dy0, 0.0, y1, dy1, 0.0)]
+    )
+    return Trajectory(coeffs[None], np.array([duration], np.float32))
+
+
+@njit(cache=True)
+def _eval_piece(c, t, out):
+    """One (4, 8) piece at t into out (pos 0:3, vel 3:6, acc 6:9, jerk 9:12, omega 12:15, yaw 15), float32,
+    in the firmware's order of operations (Horner, derivative in place, differential flatness)."""
+    d = c.copy()
+    dyaw = np.float32(0.0)
+    for k in range(4):  # value, then three derivatives
+        for j in range(4 if k < 3 else 3):
+            x = np.float32(0.0)
+            for i in range(7, -1, -1):
+                x = x * t + d[j, i]
+            if k == 0 and j == 3:
+                out[15] = x
+            elif k == 1 and j == 3:
+                dyaw = x
+            elif j < 3:
+                out[3 * k + j] = x
+        for j in range(4):
+            for i in range(1, 8):
+                d[j, i - 1] = np.float32(i) * d[j, i]
+            d[j, 7] = np.float32(0.0)
+    ax, ay, az = out[6], out[7], out[8] + np.float32(9.81)
+    mag = np.float32(np.sqrt(ax * ax + ay * ay + az * az))
+    inv = np.float32(1.0) / mag
+    zx, zy, zz = inv * ax, inv * ay, inv * az
+    yaw = out[15]
+    wx, wy = np.float32(np.cos(yaw)), np.float32(np.sin(yaw))
+    cx, cy, cz = zy * np.float32(0.0) - zz * wy, zz * wx - zx * np.float32(0.0), zx * wy - zy * wx
+    inv = np.float32(1.0) / np.float32(np.sqrt(cx * cx + cy * cy + cz * cz))
+    yx, yy, yz = inv * cx, inv * cy, inv * cz
+    xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
+    jx, jy, jz = out[9], out[10], out[11]
+    dot = jx * zx + jy * zy + jz * zz
+    ox, oy, oz = jx - dot * zx, jy - dot * zy, jz - dot * zz
+    inv = np.float32(1.0) / mag
+    hx, hy, hz = inv * ox, inv * oy, inv * oz
+    out[12] = -(hx * yx + hy * yy + hz * yz)
+    out[13] = hx * xx + hy * xy + hz * xz
+    out[14] = zz * dyaw
+
+
+@njit(cache=True)
+def _stretched(c, s):
+    out = c.copy()
+    recip = np.float32(1.0) / s
+    scale = recip
+    for i in range(1, 8):
+        for j in range(4):
+            out[j, i] *= scale
+        scale = scale * recip
+    return out
+
+
+@njit(cache=True)
+def _normalize_radians(a):
+    signed_pi = np.float32(-np.pi) if np.signbit(a) else np.float32(np.pi)
+    return np.float32(np.fmod(a + signed_pi, np.float32(2.0) * np.float32(np.pi))) - signed_pi
+
+
+@njit(cache=True)
+def _transform(out, shift, rotation):
+    rot = _normalize_radians(rotation)
+    s, c1 = np.float32(np.sin(rot)), np.float32(1.0) - np.float32(np.cos(rot))
+    # mrotz by Rodrigues (I + s K + (1 - cos) K K), K the cross matrix of z: [[1-c1, -s, 0], [s, 1-c1, 0], [0, 0, 1]]
+    m00 = np.float32(1.0) + np.float32(0.0) + c1 * np.float32(-1.0)
+    m01 = np.float32(0.0) + s * np.float32(-1.0) + c1 * np.float32(0.0)
+    m10 = np.float32(0.0) + s + c1 * np.float32(0.0)
+    for b in (0, 3, 6):
+        x, y, z = out[b], out[b + 1], out[b + 2]
+        out[b] = m00 * x + m01 * y + np.float32(0.0) * z
+        out[b + 1] = m10 * x + m00 * y + np.float32(0.0) * z
+        out[b + 2] = np.float32(0.0) * x + np.float32(0.0) * y + np.float32(1.0) * z
+    out[15] = out[15] + rot
+    for k in range(3):
+        out[k] = out[k] + shift[k]
+
+
+@njit(cache=True)
+def _piecewise_eval(coeffs, durations, t_begin, timescale, shift, shift_yaw, reversed_, t, out):
+    """piecewise_eval / piecewise_eval_reversed of the firmware into out (layout of `_eval_piece`)."""
+    t = t - t_begin
+    n = len(durations)
+    for m in range(n):
+        k = n - 1 - m if reversed_ else m
+        scaled = durations[k] * timescale
+        if t <= scaled:
+            if reversed_:
+                c = coeffs[k].copy()
+                for j in range(3):
+                    c[j, 0] += shift[j]
+                c = _stretched(c, timescale)
+                for j in range(4):
+                    for i in range(1, 8, 2):
+                        c[j, i] = -c[j, i]
+                _eval_piece(c, t - scaled, out)
+            else:
+                _eval_piece(_stretched(coeffs[k], timescale), t, out)
+                _transform(out, shift, shift_yaw)
+            return
+        t = t - scaled
+    if reversed_:
+        _eval_piece(coeffs[0], np.float32(0.0), out)
+        for j in range(3):
+            out[j] = out[j] + shift[j]
+    else:
+        _eval_piece(coeffs[n - 1], durations[n - 1], out)
+        _transform(out, shift, shift_yaw)
+    out[3:15] = np.float32(0.0)
+
+
+def _eval_out(out: np.ndarray) -> TrajEval:
+    return TrajEval(out[0:3].copy(), out[3:6].copy(), out[6:9].copy(), out[9:12].copy(), out[12:15].copy(), F(out[15]))
+
+
+def poly4d_eval(coeffs: np.ndarray, t) -> TrajEval:
+    """Position, derivatives, yaw and body rates (differential flatness) of one (4, 8) piece at t."""
+    out = np.empty(16, np.float32)
+    _eval_piece(np.ascontiguousarray(coeffs, np.float32), F(t), out)
+    return _eval_out(out)
+
+
+def _traj_eval(traj: Trajectory, t, reversed_: bool) -> TrajEval:
+    out = np.empty(16, np.float32)
+    _piecewise_eval(
+        traj.coeffs,
+        traj.durations,
+        F(traj.t_begin),
+        F(traj.timescale),
+        traj.shift,
+        F(traj.shift_yaw),
+        reversed_,
+        F(t),
+        out,
+    )
+    return _eval_out(out)
+
+
+def piecewise_eval(traj: Trajectory, t) -> TrajEval:
+    return _traj_eval(traj, t, False)
+
+
+def piecewise_eval_reversed(traj: Trajectory, t) -> TrajEval:
+    """The trajectory backwards in time (position shift only; shift_yaw is not applied, as the firmware)."""
+    return _traj_eval(traj, t, True)
+
+
+# --- the planner state machine ----------------------------------------------------------------
+
+
+class Planner:
+    """One UAV's planner (struct planner). Times are seconds on the firmware's clock."""
+
+    def __init__(self):
+        self.state = PlanState.IDLE
+        self.reversed = False
+        self.trajectory: Trajectory | None = None
+
+    def stop(self) -> None:
+        self.state = PlanState.IDLE
+
+    def disable(self) -> None:
+        self.state = PlanState.DISABLED
+
+    @property
+    def is_stopped(self) -> bool:
+        return self.state == PlanState.IDLE
+
+    @property
+    def is_disabled(self) -> bool:
+        return self.state == PlanState.DISABLED
+
+    def is_finished(self, t) -> bool:
+        return True if self.trajectory is None else self.trajectory.is_finished(t)
+
+    def _eval(self, t) -> TrajEval:
+        if self.reversed:
+            return piecewise_eval_reversed(self.trajectory, t)
+        return piecewise_eval(self.trajectory, t)
+
+    def current_goal(self, t) -> TrajEval:
+        """The setpoint at t; a landing that is over switches to IDLE here (its final sample still returned)."""
+        if self.state == PlanState.LANDING and self.is_finished(t):
+            self.state = PlanState.IDLE
+            return self._eval(t)
+        if self.state in (PlanState.FLYING, PlanState.LANDING):
+            return self._eval(t)
+        return traj_eval_invalid()
+
+    def _vertical(self, curr_pos, curr_yaw, hover_height, hover_yaw, duration, t, state) -> None:
+        hover_pos = _v(curr_pos).copy()
+        hover_pos[2] = F(hover_height)
+        hover_yaw = normalize_radians(hover_yaw)
+        curr_yaw = normalize_radians(curr_yaw)
+        goal_yaw = F(curr_yaw + shortest_signed_angle(curr_yaw, hover_yaw))
+        z = np.zeros(3, np.float32)
+        self._start(
+            plan_7th_order_no_jerk(duration, curr_pos, curr_yaw, z, 0.0, z, hover_pos, goal_yaw, z, 0.0, z), t, state
+        )
+
+    def _start(self, traj: Trajectory, t, state) -> None:
+        traj.t_begin = F(t)
+        self.trajectory = traj
+        self.reversed = False
+        self.state = state
+
+    def takeoff(self, curr_pos, curr_yaw, hover_height, hover_yaw, duration, t) -> int:
+        """0 when accepted, 1 when refused (the planner is not IDLE)."""
+        if self.state != PlanState.IDLE:
+            return 1
+        self._vertical(curr_pos, curr_yaw, hover_height, hover_yaw, duration, t, PlanState.FLYING)
+        return 0
+
+    def land(self, curr_pos, curr_yaw, hover_height, hover_yaw, duration, t) -> int:
+        """0 when accepted, 1 when refused (already LANDING)."""
+        if self.state == PlanState.LANDING:
+            return 1
+        self._vertical(curr_pos, curr_yaw, hover_height, hover_yaw, duration, t, PlanState.LANDING)
+        return 0
+
+    def go_to_from(self, curr: TrajEval, relative, linear, hover_pos, hover_yaw, duration, t) -> int:
+        hover_pos, hover_yaw, duration = _v(hover_pos), F(hover_yaw), F(duration)
+        if relative:
+            hover_pos = hover_pos + curr.pos
+            hover_yaw = F(hover_yaw + curr.yaw)
+        curr_yaw = normalize_radians(curr.yaw)
+        hover_yaw = normalize_radians(hover_yaw)
+        delta_yaw = shortest_signed_angle(curr_yaw, hover_yaw)
+        goal_yaw = F(curr_yaw + delta_yaw)
+        if linear:
+            vel = (F(1.0) / duration) * (hover_pos - curr.pos)
+            omz = F(delta_yaw / duration)
+            z = np.zeros(3, np.float32)
+            traj = plan_7th_order_no_jerk(duration, curr.pos, curr_yaw, vel, omz, z, hover_pos, goal_yaw, vel, omz, z)
+        else:
+            z = np.zeros(3, np.float32)
+            traj = plan_7th_order_no_jerk(
+                duration, curr.pos, curr_yaw, curr.vel, curr.omega[2], curr.acc, hover_pos, goal_yaw, z, 0.0, z
+            )
+        self._start(traj, t, PlanState.FLYING)
+        return 0
+
+    def go_to(self, relative, linear, hover_pos, hover_yaw, duration, t) -> int:
+        return self.go_to_from(self.current_goal(t), relative, linear, hover_pos, hover_yaw, duration, t)
+
+    def start_trajectory(
+        self, traj: Trajectory, reversed_, relative_position, relative_yaw, start_from, start_yaw
+    ) -> int:
+        """Fly an uploaded trajectory (its t_begin and timescale already set), shifted to start_from if relative."""
+        self.reversed = bool(reversed_)
+        self.state = PlanState.FLYING
+        self.trajectory = traj
+        traj.shift = np.zeros(3, np.float32)
+        traj.shift_yaw = F(0.0)
+        if relative_position:
+            init = piecewise_eval_reversed(traj, traj.t_begin) if reversed_ else piecewise_eval(traj, traj.t_begin)
+            traj.shift = _v(start_from) - init.pos
+            if relative_yaw:
+                traj_yaw = normalize_radians(init.yaw)
+                traj.shift_yaw = shortest_signed_angle(traj_yaw, normalize_radians(start_yaw))
+        return 0
