@@ -401,3 +401,47 @@ class Planner:
                 traj_yaw = normalize_radians(init.yaw)
                 traj.shift_yaw = shortest_signed_angle(traj_yaw, normalize_radians(start_yaw))
         return 0
+
+    def spiral_from(self, curr: TrajEval, sideways, clockwise, angle, r0, rf, ascent, duration, t) -> int:
+        """A spiral segment from the current setpoint (plan_spiral_from): angle capped to ±2π, radii to >= 0."""
+        angle, r0, rf = F(min(max(F(angle), -TWO_PI_F), TWO_PI_F)), F(max(F(r0), F(0))), F(max(F(rf), F(0)))
+        ascent, duration = F(ascent), F(duration)
+        sense = F(1.0 if clockwise else -1.0)
+        omz = (-sense * angle) / duration
+        dz, dr = ascent / duration, (rf - r0) / duration
+        pos0 = _v(curr.pos)
+        phi0 = normalize_radians(curr.yaw)
+        yaw_f = phi_f = F(phi0 - sense * angle)
+        c0, s0, cf, sf = F(np.cos(phi0)), F(np.sin(phi0)), F(np.cos(phi_f)), F(np.sin(phi_f))
+        if sideways:
+            center = (pos0[0] + sense * r0 * c0, pos0[1] + sense * r0 * s0)
+            dx0, ddx0 = sense * (r0 * s0 * omz - dr * c0), sense * (r0 * c0 * omz * omz + F(2) * dr * s0 * omz)
+            xf, dxf = -sense * rf * cf, sense * (rf * sf * omz - dr * cf)
+            ddxf = sense * (rf * cf * omz * omz + F(2) * dr * sf * omz)
+            dy0, ddy0 = sense * (-r0 * c0 * omz - dr * s0), sense * (r0 * s0 * omz * omz - F(2) * dr * c0 * omz)
+            yf, dyf = -sense * rf * sf, sense * (-rf * cf * omz - dr * sf)
+            ddyf = sense * (rf * sf * omz * omz - F(2) * dr * cf * omz)
+        else:
+            center = (pos0[0] + sense * r0 * s0, pos0[1] - sense * r0 * c0)
+            dx0, ddx0 = -sense * (r0 * c0 * omz + dr * s0), sense * (r0 * s0 * omz * omz - F(2) * dr * c0 * omz)
+            xf, dxf = -sense * rf * sf, -sense * (rf * cf * omz + dr * sf)
+            ddxf = sense * (rf * sf * omz * omz - F(2) * dr * cf * omz)
+            dy0, ddy0 = sense * (-r0 * s0 * omz + dr * c0), sense * (-r0 * c0 * omz * omz - F(2) * dr * s0 * omz)
+            yf, dyf = sense * rf * cf, sense * (-rf * sf * omz + dr * cf)
+            ddyf = sense * (-rf * cf * omz * omz - F(2) * dr * sf * omz)
+        pos_f = (center[0] + xf, center[1] + yf, pos0[2] + ascent)
+        traj = plan_7th_order_no_jerk(
+            duration,
+            pos0,
+            phi0,
+            (dx0, dy0, dz),
+            omz,
+            (ddx0, ddy0, 0),
+            pos_f,
+            yaw_f,
+            (dxf, dyf, dz),
+            omz,
+            (ddxf, ddyf, 0),
+        )
+        self._start(traj, t, PlanState.FLYING)
+        return 0
