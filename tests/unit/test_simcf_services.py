@@ -76,10 +76,12 @@ def test_link_control_echoes_names_itself_and_answers_the_scan_probe(rig):
     assert rig.ask(LinkService, crtp.CH_LINK_NULL, b"x") == []
 
 
-def test_the_platform_reports_protocol_12_and_memory_reports_no_memories(rig):
+def test_the_platform_reports_protocol_12_and_memory_lists_trajectory_tester_deck_and_one_wire(rig):
     [(_, _, p)] = rig.ask(PlatformService, 1, b"\x00")
     assert struct.unpack("<Bi", p) == (0, 12)
-    assert rig.ask(MemoryService, 0, b"\x01") == [(crtp.PORT_MEM, 0, b"\x01\x00")]
+    assert rig.ask(MemoryService, 0, b"\x01") == [(crtp.PORT_MEM, 0, b"\x01\x04")]
+    [(_, _, p)] = rig.ask(MemoryService, 0, b"\x02\x00")
+    assert p[:7] == bytes((2, 0, 0x12)) + struct.pack("<I", 4096) and len(p) == 15  # 8 serial bytes at least
     assert rig.ask(MemoryService, 1, b"\x01") == []
 
 
@@ -153,14 +155,16 @@ def test_reset_estimation_moves_the_estimate_to_the_initial_position_and_reads_b
     assert u.param("kalman.resetEstimation") == 0.0
 
 
-def test_a_high_level_go_to_of_no_duration_is_refused_and_other_groups_are_ignored(rig):
+def test_a_high_level_go_to_of_no_duration_is_accepted_as_the_firmware_does_and_other_groups_are_ignored(rig):
+    # crtp_commander_high_level.c has no duration check (the planner's T <= 0 branch jumps to the goal)
     go_to = struct.pack("<BBBBfffff", crtp.HL_GO_TO_2, 0, 0, 0, 1.0, 0.0, 0.5, 0.0, 0.0)
-    assert rig.ask(HighLevelCommanderService, 0, go_to) == [(crtp.PORT_HL, 0, go_to[:3] + bytes((22,)))]
+    assert rig.ask(HighLevelCommanderService, 0, go_to) == [(crtp.PORT_HL, 0, go_to[:3] + b"\0")]
+    rig.ask(HighLevelCommanderService, 0, struct.pack("<BB", crtp.HL_STOP, 0))
     rig.ask(HighLevelCommanderService, 0, struct.pack("<BB", crtp.HL_SET_GROUP_MASK, 0b01))
     assert rig.uavs[0].param("hlCommander.groupmask") == 1
     takeoff_group_2 = struct.pack("<BBff?f", crtp.HL_TAKEOFF_2, 0b10, 0.5, 0.0, True, 1.0)
     assert rig.ask(HighLevelCommanderService, 0, takeoff_group_2) == [(crtp.PORT_HL, 0, takeoff_group_2[:3] + b"\0")]
-    assert rig.uavs[0].last_setpoint.cmd == crtp.HL_GO_TO_2  # the takeoff was answered, not flown
+    assert rig.uavs[0].last_setpoint.cmd == crtp.HL_STOP  # the takeoff was answered, not flown
     rig.fleet.step_to(1.0)
     assert rig.fleet.pos[0, 2] == 0.0
 

@@ -32,10 +32,14 @@ import enum
 
 import numpy as np
 
+from gs_drivers.sim.crazyflie.firmware.hl_commander import HlCommander, HlOutput
+from gs_drivers.sim.crazyflie.firmware.planner import PlanState
+
 G = 9.81
 FREE_FALL_M_S2 = np.array([0.0, 0.0, -G])  # what an unpowered UAV does (the ideal model)
 FREE_FALL_M_S2.setflags(write=False)
-HANDOVER_GRACE_S = 0.02  # after notify_setpoint_stop, the next HL tick decides (firmware: 100 Hz)
+HL_RATE_HZ = 100  # the firmware evaluates the high-level commander on every 10th 1 kHz stabilizer tick
+_PRIO_DISABLE, _PRIO_HL, _PRIO_CRTP = 0, 1, 2  # commander.h COMMANDER_PRIORITY_*
 
 
 class Source(enum.IntEnum):
@@ -89,12 +93,18 @@ class CrazyflieFleet:
         self.sp_acc = np.zeros((n, 3))
         self.sp_time = np.full(n, -np.inf)
         self.leveled = np.zeros(n, bool)
-        # High-level plan: min-jerk from start to goal over [t0, t0 + T].
-        self.hl_start = p0.copy()
-        self.hl_goal = p0.copy()
-        self.hl_t0 = np.zeros(n)
-        self.hl_T = np.ones(n)
-        self.hl_landing = np.zeros(n, bool)
+        # High-level commander (firmware/hl_commander.py), one per UAV, in the model's frame, on the
+        # firmware's uptime (t - boot_s). The commander's priority decides which setpoint the stabilizer
+        # gets; hl_sp_* hold the high-level commander's last accepted setpoint (held between its ticks).
+        self.boot_s = float(t0_s)
+        self.hl = [HlCommander() for _ in range(n)]
+        self.hl_state = np.zeros(n, int)  # mirror of each planner's state (PlanState)
+        self.priority = np.full(n, _PRIO_DISABLE, int)
+        self.hl_tick = -1  # index of the last high-level tick run
+        self.hl_sp_pos = p0.copy()
+        self.hl_sp_vel = np.zeros((n, 3))
+        self.hl_sp_acc = np.zeros((n, 3))
+        self.hl_sp_yaw_deg = np.zeros(n)
         # Faults owned by the UAV itself.
         self.fault_landing = np.zeros(n, bool)
         # Estimator.
@@ -125,6 +135,7 @@ class CrazyflieFleet:
         self.sp_time[i] = t
         self.relaxed_at[i] = np.nan
         self.source[i] = _LOW  # a streamed setpoint stops any high-level plan
+        self._low_priority(np.array([i]))
         if not self.motors_on[i]:
             self.motors_on[i] = True
         self.leveled[i] = False
@@ -151,6 +162,7 @@ class CrazyflieFleet:
         self.sp_time[idx] = t
         self.relaxed_at[idx] = np.nan
         self.source[idx] = _LOW
+        self._low_priority(idx)
         self.motors_on[idx] = True
         self.leveled[idx] = False
 
@@ -165,45 +177,60 @@ class CrazyflieFleet:
         self.motors_on[i] = False
         self.sp_time[i] = t
 
+    # --- the high-level commander ---------------------------------------------------------------
+
+    def _low_priority(self, idx: np.ndarray) -> None:
+        """commanderSetSetpoint at CRTP priority: the streamed setpoint wins and stops the planner."""
+        self.priority[idx] = _PRIO_CRTP
+        flying = idx[self.hl_state[idx] != int(PlanState.IDLE)]
+        for i in flying:
+            self.hl[i].planner.stop()
+        self.hl_state[flying] = int(PlanState.IDLE)
+
+    def hl_commander(self, i: int) -> HlCommander:
+        """UAV i's high-level commander (its trajectory memory is the memory port's MEM_TYPE_TRAJ)."""
+        return self.hl[i]
+
+    def uptime_s(self, t: float) -> float:
+        return t - self.boot_s
+
+    def _hl_blocked(self) -> np.ndarray:
+        """Where the supervisor forbids flying: the high-level commander refuses (EBUSY) and stops."""
+        return self.locked | self.motor_failed | self.tumbled | (self.battery_v <= self.cfg.battery_empty_v)
+
+    def hl_packet(self, i: int, t: float, payload: bytes) -> bytes:
+        """A high-level commander packet (port 8) at time t, in the model's frame: the firmware's reply."""
+        hl = self.hl[i]
+        if hl.planner.is_stopped or hl.planner.is_disabled:  # the last state it saw (its 100 Hz tick copies it)
+            hl.tell_state(self.pos[i], self.vel[i], self.yaw_deg[i])
+        hl.block(bool(self._hl_blocked()[i]))
+        reply = hl.handle_packet(payload, self.uptime_s(t))
+        self.hl_state[i] = int(hl.state)
+        return reply
+
     def notify_setpoint_stop(self, i: int, t: float) -> None:
-        if self.source[i] == _LOW:
-            self.source[i] = _HL
-            self.relaxed_at[i] = t
-            # The HL commander starts from the current state with no plan.
-            self.hl_start[i] = self.hl_goal[i] = self.pos[i]
-            self.hl_T[i] = 0.0
+        """commanderRelaxPriority: the high-level commander takes the state as its last setpoint and the
+        priority drops; its next tick outputs its plan, or the null setpoint (motors off) if it has none."""
+        self.hl[i].tell_state(self.pos[i], self.vel[i], self.yaw_deg[i])
+        self.priority[i] = _PRIO_HL
+        self.relaxed_at[i] = t
 
-    def _hl_plan(self, i, t, goal, duration_s, landing=False):
-        if self.locked[i] or self.motor_failed[i]:
-            return
-        if self.source[i] == _LOW:
-            return  # the firmware ignores HL commands while a streamed setpoint has priority
-        self.source[i] = _HL
-        self.relaxed_at[i] = np.nan
-        self.hl_start[i] = self.pos[i]
-        self.hl_goal[i] = goal
-        self.hl_t0[i] = t
-        self.hl_T[i] = max(float(duration_s), 1e-3)
-        self.hl_landing[i] = landing
-        self.motors_on[i] = True
+    def _hl_plan(self, i, t, payload) -> int:
+        """Send one high-level command; its errno (0 done, 1 refused by the planner, 16 EBUSY)."""
+        return self.hl_packet(i, t, payload)[3]
 
-    def hl_takeoff(self, i: int, t: float, height_m: float, duration_s: float) -> None:
-        goal = self.pos[i].copy()
-        goal[2] = height_m
-        self._hl_plan(i, t, goal, duration_s)
+    def hl_takeoff(self, i: int, t: float, height_m: float, duration_s: float) -> int:
+        return self._hl_plan(i, t, HlCommander.takeoff_packet(height_m, duration_s))
 
-    def hl_land(self, i: int, t: float, height_m: float, duration_s: float) -> None:
-        goal = self.pos[i].copy()
-        goal[2] = height_m
-        self._hl_plan(i, t, goal, duration_s, landing=True)
+    def hl_land(self, i: int, t: float, height_m: float, duration_s: float) -> int:
+        return self._hl_plan(i, t, HlCommander.land_packet(height_m, duration_s))
 
-    def hl_go_to(self, i: int, t: float, pos_m, duration_s: float) -> None:
-        self._hl_plan(i, t, np.asarray(pos_m, float), duration_s)
+    def hl_go_to(self, i: int, t: float, pos_m, duration_s: float, yaw_rad: float = 0.0, relative=False) -> int:
+        return self._hl_plan(i, t, HlCommander.go_to_packet(pos_m, yaw_rad, duration_s, relative))
 
     def hl_stop(self, i: int, t: float) -> None:
-        if self.source[i] != _LOW:
-            self.source[i] = _NONE
-            self.motors_on[i] = False
+        """The high-level stop: its next tick outputs the null setpoint, unless a streamed setpoint has priority."""
+        self._hl_plan(i, t, HlCommander.stop_packet())
 
     def emergency_stop(self, i: int, t: float) -> None:
         self.source[i] = _NONE
@@ -231,23 +258,26 @@ class CrazyflieFleet:
         self.motor_failed[i] = True
         self.motors_on[i] = False
         self.source[i] = _NONE
+        self.hl[i].block(True)
+        self.hl_state[i] = int(self.hl[i].state)
 
     def fail_land(self, i: int, t: float, duration_s: float = 2.0) -> None:
         """The UAV lands by itself and ignores streamed setpoints from now on."""
         self.fault_landing[i] = True
-        self.source[i] = _HL
-        goal = self.pos[i].copy()
-        goal[2] = 0.0
-        self.hl_start[i] = self.pos[i]
-        self.hl_goal[i] = goal
-        self.hl_t0[i] = t
-        self.hl_T[i] = duration_s
-        self.hl_landing[i] = True
+        hl = self.hl[i]
+        hl.tell_state(self.pos[i], self.vel[i], self.yaw_deg[i])
+        hl.planner.stop()
+        hl.planner.land(
+            self.pos[i], np.radians(self.yaw_deg[i]), 0.0, np.radians(self.yaw_deg[i]), duration_s, self.uptime_s(t)
+        )
+        self.hl_state[i] = int(hl.state)
+        self.priority[i] = _PRIO_HL
 
     def fly_away(self, i: int, t: float, vel_m_s) -> None:
         """Fault: the UAV ignores streamed setpoints and flies off at vel_m_s (a Flow-deck flyaway)."""
         self.fault_landing[i] = True  # streamed setpoints are ignored from now on
         self.source[i] = _LOW
+        self._low_priority(np.array([i]))
         self.sp_kind[i] = _VEL
         self.sp_vel[i] = vel_m_s
         self.sp_pos[i] = self.pos[i]
@@ -281,14 +311,50 @@ class CrazyflieFleet:
     # --- physics --------------------------------------------------------------------------
 
     def _hl_state(self, t: float, idx: np.ndarray):
-        T = self.hl_T[idx]
-        tau = np.clip((t - self.hl_t0[idx]) / np.where(T > 0, T, 1.0), 0.0, 1.0)
-        tau = np.where(T > 0, tau, 1.0)
-        s = tau**3 * (10 - 15 * tau + 6 * tau * tau)
-        ds = 30 * tau**2 * (1 - tau) ** 2 / np.where(T > 0, T, 1.0)
-        dds = 60 * tau * (1 - tau) * (1 - 2 * tau) / np.where(T > 0, T * T, 1.0)
-        d = self.hl_goal[idx] - self.hl_start[idx]
-        return (self.hl_start[idx] + d * s[:, None], d * ds[:, None], d * dds[:, None], tau >= 1.0)
+        """The high-level plans of UAVs idx at time t, evaluated exactly (no tick, no state change):
+        (pos, vel, acc, finished) as today's callers want them."""
+        up = self.uptime_s(t)
+        p, v, a = self.hl_sp_pos[idx].copy(), self.hl_sp_vel[idx].copy(), self.hl_sp_acc[idx].copy()
+        done = np.ones(len(idx), bool)
+        for k, i in enumerate(idx):
+            ev = self.hl[i].peek(up)
+            if ev is not None:
+                p[k], v[k], a[k] = ev.pos, ev.vel, ev.acc
+                done[k] = self.hl[i].is_finished(up)
+        return p, v, a, done
+
+    def _hl_ticks(self, t: float) -> None:
+        """Run the high-level commander's 100 Hz tick if one fell due by t (crtpCommanderHighLevelGetSetpoint
+        then commanderSetSetpoint at HL priority, as the stabilizer does)."""
+        k = int(np.floor(self.uptime_s(t) * HL_RATE_HZ + 1e-9))
+        if k <= self.hl_tick:
+            return
+        self.hl_tick = k
+        up = k / HL_RATE_HZ
+        blocked = self._hl_blocked()
+        idle = int(PlanState.IDLE)
+        busy = (self.hl_state != idle).nonzero()[0]
+        for i in busy:
+            hl = self.hl[i]
+            if blocked[i]:
+                hl.block(True)  # not allowed to fly: plan stopped, no setpoint
+            else:
+                kind, ev = hl.setpoint(up, self.pos[i], self.vel[i], self.yaw_deg[i])
+                if kind == HlOutput.FLY and self.priority[i] <= _PRIO_HL:
+                    self.priority[i] = _PRIO_HL
+                    self.hl_sp_pos[i], self.hl_sp_vel[i], self.hl_sp_acc[i] = ev.pos, ev.vel, ev.acc
+                    self.hl_sp_yaw_deg[i] = np.degrees(float(ev.yaw))
+                    self.source[i] = _HL
+                    self.motors_on[i] = True
+                    self.relaxed_at[i] = np.nan
+            self.hl_state[i] = int(hl.state)
+        # A stopped planner outputs the null setpoint; it wins where nothing of higher priority holds.
+        null = (self.hl_state == idle) & (self.priority <= _PRIO_HL) & (self.source != _NONE) & ~blocked
+        if np.count_nonzero(null):
+            self.priority[null] = _PRIO_HL
+            self.source[null] = _NONE
+            self.motors_on[null] = False
+            self.relaxed_at[null] = np.nan
 
     def _targets(self, t: float):
         """Setpoint (pos, vel ff, acc ff) and a 'hold z only' mask for every UAV at time t."""
@@ -306,21 +372,10 @@ class CrazyflieFleet:
         level = low & (age > c.watchdog_level_s)
         self.leveled = level
         vel_mode = low & (self.sp_kind == _VEL)
+        self._hl_ticks(t)
         hl = (self.source == _HL).nonzero()[0]
         if len(hl):
-            p, v, a, done = self._hl_state(t, hl)
-            sp_p[hl], sp_v[hl], sp_a[hl] = p, v, a
-            finished_landing = done & self.hl_landing[hl] & (self.pos[hl, 2] < 0.03)
-            if np.count_nonzero(finished_landing):
-                off = hl[finished_landing]
-                self.motors_on[off] = False
-                self.source[off] = _NONE
-            relaxed = ~np.isnan(self.relaxed_at[hl]) & (t - np.nan_to_num(self.relaxed_at[hl]) > HANDOVER_GRACE_S)
-            if np.count_nonzero(relaxed):  # handed back with no HL command: the planner outputs motors-off
-                off = hl[relaxed]
-                self.motors_on[off] = False
-                self.source[off] = _NONE
-                self.relaxed_at[off] = np.nan
+            sp_p[hl], sp_v[hl], sp_a[hl] = self.hl_sp_pos[hl], self.hl_sp_vel[hl], self.hl_sp_acc[hl]
         return sp_p, sp_v, sp_a, level, vel_mode
 
     def step_to(self, t_s: float) -> None:
@@ -382,6 +437,8 @@ class CrazyflieFleet:
         self.pos += self.vel * dt + 0.5 * a * dt * dt
         self.vel += a * dt
         self.acc = a
+        self._hl_ticks(t_s)  # a plan started in this step is followed from its first tick on
+        on = self.motors_on
         idx = ((self.source == _HL) & on).nonzero()[0]
         if len(idx):
             p, v, acc, _ = self._hl_state(t_s, idx)

@@ -120,6 +120,12 @@ class HlCommander:
     def is_finished(self, t_s: float) -> bool:
         return self.planner.is_finished(F(t_s))
 
+    def peek(self, t_s: float) -> TrajEval | None:
+        """The plan's sample at t_s without the side effects of a tick (None when the planner has no plan)."""
+        if self.planner.state not in (PlanState.FLYING, PlanState.LANDING) or self.planner.trajectory is None:
+            return None
+        return self.planner._eval(F(t_s))
+
     def tell_state(self, pos_m, vel_m_s, yaw_deg: float) -> None:
         """crtpCommanderHighLevelTellState: the state becomes the last known setpoint."""
         self.pos = np.asarray(pos_m, np.float32).reshape(3).copy()
@@ -166,6 +172,28 @@ class HlCommander:
         row[L.SP_ATT_RATE : L.SP_ATT_RATE + 3] = RAD2DEG * ev.omega
 
     # --- commands -------------------------------------------------------------------------------
+
+    @staticmethod
+    def takeoff_packet(height_m: float, duration_s: float, yaw_rad: float | None = None, group: int = 0) -> bytes:
+        """COMMAND_TAKEOFF_2 as cflib sends it (yaw None: keep the current yaw)."""
+        return bytes((Cmd.TAKEOFF_2,)) + _DATA[Cmd.TAKEOFF_2].pack(
+            group, height_m, yaw_rad or 0.0, yaw_rad is None, duration_s
+        )
+
+    @staticmethod
+    def land_packet(height_m: float, duration_s: float, yaw_rad: float | None = None, group: int = 0) -> bytes:
+        return bytes((Cmd.LAND_2,)) + _DATA[Cmd.LAND_2].pack(
+            group, height_m, yaw_rad or 0.0, yaw_rad is None, duration_s
+        )
+
+    @staticmethod
+    def go_to_packet(pos_m, yaw_rad: float, duration_s: float, relative=False, linear=False, group: int = 0) -> bytes:
+        x, y, z = (float(v) for v in pos_m)
+        return bytes((Cmd.GO_TO_2,)) + _DATA[Cmd.GO_TO_2].pack(group, relative, linear, x, y, z, yaw_rad, duration_s)
+
+    @staticmethod
+    def stop_packet(group: int = 0) -> bytes:
+        return bytes((Cmd.STOP, group))
 
     def reply(self, errno: int) -> bytes:
         """The firmware's answer to the last port-8 packet: the first three bytes of its (reused) packet

@@ -1,10 +1,11 @@
-"""The high-level commander port (8): takeoff, land, go-to, stop and the group mask.
+"""The high-level commander port (8): every packet goes to the UAV's re-implemented high-level commander.
 
-Channel 0 `[command, group mask, ...]` (`crtp.decode_hl`; the old takeoff/land/go-to forms are
-read as their v2 forms). A command whose group mask is 0 or shares a bit with the UAV's
-hlCommander.groupmask is flown; set-group-mask sets that param. Every decoded command is answered
-`[its first 3 bytes, error]` (error 22 for a go-to of no duration). Heights and goals are in the
-estimator frame; a relative go-to counts from the UAV's current estimate.
+`firmware/hl_commander.py` runs the command as crtp_commander_high_level.c does and the firmware's
+4-byte reply goes back: the packet's first three bytes and the errno (0 done or not for this group,
+1 refused by the planner, 8 ENOEXEC, 16 EBUSY while the supervisor forbids flying). The commander
+flies in the model's true frame; packets carry the estimator frame, so absolute heights and goals are
+moved by the estimator's offset here (true = est + origin - drift), as is an absolute trajectory.
+hlCommander.groupmask/vtoff/vland are the UAV's parameters (set group mask writes groupmask).
 """
 
 from __future__ import annotations
@@ -12,40 +13,58 @@ from __future__ import annotations
 import numpy as np
 
 from gs_drivers.sim.crazyflie import crtp
+from gs_drivers.sim.crazyflie.firmware.hl_commander import _DATA, Cmd
 from gs_drivers.sim.crazyflie.services.base import Service
 from gs_drivers.sim.crazyflie.state import UavState
 
-EINVAL = 22
+# Where the absolute position fields sit: command -> (index of the "relative" flag or None, indices of x/y/z
+# or of the height), in the unpacked data tuple.
+_HEIGHT = {Cmd.TAKEOFF: (None, 1), Cmd.LAND: (None, 1), Cmd.TAKEOFF_2: (None, 1), Cmd.LAND_2: (None, 1)}
+_HEIGHT |= {Cmd.TAKEOFF_WITH_VELOCITY: (2, 1), Cmd.LAND_WITH_VELOCITY: (2, 1)}
+_GOAL = {Cmd.GO_TO: (1, 2), Cmd.GO_TO_2: (1, 3)}
+_TRAJ_RELATIVE = {Cmd.START_TRAJECTORY: 1, Cmd.START_TRAJECTORY_2: 1}
+
+
+def to_true_frame(p: bytes, offset_m: np.ndarray) -> bytes:
+    """The packet with its absolute height or goal moved from the estimator frame by offset_m (true - est)."""
+    if not p or p[0] not in _HEIGHT and p[0] not in _GOAL:
+        return p
+    cmd = Cmd(p[0])
+    fmt = _DATA[cmd]
+    body = bytes(p[1 : 1 + fmt.size]).ljust(fmt.size, b"\0")
+    args = list(fmt.unpack(body))
+    if cmd in _HEIGHT:
+        rel, k = _HEIGHT[cmd]
+        if rel is None or not args[rel]:
+            args[k] += float(offset_m[2])
+    else:
+        rel, k = _GOAL[cmd]
+        if not args[rel]:
+            for j in range(3):
+                args[k + j] += float(offset_m[j])
+    return bytes((p[0],)) + fmt.pack(*args) + bytes(p[1 + fmt.size :])
 
 
 class HighLevelCommanderService(Service):
     port = crtp.PORT_HL
 
     def handle(self, u: UavState, ch: int, p: bytes, now: float) -> None:
-        cmd = crtp.decode_hl(p)
-        if cmd is None:
+        if not p:
             return
-        ret = 0
-        if cmd.cmd == crtp.HL_SET_GROUP_MASK:
-            u.set_param("hlCommander.groupmask", float(cmd.group_mask))
-        elif cmd.group_mask == 0 or cmd.group_mask & int(u.param("hlCommander.groupmask")):
+        f, i = self.fleet, u.index
+        hl = f.hl_commander(i)
+        hl.group_mask = int(u.param("hlCommander.groupmask"))
+        hl.vtoff_m_s = float(u.param("hlCommander.vtoff"))
+        hl.vland_m_s = float(u.param("hlCommander.vland"))
+        offset = self.fw.true_from_est(i, (0.0, 0.0, 0.0))
+        cmd = crtp.decode_hl(p)
+        if cmd is not None and (cmd.group_mask == 0 or cmd.group_mask & hl.group_mask):
             u.last_setpoint = cmd
-            ret = self._fly(u, cmd, now)
-        self.reply(u, crtp.PORT_HL, 0, (p[:3].ljust(3, b"\0")) + bytes((ret,)), now)
-
-    def _fly(self, u: UavState, cmd: crtp.HlCommand, now: float) -> int:
-        f, fw, i = self.fleet, self.fw, u.index
-        if cmd.cmd == crtp.HL_TAKEOFF_2:
-            f.hl_takeoff(i, now, fw.true_from_est(i, (0, 0, cmd.height_m))[2], cmd.duration_s)
-        elif cmd.cmd == crtp.HL_LAND_2:
-            f.hl_land(i, now, fw.true_from_est(i, (0, 0, cmd.height_m))[2], cmd.duration_s)
-        elif cmd.cmd == crtp.HL_GO_TO_2:
-            if not cmd.duration_s > 0:
-                return EINVAL  # the firmware's planner would divide by zero
-            goal_est = np.asarray(cmd.pos_m, float)
-            if cmd.relative:
-                goal_est = goal_est + fw.est_from_true(i, f.pos[i])
-            f.hl_go_to(i, now, fw.true_from_est(i, goal_est), cmd.duration_s)
-        elif cmd.cmd == crtp.HL_STOP:
-            f.hl_stop(i, now)
-        return 0
+        before = hl.planner.trajectory
+        reply = f.hl_packet(i, now, to_true_frame(p, offset))
+        traj = hl.planner.trajectory
+        if p[0] in _TRAJ_RELATIVE and len(p) > 2 and not p[1 + _TRAJ_RELATIVE[p[0]]] and traj is not before:
+            traj.shift = traj.shift + offset.astype(np.float32)  # an absolute trajectory, in the true frame
+        if hl.group_mask != int(u.param("hlCommander.groupmask")):
+            u.set_param("hlCommander.groupmask", float(hl.group_mask))
+        self.reply(u, crtp.PORT_HL, ch, reply, now)
