@@ -33,7 +33,7 @@ import enum
 import numpy as np
 
 from gs_drivers.sim.crazyflie.firmware.hl_commander import HlCommander, HlOutput
-from gs_drivers.sim.crazyflie.firmware.planner import PlanState
+from gs_drivers.sim.crazyflie.firmware.planner import PlanState, warm_up
 
 G = 9.81
 FREE_FALL_M_S2 = np.array([0.0, 0.0, -G])  # what an unpowered UAV does (the ideal model)
@@ -97,6 +97,7 @@ class CrazyflieFleet:
         # firmware's uptime (t - boot_s). The commander's priority decides which setpoint the stabilizer
         # gets; hl_sp_* hold the high-level commander's last accepted setpoint (held between its ticks).
         self.boot_s = float(t0_s)
+        warm_up()
         self.hl = [HlCommander() for _ in range(n)]
         self.hl_state = np.zeros(n, int)  # mirror of each planner's state (PlanState)
         self.priority = np.full(n, _PRIO_DISABLE, int)

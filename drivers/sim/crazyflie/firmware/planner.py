@@ -445,3 +445,13 @@ class Planner:
         )
         self._start(traj, t, PlanState.FLYING)
         return 0
+
+
+def warm_up() -> None:
+    """Load (or compile) the numba kernels now: their first call costs about a second, which must not fall
+    on a flying simulated Crazyflie's first high-level tick."""
+    pl = Planner()
+    pl.takeoff((0.0, 0.0, 0.0), 0.0, 1.0, 0.0, 1.0, F(0.0))
+    pl.current_goal(F(0.5))
+    pl.reversed = True
+    pl.current_goal(F(0.5))
