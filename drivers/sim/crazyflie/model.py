@@ -13,13 +13,14 @@ Flight (`model="crazyflie"`), like the firmware's cascaded PID:
 (exact for a held acceleration), perfect state; high-level plans are followed exactly.
 
 Commander rules kept from the firmware (its commander, high-level commander and supervisor):
-a streamed setpoint overrides and stops a high-level plan; `notify_setpoint_stop`
-hands control back to the high-level commander, which outputs motors-off unless a high-level
-command follows at once; a streamed setpoint older than 0.5 s levels the UAV (roll/pitch zero,
-height kept), older than 2 s cuts the motors and locks it; the high-level `stop` and the stop
+each UAV has the firmware's high-level commander (firmware/hl_commander.py: planner, replies,
+refusals), ticked at 100 Hz of uptime and set at high-level priority. A streamed setpoint takes the
+higher CRTP priority and stops the plan; `notify_setpoint_stop` tells the commander the state and
+relaxes the priority, so its next tick outputs its plan if a high-level command came first, else
+the null setpoint (motors off). A streamed setpoint older than 0.5 s levels the UAV (roll/pitch
+zero, height kept), older than 2 s cuts the motors and locks it; the high-level `stop` and the stop
 setpoint cut the motors; emergency stop cuts and latches. There is no watchdog under the high-level
-commander. When a high-level landing ends on the floor the motors stop (the ground station also
-sends `stop`).
+commander. A high-level landing cuts the motors on the tick its time is up, whatever the height.
 
 Estimate: in the world frame when the estimator was reset with kalman.initialX/Y/Z (the default),
 otherwise in the UAV's local frame whose origin is where it was at reset. Gaussian noise per read,
