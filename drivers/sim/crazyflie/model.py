@@ -318,6 +318,10 @@ class CrazyflieFleet:
         up = self.uptime_s(t)
         p, v, a = self.hl_sp_pos[idx].copy(), self.hl_sp_vel[idx].copy(), self.hl_sp_acc[idx].copy()
         done = np.ones(len(idx), bool)
+        if abs(up - self.hl_tick / HL_RATE_HZ) < 1e-6:  # a tick at t just sampled the plans: reuse them
+            for k, i in enumerate(idx):
+                done[k] = self.hl[i].is_finished(up)
+            return p, v, a, done
         for k, i in enumerate(idx):
             ev = self.hl[i].peek(up)
             if ev is not None:

@@ -68,7 +68,8 @@ class TrajEval:
 
     @property
     def valid(self) -> bool:
-        return not bool(np.isnan(self.pos).any())
+        p = self.pos
+        return not (p[0] != p[0] or p[1] != p[1] or p[2] != p[2])  # is_traj_eval_valid: no NaN in pos
 
 
 def traj_eval_invalid() -> TrajEval:
@@ -90,13 +91,14 @@ class Trajectory:
     def __post_init__(self):
         self.coeffs = np.asarray(self.coeffs, np.float32).reshape(-1, 4, PP_SIZE)
         self.durations = np.asarray(self.durations, np.float32).reshape(-1)
+        total = F(0.0)
+        for d in self.durations:  # summed in order, in float32, as piecewise_duration
+            total = F(total + d)
+        self._total = total
 
     @property
     def duration(self) -> np.float32:
-        total = F(0.0)
-        for d in self.durations:
-            total = F(total + d)
-        return F(total * self.timescale)
+        return F(self._total * F(self.timescale))
 
     def is_finished(self, t) -> bool:
         return bool(F(F(t) - self.t_begin) >= self.duration)
@@ -219,8 +221,11 @@ def _transform(out, shift, rotation):
 
 
 @njit(cache=True)
-def _piecewise_eval(coeffs, durations, t_begin, timescale, shift, shift_yaw, reversed_, t, out):
-    """piecewise_eval / piecewise_eval_reversed of the firmware into out (layout of `_eval_piece`)."""
+def _piecewise_eval(coeffs, durations, params, out):
+    """piecewise_eval / piecewise_eval_reversed of the firmware into out (layout of `_eval_piece`); params:
+    t_begin, timescale, shift x/y/z, shift_yaw, reversed (0/1), t (few arguments: numba's dispatch is slow)."""
+    t_begin, timescale, shift, shift_yaw = params[0], params[1], params[2:5], params[5]
+    reversed_, t = params[6] != 0, params[7]
     t = t - t_begin
     n = len(durations)
     for m in range(n):
@@ -252,7 +257,7 @@ def _piecewise_eval(coeffs, durations, t_begin, timescale, shift, shift_yaw, rev
 
 
 def _eval_out(out: np.ndarray) -> TrajEval:
-    return TrajEval(out[0:3].copy(), out[3:6].copy(), out[6:9].copy(), out[9:12].copy(), out[12:15].copy(), F(out[15]))
+    return TrajEval(out[0:3], out[3:6], out[6:9], out[9:12], out[12:15], out[15])  # views of a fresh array
 
 
 def poly4d_eval(coeffs: np.ndarray, t) -> TrajEval:
@@ -264,17 +269,11 @@ def poly4d_eval(coeffs: np.ndarray, t) -> TrajEval:
 
 def _traj_eval(traj: Trajectory, t, reversed_: bool) -> TrajEval:
     out = np.empty(16, np.float32)
-    _piecewise_eval(
-        traj.coeffs,
-        traj.durations,
-        F(traj.t_begin),
-        F(traj.timescale),
-        traj.shift,
-        F(traj.shift_yaw),
-        reversed_,
-        F(t),
-        out,
+    sh = traj.shift
+    params = np.array(
+        (traj.t_begin, traj.timescale, sh[0], sh[1], sh[2], traj.shift_yaw, 1.0 if reversed_ else 0.0, t), np.float32
     )
+    _piecewise_eval(traj.coeffs, traj.durations, params, out)
     return _eval_out(out)
 
 
