@@ -197,7 +197,9 @@ class CrazyflieFleet:
         return t - self.boot_s
 
     def _hl_blocked(self) -> np.ndarray:
-        """Where the supervisor forbids flying: the high-level commander refuses (EBUSY) and stops."""
+        """Where the supervisor forbids flying: the high-level commander refuses (EBUSY) and stops.
+        The firmware blocks it on !supervisorCanFly() (2026.08; 2025.12: !supervisorAreMotorsAllowedToRun());
+        the supervisor's state machine should replace this approximation."""
         return self.locked | self.motor_failed | self.tumbled | (self.battery_v <= self.cfg.battery_empty_v)
 
     def hl_packet(self, i: int, t: float, payload: bytes) -> bytes:
