@@ -142,3 +142,18 @@ def test_the_figure8_uploaded_to_trajectory_memory_flies_as_the_golden_planner()
         got.append([*ev.pos, *ev.vel, *ev.acc])
     ref = np.array([r[4:13] for r in case["rows"]], float)
     np.testing.assert_allclose(np.array(got), ref, rtol=1e-5, atol=1e-6)
+
+
+def test_a_full_spiral_of_constant_radius_ends_where_it_started_with_the_yaw_turned_once():
+    hl = HlCommander()
+    hl.tell_state((0.3, -0.2, 1.0), (0, 0, 0), 0.0)
+    hl.planner.state = PlanState.FLYING  # hovering
+    hl.pos = np.array([0.3, -0.2, 1.0], np.float32)
+    p = struct.pack("<BBBBfffff", 11, 0, 0, 0, 2 * np.pi, 0.5, 0.5, 0.0, 4.0)  # ccw, not sideways
+    assert hl.handle(p, 1.0) == 0
+    mid = hl.peek(3.0)
+    # one 7th-order segment between the start and end states, so only roughly a circle (2 r across)
+    assert 0.85 < np.linalg.norm(mid.pos[:2] - (0.3, -0.2)) < 1.05
+    end = hl.peek(5.0)
+    np.testing.assert_allclose(end.pos, (0.3, -0.2, 1.0), atol=1e-5)
+    assert end.yaw == pytest.approx(2 * np.pi, abs=1e-5)  # counter-clockwise: yaw grows by the angle
