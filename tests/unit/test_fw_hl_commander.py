@@ -155,5 +155,5 @@ def test_a_full_spiral_of_constant_radius_ends_where_it_started_with_the_yaw_tur
     # one 7th-order segment between the start and end states, so only roughly a circle (2 r across)
     assert 0.85 < np.linalg.norm(mid.pos[:2] - (0.3, -0.2)) < 1.05
     end = hl.peek(5.0)
-    np.testing.assert_allclose(end.pos, (0.3, -0.2, 1.0), atol=1e-5)
+    np.testing.assert_allclose(end.pos, (0.3, -0.2, 1.0), atol=1e-4)  # float32 polynomial at t = 4 s
     assert end.yaw == pytest.approx(2 * np.pi, abs=1e-5)  # counter-clockwise: yaw grows by the angle
