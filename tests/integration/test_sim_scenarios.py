@@ -56,7 +56,9 @@ def ring_spacing(n, k1=1.0, k2=1.0, a=1.0):
 
 @pytest.mark.parametrize("n", [2, 3])
 def test_the_ideal_swarm_settles_on_the_analytic_equilibrium_to_a_millimetre(n):
-    cfg, result, s, _ = fly("stationary", ["mission.duration_s=40"], uavs=n)
+    # The UAVs start in a line, an unstable equilibrium that only rounding noise breaks (at ~28 s with the
+    # old min-jerk takeoff, ~36 s with the firmware's float32 7th-order one): 60 s leaves time to settle.
+    cfg, result, s, _ = fly("stationary", ["mission.duration_s=60"], uavs=n)
     r, d = ring_spacing(n)
     dists = list(s["pairwise_distances_final_m"].values())
     assert np.allclose(dists, d, atol=1e-3)

@@ -449,7 +449,10 @@ class CrazyflieFleet:
         on = self.motors_on
         idx = ((self.source == _HL) & on).nonzero()[0]
         if len(idx):
-            p, v, acc, _ = self._hl_state(t_s, idx)
+            p, v, acc, done = self._hl_state(t_s, idx)
+            # A finished plan holds still (the firmware's end sample has no velocity); its sample at exactly
+            # the end carries float32 rounding (~1e-6 m/s) that this double integrator would keep forever.
+            v[done], acc[done] = 0.0, 0.0
             self.pos[idx], self.vel[idx], self.acc[idx] = p, v, acc
         self.ctrl_target = sp_p
         self._ground()
