@@ -18,13 +18,14 @@ truth (the Kalman estimator is not simulated); only the gyro passes the sensor l
 (exact for a held acceleration), perfect state; high-level plans are followed exactly.
 
 Commander rules kept from the firmware (its commander, high-level commander and supervisor):
-a streamed setpoint overrides and stops a high-level plan; `notify_setpoint_stop`
-hands control back to the high-level commander, which outputs motors-off unless a high-level
-command follows at once; a streamed setpoint older than 0.5 s levels the UAV (roll/pitch zero,
-height kept), older than 2 s cuts the motors and locks it; the high-level `stop` and the stop
+each UAV has the firmware's high-level commander (firmware/hl_commander.py: planner, replies,
+refusals), ticked at 100 Hz of uptime and set at high-level priority. A streamed setpoint takes the
+higher CRTP priority and stops the plan; `notify_setpoint_stop` tells the commander the state and
+relaxes the priority, so its next tick outputs its plan if a high-level command came first, else
+the null setpoint (motors off). A streamed setpoint older than 0.5 s levels the UAV (roll/pitch
+zero, height kept), older than 2 s cuts the motors and locks it; the high-level `stop` and the stop
 setpoint cut the motors; emergency stop cuts and latches. There is no watchdog under the high-level
-commander. When a high-level landing ends on the floor the motors stop (the ground station also
-sends `stop`).
+commander. A high-level landing cuts the motors on the tick its time is up, whatever the height.
 
 Estimate: in the world frame when the estimator was reset with kalman.initialX/Y/Z (the default),
 otherwise in the UAV's local frame whose origin is where it was at reset. Gaussian noise per read,
@@ -39,20 +40,23 @@ import logging
 import numpy as np
 
 from gs_drivers.sim.crazyflie.firmware import layout as fw
+from gs_drivers.sim.crazyflie.firmware.hl_commander import HlCommander, HlOutput
+from gs_drivers.sim.crazyflie.firmware.planner import PlanState, warm_up
 
-# The firmware kernels (numba) load only for model="crazyflie": the ideal model runs without them.
+# The stabilizer's kernels (numba) load only for model="crazyflie"; the planner's load with any fleet.
 
 log = logging.getLogger(__name__)
 
 G = 9.81
 FREE_FALL_M_S2 = np.array([0.0, 0.0, -G])  # what an unpowered UAV does (the ideal model)
 FREE_FALL_M_S2.setflags(write=False)
-HANDOVER_GRACE_S = 0.02  # after notify_setpoint_stop, the next HL tick decides (firmware: 100 Hz)
 TICK_S = 0.001  # the stabilizer's tick (firmware.stabilizer.TICK_S)
 CHUNK_TICKS = 10  # setpoints are rebuilt every 10 ms while a high-level plan runs (the HL's 100 Hz)
 LONG_CHUNK_TICKS = 50  # ... else at least every 50 ms (the watchdog's thresholds are 0.5 and 2 s)
 _WARNED: list[bool] = []  # the Mellinger fallback is reported once per process
 CONTROLLERS = {"pid": fw.CONTROLLER_PID, "mellinger": fw.CONTROLLER_MELLINGER}
+HL_RATE_HZ = 100  # the firmware evaluates the high-level commander on every 10th 1 kHz stabilizer tick
+_PRIO_DISABLE, _PRIO_HL, _PRIO_CRTP = 0, 1, 2  # commander.h COMMANDER_PRIORITY_*
 
 
 class Source(enum.IntEnum):
@@ -106,12 +110,19 @@ class CrazyflieFleet:
         self.sp_acc = np.zeros((n, 3))
         self.sp_time = np.full(n, -np.inf)
         self.leveled = np.zeros(n, bool)
-        # High-level plan: min-jerk from start to goal over [t0, t0 + T].
-        self.hl_start = p0.copy()
-        self.hl_goal = p0.copy()
-        self.hl_t0 = np.zeros(n)
-        self.hl_T = np.ones(n)
-        self.hl_landing = np.zeros(n, bool)
+        # High-level commander (firmware/hl_commander.py), one per UAV, in the model's frame, on the
+        # firmware's uptime (t - boot_s). The commander's priority decides which setpoint the stabilizer
+        # gets; hl_sp_* hold the high-level commander's last accepted setpoint (held between its ticks).
+        self.boot_s = float(t0_s)
+        warm_up()
+        self.hl = [HlCommander() for _ in range(n)]
+        self.hl_state = np.zeros(n, int)  # mirror of each planner's state (PlanState)
+        self.priority = np.full(n, _PRIO_DISABLE, int)
+        self.hl_tick = -1  # index of the last high-level tick run
+        self.hl_sp_pos = p0.copy()
+        self.hl_sp_vel = np.zeros((n, 3))
+        self.hl_sp_acc = np.zeros((n, 3))
+        self.hl_sp_yaw_deg = np.zeros(n)
         # Faults owned by the UAV itself.
         self.fault_landing = np.zeros(n, bool)
         # Estimator.
@@ -146,6 +157,7 @@ class CrazyflieFleet:
         self.sp_time[i] = t
         self.relaxed_at[i] = np.nan
         self.source[i] = _LOW  # a streamed setpoint stops any high-level plan
+        self._low_priority(np.array([i]))
         if not self.motors_on[i]:
             self.motors_on[i] = True
         self.leveled[i] = False
@@ -175,6 +187,7 @@ class CrazyflieFleet:
         self.sp_time[idx] = t
         self.relaxed_at[idx] = np.nan
         self.source[idx] = _LOW
+        self._low_priority(idx)
         self.motors_on[idx] = True
         self.leveled[idx] = False
 
@@ -189,45 +202,62 @@ class CrazyflieFleet:
         self.motors_on[i] = False
         self.sp_time[i] = t
 
+    # --- the high-level commander ---------------------------------------------------------------
+
+    def _low_priority(self, idx: np.ndarray) -> None:
+        """commanderSetSetpoint at CRTP priority: the streamed setpoint wins and stops the planner."""
+        self.priority[idx] = _PRIO_CRTP
+        flying = idx[self.hl_state[idx] != int(PlanState.IDLE)]
+        for i in flying:
+            self.hl[i].planner.stop()
+        self.hl_state[flying] = int(PlanState.IDLE)
+
+    def hl_commander(self, i: int) -> HlCommander:
+        """UAV i's high-level commander (its trajectory memory is the memory port's MEM_TYPE_TRAJ)."""
+        return self.hl[i]
+
+    def uptime_s(self, t: float) -> float:
+        return t - self.boot_s
+
+    def _hl_blocked(self) -> np.ndarray:
+        """Where the supervisor forbids flying: the high-level commander refuses (EBUSY) and stops.
+        The firmware blocks it on !supervisorCanFly() (2026.08; 2025.12: !supervisorAreMotorsAllowedToRun());
+        the supervisor's state machine should replace this approximation."""
+        return self.locked | self.motor_failed | self.tumbled | (self.battery_v <= self.cfg.battery_empty_v)
+
+    def hl_packet(self, i: int, t: float, payload: bytes) -> bytes:
+        """A high-level commander packet (port 8) at time t, in the model's frame: the firmware's reply."""
+        hl = self.hl[i]
+        if hl.planner.is_stopped or hl.planner.is_disabled:  # the last state it saw (its 100 Hz tick copies it)
+            hl.tell_state(self.pos[i], self.vel[i], self.yaw_deg[i])
+        hl.block(bool(self._hl_blocked()[i]))
+        reply = hl.handle_packet(payload, self.uptime_s(t))
+        self.hl_state[i] = int(hl.state)
+        return reply
+
     def notify_setpoint_stop(self, i: int, t: float) -> None:
-        if self.source[i] == _LOW:
-            self.source[i] = _HL
-            self.relaxed_at[i] = t
-            # The HL commander starts from the current state with no plan.
-            self.hl_start[i] = self.hl_goal[i] = self.pos[i]
-            self.hl_T[i] = 0.0
+        """commanderRelaxPriority: the high-level commander takes the state as its last setpoint and the
+        priority drops; its next tick outputs its plan, or the null setpoint (motors off) if it has none."""
+        self.hl[i].tell_state(self.pos[i], self.vel[i], self.yaw_deg[i])
+        self.priority[i] = _PRIO_HL
+        self.relaxed_at[i] = t
 
-    def _hl_plan(self, i, t, goal, duration_s, landing=False):
-        if self.locked[i] or self.motor_failed[i]:
-            return
-        if self.source[i] == _LOW:
-            return  # the firmware ignores HL commands while a streamed setpoint has priority
-        self.source[i] = _HL
-        self.relaxed_at[i] = np.nan
-        self.hl_start[i] = self.pos[i]
-        self.hl_goal[i] = goal
-        self.hl_t0[i] = t
-        self.hl_T[i] = max(float(duration_s), 1e-3)
-        self.hl_landing[i] = landing
-        self.motors_on[i] = True
+    def _hl_plan(self, i, t, payload) -> int:
+        """Send one high-level command; its errno (0 done, 1 refused by the planner, 16 EBUSY)."""
+        return self.hl_packet(i, t, payload)[3]
 
-    def hl_takeoff(self, i: int, t: float, height_m: float, duration_s: float) -> None:
-        goal = self.pos[i].copy()
-        goal[2] = height_m
-        self._hl_plan(i, t, goal, duration_s)
+    def hl_takeoff(self, i: int, t: float, height_m: float, duration_s: float) -> int:
+        return self._hl_plan(i, t, HlCommander.takeoff_packet(height_m, duration_s))
 
-    def hl_land(self, i: int, t: float, height_m: float, duration_s: float) -> None:
-        goal = self.pos[i].copy()
-        goal[2] = height_m
-        self._hl_plan(i, t, goal, duration_s, landing=True)
+    def hl_land(self, i: int, t: float, height_m: float, duration_s: float) -> int:
+        return self._hl_plan(i, t, HlCommander.land_packet(height_m, duration_s))
 
-    def hl_go_to(self, i: int, t: float, pos_m, duration_s: float) -> None:
-        self._hl_plan(i, t, np.asarray(pos_m, float), duration_s)
+    def hl_go_to(self, i: int, t: float, pos_m, duration_s: float, yaw_rad: float = 0.0, relative=False) -> int:
+        return self._hl_plan(i, t, HlCommander.go_to_packet(pos_m, yaw_rad, duration_s, relative))
 
     def hl_stop(self, i: int, t: float) -> None:
-        if self.source[i] != _LOW:
-            self.source[i] = _NONE
-            self.motors_on[i] = False
+        """The high-level stop: its next tick outputs the null setpoint, unless a streamed setpoint has priority."""
+        self._hl_plan(i, t, HlCommander.stop_packet())
 
     def emergency_stop(self, i: int, t: float) -> None:
         self.source[i] = _NONE
@@ -271,23 +301,26 @@ class CrazyflieFleet:
         self.motor_failed[i] = True
         self.motors_on[i] = False
         self.source[i] = _NONE
+        self.hl[i].block(True)
+        self.hl_state[i] = int(self.hl[i].state)
 
     def fail_land(self, i: int, t: float, duration_s: float = 2.0) -> None:
         """The UAV lands by itself and ignores streamed setpoints from now on."""
         self.fault_landing[i] = True
-        self.source[i] = _HL
-        goal = self.pos[i].copy()
-        goal[2] = 0.0
-        self.hl_start[i] = self.pos[i]
-        self.hl_goal[i] = goal
-        self.hl_t0[i] = t
-        self.hl_T[i] = duration_s
-        self.hl_landing[i] = True
+        hl = self.hl[i]
+        hl.tell_state(self.pos[i], self.vel[i], self.yaw_deg[i])
+        hl.planner.stop()
+        hl.planner.land(
+            self.pos[i], np.radians(self.yaw_deg[i]), 0.0, np.radians(self.yaw_deg[i]), duration_s, self.uptime_s(t)
+        )
+        self.hl_state[i] = int(hl.state)
+        self.priority[i] = _PRIO_HL
 
     def fly_away(self, i: int, t: float, vel_m_s) -> None:
         """Fault: the UAV ignores streamed setpoints and flies off at vel_m_s (a Flow-deck flyaway)."""
         self.fault_landing[i] = True  # streamed setpoints are ignored from now on
         self.source[i] = _LOW
+        self._low_priority(np.array([i]))
         self.sp_kind[i] = _VEL
         self.sp_vel[i] = vel_m_s
         self.sp_pos[i] = self.pos[i]
@@ -321,14 +354,54 @@ class CrazyflieFleet:
     # --- physics --------------------------------------------------------------------------
 
     def _hl_state(self, t: float, idx: np.ndarray):
-        T = self.hl_T[idx]
-        tau = np.clip((t - self.hl_t0[idx]) / np.where(T > 0, T, 1.0), 0.0, 1.0)
-        tau = np.where(T > 0, tau, 1.0)
-        s = tau**3 * (10 - 15 * tau + 6 * tau * tau)
-        ds = 30 * tau**2 * (1 - tau) ** 2 / np.where(T > 0, T, 1.0)
-        dds = 60 * tau * (1 - tau) * (1 - 2 * tau) / np.where(T > 0, T * T, 1.0)
-        d = self.hl_goal[idx] - self.hl_start[idx]
-        return (self.hl_start[idx] + d * s[:, None], d * ds[:, None], d * dds[:, None], tau >= 1.0)
+        """The high-level plans of UAVs idx at time t, evaluated exactly (no tick, no state change):
+        (pos, vel, acc, finished) as today's callers want them."""
+        up = self.uptime_s(t)
+        p, v, a = self.hl_sp_pos[idx].copy(), self.hl_sp_vel[idx].copy(), self.hl_sp_acc[idx].copy()
+        done = np.ones(len(idx), bool)
+        if abs(up - self.hl_tick / HL_RATE_HZ) < 1e-6:  # a tick at t just sampled the plans: reuse them
+            for k, i in enumerate(idx):
+                done[k] = self.hl[i].is_finished(up)
+            return p, v, a, done
+        for k, i in enumerate(idx):
+            ev = self.hl[i].peek(up)
+            if ev is not None:
+                p[k], v[k], a[k] = ev.pos, ev.vel, ev.acc
+                done[k] = self.hl[i].is_finished(up)
+        return p, v, a, done
+
+    def _hl_ticks(self, t: float) -> None:
+        """Run the high-level commander's 100 Hz tick if one fell due by t (crtpCommanderHighLevelGetSetpoint
+        then commanderSetSetpoint at HL priority, as the stabilizer does)."""
+        k = int(np.floor(self.uptime_s(t) * HL_RATE_HZ + 1e-9))
+        if k <= self.hl_tick:
+            return
+        self.hl_tick = k
+        up = k / HL_RATE_HZ
+        blocked = self._hl_blocked()
+        idle = int(PlanState.IDLE)
+        busy = (self.hl_state != idle).nonzero()[0]
+        for i in busy:
+            hl = self.hl[i]
+            if blocked[i]:
+                hl.block(True)  # not allowed to fly: plan stopped, no setpoint
+            else:
+                kind, ev = hl.setpoint(up, self.pos[i], self.vel[i], self.yaw_deg[i])
+                if kind == HlOutput.FLY and self.priority[i] <= _PRIO_HL:
+                    self.priority[i] = _PRIO_HL
+                    self.hl_sp_pos[i], self.hl_sp_vel[i], self.hl_sp_acc[i] = ev.pos, ev.vel, ev.acc
+                    self.hl_sp_yaw_deg[i] = np.degrees(float(ev.yaw))
+                    self.source[i] = _HL
+                    self.motors_on[i] = True
+                    self.relaxed_at[i] = np.nan
+            self.hl_state[i] = int(hl.state)
+        # A stopped planner outputs the null setpoint; it wins where nothing of higher priority holds.
+        null = (self.hl_state == idle) & (self.priority <= _PRIO_HL) & (self.source != _NONE) & ~blocked
+        if np.count_nonzero(null):
+            self.priority[null] = _PRIO_HL
+            self.source[null] = _NONE
+            self.motors_on[null] = False
+            self.relaxed_at[null] = np.nan
 
     def _targets(self, t: float):
         """Setpoint (pos, vel ff, acc ff) and a 'hold z only' mask for every UAV at time t."""
@@ -346,21 +419,10 @@ class CrazyflieFleet:
         level = low & (age > c.watchdog_level_s)
         self.leveled = level
         vel_mode = low & (self.sp_kind == _VEL)
+        self._hl_ticks(t)
         hl = (self.source == _HL).nonzero()[0]
         if len(hl):
-            p, v, a, done = self._hl_state(t, hl)
-            sp_p[hl], sp_v[hl], sp_a[hl] = p, v, a
-            finished_landing = done & self.hl_landing[hl] & (self.pos[hl, 2] < 0.03)
-            if np.count_nonzero(finished_landing):
-                off = hl[finished_landing]
-                self.motors_on[off] = False
-                self.source[off] = _NONE
-            relaxed = ~np.isnan(self.relaxed_at[hl]) & (t - np.nan_to_num(self.relaxed_at[hl]) > HANDOVER_GRACE_S)
-            if np.count_nonzero(relaxed):  # handed back with no HL command: the planner outputs motors-off
-                off = hl[relaxed]
-                self.motors_on[off] = False
-                self.source[off] = _NONE
-                self.relaxed_at[off] = np.nan
+            sp_p[hl], sp_v[hl], sp_a[hl] = self.hl_sp_pos[hl], self.hl_sp_vel[hl], self.hl_sp_acc[hl]
         return sp_p, sp_v, sp_a, level, vel_mode
 
     def step_to(self, t_s: float) -> None:
@@ -419,9 +481,14 @@ class CrazyflieFleet:
         self.pos += self.vel * dt + 0.5 * a * dt * dt
         self.vel += a * dt
         self.acc = a
+        self._hl_ticks(t_s)  # a plan started in this step is followed from its first tick on
+        on = self.motors_on
         idx = ((self.source == _HL) & on).nonzero()[0]
         if len(idx):
-            p, v, acc, _ = self._hl_state(t_s, idx)
+            p, v, acc, done = self._hl_state(t_s, idx)
+            # A finished plan holds still (the firmware's end sample has no velocity); its sample at exactly
+            # the end carries float32 rounding (~1e-6 m/s) that this double integrator would keep forever.
+            v[done], acc[done] = 0.0, 0.0
             self.pos[idx], self.vel[idx], self.acc[idx] = p, v, acc
         self.ctrl_target = sp_p
         self._ground()
