@@ -66,7 +66,8 @@ def test_notify_setpoint_stop_without_a_high_level_command_cuts_the_motors(fleet
     assert not fleet.motors_on[0]
 
 
-def test_notify_setpoint_stop_followed_by_land_lands_softly(fleet):
+def test_notify_setpoint_stop_followed_by_land_lands_softly_under_mellinger(fleet):
+    fleet.set_controller(0, "mellinger")
     t = fly_up(fleet)
     fleet.set_position(0, t, [0, 0, 0.5])
     fleet.notify_setpoint_stop(0, t + 0.05)
@@ -75,6 +76,23 @@ def test_notify_setpoint_stop_followed_by_land_lands_softly(fleet):
         fleet.step_to(t + 0.05 + 0.05 * (k + 1))
         assert fleet.vel[0, 2] > -0.6
     assert fleet.pos[0, 2] < 0.03 and not fleet.motors_on[0] and not fleet.locked[0]
+
+
+def test_under_the_pid_a_land_cuts_the_motors_when_its_time_is_up_a_few_cm_above_the_floor(fleet):
+    """The firmware's planner ends a landing on time and outputs the null setpoint; the PID's z loop
+    trails the plan (about 0.5 s), so the UAV drops the last centimetres (here from about 5 cm)."""
+    t = fly_up(fleet)
+    fleet.set_position(0, t, [0, 0, 0.5])
+    fleet.notify_setpoint_stop(0, t + 0.05)
+    fleet.hl_land(0, t + 0.05, 0.0, 2.0)
+    cut_at_m = None
+    for k in range(60):
+        fleet.step_to(t + 0.05 + 0.05 * (k + 1))
+        if cut_at_m is None and not fleet.motors_on[0]:
+            cut_at_m = fleet.pos[0, 2]
+            assert fleet.t_s - (t + 0.05) == pytest.approx(2.0, abs=0.06)  # on time, not on touching down
+    assert 0.0 < cut_at_m < 0.1
+    assert fleet.pos[0, 2] == 0.0 and not fleet.locked[0]
 
 
 def test_a_streamed_setpoint_overrides_a_high_level_plan(fleet):
