@@ -161,6 +161,8 @@ sim:
   battery_drain_v_per_min: 0.1   # while the motors run
   watchdog_level_s: 0.5      # firmware: no setpoint for 0.5 s -> level out
   watchdog_cutoff_s: 2.0     # ... 2 s -> motors off, locked
+  firmware: "2026.08"        # firmware release emulated: 2026.08 | 2026.04 (protocol 12) | 2025.12 | 2025.09 (10) | 2025.02 (9) | 2024.10 (8)
+  platform: cf2              # cf2 (auto-arms) | cf21bl | bolt (arming required before flying)
 
 target:
   source: null               # null: the command's simulated robot; ws://HOST:9090 for rosbridge

@@ -224,6 +224,10 @@ class SimConfig:
     battery_drain_v_per_min: NonNeg
     watchdog_level_s: Positive
     watchdog_cutoff_s: Positive
+    # The firmware release gs mock / sim:// emulate (CRTP protocol 12: 2026.08, 2026.04; 10: 2025.12,
+    # 2025.09; 9: 2025.02; 8: 2024.10) and the platform (cf2 arms itself; cf21bl, bolt need arming).
+    firmware: Literal["2026.08", "2026.04", "2025.12", "2025.09", "2025.02", "2024.10"]
+    platform: Literal["cf2", "cf21bl", "bolt"]
 
 
 @section

@@ -176,15 +176,19 @@ def test_the_supervisor_reports_its_bitfield_and_the_watchdog_stops_an_unrenewed
     [(_, _, p)] = rig.ask(SupervisorService, 0, bytes((crtp.SUP_GET_STATE_BITFIELD,)))
     head, bits = struct.unpack("<BH", p)
     assert head == 0x8C and bits >> crtp.SB_CAN_FLY & 1 and not bits >> crtp.SB_IS_LOCKED & 1
+    # The supervisor checks the emergency-stop watchdog at its 25 Hz ticks: not renewed within 1 s of
+    # the notification -> emergency stop (ExceptFreeFall, then Locked). Issue 13 moved the watchdog
+    # from the mock's timers into the firmware supervisor; ticks 40 ms apart set the tolerance.
     rig.ask(LocalizationService, 1, bytes((crtp.SUP_CMD_EMERGENCY_STOP_WATCHDOG,)), now=1.0)
-    assert rig.uavs[0].estop_deadline_s == pytest.approx(2.0)
     transport = UdpTransport("127.0.0.1", [u.link for u in rig.uavs], lambda *a: None, lambda ep: None)
     faults = FaultInjector(rig.uavs, rig.fleet, transport, (), 0.0)
     timers = FirmwareTimers(rig.uavs, rig.fleet, faults, LogService(rig.fw), 0.0)
-    timers.tick(1.99)
+    timers.tick(1.95)
     assert not rig.fleet.locked[0]
-    timers.tick(2.01)
-    assert rig.fleet.locked[0] and not rig.fleet.locked[1] and rig.uavs[0].estop_deadline_s == math.inf
+    timers.tick(2.05)
+    assert rig.fleet.locked[0] and not rig.fleet.locked[1]
+    assert rig.fleet.supervisor.info[0] >> crtp.SB_IS_LOCKED & 1 and not rig.fleet.motors_on[0]
+    transport.close()
 
 
 def test_the_timers_send_due_blocks_once_per_period_and_drop_them_after_the_host_timeout(rig):

@@ -32,6 +32,11 @@ import enum
 
 import numpy as np
 
+from gs_drivers.sim.crazyflie.firmware import supervisor as fw_supervisor
+from gs_drivers.sim.crazyflie.firmware.commander import PRIORITY_CRTP, PRIORITY_HIGHLEVEL, Commander
+from gs_drivers.sim.crazyflie.firmware.kalman_var import KalmanVariance
+from gs_drivers.sim.crazyflie.firmware.versions import firmware_release, requires_arming
+
 G = 9.81
 FREE_FALL_M_S2 = np.array([0.0, 0.0, -G])  # what an unpowered UAV does (the ideal model)
 FREE_FALL_M_S2.setflags(write=False)
@@ -109,6 +114,29 @@ class CrazyflieFleet:
         self.extra_drain_rate_v_per_min = np.zeros(n)  # fault: extra drain while the motors run
         self.battery_v = np.full(n, cfg.battery_full_v)
         self.ctrl_target = p0.copy()  # what the controller is aiming at (ctrltarget.x/y/z)
+        self._init_firmware(cfg, t0_s)
+
+    def _init_firmware(self, cfg, t0_s: float) -> None:
+        """The supervisor, the commander's priorities and the estimator's variances (firmware package).
+
+        The Crazyflie was switched on before the ground station connects: the supervisor is run
+        through its boot transitions (NotInitialized .. ReadyToFly, 0.2 s) ending at t0_s."""
+        n = self.n
+        rel = firmware_release(getattr(cfg, "firmware", None))
+        self.firmware = rel
+        self.supervisor = fw_supervisor.Supervisor(
+            n,
+            require_arming=requires_arming(getattr(cfg, "platform", "cf2")),
+            has_arming_state=rel.protocol >= 12,
+            hl_info_bits=rel.protocol >= 10,
+            wdt_warning_s=cfg.watchdog_level_s,
+            wdt_timeout_s=cfg.watchdog_cutoff_s,
+        )
+        self.commander = Commander(n, t0_s)
+        self.kvar = KalmanVariance(n, t0_s)
+        self.hl_planner_enabled = np.zeros(n, bool)  # False until a HL command or a CRTP setpoint
+        self._sup_next_t = float(t0_s) - 0.2
+        self._supervise(float(t0_s))
 
     # --- commands --------------------------------------------------------------------------
 
@@ -123,6 +151,8 @@ class CrazyflieFleet:
         self.sp_vel[i] = vel
         self.sp_acc[i] = acc
         self.sp_time[i] = t
+        self.commander.set_setpoint(i, t, PRIORITY_CRTP)
+        self.hl_planner_enabled[i] = True  # a CRTP setpoint stops the planner (stopped, not disabled)
         self.relaxed_at[i] = np.nan
         self.source[i] = _LOW  # a streamed setpoint stops any high-level plan
         if not self.motors_on[i]:
@@ -149,6 +179,8 @@ class CrazyflieFleet:
         self.sp_vel[idx] = vel_m_s
         self.sp_acc[idx] = acc_m_s2
         self.sp_time[idx] = t
+        self.commander.set_setpoint_batch(idx, t, PRIORITY_CRTP)
+        self.hl_planner_enabled[idx] = True
         self.relaxed_at[idx] = np.nan
         self.source[idx] = _LOW
         self.motors_on[idx] = True
@@ -160,12 +192,15 @@ class CrazyflieFleet:
         self.sp_kind[idx] = _POS
 
     def stop_setpoint(self, i: int, t: float) -> None:
-        """The commander's stop setpoint: motors off."""
+        """The commander's stop setpoint (CRTP priority, motors off; the watchdog still ages it)."""
         self.source[i] = _NONE
         self.motors_on[i] = False
         self.sp_time[i] = t
+        self.commander.set_setpoint(i, t, PRIORITY_CRTP)
+        self.hl_planner_enabled[i] = True
 
     def notify_setpoint_stop(self, i: int, t: float) -> None:
+        self.commander.relax(i)  # commanderRelaxPriority: the planner's next setpoint is taken
         if self.source[i] == _LOW:
             self.source[i] = _HL
             self.relaxed_at[i] = t
@@ -186,6 +221,7 @@ class CrazyflieFleet:
         self.hl_T[i] = max(float(duration_s), 1e-3)
         self.hl_landing[i] = landing
         self.motors_on[i] = True
+        self.hl_planner_enabled[i] = True
 
     def hl_takeoff(self, i: int, t: float, height_m: float, duration_s: float) -> None:
         goal = self.pos[i].copy()
@@ -206,20 +242,58 @@ class CrazyflieFleet:
             self.motors_on[i] = False
 
     def emergency_stop(self, i: int, t: float) -> None:
+        """Emergency stop: latched in the supervisor (ExceptFreeFall, then Locked at its next 25 Hz
+        ticks); the motors are cut here at once, at most 40 ms before the firmware would."""
+        self.supervisor.emergency_stop(i)
         self.source[i] = _NONE
         self.motors_on[i] = False
         self.locked[i] = True
 
+    def estop_watchdog(self, i: int, t: float) -> None:
+        """The emergency-stop watchdog notification: from now on it must be renewed within 1 s."""
+        self.supervisor.notify_estop_watchdog(i, t)
+
+    def reboot(self, i: int, t: float) -> None:
+        """The firmware restarts (an assert, a reboot): motors off, supervisor and commander from boot."""
+        self.source[i] = _NONE
+        self.motors_on[i] = False
+        self.locked[i] = False
+        self.supervisor.reboot([i])
+        self.commander.reboot([i], t)
+        self.hl_planner_enabled[i] = False
+        self.kvar.reset(i, t)
+
+    @property
+    def can_fly(self) -> np.ndarray:
+        """(N,) the supervisor lets the UAV fly (else high-level commands answer EBUSY)."""
+        return self.supervisor.can_fly
+
+    @property
+    def motors_blocked(self) -> np.ndarray:
+        """(N,) the supervisor stops the motors whatever the setpoint."""
+        return self.supervisor.motors_blocked
+
+    def kalman_pos_var_m2(self) -> np.ndarray:
+        """(N, 3) kalman.varX/varY/varZ [m²]: x, y never observed with a Flow deck (100), z pinned by the ToF."""
+        self.kvar.advance(self.t_s, self.pos[:, 2])
+        return self.kvar.pos_var_m2()
+
+    def kalman_vel_var(self) -> np.ndarray:
+        """(N, 3) kalman.varPX/varPY/varPZ [(m/s)²], body-frame velocity variances."""
+        self.kvar.advance(self.t_s, self.pos[:, 2])
+        return self.kvar.vel_var()
+
     def kalman_var_m2(self) -> np.ndarray:
-        """(N, 3) position variances: large after a reset, settling within about a second."""
-        age = np.maximum(self.t_s - self.est_reset_t, 0.0)
-        var = 1e-5 + 1e-2 * np.exp(-age / 0.15)
-        return np.repeat(var[:, None], 3, axis=1)
+        """(N, 3) what kalman.varPX/PY/PZ log (velocity variances; the name is kept for its callers):
+        about 1e-4 right after a reset, settling within about a second (`firmware.kalman_var`)."""
+        return self.kalman_vel_var()
 
     def reset_estimator(self, i: int, initial_pos_m=None) -> None:
         """kalman.resetEstimation: world frame if initial_pos_m (kalman.initialX/Y/Z) is given."""
         self.drift[i] = 0.0
         self.est_reset_t[i] = self.t_s
+        self.kvar.advance(self.t_s, self.pos[:, 2])
+        self.kvar.reset(i, self.t_s)
         if initial_pos_m is None:
             self.est_origin[i] = self.pos[i]
         else:
@@ -243,6 +317,8 @@ class CrazyflieFleet:
         self.hl_t0[i] = t
         self.hl_T[i] = duration_s
         self.hl_landing[i] = True
+        self.hl_planner_enabled[i] = True
+        self.commander.priority[i] = PRIORITY_HIGHLEVEL  # the UAV's own plan is not overridden
 
     def fly_away(self, i: int, t: float, vel_m_s) -> None:
         """Fault: the UAV ignores streamed setpoints and flies off at vel_m_s (a Flow-deck flyaway)."""
@@ -252,6 +328,7 @@ class CrazyflieFleet:
         self.sp_vel[i] = vel_m_s
         self.sp_pos[i] = self.pos[i]
         self.sp_time[i] = np.inf  # no watchdog: the fault keeps commanding it
+        self.commander.stamp_t[i] = np.inf
 
     def drain_battery(self, i: int, volts: float) -> None:
         self.extra_drain_v[i] += volts
@@ -276,7 +353,8 @@ class CrazyflieFleet:
 
     @property
     def is_flying(self) -> np.ndarray:
-        return self.motors_on & (self.pos[:, 2] > 0.02)
+        """The supervisor's "is flying" (Flying or WarningLevelOut): thrust above idle within the last 2 s."""
+        return self.supervisor.is_flying
 
     # --- physics --------------------------------------------------------------------------
 
@@ -292,18 +370,9 @@ class CrazyflieFleet:
 
     def _targets(self, t: float):
         """Setpoint (pos, vel ff, acc ff) and a 'hold z only' mask for every UAV at time t."""
-        c = self.cfg
         sp_p, sp_v, sp_a = self.sp_pos.copy(), self.sp_vel.copy(), self.sp_acc.copy()
-        low = self.source == _LOW
-        age = t - self.sp_time
-        # Watchdog (streamed setpoints only).
-        cut = low & (age > c.watchdog_cutoff_s)
-        if np.count_nonzero(cut):
-            self.motors_on[cut] = False
-            self.locked[cut] = True
-            self.source[cut] = _NONE
-            low &= ~cut
-        level = low & (age > c.watchdog_level_s)
+        low = self._supervise(t)
+        level = low & self._sup_level
         self.leveled = level
         vel_mode = low & (self.sp_kind == _VEL)
         hl = (self.source == _HL).nonzero()[0]
@@ -322,6 +391,44 @@ class CrazyflieFleet:
                 self.source[off] = _NONE
                 self.relaxed_at[off] = np.nan
         return sp_p, sp_v, sp_a, level, vel_mode
+
+    def _supervise(self, t: float) -> np.ndarray:
+        """The supervisor's 25 Hz ticks due by t, then what it imposes on every UAV; returns the mask of
+        UAVs a streamed setpoint commands. Blocked (outside Arming..Landed): motors off; not allowed
+        to fly: a high-level plan is stopped (crtpCommanderBlock); WarningLevelOut: level out
+        (`_sup_level`); ExceptFreeFall / Locked: locked for good."""
+        sup = self.supervisor
+        while self._sup_next_t <= t:
+            ts = self._sup_next_t
+            self.commander.hl_tick(ts, self.hl_planner_enabled & (self.source != _LOW))
+            on = self.motors_on
+            acc_g = np.zeros((self.n, 3))
+            acc_g[:, 2] = np.where(on, 1.0, np.where(self.pos[:, 2] <= 0.0, 1.0, 0.0))  # thrust / floor / free fall
+            acc_g[self.tumbled, 2] = -1.0  # lying upside down
+            sup.update(
+                ts,
+                on,
+                acc_g,
+                self.commander.age_s(ts),
+                hl_active=self.source == _HL,
+                hl_disabled=~self.hl_planner_enabled,
+            )
+            self._sup_next_t = ts + fw_supervisor.PERIOD_S
+            self._sup_blocked = sup.motors_blocked
+            self._sup_grounded = ~sup.can_fly
+            self._sup_level = sup.level_out
+            lock = (sup.state == fw_supervisor.State.LOCKED) | (sup.state == fw_supervisor.State.EXCEPT_FREE_FALL)
+            self.locked |= lock
+        blocked = self._sup_blocked | self.locked
+        if np.count_nonzero(blocked):
+            self.motors_on[blocked] = False
+            stop = blocked & (self.source != _LOW) | self.locked
+            self.source[stop] = _NONE
+        grounded = self._sup_grounded & (self.source == _HL)
+        if np.count_nonzero(grounded):
+            self.source[grounded] = _NONE
+            self.motors_on[grounded] = False
+        return self.source == _LOW
 
     def step_to(self, t_s: float) -> None:
         """Advance the physics to absolute time t_s."""

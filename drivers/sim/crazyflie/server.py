@@ -46,6 +46,7 @@ from gs_drivers.sim.crazyflie import crtp
 from gs_drivers.sim.crazyflie.faults import FAULT_KEYS, NO_FAULTS, FaultInjector, coerce_fault
 from gs_drivers.sim.crazyflie.model import CrazyflieFleet, Source
 from gs_drivers.sim.crazyflie.services import ALL_SERVICES, Firmware, Service
+from gs_drivers.sim.crazyflie.services.base import FirmwareAssert
 from gs_drivers.sim.crazyflie.state import UavState
 from gs_drivers.sim.crazyflie.timers import TICK_S, FirmwareTimers
 from gs_drivers.sim.crazyflie.toc import PARAMS
@@ -182,9 +183,20 @@ class CrtpServer:
             return
         try:
             service.handle(u, ch, p, now)
+        except FirmwareAssert as exc:
+            log.warning(
+                "mock %s: the firmware asserts on port %d ch %d (%s): motors stop, it reboots", u.name, port, ch, exc
+            )
+            self._reboot(u, now)
         except (struct.error, IndexError, ValueError, KeyError) as exc:  # a malformed packet never stops the server
             u.rejected += 1
             log.debug("mock %s: malformed packet port %d ch %d (%s): %s", u.name, port, ch, exc, bytes(data[:32]).hex())
+
+    def _reboot(self, u: UavState, now: float) -> None:
+        """The UAV's firmware restarts: motors off, log blocks and parameters back to boot."""
+        self.fleet.reboot(u.index, now)
+        u.blocks.clear()
+        u.params = [p.default for p in PARAMS]
 
     def _on_closed(self, ep: Endpoint) -> None:
         self.uavs[ep.index].blocks.clear()  # a closed port: the host is gone, and its log blocks with it

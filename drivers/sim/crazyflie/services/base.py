@@ -17,6 +17,12 @@ import numpy as np
 from gs_drivers.sim.crazyflie.model import CrazyflieFleet
 from gs_drivers.sim.crazyflie.state import UavState
 
+
+class FirmwareAssert(Exception):
+    """A packet the firmware ASSERTs on (wrong size for its type): a real Crazyflie stops its motors and
+    reboots. The server answers it by rebooting that UAV (`CrtpServer`)."""
+
+
 Reply = Callable[[UavState, int, int, bytes, float], None]  # (uav, port, channel, payload, now)
 
 

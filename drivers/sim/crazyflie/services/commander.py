@@ -6,6 +6,13 @@ velocity, yaw rate, height), stop; channel 1 meta commands, of which notify-setp
 Port 3 channel 0 is `[roll f32, pitch f32, yawrate f32, thrust u16]`; only thrust 0 is simulated
 (cflib's close_link sends it): the motors stop, and roll/pitch still reach ctrltarget.roll/pitch.
 Setpoints are in the estimator frame and flown in the model's true frame (`Firmware.true_from_est`).
+
+Sizes as the firmware checks them (crtp_commander_generic.c, crtp_commander.c): an empty generic
+setpoint, a fixed-size type (velocity, z-distance, alt-hold, hover, full state, manual, their legacy
+forms) of any other size, and a notify-setpoint-stop without its 4-byte argument fail an ASSERT: the
+Crazyflie stops its motors and reboots (`FirmwareAssert`). A position setpoint is not checked: a
+short one reads zeros for the missing bytes here. An unknown type is decoded as the zeroed (null)
+setpoint with CRTP priority: motors off, as a stop setpoint.
 """
 
 from __future__ import annotations
@@ -15,12 +22,16 @@ import math
 import struct
 
 from gs_drivers.sim.crazyflie import crtp
-from gs_drivers.sim.crazyflie.services.base import Service
+from gs_drivers.sim.crazyflie.firmware.commander import NOTIFY_SETPOINT_STOP_SIZE
+from gs_drivers.sim.crazyflie.services.base import FirmwareAssert, Service
 from gs_drivers.sim.crazyflie.state import UavState
 
 log = logging.getLogger(__name__)
 
 _RPYT = struct.Struct("<fffH")
+# Generic setpoint types whose decoder ASSERTs its body size (type byte excluded).
+_ASSERTED_SIZE = {1: 16, 2: 16, 4: 16, 5: 16, 6: 28, 8: 16, 9: 16, 10: 16, 11: 15}
+_POSITION_SIZE = 16
 
 
 class GenericCommanderService(Service):
@@ -30,13 +41,27 @@ class GenericCommanderService(Service):
         f, i = self.fleet, u.index
         if ch == 1:
             if p[:1] == bytes((crtp.META_NOTIFY_SETPOINT_STOP,)):
+                if len(p) != NOTIFY_SETPOINT_STOP_SIZE:
+                    raise FirmwareAssert(f"notify-setpoint-stop of {len(p)} bytes")
                 f.notify_setpoint_stop(i, now)
                 u.last_setpoint = "notify_setpoint_stop"
             return
+        if ch != 0:
+            return
+        if not p:
+            raise FirmwareAssert("empty generic setpoint")
+        size = _ASSERTED_SIZE.get(p[0])
+        if size is not None and len(p) - 1 != size:
+            raise FirmwareAssert(f"generic setpoint type {p[0]} of {len(p) - 1} bytes (expects {size})")
+        if p[0] == crtp.SP_POSITION and len(p) - 1 < _POSITION_SIZE:
+            p = p.ljust(1 + _POSITION_SIZE, b"\0")
         sp = crtp.decode_generic_setpoint(p)
         if sp is None:
-            log.debug("mock %s: setpoint type %s not simulated", u.name, p[:1].hex())
-            return
+            if p[0] > crtp.SP_MANUAL:  # no decoder: the zeroed setpoint, motors off
+                sp = crtp.StopSetpoint()
+            else:
+                log.debug("mock %s: setpoint type %s not simulated", u.name, p[:1].hex())
+                return
         u.setpoints += 1
         u.last_setpoint = sp
         u.ctrl_rp_deg = (0.0, 0.0)  # position/velocity control: no attitude setpoint
