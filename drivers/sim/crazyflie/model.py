@@ -273,6 +273,9 @@ class CrazyflieFleet:
         """(N,) the supervisor stops the motors whatever the setpoint."""
         return self.supervisor.motors_blocked
 
+    def supervisor_state_name(self, i: int) -> str:
+        return fw_supervisor.State(int(self.supervisor.state[i])).name
+
     def kalman_pos_var_m2(self) -> np.ndarray:
         """(N, 3) kalman.varX/varY/varZ [m²]: x, y never observed with a Flow deck (100), z pinned by the ToF."""
         self.kvar.advance(self.t_s, self.pos[:, 2])
