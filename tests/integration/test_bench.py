@@ -142,9 +142,12 @@ def test_preflight_info_shows_the_estimator_settling_after_the_connect_reset(moc
     assert wait_until(lambda: link.preflight_info(["cf1"])["cf1"]["kalman_var_m2"] is not None, 2.0)
     first = max(link.preflight_info(["cf1"])["cf1"]["kalman_var_m2"])
     limit = mock_config(1).preflight.max_kalman_var_m2
-    assert wait_until(lambda: max(link.preflight_info(["cf1"])["cf1"]["kalman_var_m2"]) <= limit / 10, 2.0)
+    # Issue 13 item 2 (changed on purpose): kalman.varPX/PY/PZ are body-velocity variances; the
+    # firmware starts them at 1e-4, already below cflib's 1e-3 limit, and they settle on the floor
+    # (to ~6e-5, firmware.kalman_var) within about a second.
+    assert first < limit
+    assert wait_until(lambda: max(link.preflight_info(["cf1"])["cf1"]["kalman_var_m2"]) < 0.8e-4, 3.0)
     info = link.preflight_info(["cf1"])["cf1"]
-    assert first > 5 * max(info["kalman_var_m2"])
     assert info["can_fly"] is True and 3.9 < info["battery_v"] < 4.3 and info["estimate_age_s"] < 0.5
 
 

@@ -422,6 +422,9 @@ class CrazyflieFleet:
             self._sup_level = sup.level_out
             lock = (sup.state == fw_supervisor.State.LOCKED) | (sup.state == fw_supervisor.State.EXCEPT_FREE_FALL)
             self.locked |= lock
+            self._sup_any = bool(np.count_nonzero(self._sup_blocked | self._sup_grounded | self.locked))
+        if not self._sup_any:  # nothing blocked (the usual case): skip the per-step masks
+            return self.source == _LOW
         blocked = self._sup_blocked | self.locked
         if np.count_nonzero(blocked):
             self.motors_on[blocked] = False

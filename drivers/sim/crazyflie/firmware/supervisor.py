@@ -42,6 +42,8 @@ import enum
 
 import numpy as np
 
+from gs_drivers.sim.crazyflie.firmware import supervisor_kernel as K
+
 RATE_HZ = 25.0  # RATE_SUPERVISOR
 PERIOD_S = 1.0 / RATE_HZ
 IS_FLYING_HYSTERESIS_S = 2.0
@@ -153,38 +155,28 @@ del _TABLE_2025[S.ARMING]
 CAN_FLY_STATES = (S.READY_TO_FLY, S.FLYING, S.WARNING_LEVEL_OUT, S.LANDED)
 MOTORS_ALLOWED_STATES = (S.ARMING, *CAN_FLY_STATES)
 _ARMED_STATES = MOTORS_ALLOWED_STATES  # entering any other state disarms
+_CAN_FLY_LUT = np.isin(np.arange(len(State)), CAN_FLY_STATES)  # indexed by state: fast per-tick masks
+_MOTORS_ALLOWED_LUT = np.isin(np.arange(len(State)), MOTORS_ALLOWED_STATES)
 
 
-def _met(cond: np.ndarray, req: int, neg: int, combiner: int) -> np.ndarray:
-    """areConditionsMet for an array of condition words."""
-    if combiner == _ALWAYS:
-        return np.ones(len(cond), bool)
-    if combiner == _NEVER:
-        return np.zeros(len(cond), bool)
-    all_req = (~cond & req) == 0
-    any_neg = (cond & neg) != 0
-    if combiner == _ALL:
-        return all_req & ~any_neg
-    all_neg = (~cond & neg) == 0
-    return ((cond & req) != 0) | ~all_neg
+def pack_table(table: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The transition lists as int64 rows (n_states, max transitions, 7) and their lengths."""
+    rows = np.zeros((len(State), 5, 7), np.int64)
+    lengths = np.zeros(len(State), np.int64)
+    for state, transitions in table.items():
+        lengths[state] = len(transitions)
+        rows[state, : len(transitions)] = [[int(v) for v in tr] for tr in transitions]
+    return rows, lengths
 
 
-def next_states(table: dict, states: np.ndarray, cond: np.ndarray) -> np.ndarray:
-    """supervisorStateUpdate for every UAV: the first transition whose triggers match and blockers do not."""
-    new = states.copy()
-    for s in np.unique(states):
-        idx = np.flatnonzero(states == s)
-        undecided = np.ones(len(idx), bool)
-        c = cond[idx]
-        for target, trig, ntrig, tcomb, block, nblock, bcomb in table[State(int(s))]:
-            take = undecided & _met(c, trig, ntrig, tcomb) & ~_met(c, block, nblock, bcomb)
-            new[idx[take]] = target
-            undecided &= ~take
-    return new
+_LUT = np.array([_CAN_FLY_LUT, _MOTORS_ALLOWED_LUT, np.isin(np.arange(len(State)), _ARMED_STATES)])
 
 
 class Supervisor:
-    """The supervisors of N UAVs (all fields arrays of shape (N,); times in seconds, NaN = never)."""
+    """The supervisors of N UAVs (all fields arrays of shape (N,); times in seconds, NaN = never).
+
+    The fields are views into packed arrays (`tm` times, `fl` flags, `par` parameters) that the
+    numba kernel `supervisor_kernel.update` steps; assign to their elements, never rebind them."""
 
     def __init__(
         self,
@@ -197,41 +189,35 @@ class Supervisor:
         wdt_timeout_s: float = WDT_SHUTDOWN_S,
     ):
         self.n = n
-        self.wdt_warning_s, self.wdt_timeout_s = wdt_warning_s, wdt_timeout_s
         self.auto_arming = not require_arming
-        self.table = _TABLE_2026 if has_arming_state else _TABLE_2025
+        self.table, self.ntrans = pack_table(_TABLE_2026 if has_arming_state else _TABLE_2025)
         self.hl_info_bits = hl_info_bits
-        self.preflight_timeout_s = np.full(n, PREFLIGHT_TIMEOUT_S)
-        self.landed_timeout_s = np.full(n, LANDED_TIMEOUT_S)
-        self.tumble_check = np.ones(n, bool)  # supervisor.tmblChckEn
-        self.crash_detect_g = np.zeros(n)  # supervisor.crashDetectGs (0: off)
-        self.param_stop = np.zeros(n, bool)  # stabilizer.stop
-        self.reboot(np.arange(n))
+        self.state = np.zeros(n, np.int64)
+        self.tm = np.full((n, 6), np.nan)
+        self.fl = np.zeros((n, 6), bool)
+        self.par = np.zeros((n, 6))
+        self.par[:, K.P_PREFLIGHT] = PREFLIGHT_TIMEOUT_S
+        self.par[:, K.P_LANDED] = LANDED_TIMEOUT_S
+        self.par[:, K.P_SPINUP] = SPINUP_TIMEOUT_S
+        self.par[:, K.P_WDT_WARN] = wdt_warning_s
+        self.par[:, K.P_WDT_TIMEOUT] = wdt_timeout_s
+        self.fl[:, K.F_TUMBLE_CHECK] = True  # supervisor.tmblChckEn
+        self.conditions = np.zeros(n, np.int64)
+        self.info = np.zeros(n, np.int64)
+        self._hl = np.zeros((n, 3), bool)
+        # Named views (parameters: supervisor.prefltTimeout/landedTimeout [s], crashDetectGs, stabilizer.stop).
+        self.armed, self.crashed, self.tumbled = self.fl[:, K.F_ARMED], self.fl[:, K.F_CRASHED], self.fl[:, K.F_TUMBLED]
+        self.estop_requested, self.param_stop = self.fl[:, K.F_ESTOP], self.fl[:, K.F_PARAM_STOP]
+        self.tumble_check = self.fl[:, K.F_TUMBLE_CHECK]
+        self.estop_wdt_t, self.latest_thrust_t = self.tm[:, K.T_ESTOP_WDT], self.tm[:, K.T_THRUST]
+        self.preflight_timeout_s, self.landed_timeout_s = self.par[:, K.P_PREFLIGHT], self.par[:, K.P_LANDED]
+        self.crash_detect_g = self.par[:, K.P_CRASH_G]
 
     def reboot(self, idx) -> None:
         """The UAVs `idx` (re)start: NotInitialized, disarmed, every timer and request cleared."""
-        if not hasattr(self, "state"):
-            n = self.n
-            self.state = np.zeros(n, int)
-            self.armed = np.zeros(n, bool)
-            self.crashed = np.zeros(n, bool)
-            self.tumbled = np.zeros(n, bool)
-            self.estop_requested = np.zeros(n, bool)
-            self.estop_wdt_t = np.full(n, np.nan)
-            self.latest_thrust_t = np.full(n, np.nan)
-            self.tumble_start_t = np.full(n, np.nan)
-            self.latest_arming_t = np.full(n, np.nan)
-            self.latest_landing_t = np.full(n, np.nan)
-            self.arming_start_t = np.full(n, np.nan)
-            self.conditions = np.zeros(n, np.int64)
-            self.info = np.zeros(n, np.int64)
         self.state[idx] = S.NOT_INITIALIZED
-        for a in (self.armed, self.crashed, self.tumbled, self.estop_requested, self.param_stop):
-            a[idx] = False
-        for a in (self.estop_wdt_t, self.latest_thrust_t, self.tumble_start_t, self.latest_arming_t):
-            a[idx] = np.nan
-        self.latest_landing_t[idx] = np.nan
-        self.arming_start_t[idx] = np.nan
+        self.tm[idx] = np.nan
+        self.fl[idx, : K.F_TUMBLE_CHECK] = False
         self.conditions[idx] = 0
         self.info[idx] = 0
 
@@ -239,11 +225,11 @@ class Supervisor:
 
     @property
     def can_fly(self) -> np.ndarray:
-        return np.isin(self.state, CAN_FLY_STATES)
+        return _CAN_FLY_LUT[self.state]
 
     @property
     def motors_allowed(self) -> np.ndarray:
-        return np.isin(self.state, MOTORS_ALLOWED_STATES)
+        return _MOTORS_ALLOWED_LUT[self.state]
 
     @property
     def motors_blocked(self) -> np.ndarray:
@@ -292,38 +278,6 @@ class Supervisor:
 
     # --- the 25 Hz update -------------------------------------------------------------------
 
-    def _tumble(self, t_s: float, acc_g: np.ndarray) -> np.ndarray:
-        norm = np.sqrt((acc_g * acc_g).sum(axis=1))
-        crash = (self.crash_detect_g > 0) & (np.abs(norm - 1.0) > self.crash_detect_g)
-        free_fall = np.all(np.abs(acc_g) < FREE_FALL_G, axis=1)
-        self.tumble_start_t[free_fall] = np.nan
-        tilted = acc_g[:, 2] < TUMBLE_TILT_ACC_Z_G
-        start = tilted & np.isnan(self.tumble_start_t)
-        self.tumble_start_t[start] = t_s
-        self.tumble_start_t[~tilted] = np.nan
-        held = np.where(tilted, t_s - np.nan_to_num(self.tumble_start_t, nan=t_s), 0.0)
-        upside_down = tilted & (acc_g[:, 2] < TUMBLE_UPSIDE_DOWN_ACC_Z_G) & (held > TUMBLE_UPSIDE_DOWN_S)
-        return crash | upside_down | (tilted & (held > TUMBLE_TILT_S))
-
-    def _conditions(self, t_s, thrust_over_idle, acc_g, setpoint_age_s) -> np.ndarray:
-        c = np.where(self.armed, ARMED, 0)
-        self.latest_thrust_t[thrust_over_idle] = t_s
-        flying = ~np.isnan(self.latest_thrust_t) & (t_s - self.latest_thrust_t < IS_FLYING_HYSTERESIS_S)
-        c |= np.where(flying, IS_FLYING, 0)
-        c |= np.where(self._tumble(t_s, acc_g) & self.tumble_check, IS_TUMBLED, 0)
-        c |= np.where(setpoint_age_s > self.wdt_warning_s, WDT_WARNING, 0)
-        c |= np.where(setpoint_age_s > self.wdt_timeout_s, WDT_TIMEOUT, 0)
-        wdt_late = ~np.isnan(self.estop_wdt_t) & ~(t_s < self.estop_wdt_t + ESTOP_WATCHDOG_S)
-        c |= np.where(wdt_late | self.estop_requested | self.param_stop, EMERGENCY_STOP, 0)
-        c |= np.where(self.crashed, CRASHED, 0)
-        ready = self.state == S.READY_TO_FLY
-        c |= np.where(ready & (t_s - self.latest_arming_t > self.preflight_timeout_s), PREFLIGHT_TIMEOUT, 0)
-        c |= np.where(t_s - self.latest_landing_t > self.landed_timeout_s, LANDING_TIMEOUT, 0)  # NaN: False
-        c |= RPM_AT_ARMING_VALID  # no DSHOT telemetry simulated: the spin-up check passes
-        arming = self.state == S.ARMING
-        c |= np.where(arming & (t_s - self.arming_start_t > SPINUP_TIMEOUT_S), SPINUP_TIMEOUT, 0)
-        return c.astype(np.int64)
-
     def update(
         self, t_s: float, thrust_over_idle, acc_g, setpoint_age_s, hl_active=None, hl_finished=None, hl_disabled=None
     ) -> None:
@@ -332,44 +286,24 @@ class Supervisor:
         thrust_over_idle (N,) bool: a motor runs above the idle thrust; acc_g (N, 3): the body-frame
         accelerometer [g]; setpoint_age_s (N,): age of the commander's setpoint; hl_*: the planner's
         state for supervisor.info bits 8-10 (None: 0)."""
-        cond = self._conditions(t_s, np.asarray(thrust_over_idle, bool), np.asarray(acc_g, float), setpoint_age_s)
-        new = next_states(self.table, self.state, cond)
-        for i in np.flatnonzero(new != self.state):
-            self._post_transition(int(i), int(new[i]), t_s)
-        self.conditions = cond
-        self.tumbled = (cond & IS_TUMBLED) != 0
-        self._info(hl_active, hl_finished, hl_disabled)
-
-    def _post_transition(self, i: int, new: int, t_s: float) -> None:
-        self.state[i] = new
-        self.arming_start_t[i] = t_s if new == S.ARMING else np.nan
-        if new == S.READY_TO_FLY:
-            self.latest_arming_t[i] = t_s
-        elif new == S.LANDED:
-            self.latest_landing_t[i] = t_s
-        elif new == S.CRASHED:
-            self.crashed[i] = True  # supervisorRequestCrashRecovery(false)
-        if new not in _ARMED_STATES:
-            self.armed[i] = False
-        if self.auto_arming and new == S.PRE_FL_CHECKS_PASSED:
-            self.request_arming(i, True)
-
-    def _info(self, hl_active, hl_finished, hl_disabled) -> None:
-        bits = self.can_arm.astype(np.int64) << INFO_CAN_BE_ARMED
-        bits |= self.armed.astype(np.int64) << INFO_IS_ARMED
-        if self.auto_arming:
-            bits |= 1 << INFO_AUTO_ARM
-        bits |= self.can_fly.astype(np.int64) << INFO_CAN_FLY
-        bits |= self.is_flying.astype(np.int64) << INFO_IS_FLYING
-        bits |= self.tumbled.astype(np.int64) << INFO_IS_TUMBLED
-        bits |= self.locked.astype(np.int64) << INFO_IS_LOCKED
-        bits |= self.crashed.astype(np.int64) << INFO_IS_CRASHED
-        if self.hl_info_bits:
-            for flags, bit in (
-                (hl_active, INFO_HL_ACTIVE),
-                (hl_finished, INFO_HL_FINISHED),
-                (hl_disabled, INFO_HL_DISABLED),
-            ):
-                if flags is not None:
-                    bits |= np.asarray(flags, bool).astype(np.int64) << bit
-        self.info = bits
+        hl = self._hl
+        for col, flags in enumerate((hl_active, hl_finished, hl_disabled)):
+            hl[:, col] = False if flags is None else flags
+        K.update(
+            float(t_s),
+            np.asarray(thrust_over_idle, bool),
+            np.asarray(acc_g, float),
+            np.asarray(setpoint_age_s, float),
+            hl,
+            self.state,
+            self.tm,
+            self.fl,
+            self.par,
+            self.conditions,
+            self.info,
+            self.table,
+            self.ntrans,
+            self.auto_arming,
+            self.hl_info_bits,
+            _LUT,
+        )

@@ -1,0 +1,132 @@
+"""The supervisor's 25 Hz update as one numba kernel over N UAVs (see `supervisor` for the rules).
+
+Scalar code per UAV, as supervisor.c runs it: gather the condition bits (from the state before the
+transition), take the first transition of the state's list whose triggers are met and blockers are
+not, run the post-transition actions, then refresh the info bitfield. The transition tables arrive
+packed as int64 rows (target, triggers, negated triggers, combiner, blockers, negated blockers,
+combiner); `supervisor.pack_table` builds them.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# Condition bits, states and combiners: the same numbers as in `supervisor` (numba wants literals).
+ARMED, IS_FLYING, IS_TUMBLED, WDT_WARNING, WDT_TIMEOUT = 1, 2, 4, 8, 16
+EMERGENCY_STOP, CRASHED, PREFLIGHT_TIMEOUT, LANDING_TIMEOUT = 32, 64, 128, 256
+RPM_AT_ARMING_VALID, SPINUP_TIMEOUT = 1024, 2048
+ST_PASSED, ST_ARMING, ST_READY, ST_FLYING, ST_LANDED = 2, 3, 4, 5, 6
+ST_LEVEL_OUT, ST_LOCKED, ST_CRASHED = 8, 10, 11
+ALL, ANY, ALWAYS = 0, 1, 2
+
+
+@njit(cache=True)
+def _met(c, req, neg, comb):
+    if comb == ALWAYS:
+        return True
+    if comb == ALL:
+        return (~c & req) == 0 and (c & neg) == 0
+    if comb == ANY:
+        return (c & req) != 0 or (~c & neg) != 0
+    return False  # NEVER
+
+
+@njit(cache=True)
+def _tumbled(i, t, acc, crash_g, tumble_start_t):
+    ax, ay, az = acc[i, 0], acc[i, 1], acc[i, 2]
+    if crash_g[i] > 0.0 and abs(math.sqrt(ax * ax + ay * ay + az * az) - 1.0) > crash_g[i]:
+        return True
+    if abs(ax) < 0.1 and abs(ay) < 0.1 and abs(az) < 0.1:
+        tumble_start_t[i] = np.nan  # free fall is a valid flight mode
+    if az < 0.5:
+        if math.isnan(tumble_start_t[i]):
+            tumble_start_t[i] = t
+        held = t - tumble_start_t[i]
+        return (az < -0.2 and held > 0.1) or held > 1.0
+    tumble_start_t[i] = np.nan
+    return False
+
+
+# Columns of the packed per-UAV arrays the kernel reads and writes.
+T_THRUST, T_TUMBLE, T_ARMING, T_LANDING, T_ARM_START, T_ESTOP_WDT = 0, 1, 2, 3, 4, 5  # times [s], NaN: never
+F_ARMED, F_CRASHED, F_TUMBLED, F_ESTOP, F_PARAM_STOP, F_TUMBLE_CHECK = 0, 1, 2, 3, 4, 5  # flags
+P_PREFLIGHT, P_LANDED, P_CRASH_G, P_SPINUP, P_WDT_WARN, P_WDT_TIMEOUT = 0, 1, 2, 3, 4, 5  # parameters
+H_ACTIVE, H_FINISHED, H_DISABLED = 0, 1, 2  # planner state for the info bits
+
+
+@njit(cache=True)
+def _conditions(i, t, thrust, acc, age, state, tm, fl, par):
+    c = ARMED if fl[i, F_ARMED] else 0
+    if thrust[i]:
+        tm[i, T_THRUST] = t
+    if not math.isnan(tm[i, T_THRUST]) and t - tm[i, T_THRUST] < 2.0:
+        c |= IS_FLYING
+    if _tumbled(i, t, acc, par[:, P_CRASH_G], tm[:, T_TUMBLE]) and fl[i, F_TUMBLE_CHECK]:
+        c |= IS_TUMBLED
+    if age[i] > par[i, P_WDT_WARN]:
+        c |= WDT_WARNING
+    if age[i] > par[i, P_WDT_TIMEOUT]:
+        c |= WDT_TIMEOUT
+    wdt = tm[i, T_ESTOP_WDT]
+    if (not math.isnan(wdt) and not t < wdt + 1.0) or fl[i, F_ESTOP] or fl[i, F_PARAM_STOP]:
+        c |= EMERGENCY_STOP
+    if fl[i, F_CRASHED]:
+        c |= CRASHED
+    if state[i] == ST_READY and t - tm[i, T_ARMING] > par[i, P_PREFLIGHT]:
+        c |= PREFLIGHT_TIMEOUT
+    if t - tm[i, T_LANDING] > par[i, P_LANDED]:  # NaN (never landed): False
+        c |= LANDING_TIMEOUT
+    c |= RPM_AT_ARMING_VALID  # no DSHOT telemetry simulated: the spin-up check passes
+    if state[i] == ST_ARMING and t - tm[i, T_ARM_START] > par[i, P_SPINUP]:
+        c |= SPINUP_TIMEOUT
+    return c
+
+
+@njit(cache=True)
+def _post_transition(i, new, t, tm, fl, auto_arm, armed_states):
+    tm[i, T_ARM_START] = t if new == ST_ARMING else np.nan
+    if new == ST_READY:
+        tm[i, T_ARMING] = t
+    elif new == ST_LANDED:
+        tm[i, T_LANDING] = t
+    elif new == ST_CRASHED:
+        fl[i, F_CRASHED] = True
+    if not armed_states[new]:
+        fl[i, F_ARMED] = False
+    if auto_arm and new == ST_PASSED:
+        fl[i, F_ARMED] = True  # supervisorRequestArming(true) succeeds in PreFlChecksPassed
+
+
+@njit(cache=True)
+def update(t, thrust, acc, age, hl, state, tm, fl, par, cond_out, info_out, table, ntrans, auto_arm, hl_bits, lut):
+    """One supervisor tick for every UAV. lut (3, n_states) bool: can fly, motors allowed (unused
+    here), keeps-armed, indexed by state."""
+    for i in range(len(state)):
+        c = _conditions(i, t, thrust, acc, age, state, tm, fl, par)
+        s = state[i]
+        for k in range(ntrans[s]):
+            r = table[s, k]
+            if _met(c, r[1], r[2], r[3]) and not _met(c, r[4], r[5], r[6]):
+                if r[0] != s:
+                    state[i] = r[0]
+                    _post_transition(i, r[0], t, tm, fl, auto_arm, lut[2])
+                break
+        fl[i, F_TUMBLED] = (c & IS_TUMBLED) != 0
+        cond_out[i] = c
+        s = state[i]
+        b = 1 if s == ST_PASSED else 0
+        b |= 2 if fl[i, F_ARMED] else 0
+        b |= 4 if auto_arm else 0
+        b |= 8 if lut[0, s] else 0
+        b |= 16 if (s == ST_FLYING or s == ST_LEVEL_OUT) else 0
+        b |= 32 if fl[i, F_TUMBLED] else 0
+        b |= 64 if s == ST_LOCKED else 0
+        b |= 128 if fl[i, F_CRASHED] else 0
+        if hl_bits:
+            b |= 256 if hl[i, H_ACTIVE] else 0
+            b |= 512 if hl[i, H_FINISHED] else 0
+            b |= 1024 if hl[i, H_DISABLED] else 0
+        info_out[i] = b
