@@ -144,10 +144,13 @@ def test_preflight_info_shows_the_estimator_settling_after_the_connect_reset(moc
     limit = mock_config(1).preflight.max_kalman_var_m2
     # Issue 13 item 2 (changed on purpose): kalman.varPX/PY/PZ are body-velocity variances; the
     # firmware starts them at 1e-4, already below cflib's 1e-3 limit, and they settle on the floor
-    # (to ~6e-5, firmware.kalman_var) within about a second.
+    # (x, y to ~6e-5, z to ~1.6e-4: firmware.kalman_var) within about a second, below the limit.
     assert first < limit
-    assert wait_until(lambda: max(link.preflight_info(["cf1"])["cf1"]["kalman_var_m2"]) < 0.8e-4, 3.0)
+    time.sleep(1.0)
+    settled = max(link.preflight_info(["cf1"])["cf1"]["kalman_var_m2"])
+    time.sleep(0.3)
     info = link.preflight_info(["cf1"])["cf1"]
+    assert settled < limit and abs(max(info["kalman_var_m2"]) - settled) < 0.1 * settled  # settled: within 10 %
     assert info["can_fly"] is True and 3.9 < info["battery_v"] < 4.3 and info["estimate_age_s"] < 0.5
 
 
