@@ -15,11 +15,14 @@ Flight (`model="crazyflie"`), like the firmware's cascaded PID:
 Commander rules kept from the firmware (its commander, high-level commander and supervisor):
 a streamed setpoint overrides and stops a high-level plan; `notify_setpoint_stop`
 hands control back to the high-level commander, which outputs motors-off unless a high-level
-command follows at once; a streamed setpoint older than 0.5 s levels the UAV (roll/pitch zero,
-height kept), older than 2 s cuts the motors and locks it; the high-level `stop` and the stop
-setpoint cut the motors; emergency stop cuts and latches. There is no watchdog under the high-level
-commander. When a high-level landing ends on the floor the motors stop (the ground station also
-sends `stop`).
+command follows at once; the high-level `stop` and the stop setpoint cut the motors. The firmware's
+supervisor (`firmware.supervisor`, 25 Hz) decides what may run: while flying, a setpoint older than
+0.5 s levels the UAV (roll/pitch zero, height kept), older than 2 s locks it (the high-level
+commander restamps its setpoints, so it has no watchdog); outside Arming..Landed the motors are
+blocked, and while it cannot fly a high-level plan is stopped; emergency stop cuts and latches;
+"is flying" is thrust-based with 2 s hysteresis; arming per `sim.platform`, behaviour per
+`sim.firmware` (`firmware.versions`). `can_fly` / `motors_blocked` say what it allows. When a
+high-level landing ends on the floor the motors stop (the ground station also sends `stop`).
 
 Estimate: in the world frame when the estimator was reset with kalman.initialX/Y/Z (the default),
 otherwise in the UAV's local frame whose origin is where it was at reset. Gaussian noise per read,

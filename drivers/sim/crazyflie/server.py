@@ -17,13 +17,14 @@ random direction per UAV), `land` (the UAV lands by itself) and `estimate_nan` (
 turn NaN) act on the model; `flow_deck_missing` makes the read-only param deck.bcFlow2 read 0
 (cflib reads every param once at connect, so set it before connecting).
 
-Logged status follows the model: `kalman.varPX/PY/PZ` are `CrazyflieFleet.kalman_var_m2()` (large
-after kalman.resetEstimation, settled within about a second); `ctrltarget.x/y/z` is the position
+Logged status follows the model: `kalman.varPX/PY/PZ` are `CrazyflieFleet.kalman_vel_var()`
+(velocity variances, 1e-4 after kalman.resetEstimation, settled within about a second) and
+`kalman.varX/Y/Z` `kalman_pos_var_m2()` (x, y never observed with a Flow deck: 100); `ctrltarget.x/y/z` is the position
 the simulated controller is following, in the estimator frame; `ctrltarget.roll/pitch` the
 attitude setpoint of the last legacy RPYT packet (0 under position control), which a zero-thrust
 RPYT setpoint still sets while the motors stay off (what `gs bench` uses for its round trip);
-`pm.state` 0 / 3 (below pm.lowVoltage) / 4 (below pm.criticalLowVoltage); `supervisor.info` can
-fly unless locked, tumbled, with failed motors or an empty battery.
+`pm.state` 0 / 3 (below pm.lowVoltage) / 4 (below pm.criticalLowVoltage); `supervisor.info` is
+the firmware supervisor's bitfield. A packet the firmware ASSERTs on (wrong size) reboots the UAV.
 """
 
 from __future__ import annotations
