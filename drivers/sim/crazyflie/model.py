@@ -36,9 +36,8 @@ import enum
 import numpy as np
 
 from gs_drivers.sim.crazyflie.firmware import supervisor as fw_supervisor
-from gs_drivers.sim.crazyflie.firmware.commander import PRIORITY_CRTP, PRIORITY_HIGHLEVEL, Commander
-from gs_drivers.sim.crazyflie.firmware.kalman_var import KalmanVariance
-from gs_drivers.sim.crazyflie.firmware.versions import firmware_release, requires_arming
+from gs_drivers.sim.crazyflie.firmware.commander import PRIORITY_CRTP, PRIORITY_HIGHLEVEL
+from gs_drivers.sim.crazyflie.fleet_firmware import init_firmware, supervise
 
 G = 9.81
 FREE_FALL_M_S2 = np.array([0.0, 0.0, -G])  # what an unpowered UAV does (the ideal model)
@@ -120,26 +119,7 @@ class CrazyflieFleet:
         self._init_firmware(cfg, t0_s)
 
     def _init_firmware(self, cfg, t0_s: float) -> None:
-        """The supervisor, the commander's priorities and the estimator's variances (firmware package).
-
-        The Crazyflie was switched on before the ground station connects: the supervisor is run
-        through its boot transitions (NotInitialized .. ReadyToFly, 0.2 s) ending at t0_s."""
-        n = self.n
-        rel = firmware_release(getattr(cfg, "firmware", None))
-        self.firmware = rel
-        self.supervisor = fw_supervisor.Supervisor(
-            n,
-            require_arming=requires_arming(getattr(cfg, "platform", "cf2")),
-            has_arming_state=rel.protocol >= 12,
-            hl_info_bits=rel.protocol >= 10,
-            wdt_warning_s=cfg.watchdog_level_s,
-            wdt_timeout_s=cfg.watchdog_cutoff_s,
-        )
-        self.commander = Commander(n, t0_s)
-        self.kvar = KalmanVariance(n, t0_s)
-        self.hl_planner_enabled = np.zeros(n, bool)  # False until a HL command or a CRTP setpoint
-        self._sup_next_t = float(t0_s) - 0.2
-        self._supervise(float(t0_s))
+        init_firmware(self, cfg, t0_s)
 
     # --- commands --------------------------------------------------------------------------
 
@@ -399,45 +379,7 @@ class CrazyflieFleet:
         return sp_p, sp_v, sp_a, level, vel_mode
 
     def _supervise(self, t: float) -> np.ndarray:
-        """The supervisor's 25 Hz ticks due by t, then what it imposes on every UAV; returns the mask of
-        UAVs a streamed setpoint commands. Blocked (outside Arming..Landed): motors off; not allowed
-        to fly: a high-level plan is stopped (crtpCommanderBlock); WarningLevelOut: level out
-        (`_sup_level`); ExceptFreeFall / Locked: locked for good."""
-        sup = self.supervisor
-        while self._sup_next_t <= t:
-            ts = self._sup_next_t
-            self.commander.hl_tick(ts, self.hl_planner_enabled & (self.source != _LOW))
-            on = self.motors_on
-            acc_g = np.zeros((self.n, 3))
-            acc_g[:, 2] = np.where(on, 1.0, np.where(self.pos[:, 2] <= 0.0, 1.0, 0.0))  # thrust / floor / free fall
-            acc_g[self.tumbled, 2] = -1.0  # lying upside down
-            sup.update(
-                ts,
-                on,
-                acc_g,
-                self.commander.age_s(ts),
-                hl_active=self.source == _HL,
-                hl_disabled=~self.hl_planner_enabled,
-            )
-            self._sup_next_t = ts + fw_supervisor.PERIOD_S
-            self._sup_blocked = sup.motors_blocked
-            self._sup_grounded = ~sup.can_fly
-            self._sup_level = sup.level_out
-            lock = (sup.state == fw_supervisor.State.LOCKED) | (sup.state == fw_supervisor.State.EXCEPT_FREE_FALL)
-            self.locked |= lock
-            self._sup_any = bool(np.count_nonzero(self._sup_blocked | self._sup_grounded | self.locked))
-        if not self._sup_any:  # nothing blocked (the usual case): skip the per-step masks
-            return self.source == _LOW
-        blocked = self._sup_blocked | self.locked
-        if np.count_nonzero(blocked):
-            self.motors_on[blocked] = False
-            stop = blocked & (self.source != _LOW) | self.locked
-            self.source[stop] = _NONE
-        grounded = self._sup_grounded & (self.source == _HL)
-        if np.count_nonzero(grounded):
-            self.source[grounded] = _NONE
-            self.motors_on[grounded] = False
-        return self.source == _LOW
+        return supervise(self, t)
 
     def step_to(self, t_s: float) -> None:
         """Advance the physics to absolute time t_s."""
