@@ -102,8 +102,9 @@ def _post_transition(i, new, t, tm, fl, auto_arm, armed_states):
 
 @njit(cache=True)
 def update(t, thrust, acc, age, hl, state, tm, fl, par, cond_out, info_out, table, ntrans, auto_arm, hl_bits, lut):
-    """One supervisor tick for every UAV. lut (3, n_states) bool: can fly, motors allowed (unused
-    here), keeps-armed, indexed by state."""
+    """One supervisor tick for every UAV (arrays packed as the T_/F_/P_/H_ columns above; `state`,
+    `tm`, `fl`, `cond_out`, `info_out` are updated in place). lut (3, n_states) bool, indexed by
+    state: can fly, motors allowed, stays armed."""
     for i in range(len(state)):
         c = _conditions(i, t, thrust, acc, age, state, tm, fl, par)
         s = state[i]
