@@ -35,10 +35,10 @@ def run(f, t0, t1, dt=0.01):
 def test_a_second_takeoff_is_refused_and_a_locked_uav_answers_ebusy(fleet):
     assert fleet.hl_takeoff(0, 0.0, 0.5, 1.0) == 0
     assert fleet.hl_takeoff(0, 0.5, 1.0, 1.0) == 1  # FLYING: refused, the plan goes on
-    run(fleet, 0.0, 1.5)
+    run(fleet, 0.0, 2.0)  # the PID's z loop trails the plan by about 0.5 s
     assert fleet.pos[0, 2] == pytest.approx(0.5, abs=tol(fleet))
-    fleet.emergency_stop(1, 1.5)
-    assert fleet.hl_takeoff(1, 1.5, 0.5, 1.0) == EBUSY
+    fleet.emergency_stop(1, 2.0)
+    assert fleet.hl_takeoff(1, 2.0, 0.5, 1.0) == EBUSY
 
 
 def test_an_ideal_uav_follows_the_plan_exactly_from_the_first_step(fleet):

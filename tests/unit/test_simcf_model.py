@@ -128,7 +128,9 @@ def test_the_battery_drains_while_flying_and_a_motor_failure_drops_the_uav(fleet
     assert fleet.battery_v[1] == pytest.approx(fleet.cfg.battery_full_v)
     fleet.fail_motors(0)
     fleet.step_to(t + 61)
-    assert fleet.pos[0, 2] == 0.0 and not fleet.is_flying[0]
+    assert fleet.pos[0, 2] == 0.0
+    fleet.step_to(t + 62.5)  # "is flying" is the supervisor's, thrust-based with a 2 s hysteresis
+    assert not fleet.is_flying[0]
 
 
 def test_an_emergency_stop_latches(fleet):

@@ -197,7 +197,7 @@ def test_the_variables_bitcraze_tools_read_are_there_and_the_model_drives_them()
     rig = Rig()
     f = rig.fleet
     f.hl_takeoff(0, 0.0, 0.5, 1.0)
-    f.step_to(0.5)
+    f.step_to(0.8)  # the PID's z loop trails the plan: at 0.5 s the UAV has barely left the floor
     cols = live_columns(rig.fw, rig.uavs)
     values = log_values(rig.fw, rig.uavs)
     assert not set(cols) - set(LOG_INDEX)

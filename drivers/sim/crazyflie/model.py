@@ -26,6 +26,13 @@ the null setpoint (motors off). A streamed setpoint older than 0.5 s levels the 
 zero, height kept), older than 2 s cuts the motors and locks it; the high-level `stop` and the stop
 setpoint cut the motors; emergency stop cuts and latches. There is no watchdog under the high-level
 commander. A high-level landing cuts the motors on the tick its time is up, whatever the height.
+The firmware's supervisor (`firmware.supervisor`, 25 Hz; `fleet_firmware.py`) decides what may
+run: while flying, a setpoint older than 0.5 s levels the UAV, older than 2 s locks it (the
+high-level commander restamps its setpoints while its planner is enabled); outside Arming..Landed
+the motors are blocked, and while it cannot fly a high-level plan is stopped and high-level
+commands answer EBUSY; "is flying" is thrust-based with 2 s hysteresis; arming per `sim.platform`,
+behaviour per `sim.firmware` (`firmware.versions`). One commander (`firmware.commander`) holds
+each UAV's setpoint priority and stamp; `priority` is its array.
 
 Estimate: in the world frame when the estimator was reset with kalman.initialX/Y/Z (the default),
 otherwise in the UAV's local frame whose origin is where it was at reset. Gaussian noise per read,
@@ -40,8 +47,11 @@ import logging
 import numpy as np
 
 from gs_drivers.sim.crazyflie.firmware import layout as fw
+from gs_drivers.sim.crazyflie.firmware import supervisor as fw_supervisor
+from gs_drivers.sim.crazyflie.firmware.commander import PRIORITY_CRTP
 from gs_drivers.sim.crazyflie.firmware.hl_commander import HlCommander, HlOutput
 from gs_drivers.sim.crazyflie.firmware.planner import PlanState, warm_up
+from gs_drivers.sim.crazyflie.fleet_firmware import init_firmware, supervise
 
 # The stabilizer's kernels (numba) load only for model="crazyflie"; the planner's load with any fleet.
 
@@ -139,6 +149,8 @@ class CrazyflieFleet:
         self.ctrl_target = p0.copy()  # what the controller is aiming at (ctrltarget.x/y/z)
         # The onboard controller per UAV (stabilizer.controller), and the firmware's own state.
         self.controller = np.full(n, fw.CONTROLLER_PID, np.int64)
+        init_firmware(self, cfg, t0_s)  # supervisor, commander, Kalman variances
+        self.priority = self.commander.priority  # one priority per UAV: the commander's (same array)
         if not self.ideal:
             self._init_firmware(p0)
 
@@ -155,6 +167,8 @@ class CrazyflieFleet:
         self.sp_vel[i] = vel
         self.sp_acc[i] = acc
         self.sp_time[i] = t
+        self.commander.set_setpoint(i, t, PRIORITY_CRTP)
+        self.hl_planner_enabled[i] = True  # a CRTP setpoint stops the planner (stopped, not disabled)
         self.relaxed_at[i] = np.nan
         self.source[i] = _LOW  # a streamed setpoint stops any high-level plan
         self._low_priority(np.array([i]))
@@ -185,6 +199,8 @@ class CrazyflieFleet:
         self.sp_vel[idx] = vel_m_s
         self.sp_acc[idx] = acc_m_s2
         self.sp_time[idx] = t
+        self.commander.set_setpoint_batch(idx, t, PRIORITY_CRTP)
+        self.hl_planner_enabled[idx] = True
         self.relaxed_at[idx] = np.nan
         self.source[idx] = _LOW
         self._low_priority(idx)
@@ -197,10 +213,12 @@ class CrazyflieFleet:
         self.sp_kind[idx] = _POS
 
     def stop_setpoint(self, i: int, t: float) -> None:
-        """The commander's stop setpoint: motors off."""
+        """The commander's stop setpoint (CRTP priority, motors off; the watchdog still ages it)."""
         self.source[i] = _NONE
         self.motors_on[i] = False
         self.sp_time[i] = t
+        self.commander.set_setpoint(i, t, PRIORITY_CRTP)
+        self.hl_planner_enabled[i] = True
 
     # --- the high-level commander ---------------------------------------------------------------
 
@@ -222,8 +240,9 @@ class CrazyflieFleet:
     def _hl_blocked(self) -> np.ndarray:
         """Where the supervisor forbids flying: the high-level commander refuses (EBUSY) and stops.
         The firmware blocks it on !supervisorCanFly() (2026.08; 2025.12: !supervisorAreMotorsAllowedToRun());
-        the supervisor's state machine should replace this approximation."""
-        return self.locked | self.motor_failed | self.tumbled | (self.battery_v <= self.cfg.battery_empty_v)
+        the model's own faults (failed motors, an empty battery) block it too."""
+        blocked = self.locked | self.motor_failed | self.tumbled | (self.battery_v <= self.cfg.battery_empty_v)
+        return blocked | ~self.supervisor.can_fly
 
     def hl_packet(self, i: int, t: float, payload: bytes) -> bytes:
         """A high-level commander packet (port 8) at time t, in the model's frame: the firmware's reply."""
@@ -231,6 +250,7 @@ class CrazyflieFleet:
         if hl.planner.is_stopped or hl.planner.is_disabled:  # the last state it saw (its 100 Hz tick copies it)
             hl.tell_state(self.pos[i], self.vel[i], self.yaw_deg[i])
         hl.block(bool(self._hl_blocked()[i]))
+        self.hl_planner_enabled[i] = True  # any high-level command enables the planner (it then stamps)
         reply = hl.handle_packet(payload, self.uptime_s(t))
         self.hl_state[i] = int(hl.state)
         return reply
@@ -239,7 +259,7 @@ class CrazyflieFleet:
         """commanderRelaxPriority: the high-level commander takes the state as its last setpoint and the
         priority drops; its next tick outputs its plan, or the null setpoint (motors off) if it has none."""
         self.hl[i].tell_state(self.pos[i], self.vel[i], self.yaw_deg[i])
-        self.priority[i] = _PRIO_HL
+        self.commander.relax(i)  # priority to LOWEST (= high level)
         self.relaxed_at[i] = t
 
     def _hl_plan(self, i, t, payload) -> int:
@@ -260,6 +280,9 @@ class CrazyflieFleet:
         self._hl_plan(i, t, HlCommander.stop_packet())
 
     def emergency_stop(self, i: int, t: float) -> None:
+        """Emergency stop: latched in the supervisor (ExceptFreeFall, then Locked at its next 25 Hz
+        ticks); the motors are cut here at once, at most 40 ms before the firmware would."""
+        self.supervisor.emergency_stop(i)
         self.source[i] = _NONE
         self.motors_on[i] = False
         self.locked[i] = True
@@ -280,16 +303,54 @@ class CrazyflieFleet:
             log.warning("Mellinger controller not available in this build: the simulated UAVs fly the PID")
         self._stab.set_controller(i, cid)  # self.controller is a view of its ids
 
+    def estop_watchdog(self, i: int, t: float) -> None:
+        """The emergency-stop watchdog notification: from now on it must be renewed within 1 s."""
+        self.supervisor.notify_estop_watchdog(i, t)
+
+    def reboot(self, i: int, t: float) -> None:
+        """The firmware restarts (an assert, a reboot): motors off, supervisor and commander from boot."""
+        self.source[i] = _NONE
+        self.motors_on[i] = False
+        self.locked[i] = False
+        self.supervisor.reboot([i])
+        self.commander.reboot([i], t)
+        self.hl_planner_enabled[i] = False
+        self.kvar.reset(i, t)
+
+    @property
+    def can_fly(self) -> np.ndarray:
+        """(N,) the supervisor lets the UAV fly (else high-level commands answer EBUSY)."""
+        return self.supervisor.can_fly
+
+    @property
+    def motors_blocked(self) -> np.ndarray:
+        """(N,) the supervisor stops the motors whatever the setpoint."""
+        return self.supervisor.motors_blocked
+
+    def supervisor_state_name(self, i: int) -> str:
+        return fw_supervisor.State(int(self.supervisor.state[i])).name
+
+    def kalman_pos_var_m2(self) -> np.ndarray:
+        """(N, 3) kalman.varX/varY/varZ [m²]: x, y never observed with a Flow deck (100), z pinned by the ToF."""
+        self.kvar.advance(self.t_s, self.pos[:, 2])
+        return self.kvar.pos_var_m2()
+
+    def kalman_vel_var(self) -> np.ndarray:
+        """(N, 3) kalman.varPX/varPY/varPZ [(m/s)²], body-frame velocity variances."""
+        self.kvar.advance(self.t_s, self.pos[:, 2])
+        return self.kvar.vel_var()
+
     def kalman_var_m2(self) -> np.ndarray:
-        """(N, 3) position variances: large after a reset, settling within about a second."""
-        age = np.maximum(self.t_s - self.est_reset_t, 0.0)
-        var = 1e-5 + 1e-2 * np.exp(-age / 0.15)
-        return np.repeat(var[:, None], 3, axis=1)
+        """(N, 3) what kalman.varPX/PY/PZ log (velocity variances; the name is kept for its callers):
+        about 1e-4 right after a reset, settling within about a second (`firmware.kalman_var`)."""
+        return self.kalman_vel_var()
 
     def reset_estimator(self, i: int, initial_pos_m=None) -> None:
         """kalman.resetEstimation: world frame if initial_pos_m (kalman.initialX/Y/Z) is given."""
         self.drift[i] = 0.0
         self.est_reset_t[i] = self.t_s
+        self.kvar.advance(self.t_s, self.pos[:, 2])
+        self.kvar.reset(i, self.t_s)
         if initial_pos_m is None:
             self.est_origin[i] = self.pos[i]
         else:
@@ -315,6 +376,7 @@ class CrazyflieFleet:
         )
         self.hl_state[i] = int(hl.state)
         self.priority[i] = _PRIO_HL
+        self.hl_planner_enabled[i] = True
 
     def fly_away(self, i: int, t: float, vel_m_s) -> None:
         """Fault: the UAV ignores streamed setpoints and flies off at vel_m_s (a Flow-deck flyaway)."""
@@ -325,6 +387,7 @@ class CrazyflieFleet:
         self.sp_vel[i] = vel_m_s
         self.sp_pos[i] = self.pos[i]
         self.sp_time[i] = np.inf  # no watchdog: the fault keeps commanding it
+        self.commander.stamp_t[i] = np.inf
 
     def drain_battery(self, i: int, volts: float) -> None:
         self.extra_drain_v[i] += volts
@@ -349,7 +412,8 @@ class CrazyflieFleet:
 
     @property
     def is_flying(self) -> np.ndarray:
-        return self.motors_on & (self.pos[:, 2] > 0.02)
+        """The supervisor's "is flying" (Flying or WarningLevelOut): thrust above idle within the last 2 s."""
+        return self.supervisor.is_flying
 
     # --- physics --------------------------------------------------------------------------
 
@@ -405,18 +469,9 @@ class CrazyflieFleet:
 
     def _targets(self, t: float):
         """Setpoint (pos, vel ff, acc ff) and a 'hold z only' mask for every UAV at time t."""
-        c = self.cfg
         sp_p, sp_v, sp_a = self.sp_pos.copy(), self.sp_vel.copy(), self.sp_acc.copy()
-        low = self.source == _LOW
-        age = t - self.sp_time
-        # Watchdog (streamed setpoints only).
-        cut = low & (age > c.watchdog_cutoff_s)
-        if np.count_nonzero(cut):
-            self.motors_on[cut] = False
-            self.locked[cut] = True
-            self.source[cut] = _NONE
-            low &= ~cut
-        level = low & (age > c.watchdog_level_s)
+        low = self._supervise(t)
+        level = low & self._sup_level
         self.leveled = level
         vel_mode = low & (self.sp_kind == _VEL)
         self._hl_ticks(t)
@@ -424,6 +479,9 @@ class CrazyflieFleet:
         if len(hl):
             sp_p[hl], sp_v[hl], sp_a[hl] = self.hl_sp_pos[hl], self.hl_sp_vel[hl], self.hl_sp_acc[hl]
         return sp_p, sp_v, sp_a, level, vel_mode
+
+    def _supervise(self, t: float) -> np.ndarray:
+        return supervise(self, t)
 
     def step_to(self, t_s: float) -> None:
         """Advance the physics to absolute time t_s."""
@@ -443,6 +501,7 @@ class CrazyflieFleet:
         else:
             self._step_firmware(t_s)
         self.t_s = t_s
+        self._supervise(t_s)  # the supervisor's ticks due by t_s (its state is read between steps)
         on = self.motors_on
         self.flight_time_s[on] += dt_total
         if np.count_nonzero(self.extra_drain_rate_v_per_min):  # a fault; else the update would add 0

@@ -17,13 +17,14 @@ random direction per UAV), `land` (the UAV lands by itself) and `estimate_nan` (
 turn NaN) act on the model; `flow_deck_missing` makes the read-only param deck.bcFlow2 read 0
 (cflib reads every param once at connect, so set it before connecting).
 
-Logged status follows the model: `kalman.varPX/PY/PZ` are `CrazyflieFleet.kalman_var_m2()` (large
-after kalman.resetEstimation, settled within about a second); `ctrltarget.x/y/z` is the position
+Logged status follows the model: `kalman.varPX/PY/PZ` are `CrazyflieFleet.kalman_vel_var()`
+(velocity variances, 1e-4 after kalman.resetEstimation, settled within about a second) and
+`kalman.varX/Y/Z` `kalman_pos_var_m2()` (x, y never observed with a Flow deck: 100); `ctrltarget.x/y/z` is the position
 the simulated controller is following, in the estimator frame; `ctrltarget.roll/pitch` the
 attitude setpoint of the last legacy RPYT packet (0 under position control), which a zero-thrust
 RPYT setpoint still sets while the motors stay off (what `gs bench` uses for its round trip);
-`pm.state` 0 / 3 (below pm.lowVoltage) / 4 (below pm.criticalLowVoltage); `supervisor.info` can
-fly unless locked, tumbled, with failed motors or an empty battery.
+`pm.state` 0 / 3 (below pm.lowVoltage) / 4 (below pm.criticalLowVoltage); `supervisor.info` is
+the firmware supervisor's bitfield. A packet the firmware ASSERTs on (wrong size) reboots the UAV.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ from gs_drivers.sim.crazyflie import crtp
 from gs_drivers.sim.crazyflie.faults import FAULT_KEYS, NO_FAULTS, FaultInjector, coerce_fault
 from gs_drivers.sim.crazyflie.model import CrazyflieFleet, Source
 from gs_drivers.sim.crazyflie.services import ALL_SERVICES, Firmware, Service
+from gs_drivers.sim.crazyflie.services.base import FirmwareAssert
 from gs_drivers.sim.crazyflie.state import UavState
 from gs_drivers.sim.crazyflie.timers import TICK_S, FirmwareTimers
 from gs_drivers.sim.crazyflie.toc import PARAMS
@@ -160,6 +162,9 @@ class CrtpServer:
                 "motors_on": bool(f.motors_on[i]),
                 "locked": bool(f.locked[i]),
                 "leveled": bool(f.leveled[i]),
+                "can_fly": bool(f.can_fly[i]),
+                "armed": bool(f.supervisor.armed[i]),
+                "supervisor_state": f.supervisor_state_name(i),
                 "source": Source(int(f.source[i])).name,
                 "est_origin_m": f.est_origin[i].copy(),
                 "params": {p.full_name: u.params[j] for j, p in enumerate(PARAMS)},
@@ -182,9 +187,20 @@ class CrtpServer:
             return
         try:
             service.handle(u, ch, p, now)
+        except FirmwareAssert as exc:
+            log.warning(
+                "mock %s: the firmware asserts on port %d ch %d (%s): motors stop, it reboots", u.name, port, ch, exc
+            )
+            self._reboot(u, now)
         except (struct.error, IndexError, ValueError, KeyError) as exc:  # a malformed packet never stops the server
             u.rejected += 1
             log.debug("mock %s: malformed packet port %d ch %d (%s): %s", u.name, port, ch, exc, bytes(data[:32]).hex())
+
+    def _reboot(self, u: UavState, now: float) -> None:
+        """The UAV's firmware restarts: motors off, log blocks and parameters back to boot."""
+        self.fleet.reboot(u.index, now)
+        u.blocks.clear()
+        u.params = [p.default for p in PARAMS]
 
     def _on_closed(self, ep: Endpoint) -> None:
         self.uavs[ep.index].blocks.clear()  # a closed port: the host is gone, and its log blocks with it
