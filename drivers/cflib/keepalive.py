@@ -14,7 +14,13 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 from gs_drivers.cflib.mailboxes import Uav
-from gs_drivers.cflib.wire import ECHO_CHANNEL, KEEPALIVE_ECHO_HEADER, KEEPALIVE_PERIOD_S, LINKCTRL_PORT
+from gs_drivers.cflib.wire import (
+    ECHO_CHANNEL,
+    KEEPALIVE_ECHO_HEADER,
+    KEEPALIVE_PERIOD_S,
+    LINKCTRL_PORT,
+    stop_latency_pings,
+)
 
 KEEPALIVE_SLICE_S = 0.01  # the keepalive wakes this often and pings the next UAVs in turn
 
@@ -43,11 +49,12 @@ class Keepalive:
     def _loop(self) -> None:
         from cflib.crtp.crtpstack import CRTPPacket, CRTPPort
 
-        # Take over cflib's per-link ping threads: stop() joins each (up to its 0.1 s sleep), so stop
+        # Take over cflib's per-link ping threads (only the pings: the radio's link quality and RSSI
+        # callbacks stay on, see wire.stop_latency_pings): stop() joins each (up to its 0.1 s sleep), so stop
         # them side by side once, at start; each link keeps cflib's ping until its own stop returns.
         ready = [u for u in self._uavs if u.ready]
         with ThreadPoolExecutor(max_workers=min(16, max(1, len(ready))), thread_name_prefix="gs-ping-stop") as ex:
-            for u, _ in zip(ready, ex.map(lambda u: u.cf.link_statistics.stop(), ready)):
+            for u, _ in zip(ready, ex.map(lambda u: stop_latency_pings(u.cf), ready)):
                 own_echo(u, CRTPPort)
                 u.ping_owned = True
         # Round robin in small slices: a few echoes every KEEPALIVE_SLICE_S rather than a burst for every

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import logging
 import math
-import struct
 import threading
 import time
 from collections.abc import Iterable, Mapping
@@ -46,10 +45,13 @@ import numpy as np
 
 from groundstation.core.errors import LinkError
 from groundstation.core.types import FailMode, SetpointBatch, SetpointKind, SwarmSnapshot
+from gs_drivers.cflib import highlevel as hl
 from gs_drivers.cflib.bench_probe import ProbeTiming, bench_probe
 from gs_drivers.cflib.bringup import attach_link_callbacks, bring_up, start_logging
 from gs_drivers.cflib.keepalive import Keepalive
 from gs_drivers.cflib.mailboxes import Uav, snapshot_from_mailboxes
+from gs_drivers.cflib.radios import check_radios
+from gs_drivers.cflib.sender import InlineSender, LinkSender, needs_sender_thread
 from gs_drivers.cflib.settings import FaultInjector, LinkSettings, inject_hardware_fault
 from gs_drivers.cflib.units import full_state_rates_arg_from_rad_s, hl_yaw_rad_from_deg, quat_xyzw_from_yaw_deg
 from gs_drivers.cflib.wire import EMERGENCY_STOP_REPEATS, SB_CAN_FLY, close_links, init_cflib, toc_cache_dir
@@ -79,7 +81,10 @@ class CflibSwarmLink:
             if name not in settings.starts:
                 raise LinkError(f"uavs.{name}: {uri!r} has no entry in the config (initial position needed)")
             s = settings.starts[name]
-            self._uavs.append(Uav(name, uri, tuple(s.initial_pos_m), s.initial_yaw_deg))
+            u = Uav(name, uri, tuple(s.initial_pos_m), s.initial_yaw_deg)
+            u.onboard_controller = settings.onboard_controller
+            u.sender = InlineSender()
+            self._uavs.append(u)
         self._by_name = {u.name: u for u in self._uavs}
         self._keepalive = Keepalive(self._uavs)
         self._closed = False
@@ -96,12 +101,18 @@ class CflibSwarmLink:
 
         deadline = time.monotonic() + timeout_s
         cache = toc_cache_dir()
+        no_radio = check_radios({u.name: u.uri for u in self._uavs})  # raises LinkError if no UAV has one
         for u in self._uavs:
+            if u.name in no_radio:
+                u.error = no_radio[u.name]
+                continue
             u.cf = Crazyflie(rw_cache=cache)
             attach_link_callbacks(u)
+            self._attach_extras(u)
             u.cf.open_link(u.uri)
+        opened = [u for u in self._uavs if u.cf is not None]
         clock_now, mirror = self._clock.now, self._mirror
-        bring_up(self._uavs, deadline, lambda u: start_logging(u, clock_now, mirror, self._index[u.name]))
+        bring_up(opened, deadline, lambda u: start_logging(u, clock_now, mirror, self._index[u.name]))
         result = {}
         failed = []
         for u in self._uavs:
@@ -110,15 +121,28 @@ class CflibSwarmLink:
                 result[u.name] = None
             else:
                 result[u.name] = u.error
-                failed.append(u)
+                if u.cf is not None:
+                    failed.append(u)
                 log.warning("%s (%s): not connected: %s", u.name, u.uri, u.error)
         if failed:
             threading.Thread(
                 target=close_links, args=([u.cf for u in failed],), name="gs-cflib-close-failed", daemon=True
             ).start()
+        for u in self._uavs:
+            if u.ready and needs_sender_thread(u.uri):
+                u.sender = LinkSender(u.name)
         if any(u.ready for u in self._uavs) and not self._keepalive.started:
             self._keepalive.start()
         return result
+
+    @staticmethod
+    def _attach_extras(u: Uav) -> None:
+        """The high-level commander's answers, and the radio's link quality and RSSI (kept: the
+        keepalive stops only cflib's latency pings, see wire.stop_latency_pings)."""
+        hl.attach_replies(u)
+        stats = u.cf.link_statistics
+        stats.link_quality_updated.add_callback(lambda q, u=u: setattr(u, "link_quality", float(q)))
+        stats.uplink_rssi_updated.add_callback(lambda r, u=u: setattr(u, "uplink_rssi", float(r)))
 
     # --- the tick path ------------------------------------------------------------------------------
 
@@ -136,38 +160,38 @@ class CflibSwarmLink:
         self._read_stamps = stamps_s
 
     def send(self, batch: SetpointBatch) -> None:
+        """One setpoint per UAV to its link's sender: at once on a udp link, else latest-wins on the
+        link's own thread (drivers/cflib/sender.py), so a radio link that blocks never holds the caller."""
         pos = batch.pos_m.tolist()
         yaw = batch.yaw_deg.tolist()
         by_name = self._by_name
+        full = batch.kind is SetpointKind.FULL_STATE
+        if full:
+            _check_fits_full_state(batch)
+            vel = batch.vel_m_s.tolist()
+            acc = batch.acc_m_s2.tolist()
         sent: list[int] = []
-        try:
-            if batch.kind is SetpointKind.FULL_STATE:
-                vel = batch.vel_m_s.tolist()
-                acc = batch.acc_m_s2.tolist()
-                for j, name in enumerate(batch.names):
-                    u = by_name[name]
-                    if u.ready and not u.taken_over:
-                        u.cf.commander.send_full_state_setpoint(
-                            pos[j],
-                            vel[j],
-                            acc[j],
-                            quat_xyzw_from_yaw_deg(yaw[j]),
-                            0.0,
-                            0.0,
-                            full_state_rates_arg_from_rad_s(0.0),
-                        )
-                        u.setpoints_sent += 1
-                        sent.append(j)
+        for j, name in enumerate(batch.names):
+            u = by_name[name]
+            if not u.ready or u.taken_over:
+                continue
+            c = u.cf.commander
+            if full:
+                args = (
+                    pos[j],
+                    vel[j],
+                    acc[j],
+                    quat_xyzw_from_yaw_deg(yaw[j]),
+                    0.0,
+                    0.0,
+                    full_state_rates_arg_from_rad_s(0.0),
+                )
+                u.sender.setpoint(lambda c=c, a=args: c.send_full_state_setpoint(*a))
             else:
-                for j, name in enumerate(batch.names):
-                    u = by_name[name]
-                    if u.ready and not u.taken_over:
-                        x, y, z = pos[j]
-                        u.cf.commander.send_position_setpoint(x, y, z, yaw[j])  # yaw in degrees
-                        u.setpoints_sent += 1
-                        sent.append(j)
-        except struct.error as exc:
-            raise LinkError(f"setpoint for {name} does not fit cflib's packet ({exc}): pos {pos[j]} m") from None
+                x, y, z = pos[j]
+                u.sender.setpoint(lambda c=c, a=(x, y, z, yaw[j]): c.send_position_setpoint(*a))  # yaw in degrees
+            u.setpoints_sent += 1
+            sent.append(j)
         if sent and self._read_stamps is not None:
             self._note_latency([self._index[batch.names[j]] for j in sent])
 
@@ -198,16 +222,34 @@ class CflibSwarmLink:
         return [self._by_name[n] for n in names if self._by_name[n].ready]
 
     def takeoff(self, names: Iterable[str], height_m: float, duration_s: float) -> None:
+        """Arm where the platform requires it, then the high-level takeoff, its answer watched and a
+        refusal retried (drivers/cflib/highlevel.py)."""
         for u in self._ready(names):
             if u.taken_over:
                 continue
-            u.cf.commander.send_notify_setpoint_stop()  # harmless if it never streamed
-            u.cf.high_level_commander.takeoff(height_m, duration_s, yaw=hl_yaw_rad_from_deg(u.initial_yaw_deg))
+            arm, refused = hl.arming_needed(u)
+            if refused:
+                log.error("%s: takeoff not sent: %s", u.name, refused)
+                continue
+            cf, post = u.cf, u.sender.command
+            post(cf.commander.send_notify_setpoint_stop)  # harmless if it never streamed
+            if arm:
+                log.info("%s: arming (the platform requires it)", u.name)
+                post(lambda cf=cf: cf.supervisor.send_arming_request(True))
+                u.armed_by_gs = True
+            yaw = hl_yaw_rad_from_deg(u.initial_yaw_deg)
+            send = lambda cf=cf, h=height_m, d=duration_s, yaw=yaw: cf.high_level_commander.takeoff(h, d, yaw=yaw)  # noqa: E731
+            hl.start_command(u, hl.HL_TAKEOFF_2, send, post)
 
     def _land(self, u: Uav, duration_s: float) -> None:
-        # Streaming → HL: notify-setpoint-stop, then an HL command at once (else the HL outputs motors-off).
-        u.cf.commander.send_notify_setpoint_stop()
-        u.cf.high_level_commander.land(u.initial_pos_m[2], duration_s, yaw=None)
+        """Streaming -> planner in the firmware's order (drivers/cflib/highlevel.py): the land first
+        (the last streamed setpoint still holds meanwhile), then notify-setpoint-stop hands over."""
+        hl.cancel_all(u)
+        cf, post = u.cf, u.sender.command
+        z = u.initial_pos_m[2]
+        send = lambda cf=cf, z=z, d=duration_s: cf.high_level_commander.land(z, d, yaw=None)  # noqa: E731
+        hl.start_command(u, hl.HL_LAND_2, send, post)
+        post(cf.commander.send_notify_setpoint_stop)
 
     def land(self, names: Iterable[str], duration_s: float) -> None:
         for u in self._ready(names):
@@ -215,14 +257,25 @@ class CflibSwarmLink:
                 self._land(u, duration_s)
 
     def stop(self, names: Iterable[str]) -> None:
+        """Planner stopped (its null setpoint: motors off); disarms what gs armed."""
         for u in self._ready(names):
-            u.cf.commander.send_notify_setpoint_stop()
-            u.cf.high_level_commander.stop()
+            hl.cancel_all(u)
+            cf, post = u.cf, u.sender.command
+            post(cf.commander.send_notify_setpoint_stop)
+            post(cf.high_level_commander.stop)
+            if u.armed_by_gs:
+                post(lambda cf=cf: cf.supervisor.send_arming_request(False))
+                u.armed_by_gs = False
+                log.info("%s: disarmed", u.name)
 
     def emergency_stop(self, names: Iterable[str]) -> None:
-        for _ in range(EMERGENCY_STOP_REPEATS):
-            for u in self._ready(names):
-                u.cf.supervisor.send_emergency_stop()
+        """Ahead of anything waiting on each link (LinkSender.urgent), repeated against packet loss."""
+        for u in self._ready(names):
+            hl.cancel_all(u)
+            estop = u.cf.supervisor.send_emergency_stop
+            u.sender.urgent(estop)
+            for _ in range(EMERGENCY_STOP_REPEATS - 1):
+                u.sender.command(estop)
 
     def inject_fault(self, name: str, mode: FailMode) -> None:
         u = self._by_name[name]
@@ -247,13 +300,16 @@ class CflibSwarmLink:
                 continue
             vbat, _, info, vx, vy, vz, status_stamp = u.status
             have_status = math.isfinite(status_stamp)
+            flow = _flow_deck_present(u.cf)
             out[name] = {
                 "connected": True,
                 "protocol_version": u.cf.platform.get_protocol_version(),
-                "flow_deck": _flow_deck_present(u.cf),
+                "flow_deck": flow,
                 "battery_v": float(vbat) if have_status else None,
-                "kalman_var_m2": [float(vx), float(vy), float(vz)] if have_status else None,
-                "can_fly": bool((int(info) >> SB_CAN_FLY) & 1) if have_status else None,
+                "kalman_var_m2": _observed_variances(u, flow, (vx, vy, vz)) if have_status else None,
+                "kalman_var_source": u.variance_kind,
+                "can_fly": bool((int(info) >> SB_CAN_FLY) & 1) if have_status and info >= 0 else None,
+                "supervisor_source": u.supervisor_source,
                 "estimate_age_s": now - u.state[6],
             }
         return out
@@ -281,6 +337,9 @@ class CflibSwarmLink:
                 "latency_p95_ms": float(latency),
                 "taken_over": float(u.taken_over),
                 "battery_v": float(u.status[0]),
+                "link_quality_pct": u.link_quality,
+                "uplink_rssi_dbm": u.uplink_rssi,
+                "setpoints_replaced": float(u.sender.replaced),
             }
         return out
 
@@ -289,10 +348,13 @@ class CflibSwarmLink:
             return
         self._closed = True
         self._keepalive.stop()
-        cfs = [u.cf for u in self._uavs if u.ready]
+        ready = [u for u in self._uavs if u.ready]
+        for u in ready:
+            hl.cancel_all(u)
+        _close_senders([u.sender for u in ready])
         for u in self._uavs:
             u.ready = False
-        close_links(cfs)
+        close_links([u.cf for u in ready])
 
 
 def _flow_deck_present(cf) -> bool | None:
@@ -304,3 +366,38 @@ def _flow_deck_present(cf) -> bool | None:
     except (ValueError, TypeError) as exc:
         log.warning("deck.bcFlow2: unreadable value (%s)", exc)
         return None
+
+
+FULL_STATE_LIMIT = 32.767  # cflib packs full-state position, velocity and acceleration as int16 milli-units
+
+
+def _check_fits_full_state(batch: SetpointBatch) -> None:
+    """LinkError for a value cflib's full-state packet cannot carry (checked here: a link's sender
+    thread would only log it)."""
+    for what, a, unit in (("pos", batch.pos_m, "m"), ("vel", batch.vel_m_s, "m/s"), ("acc", batch.acc_m_s2, "m/s²")):
+        bad = ~(np.abs(a) <= FULL_STATE_LIMIT).all(axis=1)
+        if bad.any():
+            j = int(np.flatnonzero(bad)[0])
+            raise LinkError(
+                f"setpoint for {batch.names[j]} does not fit cflib's packet "
+                f"(|{what}| <= {FULL_STATE_LIMIT} {unit}): {what} {a[j].tolist()} {unit}"
+            )
+
+
+def _observed_variances(u: Uav, flow_deck: bool | None, var: tuple) -> list[float]:
+    """The variances the estimator check judges: kalman.varZ alone with a Flow deck (its ToF observes
+    z; x and y are never observed, their variance grows to the filter's cap of 100 m² and says
+    nothing), else varX, varY, varZ. On a firmware without varX/Y/Z: the velocity variances."""
+    vals = [float(v) for v in var]
+    if u.variance_kind == "position" and flow_deck:
+        return vals[2:]
+    return vals
+
+
+def _close_senders(senders: list) -> None:
+    """Each sender finishes what waits (at most cflib's 2 s send timeout), side by side."""
+    threads = [threading.Thread(target=s.close, name="gs-close-sender", daemon=True) for s in senders]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()

@@ -33,10 +33,14 @@ class Uav:
     initial_yaw_deg: float
     cf: object = None
     state: tuple = NAN_STATE  # mailbox: x, y, z, vx, vy, vz, stamp_s
-    status: tuple = NAN_STATUS  # mailbox: vbat, pm.state, supervisor.info, kalman var x/y/z, stamp_s
+    status: tuple = NAN_STATUS  # mailbox: vbat, pm.state, supervisor.info bits, kalman varX/Y/Z, stamp_s
     fully_connected: threading.Event = field(default_factory=threading.Event)
     first_state: threading.Event = field(default_factory=threading.Event)
     reset_acked: threading.Event = field(default_factory=threading.Event)
+    controller_acked: threading.Event = field(default_factory=threading.Event)
+    onboard_controller: str | None = None  # controller.onboard, written to stabilizer.controller at connect
+    variance_kind: str | None = "position"  # status row's variances: kalman.varX/Y/Z, or "velocity" (varPX..)
+    supervisor_source: str | None = "supervisor"  # status row's info bits: supervisor.info, "sys" (legacy), None
     reset_echoes: int = 0
     error: str | None = None
     lost: str | None = None
@@ -50,6 +54,12 @@ class Uav:
     log_configs: list = field(default_factory=list)
     probe: object = None  # the running bench probe's ProbeState, written by cflib callbacks
     echo_cb: object = None
+    sender: object = None  # gs_drivers.cflib.sender: LinkSender (radio) or InlineSender (udp)
+    hl_pending: dict = field(default_factory=dict)  # high-level command code -> HlCommand awaiting its answer
+    hl_last_answer: dict = field(default_factory=dict)  # high-level command code -> the firmware's last answer
+    armed_by_gs: bool = False  # gs sent the arming request (disarmed by stop)
+    link_quality: float = float("nan")  # cflib's radio link quality, percent (radio links only)
+    uplink_rssi: float = float("nan")  # dBm (radio links only)
     echo_rtt_s: deque = field(default_factory=lambda: deque(maxlen=KEEPALIVE_RTT_SAMPLES))
 
 
@@ -61,7 +71,7 @@ def empty_rows(n: int) -> tuple[np.ndarray, np.ndarray]:
 def snapshot_from_mailboxes(t_s: float, names: tuple[str, ...], st: np.ndarray, ss: np.ndarray) -> SwarmSnapshot:
     """One SwarmSnapshot from the (N, 7) state and status mailbox rows (the layouts of `Uav`)."""
     info = ss[:, 2].astype(np.int64)
-    have_status = np.isfinite(ss[:, 6])
+    have_status = np.isfinite(ss[:, 6]) & (info >= 0)  # info -1: the firmware reports no supervisor bits
     flying = _ro(have_status & ((info >> SB_IS_FLYING) & 1).astype(bool))
     locked = _ro(have_status & ((info >> SB_IS_LOCKED) & 1).astype(bool))
     tumbled = _ro(have_status & ((info >> SB_IS_TUMBLED) & 1).astype(bool))

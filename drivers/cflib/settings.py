@@ -39,6 +39,7 @@ class LinkSettings:
     land_duration_s: float  # the `land` fault's and the orphaned link process's landing
     landed_z_m: float  # below this a UAV counts as on the ground (the orphaned link process)
     start_method: str | None = None  # the link process's multiprocessing start method; None: the platform's
+    onboard_controller: str | None = None  # controller.onboard: written to stabilizer.controller at connect
 
     @classmethod
     def from_config(cls, cfg, uris: Mapping[str, str]) -> LinkSettings:
@@ -49,7 +50,13 @@ class LinkSettings:
                 raise LinkError(f"uavs.{name}: {uri!r} has no entry in the config (initial position needed)")
             u = cfg.uavs[name]
             starts[name] = UavStart(tuple(u.initial_pos_m), u.initial_yaw_deg)
-        return cls(starts, cfg.mission.land_duration_s, cfg.detection.landed_z_m, cfg.radio.start_method)
+        return cls(
+            starts,
+            cfg.mission.land_duration_s,
+            cfg.detection.landed_z_m,
+            cfg.radio.start_method,
+            cfg.controller.onboard,
+        )
 
 
 def inject_hardware_fault(faults: FaultInjector | None, name: str, uri: str, mode: FailMode) -> None:

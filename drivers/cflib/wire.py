@@ -25,22 +25,31 @@ STATE_VARS = (
     ("stateEstimate.vy", "float"),
     ("stateEstimate.vz", "float"),
 )
+# The status block: battery, the supervisor's bitfield and the Kalman filter's POSITION variances
+# (kalman.varX/Y/Z = P[X][X].. in kalman_core.c; varPX/PY/PZ are body-frame velocity variances).
+# 19 of 26 bytes. A firmware without supervisor.info (before 2023.06) offers sys.canfly/isFlying/
+# isTumbled instead (LEGACY_SUPERVISOR_VARS, 3 bytes more).
 STATUS_VARS = (
     ("pm.vbat", "float"),
     ("pm.state", "int8_t"),
     ("supervisor.info", "uint16_t"),
-    ("kalman.varPX", "float"),
-    ("kalman.varPY", "float"),
-    ("kalman.varPZ", "float"),
-)  # 19 of 26 bytes
+    ("kalman.varX", "float"),
+    ("kalman.varY", "float"),
+    ("kalman.varZ", "float"),
+)
+POSITION_VAR_VARS = ("kalman.varX", "kalman.varY", "kalman.varZ")
+VELOCITY_VAR_VARS = ("kalman.varPX", "kalman.varPY", "kalman.varPZ")  # only when varX/Y/Z are missing
+LEGACY_SUPERVISOR_VARS = (("sys.canfly", "uint8_t"), ("sys.isFlying", "uint8_t"), ("sys.isTumbled", "uint8_t"))
 BENCH_VARS = (("ctrltarget.roll", "float"), ("stabilizer.thrust", "float"))
 BENCH_LOG_PERIOD_MS = 10  # the round trip's resolution
 BENCH_ECHO_HEADER = 0xB5  # cflib's latency ping uses 0x00 with the same '<Bd' layout
 KEEPALIVE_ECHO_HEADER = 0xB4  # the keepalive's echo (monotonic send time), answered by our callback
 KEEPALIVE_PERIOD_S = 0.25
 EMERGENCY_STOP_REPEATS = 3  # unacknowledged: repeat against packet loss
-# supervisor.info bits (firmware supervisor.h)
-SB_IS_FLYING, SB_IS_TUMBLED, SB_IS_LOCKED, SB_CAN_FLY = 4, 5, 6, 3
+# supervisor.info bits (firmware supervisor.c updateLogData; cflib.crazyflie.supervisor BIT_*)
+SB_CAN_BE_ARMED, SB_IS_ARMED, SB_AUTO_ARMED, SB_CAN_FLY = 0, 1, 2, 3
+SB_IS_FLYING, SB_IS_TUMBLED, SB_IS_LOCKED = 4, 5, 6
+ONBOARD_CONTROLLER_CODE = {"pid": 1, "mellinger": 2}  # stabilizer.controller (firmware controller.h ControllerType)
 LINKCTRL_PORT, ECHO_CHANNEL = 15, 0
 
 _cflib_lock = threading.Lock()
@@ -81,9 +90,16 @@ def close_links(cfs: list) -> None:
         t.join(timeout=3.0)
 
 
+def stop_latency_pings(cf) -> None:
+    """Stop cflib's per-link latency ping thread only. `link_statistics.stop()` would also clear its
+    active flag, after which cflib drops the radio driver's link-quality, RSSI, rate and congestion
+    callbacks (cflib/crazyflie/link_statistics.py radio_link_statistics_callback)."""
+    cf.link_statistics.latency.stop()
+
+
 def _close_one(cf) -> None:
     try:
-        cf.link_statistics.stop()
+        stop_latency_pings(cf)
         cf.close_link()
     except (OSError, RuntimeError, AttributeError) as exc:  # a link already torn down by cflib
         log.debug("close_link: %s", exc)
