@@ -116,14 +116,14 @@ preflight:                   # checked before takeoff; a failing UAV is refused 
 
 bench:                       # gs bench: link and setpoint checks on the bench, motors off
   duration_s: 5.0            # measuring window [s] (--duration)
-  echo_rate_hz: 50.0         # echo requests per UAV [1/s]
-  setpoint_rate_hz: 20.0     # zero-thrust setpoints per UAV [1/s] (the flight loop's rate)
+  echo_rate_hz: 10.0         # echo requests per UAV [1/s] (radio budget: the bench probes a few UAVs per radio at a time)
+  setpoint_rate_hz: 10.0     # zero-thrust round-trip setpoints per UAV [1/s]
   answer_timeout_s: 0.5      # an echo unanswered this long is lost
   max_latency_ms: 10.0       # echo round trip, median (Crazyswarm2 warns above 10 ms)
   max_latency_p99_ms: 50.0   # echo round trip, p99: within one 20 Hz tick
   min_echo_ratio: 0.9        # echo answers / requests (Crazyswarm2: ack rate >= 0.9)
   min_log_rate_ratio: 0.9    # log packets received / expected (Crazyswarm2: receive rate >= 0.9)
-  max_roundtrip_ms: 25.0     # setpoint -> ctrltarget, median: echo limit + one 10 ms log period + 5 ms
+  max_roundtrip_ms: 35.0     # setpoint -> ctrltarget, median: echo limit + one 20 ms log period + 5 ms
   max_roundtrip_p99_ms: 50.0 # setpoint -> ctrltarget, p99: in force before the next 20 Hz tick
   min_setpoint_seen_ratio: 0.9  # setpoints read back / sent (as the receive rate)
   preflight: true            # also require the pre-flight checks (preflight: section)

@@ -5,8 +5,10 @@
 For every configured UAV (its `radio://`/`udp://` URI, or a simulated Crazyflie started for it,
 see groundstation/apps/hardware.py) this connects through the cflib driver, waits up to
 `preflight.timeout_s` for the pre-flight checks to pass (the estimator converges after the reset
-that connecting does), then measures for `duration_s`, all UAVs at once
-(`link.bench_probe`, see drivers/cflib/bench_probe.py for what goes over the air):
+that connecting does), then measures for `duration_s` (`link.bench_probe`, see
+drivers/cflib/bench_probe.py for what goes over the air), as many UAVs at once per Crazyradio as
+its `radio.budget_packets_per_s` carries, round after round (radio_budget.bench_rounds; loopback
+UAVs all at once):
 
 * link echo latency, median and p99, and the share of echo requests answered (packet loss);
 * the log rate achieved against the rate requested, over every log block of the UAV;
@@ -37,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from groundstation import __version__
+from groundstation.apps.radio_budget import bench_rounds
 from groundstation.core.errors import ConfigError, NotSupportedError
 from groundstation.core.safety import preflight_checks
 
@@ -353,9 +356,22 @@ def _measure(link, cfg, clock, duration_s: float):
     if not up:
         return errors, {}, {}, {}
     _wait_preflight(link, up, cfg, clock)
-    probes = link.bench_probe(
-        up, duration_s, echo_hz=b.echo_rate_hz, setpoint_hz=b.setpoint_rate_hz, answer_timeout_s=b.answer_timeout_s
-    )
+    rounds, per_radio = bench_rounds(cfg, up)
+    if len(rounds) > 1:
+        log.info(
+            "bench: %d rounds within each radio's budget (UAVs probed at once per radio: %s)", len(rounds), per_radio
+        )
+    probes: dict = {}
+    for names in rounds:
+        probes.update(
+            link.bench_probe(
+                names,
+                duration_s,
+                echo_hz=b.echo_rate_hz,
+                setpoint_hz=b.setpoint_rate_hz,
+                answer_timeout_s=b.answer_timeout_s,
+            )
+        )
     facts = link.preflight_info(up)
     snap = link.read(clock.now())
     finite = {

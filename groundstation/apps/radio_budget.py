@@ -68,6 +68,47 @@ def per_uav_packets_per_s(setpoint_rate_hz: float) -> tuple[float, float]:
     return up, down
 
 
+def bench_packets_per_s(echo_hz: float, setpoint_hz: float) -> float:
+    """Packets per second (up + down) that probing one UAV adds to its radio: the echo and its
+    answer, the round-trip setpoint, the probe's ctrltarget log block (drivers/cflib/bench_probe.py)."""
+    from gs_drivers.cflib.wire import BENCH_LOG_PERIOD_MS
+
+    return 2.0 * echo_hz + setpoint_hz + 1000.0 / BENCH_LOG_PERIOD_MS
+
+
+def bench_rounds(cfg, names: list[str]) -> tuple[list[list[str]], dict[str, int]]:
+    """The UAVs `gs bench` probes together, round after round, so that no Crazyradio carries more
+    than `radio.budget_packets_per_s`: every connected UAV of a dongle streams its state and status
+    logs and the keepalive all along (per_uav_packets_per_s at no setpoints), and each probed one
+    adds bench_packets_per_s. Returns (rounds, K per dongle); loopback and usb UAVs all go in round 1."""
+    _, down_idle = per_uav_packets_per_s(0.0)
+    idle = per_uav_packets_per_s(0.0)[0] + down_idle
+    probe = bench_packets_per_s(cfg.bench.echo_rate_hz, cfg.bench.setpoint_rate_hz)
+    by_dongle: dict[str, list[str]] = {}
+    free: list[str] = []
+    for n in names:
+        radio, channel, _ = radio_key(cfg.uavs[n].uri)
+        (by_dongle.setdefault(radio, []) if channel is not None else free).append(n)
+    per_dongle: dict[str, int] = {}
+    rounds: list[list[str]] = [list(free)]
+    for radio, group in by_dongle.items():
+        k = int((cfg.radio.budget_packets_per_s - idle * len(group)) // probe)
+        if k < 1:
+            log.warning(
+                "bench: radio %s: %d connected UAVs leave no budget for a probe (%.0f packets/s); probing one at a time",
+                radio,
+                len(group),
+                probe,
+            )
+            k = 1
+        per_dongle[radio] = k
+        for r, start in enumerate(range(0, len(group), k)):
+            while len(rounds) <= r:
+                rounds.append([])
+            rounds[r].extend(group[start : start + k])
+    return [r for r in rounds if r], per_dongle
+
+
 def radio_key(uri: str | None) -> tuple[str, int | None, str | None]:
     """(radio, channel, datarate) of a URI; loopback and usb URIs have no channel. Raises ConfigError."""
     if not uri or not uri.startswith("radio://"):
