@@ -26,6 +26,7 @@ planner.c, supervisor.c, commander.c):
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from collections.abc import Callable
 
@@ -148,6 +149,9 @@ def arming_needed(u: Uav) -> tuple[bool, str | None]:
     """(send an arming request?, why the UAV cannot take off or None) from the last supervisor.info."""
     if u.supervisor_source != "supervisor":
         return False, None  # legacy firmware: no arming
+    if not math.isfinite(u.status[6]):
+        log.warning("%s: no supervisor.info received yet: takeoff sent without an arming decision", u.name)
+        return False, None
     bits = int(u.status[2])
     if bits < 0:
         return False, None
