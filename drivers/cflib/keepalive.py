@@ -76,7 +76,8 @@ class Keepalive:
                     pk = CRTPPacket()
                     pk.set_header(LINKCTRL_PORT, ECHO_CHANNEL)
                     pk.data = struct.pack("<Bd", KEEPALIVE_ECHO_HEADER, now)
-                    u.cf.send_packet(pk)
+                    # through the link's sender: a radio link whose send blocks holds up only itself
+                    u.sender.command(lambda cf=u.cf, pk=pk: cf.send_packet(pk))
                     u.last_ping_s = now
 
 

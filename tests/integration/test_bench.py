@@ -114,7 +114,7 @@ def test_the_bench_through_configured_udp_uris_never_turns_the_motors_on(tmp_pat
     assert result["code"] == 0
     assert motors_seen == set()
     for name, s in stats.items():
-        assert s["setpoints"] >= BENCH_S * 20 * 0.9  # the round-trip setpoints did arrive
+        assert s["setpoints"] >= BENCH_S * cfg.bench.setpoint_rate_hz * 0.9  # the round-trip setpoints did arrive
         assert not s["locked"]  # nothing latched: the UAV can fly after the bench
     report = json.loads((tmp_path / "bench.json").read_text())
     assert report["uavs"]["cf1"]["uri"] == mock.uris["cf1"]

@@ -69,9 +69,11 @@ def test_a_land_command_reaches_the_crazyflie_after_the_setpoint_sent_before_it(
         link.read(ctx.clock.now())
         link.send(_batch(cfg, link.names))
         link.land(["cf1"], 2.0)
-        assert wait_until(
-            lambda: isinstance(s := mock.stats("cf1")["last_setpoint"], crtp.HlCommand) and s.cmd == crtp.HL_LAND_2, 2.0
-        ), mock.stats("cf1")["last_setpoint"]
+        # the handover in the firmware's order: the HL land, then notify-setpoint-stop (drivers/cflib/
+        # highlevel.py), both after the setpoint sent before them: the last packet is the notify
+        assert wait_until(lambda: mock.stats("cf1")["last_setpoint"] == "notify_setpoint_stop", 2.0), mock.stats("cf1")[
+            "last_setpoint"
+        ]
         assert isinstance(mock.stats("cf2")["last_setpoint"], crtp.PositionSetpoint)
 
 
@@ -96,10 +98,8 @@ def test_the_child_ignores_ctrl_c_so_the_ground_station_can_land_the_swarm(flyin
     os.kill(link.pid, signal.SIGINT)  # what the terminal sends the whole process group
     time.sleep(0.3)
     assert wait_until(lambda: link.read(ctx.clock.now()).age_s[0] < 0.2, 1.0)
-    link.land(["cf1"], 2.0)
-    assert wait_until(
-        lambda: isinstance(s := mock.stats("cf1")["last_setpoint"], crtp.HlCommand) and s.cmd == crtp.HL_LAND_2, 2.0
-    )
+    link.land(["cf1"], 2.0)  # the land, then notify-setpoint-stop (the firmware's order): the last is the notify
+    assert wait_until(lambda: mock.stats("cf1")["last_setpoint"] == "notify_setpoint_stop", 2.0)
 
 
 def test_emergency_stop_needs_no_lock_and_no_pipe_and_locks_the_crazyflie(flying):
@@ -181,10 +181,10 @@ def test_when_the_ground_station_dies_the_link_process_lands_what_flies_then_exi
             pid = int(proc.stdout.readline().split()[0])  # the link process; its parent is gone now
             assert proc.wait(10) == 0
             assert mock.true_positions()[0, 2] > 0.3  # cf1 was flying when its ground station died
-            assert wait_until(
-                lambda: isinstance(s := mock.stats("cf1")["last_setpoint"], crtp.HlCommand) and s.cmd == crtp.HL_LAND_2,
-                3.0,
-            ), mock.stats("cf1")["last_setpoint"]
+            # the land, then notify-setpoint-stop (the firmware's order): the notify is the last packet
+            assert wait_until(lambda: mock.stats("cf1")["last_setpoint"] == "notify_setpoint_stop", 3.0), mock.stats(
+                "cf1"
+            )["last_setpoint"]
             assert _alive(pid)  # still there, keeping the link while cf1 lands
             assert wait_until(
                 lambda: mock.true_positions()[0, 2] < cfg.detection.landed_z_m, 3 * cfg.mission.land_duration_s
