@@ -110,7 +110,7 @@ preflight:                   # checked before takeoff; a failing UAV is refused 
   enabled: true
   min_protocol_version: 4    # CRTP platform protocol (cflib needs >= 4; firmware 2024+ reports 6+)
   require_flow_deck: true    # deck.bcFlow2 must be 1
-  max_kalman_var_m2: 0.001   # estimator converged: kalman.varPX/PY/PZ below this
+  max_kalman_var_m2: 0.001   # estimator converged: position variance below this (kalman.varZ with a Flow deck, else varX/Y/Z)
   timeout_s: 5.0             # wait this long for the checks to pass
   force: []                  # UAVs flown despite failing checks, e.g. [cf3]
 

@@ -3,34 +3,47 @@
 chooses it or the link process (drivers/cflib/linkproc.py), which runs one in a child.
 
 Connect (all UAVs at once, no thread per UAV: cflib's `open_link` only starts the exchange; the
-stages are in drivers/cflib/bringup.py): TOC download through a TOC cache (`~/.cache/gs/cflib-toc`,
-else a temp dir) → all param values read ("fully connected") → estimator in the WORLD frame at the
-configured start → two log blocks (`stateEstimate.x/y/z/vx/vy/vz`, 6 floats = 24 of the 26 bytes a
-block may carry, every 50 ms; `pm.vbat`, `pm.state`, `supervisor.info`, `kalman.varPX/PY/PZ`, 19
-bytes, every 200 ms, so the 20 Hz path stays one 24-byte packet) → the first state sample. A UAV
-that fails any step or misses the deadline is reported (name → reason) and closed in the
-background; it never blocks the others. Because the estimate is put in the world frame at reset,
-nothing downstream converts frames; a UAV must stand still at its configured start when `connect` runs.
+stages are in drivers/cflib/bringup.py): the Crazyradios the URIs need, listed first (a missing
+one is said once, drivers/cflib/radios.py) → TOC download through a TOC cache
+(`~/.cache/gs/cflib-toc`, else a temp dir) → all param values read ("fully connected") → the onboard
+controller (`stabilizer.controller` from `controller.onboard`, read back) and the estimator in the
+WORLD frame at the configured start → two log blocks (`stateEstimate.x/y/z/vx/vy/vz`, 6 floats = 24
+of the 26 bytes a block may carry, every 50 ms; `pm.vbat`, `pm.state`, `supervisor.info`,
+`kalman.varX/Y/Z`, 19 bytes, every 200 ms) → the first state sample. A UAV that fails any step or
+misses the deadline is reported (name → reason) and closed in the background; it never blocks the
+others. Because the estimate is put in the world frame at reset, nothing downstream converts
+frames; a UAV must stand still at its configured start when `connect` runs.
 
 Per tick, callbacks from cflib's threads only write each UAV's latest-value mailbox, stamped with
 the clock on arrival; `read` freezes them into one `SwarmSnapshot`; `send` hands one setpoint per
-UAV to cflib from the caller's thread. Units are converted in drivers/cflib/units.py only.
+UAV to the link's sender (drivers/cflib/sender.py): at once on udp (never blocks), latest-wins on
+the link's own thread on a radio, whose cflib `send_packet` can wait up to 2 s. Units are
+converted in drivers/cflib/units.py only.
 
 Link health: cflib's per-link latency ping threads are replaced by one keepalive thread
-(drivers/cflib/keepalive.py). cflib does not notice a silent UDP peer, so `gs` itself watches the
-age of each estimate (`SwarmSnapshot.stamp_s`, and `health()["estimate_age_s"]`).
+(drivers/cflib/keepalive.py); the radio's link quality and RSSI stay on (`health()`). cflib's radio
+driver reports a lost link after 100 unacked exchanges (connection_lost); its udp driver never
+notices a silent peer. Either way `gs` itself watches the age of each estimate
+(`SwarmSnapshot.stamp_s`, and `health()["estimate_age_s"]`).
 
 Pre-flight facts (`preflight_info`) come from what connecting already read and the status
 mailbox, so the mission may ask every tick: protocol version (cflib's platform query at connect),
 Flow deck (the param `deck.bcFlow2`, read once at connect, as the firmware sets it at boot),
-battery, Kalman variances, the supervisor's can-fly bit, the estimate's age. Bench measurements
-(`bench_probe`, motors off) are drivers/cflib/bench_probe.py.
+battery, the POSITION variances the estimator check judges (kalman.varZ alone with a Flow deck:
+its ToF observes z, x and y are never observed and their variance runs to the filter's cap; else
+varX/Y/Z; kalman.varPX/PY/PZ are body-frame velocity variances, below any threshold right after a
+reset), the supervisor's can-fly bit (or sys.canfly before 2023.06), the estimate's age. Bench
+measurements (`bench_probe`, motors off) are drivers/cflib/bench_probe.py.
 
-Takeover for `inject_fault(name, LAND)` (works on real hardware): the driver drops the mission's
-setpoints for that UAV from then on and lands it (notify-setpoint-stop, then HL land). `MOTORS`
-and `LINK` go to the run's fault injector (drivers/cflib/settings.py) and raise NotSupportedError
-without one. `close()` closes every link; cflib then sends a zero-thrust setpoint, which stops the
-motors: land first.
+Takeoff arms first where the platform requires it; takeoff and land are watched for the
+high-level commander's answer and retried when refused (drivers/cflib/highlevel.py, which also
+gives the handover order: land, then notify-setpoint-stop). Takeover for `inject_fault(name, LAND)`
+(works on real hardware): the driver drops the mission's setpoints for that UAV from then on and
+lands it. `MOTORS` and `LINK` go to the run's fault injector (drivers/cflib/settings.py) and raise
+NotSupportedError without one. `close()` closes every link. cflib's close_link then queues a
+zero-thrust setpoint, but may close the link before it is sent: it is no way to stop motors. Land
+first; the supervisor's commander watchdog levels a Crazyflie that hears no setpoint for 0.5 s and
+stops its motors after 2 s (firmware supervisor.c).
 """
 
 from __future__ import annotations

@@ -1,8 +1,8 @@
 """Per-link senders: what hands a UAV's packets to cflib, so that a blocking link never holds up the tick.
 
-cflib's radio driver keeps ONE outgoing packet per link (`RadioDriver.out_queue = Queue(1)`) and its
-`send_packet` waits up to 2 s for that slot (cflib/crtp/radiodriver.py); the radio thread empties it
-once per USB exchange, and every link of a dongle shares that thread. So on a radio link any send
+cflib's radio driver (cflib.crtp.radiodriver, 0.1.34) keeps ONE outgoing packet per link
+(`RadioDriver.out_queue = Queue(1)`) and its `send_packet` waits up to 2 s for that slot; the radio
+thread empties it once per USB exchange, and every link of a dongle shares that thread. So on a radio link any send
 may wait: for the exchange of the other links of the dongle, or for 2 s when the Crazyflie stops
 acking. cflib's udp driver sends on its socket and never waits.
 
