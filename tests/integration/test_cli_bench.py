@@ -41,3 +41,20 @@ def test_gs_bench_fails_with_30_ms_extra_latency_naming_the_uav_and_threshold(tm
     p = bench(tmp_path, "mock.faults.latency_ms=30")
     assert p.returncode == 1
     assert "FAIL cf1:" in p.stdout and "bench.max_latency_ms" in p.stdout
+
+
+@pytest.mark.slow  # two CLI runs (~10 s); tests/unit/test_cflib_hardware.py checks the same message by default
+@pytest.mark.parametrize("link_process", ["true", "false"])
+def test_without_a_crazyradio_the_lab_bench_says_so_once_and_what_to_check(tmp_path, link_process):
+    from gs_drivers.cflib.radios import list_dongles
+
+    if list_dongles():
+        pytest.skip("a Crazyradio is plugged in here")
+    argv = [sys.executable, "-m", "groundstation.apps.cli", "bench", "--config", "config/lab-example.yaml"]
+    argv += ["--duration", "1", "--out", str(tmp_path), "--set", f"radio.link_process={link_process}"]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=90)
+    out = r.stdout + r.stderr
+    assert r.returncode != 0
+    assert out.count("no Crazyradio found") == 1, out
+    assert "udev" in out and "cf1, cf2, cf3, cf4" in out
+    assert "Traceback" not in out and "FAIL cf" not in out
