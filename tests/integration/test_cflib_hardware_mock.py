@@ -24,7 +24,7 @@ def _connected(onboard: str, n_uavs: int = 1):
     return cfg, mock, link, link.connect(CONNECT_TIMEOUT_S)
 
 
-@pytest.mark.parametrize(("onboard", "code"), [("pid", 1), ("mellinger", 2)])
+@pytest.mark.parametrize(("onboard", "code"), [("mellinger", 2)])  # the mock boots with 1 (PID): 2 is written
 def test_the_onboard_controller_is_written_at_connect_and_read_back(onboard, code):
     cfg, mock, link, errors = _connected(onboard)
     try:

@@ -280,6 +280,28 @@ def test_with_a_flow_deck_only_varz_is_judged_without_one_all_three():
     assert _observed_variances(u, False, var) == [100.0, 100.0, 4e-4]
 
 
+def test_the_preflight_estimator_check_waits_for_varz_not_the_velocity_variances():
+    # Right after kalman.resetEstimation the firmware sets P[Z][Z] = stdDevInitialPosition_z² = 1 m²
+    # and the velocity variances to 0.01² = 1e-4 (kalman_core.c kalmanCoreInit): the old check on
+    # varPX/PY/PZ passed at once. varZ falls below 1e-3 only once the ToF has been fused.
+    from groundstation.core.safety import preflight_checks
+
+    cfg = load_config(uavs=1)
+    link, u, _ = _link()
+    u.cf.platform = type("P", (), {"get_protocol_version": lambda s: 12})()
+    u.cf.param = type("Pa", (), {"get_value": lambda s, name, timeout=0.1: "1"})()  # deck.bcFlow2 = 1
+    u.state = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, time.monotonic())
+
+    def estimator_ok(var_xyz):
+        u.status = (4.1, 0, 1 << SB_CAN_FLY | 1 << SB_AUTO_ARMED, *var_xyz, time.monotonic())
+        info = link.preflight_info(["cf1"])["cf1"]
+        checks = {c.name: c.ok for c in preflight_checks(info, cfg, cfg.uav_type("cf1"))}
+        return [ok for name, ok in checks.items() if "estimator" in name]
+
+    assert estimator_ok((100.0, 100.0, 1.0)) == [False]  # just reset: z not yet observed
+    assert estimator_ok((100.0, 100.0, 2e-5)) == [True]  # ToF fused; x, y at the cap, as with any Flow deck
+
+
 # --- 1: the onboard controller -------------------------------------------------------------------
 
 
