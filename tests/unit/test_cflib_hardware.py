@@ -124,6 +124,21 @@ def test_a_blocking_radio_link_never_makes_the_tick_late_and_the_newest_setpoint
     assert len(sent_x) < 10 and u.sender.replaced == 10 - len(sent_x)
 
 
+def test_a_blocked_link_does_not_hold_up_the_next_one():
+    # The link process's sender hands one batch to every link in turn: with per-link senders a link
+    # whose cflib send waits (2 s on a radio whose Crazyflie stopped acking) delays only itself.
+    gate = threading.Event()
+    got = []
+    stuck, fine = LinkSender("cf1"), LinkSender("cf2")
+    stuck.setpoint(gate.wait)
+    t0 = time.perf_counter()
+    fine.setpoint(lambda: got.append(time.perf_counter() - t0))
+    fine.close()
+    gate.set()
+    stuck.close()
+    assert got and got[0] < 0.05  # 50 ms: one tick at 20 Hz
+
+
 def test_commands_keep_their_order_with_the_setpoints_around_them():
     gate = threading.Event()
     order = []
