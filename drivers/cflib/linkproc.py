@@ -16,7 +16,8 @@ blocking: drivers/cflib/shm.py):
   memory; `read` copies the rows and keeps its previous read for a block it could not take at once.
 * setpoints: `send` writes the batch into a free shared-memory slot and rings a doorbell, one byte
   on a non-blocking pipe; the child's sender thread wakes, takes the newest batch and hands it to
-  cflib. A child that falls behind skips to the newest batch (stale setpoints are worth nothing)
+  each link's sender (drivers/cflib/sender.py: on a radio link a thread of its own, so a link whose
+  cflib send waits never holds up the next one). A child that falls behind skips to the newest batch (stale setpoints are worth nothing)
   and a full doorbell pipe just means a wake-up is pending, so a stuck child can never block the tick.
 * commands (takeoff, land, stop, emergency stop, the `land` fault) go in order on a pipe, each
   tagged with the last batch sent before it; the child hands that batch to cflib first, so a
