@@ -39,7 +39,7 @@ PORT_SETPOINT_HL = 8
 HL_TAKEOFF_2, HL_LAND_2 = 7, 8  # cflib.crazyflie.high_level_commander COMMAND_*
 HL_NAMES = {HL_TAKEOFF_2: "takeoff", HL_LAND_2: "land"}
 EBUSY = 16
-HL_ATTEMPTS = 5  # a takeoff or land is sent at most this often
+HL_ATTEMPTS = 8  # a takeoff or land is sent at most this often: 2.4 s of retries covers an arming spin-up
 HL_RETRY_S = 0.3  # between attempts; also how long an answer may take before the command is resent
 
 
