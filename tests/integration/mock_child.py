@@ -16,6 +16,14 @@ from groundstation.config import load_config
 from gs_drivers.sim.crazyflie.mock import start_mock
 
 
+def _planner_lands(fleet, i: int) -> bool:
+    """UAV i's high-level planner is landing (the fleet model's mirror of the planner state)."""
+    LANDING = 3  # planner.h TRAJECTORY_STATE_LANDING
+    if hasattr(fleet, "hl_state"):
+        return int(fleet.hl_state[i]) == LANDING
+    return bool(fleet.hl_landing[i]) and int(fleet.source[i]) == 1  # Source.HIGH_LEVEL
+
+
 def main(n_uavs: int, max_s: float) -> None:
     cfg = load_config(uavs=n_uavs, overrides=["sim.seed=7"])
     mock = start_mock(cfg, base_port=0)
@@ -36,11 +44,14 @@ def main(n_uavs: int, max_s: float) -> None:
             with mock.server.lock:
                 last_sp = float(fleet.sp_time[i])
                 z = float(fleet.pos[i, 2])
+                planning_land = _planner_lands(fleet, i)
             sp = st["last_setpoint"]
             state = {
                 "leveled": st["leveled"],
                 "cutoff": st["locked"] and not st["motors_on"],
-                "land": isinstance(sp, crtp.HlCommand) and sp.cmd == crtp.HL_LAND_2,
+                # the land is followed at once by notify-setpoint-stop (the firmware's handover order):
+                # seen as the planner's landing state, or as the last packet
+                "land": planning_land or (isinstance(sp, crtp.HlCommand) and sp.cmd == crtp.HL_LAND_2),
                 "motors_off": not st["motors_on"],
             }
             for key, on in state.items():
