@@ -110,20 +110,20 @@ preflight:                   # checked before takeoff; a failing UAV is refused 
   enabled: true
   min_protocol_version: 4    # CRTP platform protocol (cflib needs >= 4; firmware 2024+ reports 6+)
   require_flow_deck: true    # deck.bcFlow2 must be 1
-  max_kalman_var_m2: 0.001   # estimator converged: kalman.varPX/PY/PZ below this
+  max_kalman_var_m2: 0.001   # estimator converged: position variance below this (kalman.varZ with a Flow deck, else varX/Y/Z)
   timeout_s: 5.0             # wait this long for the checks to pass
   force: []                  # UAVs flown despite failing checks, e.g. [cf3]
 
 bench:                       # gs bench: link and setpoint checks on the bench, motors off
   duration_s: 5.0            # measuring window [s] (--duration)
-  echo_rate_hz: 50.0         # echo requests per UAV [1/s]
-  setpoint_rate_hz: 20.0     # zero-thrust setpoints per UAV [1/s] (the flight loop's rate)
+  echo_rate_hz: 10.0         # echo requests per UAV [1/s] (radio budget: the bench probes a few UAVs per radio at a time)
+  setpoint_rate_hz: 10.0     # zero-thrust round-trip setpoints per UAV [1/s]
   answer_timeout_s: 0.5      # an echo unanswered this long is lost
   max_latency_ms: 10.0       # echo round trip, median (Crazyswarm2 warns above 10 ms)
   max_latency_p99_ms: 50.0   # echo round trip, p99: within one 20 Hz tick
   min_echo_ratio: 0.9        # echo answers / requests (Crazyswarm2: ack rate >= 0.9)
   min_log_rate_ratio: 0.9    # log packets received / expected (Crazyswarm2: receive rate >= 0.9)
-  max_roundtrip_ms: 25.0     # setpoint -> ctrltarget, median: echo limit + one 10 ms log period + 5 ms
+  max_roundtrip_ms: 35.0     # setpoint -> ctrltarget, median: echo limit + one 20 ms log period + 5 ms
   max_roundtrip_p99_ms: 50.0 # setpoint -> ctrltarget, p99: in force before the next 20 Hz tick
   min_setpoint_seen_ratio: 0.9  # setpoints read back / sent (as the receive rate)
   preflight: true            # also require the pre-flight checks (preflight: section)
