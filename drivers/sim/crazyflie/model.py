@@ -569,6 +569,25 @@ class CrazyflieFleet:
         self.quat = self._stab.quat  # (N, 4) x, y, z, w body -> world
         self.omega = self._stab.omega  # (N, 3) body rates [rad/s]
         self.pwm = self._stab.pwm  # (N, 4) motor ratios M1..M4
+        self._warm_up_firmware()
+
+    def _warm_up_firmware(self) -> None:
+        """Compile (or load from numba's cache) the kernels now, with this fleet's own arrays and no ticks:
+        a cold compile takes half a minute and must not fall on a flying UAV's first tick."""
+        import time
+
+        t0 = time.perf_counter()
+        a = self._stab
+        self._fill_setpoints(
+            a.sp, self.sp_pos, self.sp_vel, self.sp_acc, self.leveled, self.motors_on, self.source, self.sp_kind,
+            self.yaw_deg,
+        )  # fmt: skip
+        self._run_ticks(0, a.tick, a.ctrl_id, a.sp, a.pid_state, a.mel_state, a.ctl, a.st, a.gyro_lpf,
+                        self.pos, self.vel, self.acc, a.quat, a.omega, a.motor_f, a.pwm, a.enabled,
+                        self.battery_v, a.vbat_filt, self._phys, a.impact)  # fmt: skip
+        took_s = time.perf_counter() - t0
+        if took_s > 2.0:
+            log.info("compiled the simulated Crazyflie's stabilizer in %.0f s (cached for the next runs)", took_s)
 
     def _firmware_setpoints(self, t: float) -> None:
         """setpoint_t rows for every UAV at time t, as the firmware's commander would hold them."""
