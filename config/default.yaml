@@ -141,8 +141,11 @@ metrics:                     # what "converged" means in summary.json
   hold_s: 2.0                # ... continuously for this long
 
 sim:
-  model: crazyflie           # crazyflie (firmware-like PID, Flow-deck estimate) | ideal (the paper's double integrator)
+  model: crazyflie           # crazyflie (the firmware's stabilizer, planner, supervisor: docs/firmware-model.md) | ideal (the paper's double integrator)
   seed: 1
+  # The next eight keys are the `ideal` model's and the old approximate cascade's; the `crazyflie` model
+  # flies the firmware's own controllers (1 kHz ticks) and ignores them (pos_gain_xy_1_s: the ideal
+  # model's position follower for `setpoint: position`).
   substep_s: 0.01            # physics step
   world_frame_reset: true    # estimator reset with kalman.initialX/Y/Z = the configured start (world frame)
   est_noise_pos_m: 0.003     # Flow-deck estimate noise (1 sigma per sample)

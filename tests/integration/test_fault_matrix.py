@@ -287,7 +287,9 @@ def test_a_link_refused_mid_track_is_detected_as_a_lost_link(tmp_path, matrix, r
 
 
 def test_a_uav_that_never_answers_fails_at_the_connect_timeout_and_the_others_fly(tmp_path, matrix, request):
-    r = fly(tmp_path, "--set", "mock.uavs={cf3: {faults: {silent: true}}}", duration=4.0)
+    # a 10 s connect timeout (the default 30 s is sized for a cold cache on one radio) keeps the row short
+    r = fly(tmp_path, "--set", "mock.uavs={cf3: {faults: {silent: true}}}", "--set", "mission.connect_timeout_s=10",
+            duration=4.0)  # fmt: skip
     _, ev = r.first("connect_failed", "cf3")
     others = {n: m for n, m in r.s["final_modes"].items() if n != "cf3"}
     ok = all(m == "landed" for m in others.values())
@@ -296,7 +298,7 @@ def test_a_uav_that_never_answers_fails_at_the_connect_timeout_and_the_others_fl
         request,
         "one UAV never connects",
         "`mock.uavs.cf3.faults.silent` from the start",
-        "`mission.connect_timeout_s` (10 s)",
+        "`mission.connect_timeout_s` (10 s here; 30 s by default)",
         "cf3 failed, never took off; cf1, cf2 flew; exit 0"
         if ok
         else f"cf1, cf2 also failed to connect ({r.s['connect_errors'].get('cf1')}); nothing flew; exit {r.code}",

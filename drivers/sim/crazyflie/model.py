@@ -18,7 +18,7 @@ truth (the Kalman estimator is not simulated); only the gyro passes the sensor l
 (exact for a held acceleration), perfect state; high-level plans are followed exactly.
 
 Commander rules kept from the firmware (its commander, high-level commander and supervisor):
-each UAV has the firmware's high-level commander (firmware/hl_commander.py: planner, replies,
+each UAV has the firmware's high-level commander (`firmware.hl_commander`: planner, replies,
 refusals), ticked at 100 Hz of uptime and set at high-level priority. A streamed setpoint takes the
 higher CRTP priority and stops the plan; `notify_setpoint_stop` tells the commander the state and
 relaxes the priority, so its next tick outputs its plan if a high-level command came first, else
@@ -120,7 +120,7 @@ class CrazyflieFleet:
         self.sp_acc = np.zeros((n, 3))
         self.sp_time = np.full(n, -np.inf)
         self.leveled = np.zeros(n, bool)
-        # High-level commander (firmware/hl_commander.py), one per UAV, in the model's frame, on the
+        # High-level commander (`firmware.hl_commander`), one per UAV, in the model's frame, on the
         # firmware's uptime (t - boot_s). The commander's priority decides which setpoint the stabilizer
         # gets; hl_sp_* hold the high-level commander's last accepted setpoint (held between its ticks).
         self.boot_s = float(t0_s)

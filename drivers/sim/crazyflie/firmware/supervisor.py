@@ -1,8 +1,8 @@
 """The Crazyflie supervisor: its state machine, arming, the is-flying/tumble checks, supervisor.info.
 
 Re-implemented from the firmware's supervisor.c and supervisor_state_machine.c (2026.08 and 2025.12)
-and docs/functional-areas/supervisor. Vectorised over N UAVs: one array per field of the firmware's
-SupervisorMem_t. `update(t_s, ...)` is supervisorUpdate, which the stabilizer runs at 25 Hz
+and its supervisor documentation (functional-areas/supervisor). Vectorised over N UAVs: one array
+per field of the firmware's SupervisorMem_t. `update(t_s, ...)` is supervisorUpdate, which the stabilizer runs at 25 Hz
 (RATE_SUPERVISOR): it gathers the condition bits, takes the first matching transition of the
 current state's list (triggers met and blockers not met, in the firmware's order), runs the
 post-transition actions (arming/landing times, disarm outside the flight states, auto-arm) and

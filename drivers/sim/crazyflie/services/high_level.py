@@ -1,6 +1,6 @@
 """The high-level commander port (8): every packet goes to the UAV's re-implemented high-level commander.
 
-`firmware/hl_commander.py` runs the command as crtp_commander_high_level.c does and the firmware's
+`firmware.hl_commander` runs the command as crtp_commander_high_level.c does and the firmware's
 4-byte reply goes back: the packet's first three bytes and the errno (0 done or not for this group,
 1 refused by the planner, 8 ENOEXEC, 16 EBUSY while the supervisor forbids flying). The commander
 flies in the model's true frame; packets carry the estimator frame, so absolute heights and goals are
