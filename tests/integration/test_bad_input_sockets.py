@@ -88,6 +88,8 @@ def test_after_a_flood_of_garbage_the_simulated_crazyflie_counts_it_and_still_se
     cf = open_raw_cf(mock.uris["cf1"])
     try:
         assert float(cf.param.get_value("kalman.resetEstimation")) == 0.0
+        # Wrong-size packets trip the firmware's asserts: the UAV rebooted, its read-only params back at boot.
+        assert float(cf.param.get_value("deck.bcFlow2")) == 1.0
     finally:
         cf.close_link()
 

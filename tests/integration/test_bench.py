@@ -139,7 +139,11 @@ def test_a_missing_flow_deck_fails_the_bench_on_the_flow_deck_check(tmp_path):
     code, report, text = _bench(tmp_path, ["mock.uavs={cf1: {faults: {flow_deck_missing: true}}}"])
     assert code == 1
     assert report["uavs"]["cf2"]["passed"]
-    assert [m["threshold"] for m in report["uavs"]["cf1"]["misses"]] == ["preflight.Flow deck"]
+    # Without a Flow deck nothing observes the position: its variances (varX/Y/Z) never converge either.
+    assert [m["threshold"] for m in report["uavs"]["cf1"]["misses"]] == [
+        "preflight.Flow deck",
+        "preflight.estimator converged",
+    ]
     assert "cf1: pre-flight check 'Flow deck' failed" in text
 
 

@@ -285,15 +285,15 @@ def test_a_program_that_only_listens_keeps_getting_log_data_and_a_silent_link_st
     # host; cflib's udp driver does not poll, and the mock polls in its place (timers.py). Before,
     # the blocks were reset 1 s after the last packet from the host. 2.5 s is over twice that.
     _, mock = make_mock(1)
-    rx0 = mock.stats("cf1")["rx"]
     _, got = _quiet_log_client(raw_cfs, mock)
     t0 = got[-1]
+    rx0 = mock.stats("cf1")["rx"]  # after the connect (about 1,400 packets with the firmware's tables)
     time.sleep(listen_s)
     recent = [t for t in got if t > t0]
     assert mock.stats("cf1")["log_blocks_running"] == 1
     assert len(recent) >= 0.8 * listen_s * 10  # 10 Hz, less 20 % for a slow machine
     assert recent[-1] > time.monotonic() - 0.5
-    assert mock.stats("cf1")["rx"] - rx0 < 200  # the host really is quiet (only the connect's packets)
+    assert mock.stats("cf1")["rx"] - rx0 < 20  # the host really is quiet while it listens
     mock.set_fault("cf1", "silent", True)  # the radio link breaks: the firmware hears nothing
     t_silent = time.monotonic()
     assert wait_until(lambda: mock.stats("cf1")["log_blocks_running"] == 0, 3.0)

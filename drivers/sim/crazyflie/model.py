@@ -135,6 +135,7 @@ class CrazyflieFleet:
         self.hl_sp_yaw_deg = np.zeros(n)
         # Faults owned by the UAV itself.
         self.fault_landing = np.zeros(n, bool)
+        self.flyaway_t0 = np.full(n, np.nan)  # fault: since when the UAV flies off on its own (nan: never)
         # Estimator.
         self.est_origin = np.zeros((n, 3))  # estimate = true - origin (+ drift)
         self.drift = np.zeros((n, 3))
@@ -388,6 +389,9 @@ class CrazyflieFleet:
         self.sp_pos[i] = self.pos[i]
         self.sp_time[i] = np.inf  # no watchdog: the fault keeps commanding it
         self.commander.stamp_t[i] = np.inf
+        if not self.ideal:  # the firmware's controllers: an absolute setpoint moving at vel_m_s (Mellinger
+            self.sp_kind[i] = _FULL  # ignores velocity-mode setpoints), from where the UAV is now
+            self.flyaway_t0[i] = t
 
     def drain_battery(self, i: int, volts: float) -> None:
         self.extra_drain_v[i] += volts
@@ -474,6 +478,9 @@ class CrazyflieFleet:
         level = low & self._sup_level
         self.leveled = level
         vel_mode = low & (self.sp_kind == _VEL)
+        away = ~np.isnan(self.flyaway_t0)
+        if np.count_nonzero(away):
+            sp_p[away] = self.sp_pos[away] + self.sp_vel[away] * (t - self.flyaway_t0[away])[:, None]
         self._hl_ticks(t)
         hl = (self.source == _HL).nonzero()[0]
         if len(hl):

@@ -192,15 +192,24 @@ class CrtpServer:
                 "mock %s: the firmware asserts on port %d ch %d (%s): motors stop, it reboots", u.name, port, ch, exc
             )
             self._reboot(u, now)
-        except (struct.error, IndexError, ValueError, KeyError) as exc:  # a malformed packet never stops the server
+        except (
+            struct.error,
+            IndexError,
+            ValueError,
+            KeyError,
+            TypeError,
+        ) as exc:  # a malformed packet never stops the server
             u.rejected += 1
             log.debug("mock %s: malformed packet port %d ch %d (%s): %s", u.name, port, ch, exc, bytes(data[:32]).hex())
 
     def _reboot(self, u: UavState, now: float) -> None:
-        """The UAV's firmware restarts: motors off, log blocks and parameters back to boot."""
+        """The UAV's firmware restarts: motors off, log blocks cleared, parameters at their boot values
+        with the persistent ones stored read back (the firmware's paramInit loads them from storage)."""
         self.fleet.reboot(u.index, now)
         u.blocks.clear()
-        u.params = [p.default for p in PARAMS]
+        u.params = [p.boot_value for p in PARAMS]
+        for idx, value in u.stored.items():
+            u.params[idx] = value
 
     def _on_closed(self, ep: Endpoint) -> None:
         self.uavs[ep.index].blocks.clear()  # a closed port: the host is gone, and its log blocks with it
