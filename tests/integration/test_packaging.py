@@ -97,6 +97,7 @@ def _install_and_run_sim(tmp_path: Path, share_deps: bool) -> None:
     assert (run / "out" / "log.mcap").stat().st_size > 0
 
 
+@pytest.mark.slow  # ~50 s (builds and installs the wheel); the default run checks package-data in tests/unit
 def test_the_wheel_installed_into_a_fresh_venv_runs_gs_sim_from_another_folder(tmp_path):
     _install_and_run_sim(tmp_path, share_deps=True)
 
