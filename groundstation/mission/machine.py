@@ -290,8 +290,10 @@ class Mission:
         if response == "land_all":
             self._start_landing(t_s, "collision risk")
         else:
-            for k in np.flatnonzero(self.uavs.mask(_In.TRACKING)):
+            tracking = self.uavs.mask(_In.TRACKING)
+            for k in np.flatnonzero(tracking):
                 self._hold(k, snap, t_s, "collision risk")
+            self.tracker.separate(i, j, snap.pos_m, self.cfg.safety.min_separation_m, tracking)
 
     def _fail(self, i: int, t_s: float, why: str, land: bool = True) -> None:
         name = self.names[i]

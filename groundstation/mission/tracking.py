@@ -64,6 +64,21 @@ class Tracker:
         self.hold_pos[i] = finite(snap.pos_m[i])
         self.operator_hold[i] = True
 
+    def separate(self, i: int, j: int, pos_m: np.ndarray, distance_m: float, movable: np.ndarray) -> None:
+        """Move the hold points of a pair found too close apart, in x-y along their line, to `distance_m`:
+        holding them where they are would keep them too close (the reference they trailed was not).
+        Only `movable` UAVs (those held for it) move; one alone takes the whole step."""
+        p, q = finite(pos_m[i]), finite(pos_m[j])
+        d = q[:2] - p[:2]
+        r = float(np.hypot(*d))
+        if r >= distance_m or not (movable[i] or movable[j]):
+            return
+        u = d / r if r > 1e-6 else np.array([1.0, 0.0])
+        gap = distance_m - r
+        share_i = 0.5 if (movable[i] and movable[j]) else (1.0 if movable[i] else 0.0)
+        self.hold_pos[i, :2] = p[:2] - u * gap * share_i
+        self.hold_pos[j, :2] = q[:2] + u * gap * (1.0 - share_i)
+
     def release(self, i: int, snap: SwarmSnapshot) -> None:
         """UAV i tracks again, its reference restarting from where it is."""
         self.operator_hold[i] = False

@@ -289,3 +289,23 @@ def test_the_obstacles_are_the_failed_or_landing_uavs_still_up_and_heard_and_the
     assert all(np.array_equal(a, b) for a, b in zip((pos, age, out), before))
     assert failed_obstacles(pos, np.full(3, 1e3), out, CFG) is None  # unheard for long: gone
     assert mission_pkg.failed_obstacles is failed_obstacles
+
+
+def test_a_collision_hold_moves_the_close_pair_apart_to_the_minimum_separation():
+    """Held where they were found, two UAVs closer than the collision distance would stay that close."""
+    from groundstation.mission.tracking import Tracker
+
+    cfg = load_config(uavs=3)
+    tr = Tracker(cfg, ("cf1", "cf2", "cf3"), lambda *a: None)
+    pos = np.array([[0.0, 0.0, 0.5], [0.1, 0.0, 0.45], [2.0, 0.0, 0.5]])
+    tr.hold_pos = pos.copy()
+    tr.separate(0, 1, pos, 0.3, np.array([True, True, True]))
+    np.testing.assert_allclose(tr.hold_pos[0], [-0.1, 0.0, 0.5])  # each takes half, x-y only
+    np.testing.assert_allclose(tr.hold_pos[1], [0.2, 0.0, 0.45])
+    tr.hold_pos = pos.copy()
+    tr.separate(0, 1, pos, 0.3, np.array([False, True, True]))  # cf1 is not held (landing): cf2 takes it all
+    np.testing.assert_allclose(tr.hold_pos[0], pos[0])
+    np.testing.assert_allclose(tr.hold_pos[1], [0.3, 0.0, 0.45])
+    tr.hold_pos = pos.copy()
+    tr.separate(0, 2, pos, 0.3, np.array([True, True, True]))  # far enough: nothing moves
+    np.testing.assert_allclose(tr.hold_pos, pos)
