@@ -54,7 +54,10 @@ controller:
   # Limits: applied per UAV to the commanded acceleration (norm clamp) and to the velocity the
   # setpoint asks for (norm clamp). They are the one place where the paper's guarantee can weaken:
   # a clamped repulsion is weaker than the proof assumes. 0 disables a limit.
-  max_speed_m_s: 0.8         # below the firmware's 1 m/s PID cap, so the CF can follow
+  # 0.5 m/s (2.3x the Turtlebot's top speed): at 0.8 m/s, pairs closing at up to 1.6 m/s while the
+  # formation assembles came 7-9 cm closer than their references (the Crazyflie's tracking lag), and 13 of
+  # 1,000 campaign runs had a collision on the firmware-faithful model; at 0.5, none (docs/campaign.md).
+  max_speed_m_s: 0.5
   max_accel_m_s2: 2.0        # about 11 deg of tilt
   feedback: reference        # reference | measured (see README: "Closing the loop")
   setpoint: full_state       # full_state (pos+vel+acc feedforward) | position

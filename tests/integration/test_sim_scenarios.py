@@ -175,12 +175,15 @@ def test_a_silent_uav_still_hovering_is_avoided_until_its_watchdog_cuts_it():
     once and re-formed through the spot where its firmware kept it hovering for 2 s: 0.03 m apart."""
     from groundstation.apps import campaign
 
-    cfg = campaign.monte_carlo_run_config("1:528", None, {"scenario": None, "file": None, "overrides": []})
+    # At the speed limit of the time (0.8 m/s; the default is now 0.5, under which the paper's rule alone
+    # happens to miss here too).
+    then = ["controller.max_speed_m_s=0.8"]
+    cfg = campaign.monte_carlo_run_config("1:528", None, {"scenario": None, "file": None, "overrides": then})
     result, trace = run_sim(cfg)
     s = summarize(trace.arrays(), cfg)
     assert s["collisions"] == [] and s["min_separation_m"]["distance_m"] > 0.15
     cfg_paper = campaign.monte_carlo_run_config(
-        "1:528", None, {"scenario": None, "file": None, "overrides": ["safety.avoid_failed_uavs=false"]}
+        "1:528", None, {"scenario": None, "file": None, "overrides": [*then, "safety.avoid_failed_uavs=false"]}
     )
     result, trace = run_sim(cfg_paper)
     assert summarize(trace.arrays(), cfg_paper)["collisions"]  # the paper's rule alone collides here
