@@ -398,6 +398,7 @@ def test_a_uav_whose_link_goes_silent_during_landing_is_failed_and_still_comes_d
     )
 
 
+@SLOW_ROW  # by default: test_safety.py::test_a_battery_critical_mid_track_lands_that_uav_after_the_debounce
 def test_a_critical_battery_lands_that_uav_after_the_debounce(tmp_path, matrix, request):
     r = fly(
         tmp_path,
@@ -529,6 +530,7 @@ def test_a_short_odometry_stall_holds_the_formation_then_it_tracks_again(tmp_pat
     )
 
 
+@SLOW_ROW  # by default: test_fly_mock.py::test_stale_odometry_in_gs_fly_holds_the_formation_then_lands_it
 def test_losing_the_odometry_connection_holds_then_lands_every_uav(tmp_path, matrix, request):
     r = fly(tmp_path, *target_events_arg((2.0, "disconnect", 10.0)), duration=8.0)
     t_stale, stale = r.first("target_stale")

@@ -34,6 +34,7 @@ def test_gs_fly_with_four_uavs_detects_the_failure_and_the_survivors_reform(tmp_
     assert (tmp_path / "figures" / "xy_tracks.png").exists()
 
 
+@pytest.mark.slow  # the same detections are rows of the fault matrix (tests/integration/test_fault_matrix.py)
 @pytest.mark.parametrize("mode,max_detect_s", [("link", 0.6), ("motors", 0.5)])
 def test_gs_fly_detects_a_silent_link_and_a_motor_failure_by_itself(tmp_path, mode, max_detect_s):
     code, s = fly(tmp_path, "--uavs", "3", "--fail-at", "3", "--fail-mode", mode, "--duration", "6")
