@@ -1,5 +1,5 @@
 """The long runs behind the README's headline claims, marked `slow` (`pytest -m slow`; the default
-run deselects them): the full 1,000-run Monte Carlo campaign's verdict (804 s on 2 processes when
+run deselects them): the full 1,000-run Monte Carlo campaign's verdict (1,058 s on 2 processes on the faithful model, 804 s before, when
 the README measured it), and a 10-minute `gs fly` on the mock (10 min 20 s)."""
 
 import csv
