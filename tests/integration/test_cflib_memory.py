@@ -10,33 +10,24 @@ absolute + 1e-5 relative, because the trajectory's t_begin is a float32 uptime o
 
 from __future__ import annotations
 
-import json
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from gs_drivers.sim.crazyflie.firmware.planner import PlanState
 from gs_drivers.sim.crazyflie.mock import start_mock
+from tests.golden import load_golden
 from tests.integration._mock_helpers import mock_config, open_raw_cf, wait_until
 
 pytestmark = pytest.mark.integration
 
 F = np.float32
-_HERE = Path(__file__).resolve()
-_REF = next(
-    (p / "shared" / "reference" / "firmware" for p in _HERE.parents[2:5] if (p / "shared" / "reference").is_dir()),
-    _HERE.parents[3] / "shared" / "reference" / "firmware",
-)
 
 
 def _figure8():
-    path = _REF / "planner.json"
-    if not path.exists():
-        pytest.skip("golden planner.json absent")
-    return next(c for c in json.loads(path.read_text())["cases"] if c["name"] == "figure8_relative")
+    return next(c for c in load_golden("planner.json")["cases"] if c["name"] == "figure8_relative")
 
 
 def test_cflib_uploads_defines_and_flies_the_figure8_and_sees_a_flow_deck_v2():

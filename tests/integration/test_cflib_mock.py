@@ -22,6 +22,7 @@ from gs_drivers.cflib.factory import open_cflib_swarm
 from gs_drivers.sim.crazyflie import crtp
 from gs_drivers.sim.crazyflie.mock import start_mock
 from gs_drivers.sim.crazyflie.toc import LOG_TOC_CRC, PARAM_TOC_CRC
+from tests.golden import golden_path
 from tests.integration._mock_helpers import CONNECT_TIMEOUT_S, mock_config, mock_shared, open_raw_cf, wait_until
 
 pytestmark = pytest.mark.integration
@@ -175,7 +176,7 @@ def test_param_writes_are_echoed_and_reset_estimation_uses_the_initial_position(
 
 # Firmware golden data (see its README), in the shared folder beside the checkout; absent in a
 # user's clone, where the test that needs it skips.
-QUATCOMPRESS = Path(__file__).resolve().parents[3] / "shared" / "reference" / "firmware" / "quatcompress.json"
+QUATCOMPRESS = golden_path("quatcompress.json") or Path("/absent/quatcompress.json")
 
 
 def _quatcompress_bound(data: dict) -> float:

@@ -14,13 +14,10 @@ import pytest
 
 from gs_drivers.sim.crazyflie.firmware import layout as L
 from gs_drivers.sim.crazyflie.firmware import mellinger as mel
+from tests.golden import golden_path, load_golden
 
 # The golden data lives in the shared folder beside the checkout (or beside the worktrees' folder).
-_FIRMWARE_REF = next(
-    (d for p in Path(__file__).resolve().parents[2:5] if (d := p / "shared" / "reference" / "firmware").is_dir()),
-    Path("absent"),
-)
-GOLDEN = _FIRMWARE_REF / "controller-mellinger.json"
+GOLDEN = golden_path("controller-mellinger.json") or Path("/absent") / "controller-mellinger.json"
 RTOL, ATOL = 1e-5, 1e-6
 INT16_COLUMNS = ("roll", "pitch", "yaw", "cmd_roll", "cmd_pitch", "cmd_yaw")
 # output column -> (row, column) where our controller keeps it
@@ -213,11 +210,8 @@ def test_yaw_rate_mode_aims_at_the_current_yaw_plus_one_step():
 def test_the_ctrlmel_tables_name_every_firmware_parameter_and_log_with_its_default():
     """toc-param.json / toc-log.json (the firmware's tables): the same ctrlMel names, and every
     parameter's default bit for bit (float32) in a freshly reset controller."""
-    toc_param, toc_log = _FIRMWARE_REF / "toc-param.json", _FIRMWARE_REF / "toc-log.json"
-    if not (toc_param.is_file() and toc_log.is_file()):
-        pytest.skip(f"firmware tables in {_FIRMWARE_REF} are absent")
-    params = {v["name"]: v for v in json.loads(toc_param.read_text())["variables"] if v["group"] == "ctrlMel"}
-    logs = {v["name"] for v in json.loads(toc_log.read_text())["variables"] if v["group"] == "ctrlMel"}
+    params = {v["name"]: v for v in load_golden("toc-param.json")["variables"] if v["group"] == "ctrlMel"}
+    logs = {v["name"] for v in load_golden("toc-log.json")["variables"] if v["group"] == "ctrlMel"}
     assert set(params) == set(mel.CTRLMEL_PARAMS) and logs == set(mel.CTRLMEL_LOGS)
     state = np.zeros(mel.MEL_STATE_WIDTH, np.float32)
     mel.mellinger_reset(state)

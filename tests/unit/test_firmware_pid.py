@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import functools
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,17 +27,9 @@ from gs_drivers.sim.crazyflie.firmware.pid import (
     pid_reset,
     pid_update,
 )
+from tests.golden import GOLDEN_DIR
 
-
-def _golden_dir() -> Path | None:
-    for p in Path(__file__).resolve().parents:
-        d = p / "shared" / "reference" / "firmware"
-        if d.is_dir():
-            return d
-    return None
-
-
-GOLDEN = _golden_dir()
+GOLDEN = GOLDEN_DIR
 MODES = ("x", "y", "z", "roll", "pitch", "yaw", "quat")
 INT16_COLS = {"roll", "pitch", "yaw"}
 

@@ -6,22 +6,16 @@ Tolerance: motor values are integers (int32 / uint16) computed through float32; 
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from gs_drivers.sim.crazyflie.firmware import layout as L
 from gs_drivers.sim.crazyflie.firmware import power
+from tests.golden import load_golden
 
 
 def _golden() -> dict:
-    for p in Path(__file__).resolve().parents:
-        f = p / "shared" / "reference" / "firmware" / "power-distribution.json"
-        if f.is_file():
-            return json.loads(f.read_text())
-    pytest.skip("golden data power-distribution.json absent")
+    return load_golden("power-distribution.json")
 
 
 def _ctl(c: dict) -> np.ndarray:

@@ -17,12 +17,9 @@ import pytest
 
 from gs_drivers.sim.crazyflie import crtp
 from gs_drivers.sim.crazyflie.firmware import quatcompress as qc
+from tests.golden import golden_path
 
-_FIRMWARE_REF = next(
-    (d for p in Path(__file__).resolve().parents[2:5] if (d := p / "shared" / "reference" / "firmware").is_dir()),
-    Path("absent"),
-)
-GOLDEN = _FIRMWARE_REF / "quatcompress.json"
+GOLDEN = golden_path("quatcompress.json") or Path("/absent") / "quatcompress.json"
 
 
 def _records() -> list[dict]:

@@ -8,9 +8,7 @@ trajectory memory, compared with the golden planner.json at the tolerance of tes
 
 from __future__ import annotations
 
-import json
 import struct
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,13 +16,9 @@ import pytest
 from gs_drivers.sim.crazyflie.firmware import layout as L
 from gs_drivers.sim.crazyflie.firmware.hl_commander import EBUSY, ENOEXEC, HlCommander, HlOutput
 from gs_drivers.sim.crazyflie.firmware.planner import PlanState
+from tests.golden import load_golden
 
 F = np.float32
-_HERE = Path(__file__).resolve()
-_REF = next(
-    (p / "shared" / "reference" / "firmware" for p in _HERE.parents[2:5] if (p / "shared" / "reference").is_dir()),
-    _HERE.parents[3] / "shared" / "reference" / "firmware",
-)
 
 
 def takeoff2(height, duration, group=0, yaw=0.0, use_current=True):
@@ -120,10 +114,7 @@ def test_takeoff_with_velocity_takes_its_time_from_hlcommander_vtoff_when_the_ve
 
 
 def test_the_figure8_uploaded_to_trajectory_memory_flies_as_the_golden_planner():
-    path = _REF / "planner.json"
-    if not path.exists():
-        pytest.skip("golden planner.json absent")
-    case = next(c for c in json.loads(path.read_text())["cases"] if c["name"] == "figure8_relative")
+    case = next(c for c in load_golden("planner.json")["cases"] if c["name"] == "figure8_relative")
     pieces = np.array(case["trajectory_pieces"]["pieces"], "<f4")
     blob = np.concatenate([pieces[:, 1:], pieces[:, :1]], axis=1).tobytes()  # struct poly4d: p[4][8], duration
     hl = HlCommander()

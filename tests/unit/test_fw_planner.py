@@ -10,27 +10,17 @@ the figure-8's omega); invalid rows must have a NaN position (the firmware leave
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from gs_drivers.sim.crazyflie.firmware import planner as P
+from tests.golden import load_golden
 
 F = np.float32
-_HERE = Path(__file__).resolve()
-_REF = next(
-    (p / "shared" / "reference" / "firmware" for p in _HERE.parents[2:5] if (p / "shared" / "reference").is_dir()),
-    _HERE.parents[3] / "shared" / "reference" / "firmware",
-)
 
 
 def _cases():
-    path = _REF / "planner.json"
-    if not path.exists():
-        pytest.skip("golden planner.json absent")
-    return json.loads(path.read_text())["cases"]
+    return load_golden("planner.json")["cases"]
 
 
 def _issue(pl: P.Planner, case: dict, cmd: dict, t) -> int | None:

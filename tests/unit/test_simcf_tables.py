@@ -22,17 +22,10 @@ from gs_drivers.sim.crazyflie.services.param import PARAM_NOT_FOUND
 from gs_drivers.sim.crazyflie.state import UavState
 from gs_drivers.sim.crazyflie.toc import LOG_INDEX, LOG_VARS, PARAM_INDEX, PARAMS
 from gs_drivers.sim.crazyflie.transport import Endpoint
+from tests.golden import GOLDEN_DIR, load_golden
 
 ROOT = Path(__file__).resolve().parents[2]
-# ../shared next to the checkout: /work/main -> /work/shared, a worktree /work/wt/x -> /work/shared.
-REF = next((p / "shared" / "reference" / "firmware" for p in ROOT.parents if (p / "shared").is_dir()), Path("/none"))
-
-
-def _golden(name):
-    path = REF / name
-    if not path.is_file():
-        pytest.skip(f"golden data {path} absent")
-    return json.loads(path.read_text())
+_golden = load_golden
 
 
 def test_the_log_table_is_the_firmwares_default_cf2_build_by_name_and_type():
@@ -74,7 +67,7 @@ def test_the_import_tool_reproduces_the_shipped_data_file():
         import import_firmware_tables as tool
     finally:
         sys.path.remove(str(ROOT / "tools"))
-    assert tool.dump(tool.build(REF)) == toc.TABLES_FILE.read_text()
+    assert tool.dump(tool.build(GOLDEN_DIR)) == toc.TABLES_FILE.read_text()
 
 
 def _crc32_bitwise(data: bytes) -> int:
