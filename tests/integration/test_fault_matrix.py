@@ -247,6 +247,7 @@ def test_a_link_that_goes_silent_mid_track_is_detected_within_half_a_second_and_
     )
 
 
+@SLOW_ROW  # by default: test_cflib_mock.py and test_swarmlink_contract.py refuse a UAV at connect
 def test_a_link_refused_at_connect_fails_that_uav_before_takeoff_and_the_others_fly(tmp_path, matrix, request):
     r = fly(tmp_path, "--set", "mock.uavs={cf3: {faults: {refuse: true}}}", duration=4.0)
     assert "cf3" in r.s["connect_errors"]

@@ -101,6 +101,7 @@ def test_operator_commands_on_the_console_hold_one_uav_and_land_all(tmp_path):
     assert all(m == "landed" for m in s["final_modes"].values())
 
 
+@pytest.mark.slow  # by default: test_fault_matrix.py's SIGKILL row also reads the log to its last flush
 def test_a_sigkilled_gs_fly_leaves_a_log_that_reads_up_to_its_last_flush(tmp_path):
     proc = start_fly(tmp_path)
     try:
