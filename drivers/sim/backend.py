@@ -178,7 +178,7 @@ class SimSwarmLink:
 
     def preflight_info(self, names) -> dict[str, dict]:
         f = self.world.fleet
-        var = f.kalman_var_m2()
+        var = f.kalman_pos_var_m2()  # as the cflib link judges them: varZ alone with a Flow deck
         out = {}
         for n in names:
             k = self._k[n]
@@ -191,7 +191,7 @@ class SimSwarmLink:
                 "protocol_version": 12,
                 "flow_deck": bool(self.flow_deck[k]),
                 "battery_v": float(f.battery_v[i]),
-                "kalman_var_m2": var[i].tolist(),
+                "kalman_var_m2": var[i][2:].tolist() if self.flow_deck[k] else var[i].tolist(),
                 "can_fly": bool(not f.locked[i] and not f.motor_failed[i] and f.battery_v[i] > f.cfg.battery_empty_v),
             }
         return out

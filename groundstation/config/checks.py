@@ -131,24 +131,19 @@ def _check_starts(cfg: Config, source) -> None:
                 )
 
 
+def _must_exceed(source, key: str, value: float, other_key: str, other: float) -> None:
+    if value <= other:
+        raise bad_value(source, key, value, f"must exceed {other_key} ({other})")
+
+
 def _check_timing(cfg: Config, source) -> None:
-    if cfg.sim.watchdog_cutoff_s <= cfg.sim.watchdog_level_s:
-        raise bad_value(
-            source,
-            "sim.watchdog_cutoff_s",
-            cfg.sim.watchdog_cutoff_s,
-            f"must exceed sim.watchdog_level_s ({cfg.sim.watchdog_level_s})",
-        )
+    _must_exceed(
+        source, "sim.watchdog_cutoff_s", cfg.sim.watchdog_cutoff_s, "sim.watchdog_level_s", cfg.sim.watchdog_level_s
+    )
     from groundstation.core.profiles import resolve_profile  # local: profiles imports config's error only
 
     resolve_profile(cfg.target, source)
-    if cfg.target.stale_land_s <= cfg.target.stale_hold_s:
-        raise bad_value(
-            source,
-            "target.stale_land_s",
-            cfg.target.stale_land_s,
-            f"must exceed target.stale_hold_s ({cfg.target.stale_hold_s})",
-        )
+    _must_exceed(source, "target.stale_land_s", cfg.target.stale_land_s, "target.stale_hold_s", cfg.target.stale_hold_s)
 
 
 def _check_mock(m: MockConfig, cfg: Config, source) -> None:

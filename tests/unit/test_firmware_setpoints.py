@@ -9,7 +9,6 @@ import pytest
 from groundstation.config import load_config
 from gs_drivers.sim.crazyflie.firmware import layout as L
 from gs_drivers.sim.crazyflie.firmware.setpoints import SRC_HL, SRC_LOW, SRC_NONE, fill_setpoints
-from gs_drivers.sim.crazyflie.firmware.stabilizer import HAVE_MELLINGER
 from gs_drivers.sim.crazyflie.model import CrazyflieFleet
 
 
@@ -61,6 +60,5 @@ def test_the_pid_ignores_the_full_state_velocity_as_the_firmware_does():
     np.testing.assert_array_equal(_fly_full_state("pid", 0.0), _fly_full_state("pid", 0.5))
 
 
-@pytest.mark.skipif(not HAVE_MELLINGER, reason="firmware/mellinger.py absent")
 def test_mellinger_uses_the_full_state_velocity():
     assert np.abs(_fly_full_state("mellinger", 0.0) - _fly_full_state("mellinger", 0.5)).max() > 1e-3

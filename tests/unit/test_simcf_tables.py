@@ -196,6 +196,12 @@ def test_the_variables_bitcraze_tools_read_are_there_and_the_model_drives_them()
     assert not set(cols) - set(LOG_INDEX)
     for name in ("kalman.stateX", "kalman.stateY", "kalman.stateZ"):
         assert values[0, LOG_INDEX[name]] == values[0, LOG_INDEX["stateEstimate." + name[-1].lower()]]
+    # varX/Y/Z are the position variances (x, y never observed: at the cap), varPX/PY/PZ the velocity ones.
+    pos_var, vel_var = f.kalman_pos_var_m2(), f.kalman_vel_var()
+    for k, axis in enumerate("XYZ"):
+        assert values[0, LOG_INDEX[f"kalman.var{axis}"]] == pytest.approx(pos_var[0, k], rel=1e-6)
+        assert values[0, LOG_INDEX[f"kalman.varP{axis}"]] == pytest.approx(vel_var[0, k], rel=1e-6)
+    assert values[0, LOG_INDEX["kalman.varX"]] > 1.0 > 1e-2 > values[0, LOG_INDEX["kalman.varPX"]]
     # On the ground, motors off: the accelerometer reads 1 g, the motors 0, the flow deck 0 mm.
     assert values[1, LOG_INDEX["acc.z"]] == pytest.approx(1.0)
     assert values[1, LOG_INDEX["motor.m1"]] == 0 and values[1, LOG_INDEX["range.zrange"]] < 10

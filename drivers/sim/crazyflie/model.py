@@ -63,10 +63,9 @@ FREE_FALL_M_S2.setflags(write=False)
 TICK_S = 0.001  # the stabilizer's tick (firmware.stabilizer.TICK_S)
 CHUNK_TICKS = 10  # setpoints are rebuilt every 10 ms while a high-level plan runs (the HL's 100 Hz)
 LONG_CHUNK_TICKS = 50  # ... else at least every 50 ms (the watchdog's thresholds are 0.5 and 2 s)
-_WARNED: list[bool] = []  # the Mellinger fallback is reported once per process
 CONTROLLERS = {"pid": fw.CONTROLLER_PID, "mellinger": fw.CONTROLLER_MELLINGER}
 HL_RATE_HZ = 100  # the firmware evaluates the high-level commander on every 10th 1 kHz stabilizer tick
-_PRIO_DISABLE, _PRIO_HL, _PRIO_CRTP = 0, 1, 2  # commander.h COMMANDER_PRIORITY_*
+_PRIO_HL, _PRIO_CRTP = 1, 2  # commander.h COMMANDER_PRIORITY_* (firmware.commander)
 
 
 class Source(enum.IntEnum):
@@ -127,7 +126,6 @@ class CrazyflieFleet:
         warm_up()
         self.hl = [HlCommander() for _ in range(n)]
         self.hl_state = np.zeros(n, int)  # mirror of each planner's state (PlanState)
-        self.priority = np.full(n, _PRIO_DISABLE, int)
         self.hl_tick = -1  # index of the last high-level tick run
         self.hl_sp_pos = p0.copy()
         self.hl_sp_vel = np.zeros((n, 3))
@@ -297,11 +295,6 @@ class CrazyflieFleet:
         if self.ideal:
             self.controller[i] = cid
             return
-        from gs_drivers.sim.crazyflie.firmware.stabilizer import HAVE_MELLINGER
-
-        if cid == fw.CONTROLLER_MELLINGER and not HAVE_MELLINGER and not _WARNED:
-            _WARNED.append(True)
-            log.warning("Mellinger controller not available in this build: the simulated UAVs fly the PID")
         self._stab.set_controller(i, cid)  # self.controller is a view of its ids
 
     def estop_watchdog(self, i: int, t: float) -> None:
@@ -340,11 +333,6 @@ class CrazyflieFleet:
         """(N, 3) kalman.varPX/varPY/varPZ [(m/s)²], body-frame velocity variances."""
         self.kvar.advance(self.t_s, self.pos[:, 2])
         return self.kvar.vel_var()
-
-    def kalman_var_m2(self) -> np.ndarray:
-        """(N, 3) what kalman.varPX/PY/PZ log (velocity variances; the name is kept for its callers):
-        about 1e-4 right after a reset, settling within about a second (`firmware.kalman_var`)."""
-        return self.kalman_vel_var()
 
     def reset_estimator(self, i: int, initial_pos_m=None) -> None:
         """kalman.resetEstimation: world frame if initial_pos_m (kalman.initialX/Y/Z) is given."""

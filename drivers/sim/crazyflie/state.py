@@ -53,7 +53,6 @@ class UavState:
     params: list[float] = field(default_factory=lambda: [p.boot_value for p in PARAMS])
     stored: dict[int, float] = field(default_factory=dict)  # persistent params stored (param index -> value)
     reset_s: float = 0.0  # when the estimator was last reset
-    estop_deadline_s: float = math.inf
     drift_dir: tuple[float, float] = (1.0, 0.0)
     rejected: int = 0  # packets for no known port, or that a handler could not decode
     setpoints: int = 0

@@ -19,7 +19,6 @@ A block's next deadline advances by its period, or restarts from now if the serv
 from __future__ import annotations
 
 import logging
-import math
 
 from gs_drivers.sim.crazyflie.faults import FaultInjector
 from gs_drivers.sim.crazyflie.model import CrazyflieFleet
@@ -53,9 +52,6 @@ class FirmwareTimers:
         self.faults.run_due_events(now)
         for u in self.uavs:
             self._model_faults(u, dt)
-            if now > u.estop_deadline_s:  # the emergency-stop watchdog was not renewed
-                self.fleet.emergency_stop(u.index, now)
-                u.estop_deadline_s = math.inf
         self.fleet.step_to(now)
         due = self._due_log_blocks(now)
         if due:

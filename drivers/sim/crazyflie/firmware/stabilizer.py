@@ -20,10 +20,6 @@ from .physics import physics_step
 from .pid import PID_STATE_WIDTH, pid_reset, pid_update
 from .power import BATTERY_LPF_B, motors_from_control
 
-HAVE_MELLINGER = True  # firmware/mellinger.py is part of the package (callers may still ask)
-# numba's cache keys a function on its own file only: after editing mellinger.py or pid.py, delete
-# this module's cache files (__pycache__/stabilizer.*.nbi/.nbc) or the old controller is reloaded.
-_CACHE = True
 FIRST_TICK = 1  # stabilizerTask: stabilizerStep starts at 1
 GYRO_LPF_HZ = 80.0
 SENSOR_RATE_HZ = 1000.0
@@ -32,7 +28,7 @@ TICK_S = 0.001
 _DEG = 180.0 / np.pi
 
 
-@njit(cache=_CACHE)
+@njit(cache=True)
 def controller_step(cid, pid_state, mel_state, sp, st, tick, out):
     """The controller of one UAV for one tick (stabilizer.controller: PID or Mellinger)."""
     if cid == L.CONTROLLER_MELLINGER:
@@ -41,7 +37,7 @@ def controller_step(cid, pid_state, mel_state, sp, st, tick, out):
         pid_update(pid_state, sp, st, tick, out)
 
 
-@njit(cache=_CACHE)
+@njit(cache=True)
 def controller_reset(cid, pid_state, mel_state):
     """controllerInit of the selected controller (at boot, and when stabilizer.controller changes)."""
     if cid == L.CONTROLLER_MELLINGER:  # controllerMellingerInit: integrators to 0, ctrlMel gains kept
@@ -80,7 +76,7 @@ def fill_state(st, pos, vel, acc, q, omega, gyro_lpf):
     st[L.ST_SENS_ACC + 2] = 2 * (x * z + w * y) * fx + 2 * (y * z - w * x) * fy + (1 - 2 * (x * x + y * y)) * fz
 
 
-@njit(cache=_CACHE)
+@njit(cache=True)
 def run_ticks(
     n_ticks, tick, ctrl_id, sp, pid_state, mel_state, ctl, st, gyro_lpf,
     pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact,

@@ -11,8 +11,7 @@ a module that does not run does. The noise draws from the fleet's generator in a
 (attitude, thrust, battery, range, quality, flow, yaw), so a seeded run repeats.
 
 Kalman variances: kalman.varX/Y/Z are position variances, kalman.varPX/PY/PZ velocity variances,
-from the fleet's `kalman_pos_var_m2` / `kalman_vel_var_m2_s2` where the model has them, else both
-from `kalman_var_m2` (the model's one variance curve).
+from the fleet's `kalman_pos_var_m2` (varX/Y/Z) and `kalman_vel_var` (varPX/PY/PZ).
 """
 
 from __future__ import annotations
@@ -115,9 +114,7 @@ def _power(cols: dict, f, uavs: list[UavState]) -> None:
 
 
 def _kalman_variances(f) -> tuple[np.ndarray, np.ndarray]:
-    pos_var = f.kalman_pos_var_m2() if hasattr(f, "kalman_pos_var_m2") else f.kalman_var_m2()
-    vel_var = f.kalman_vel_var_m2_s2() if hasattr(f, "kalman_vel_var_m2_s2") else pos_var
-    return pos_var, vel_var
+    return f.kalman_pos_var_m2(), f.kalman_vel_var()
 
 
 def _controller(cols: dict, f, uavs: list[UavState], pos: np.ndarray, sim_cfg) -> None:
