@@ -23,7 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+_ROOT = Path(__file__).resolve().parents[1]
+if len(sys.argv) > 2 and sys.argv[1] == "--child-root":  # a benchmark child importing another tree (main = before)
+    _ROOT = Path(sys.argv[2])
+sys.path.insert(0, str(_ROOT))
 
 from groundstation.config import load_config  # noqa: E402
 from groundstation.core.controller import ControlParams, control  # noqa: E402
@@ -175,5 +178,165 @@ def main(argv=None) -> None:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
+# -- issue 14: recording cost per tick, MB per flight-hour, read time; before (main) and after in one run
+
+MAIN_ROOT = Path("/work/main")
+
+
+def _child_sim5(tmp: Path) -> dict:
+    """gs sim --scenario matlab-s2's records, then the recorder fed them inline (as gs sim runs it)."""
+    from groundstation.apps.runner import run_sim
+
+    cfg = load_config("matlab-s2")
+    items = []
+
+    class Capture:
+        def put(self, r):
+            items.append(r)
+
+        def event(self, e):
+            items.append(e)
+
+        def close(self):
+            pass
+
+    run_sim(cfg, recorders=[Capture()])
+    return _time_recorder(cfg, tuple(cfg.uavs), items, tmp / "sim5.mcap")
+
+
+def _child_fly100(tmp: Path, n_ticks: int) -> dict:
+    """gs fly's recorder at 100 UAVs with viewer topics, fed synthetic TickRecords (inline)."""
+    cfg = load_config(overrides=["scheduler.rate_hz=20"], uavs=100)
+    items = list(synthetic_records(100, n_ticks))
+    return _time_recorder(cfg, tuple(cfg.uavs), items, tmp / "fly100.mcap")
+
+
+def _time_recorder(cfg, names, items, path: Path) -> dict:
+    """CPU (time.process_time) of open + every put/event + close, inline (threaded=False: the
+    writer thread's work, on this thread), per tick; and the file's size per flight-hour."""
+    n_ticks = sum(isinstance(x, TickRecord) for x in items)
+    c0 = time.process_time()
+    rec = open_recorder(path, cfg, names, threaded=False)
+    for x in items:
+        (rec.put if isinstance(x, TickRecord) else rec.event)(x)
+    rec.close()
+    cpu_s = time.process_time() - c0
+    hours = n_ticks / cfg.scheduler.rate_hz / 3600
+    return {
+        "ticks": n_ticks,
+        "cpu_ms_per_tick": cpu_s / n_ticks * 1e3,
+        "mb_per_hour": path.stat().st_size / 1e6 / hours,
+    }
+
+
+def _child_read(tmp: Path, hours: float, repeats: int) -> dict:
+    """A synthetic `hours` x 10-UAV log written by this tree's writer, then read_log timed."""
+    cfg = load_config(overrides=["scheduler.rate_hz=20"], uavs=10)
+    n_ticks = int(hours * 3600 * 20)
+    path = tmp / "hour.mcap"
+    rec = open_recorder(path, cfg, tuple(cfg.uavs), threaded=False)
+    for item in synthetic_records(10, n_ticks, fail_at_tick=n_ticks // 2):
+        (rec.put if isinstance(item, TickRecord) else rec.event)(item)
+    rec.close()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        arrays, _, _ = read_log(path)
+        times.append(time.perf_counter() - t0)
+        del arrays
+    return {
+        "read_s": float(np.median(times)),
+        "read_all_s": times,
+        "hours": hours,
+        "size_mb": path.stat().st_size / 1e6,
+    }
+
+
+def _child_main(argv) -> None:
+    import json
+
+    what, tmp = argv[0], Path(tempfile.mkdtemp(prefix="bench_rec_"))
+    try:
+        if what == "sim5":
+            out = _child_sim5(tmp)
+        elif what == "fly100":
+            out = _child_fly100(tmp, int(argv[1]))
+        else:
+            out = _child_read(tmp, float(argv[1]), int(argv[2]))
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    print("RESULT " + json.dumps(out))
+
+
+def _run_child(root: Path, python: Path, args: list[str]) -> dict:
+    import json
+    import subprocess
+
+    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": str(root), "HOME": str(Path.home())}
+    cmd = [str(python), str(Path(__file__).resolve()), "--child-root", str(root), *args]
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=root, timeout=3600, check=False)
+    for line in done.stdout.splitlines():
+        if line.startswith("RESULT "):
+            return json.loads(line[7:])
+    raise RuntimeError(f"{' '.join(cmd)} failed: {done.stderr[-2000:]}")
+
+
+def recording_rows(quick: bool = False, before_root: Path = MAIN_ROOT) -> list[dict]:
+    """Issue 14's recording goals, before (main's tree at `before_root`) and after (this tree),
+    alternated A/B in child processes, medians. Recording CPU is measured inline
+    (`threaded=False`, time.process_time around open + put/event + close: all the writer thread's
+    work, on one thread). Rows: CPU per tick at 5 UAVs (gs sim matlab-s2's own records) and 100
+    UAVs with viewer topics (synthetic records, as gs fly's recorder gets them), MB per
+    flight-hour at 5 and 100 UAVs, read_log of a 1-h (--quick: 0.1 h) 10-UAV log."""
+    after_root = Path(__file__).resolve().parents[1]
+    roots = {"before": (before_root, before_root / ".venv/bin/python"), "after": (after_root, Path(sys.executable))}
+    reps = 2 if quick else 3
+    n100 = 200 if quick else 600
+    hours = 0.1 if quick else 1.0
+    res: dict = {k: {"sim5": [], "fly100": [], "read": []} for k in roots}
+    for _ in range(reps):
+        for k, (root, py) in roots.items():
+            res[k]["sim5"].append(_run_child(root, py, ["sim5"]))
+            res[k]["fly100"].append(_run_child(root, py, ["fly100", str(n100)]))
+    for k, (root, py) in roots.items():
+        res[k]["read"].append(_run_child(root, py, ["read", str(hours), "3"]))
+
+    def med(k, what, key):
+        return float(np.median([r[key] for r in res[k][what]]))
+
+    rows = []
+    specs = [
+        ("recording CPU per tick, 5 UAVs (gs sim matlab-s2, inline)", "sim5", "cpu_ms_per_tick", "ms", 0.1),
+        (
+            "recording CPU per tick, 100 UAVs with viewer topics (gs fly's recorder)",
+            "fly100",
+            "cpu_ms_per_tick",
+            "ms",
+            0.5,
+        ),
+        ("log size per flight-hour, 5 UAVs (matlab-s2)", "sim5", "mb_per_hour", "MB/h", None),
+        ("log size per flight-hour, 100 UAVs", "fly100", "mb_per_hour", "MB/h", None),
+        (f"read_log of a {hours:g} h 10-UAV log", "read", "read_s", "s", None),
+    ]
+    for goal, what, key, unit, limit in specs:
+        b, a = med("before", what, key), med("after", what, key)
+        verdict = (a <= limit) if limit is not None else (a <= b * 1.02 if unit == "MB/h" else None)
+        rows.append(
+            dict(
+                goal=goal,
+                value=f"{a:.3g} {unit} (before {b:.3g} {unit}, ratio {a / b:.2f})",
+                verdict=verdict,
+                raw={"before": res["before"][what], "after": res["after"][what], "key": key},
+            )
+        )
+    return rows
+
+
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) > 2 and sys.argv[1] == "--child-root":
+        _child_main(sys.argv[3:])
+    elif len(sys.argv) > 1 and sys.argv[1] == "--recording":
+        for row in recording_rows(quick="--quick" in sys.argv):
+            print(row["goal"], "|", row["value"], "|", row["verdict"])
+    else:
+        main()

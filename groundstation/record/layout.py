@@ -5,7 +5,7 @@ File layout (MCAP, protobuf encoding, one schema per topic):
 
 | topic | schema | what |
 |---|---|---|
-| `/gs/tick` | `gs.TickArrays` | everything one tick produced; `read_log` rebuilds `TraceArrays` from it |
+| `/gs/tick` | `gs.TickBlock` | all the ticks of one flush interval, column-wise (gs-log/1: a `gs.TickArrays` per tick) |
 | `/gs/event` | `gs.Event` | mission events, exactly as the mission reported them |
 | `/gs/transition` | `gs.Transition` | mission phase and per-UAV mode changes |
 | `/swarm/status` | `gs.SwarmStatus` | H, formation centre error, min distance, scheduler lateness/work |
@@ -21,9 +21,13 @@ table, ...) and `uav/<name>`, the config as the attachment `config.yaml` (`confi
 YAML) are written when the file is opened, so a crashed run still has them; metadata `recording`
 (counts, clock offset) at close.
 
+Chunks: each flush interval is written as two chunks, `/gs/*` and `/events` in one, the viewer
+topics in the other, so `read_log` decompresses only the first (it finds them by the message
+indexes after each chunk).
+
 Time: one clock per file, the mission's clock (monotonic for `gs fly`, virtual for `gs sim`),
 mapped to Unix-epoch nanoseconds by one offset fixed at the first record. `log_time` is when the
-ground station recorded the tick (`clock.now()` in `put`, or the tick's start without a clock);
+ground station recorded the tick (a tick block: its first tick) (`clock.now()` in `put`, or the tick's start without a clock);
 `publish_time` and the messages' `timestamp` fields are when the data was measured (a UAV
 estimate's arrival stamp, the target measurement's time, the tick's deadline). The exact clock
 values are also stored as doubles in `gs.*` messages, so reading back loses nothing.
@@ -33,7 +37,8 @@ from __future__ import annotations
 
 from groundstation import __version__
 
-FORMAT = "gs-log/1"
+FORMAT = "gs-log/2"  # what the writer writes
+FORMATS = ("gs-log/1", "gs-log/2")  # what the reader reads: /gs/tick as gs.TickArrays (1) or gs.TickBlock (2)
 LIBRARY = f"gs {__version__}"
 WORLD = "world"  # the frame of every pose
 TICK_TOPIC = "/gs/tick"

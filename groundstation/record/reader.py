@@ -2,8 +2,10 @@
 `read_controller_terms` for `--recompute`, and `log_info` (topics and counts).
 
 `read_log` walks the file's records itself: it needs only `/gs/tick` and `/gs/event`, which is
-far faster than mcap's reader decoding every message; on a file without a footer (a crashed
-writer) it stops at the last complete chunk.
+far faster than mcap's reader decoding every message. The message indexes after each chunk say
+which channels it holds: a chunk without a wanted one is not decompressed, and in one with them
+only their messages are read. On a file without a footer (a crashed writer) it stops at the
+last complete chunk. Reads gs-log/1 (a `gs.TickArrays` per tick) and gs-log/2 (`gs.TickBlock`s).
 """
 
 from __future__ import annotations
@@ -27,17 +29,18 @@ from mcap.records import Attachment, Metadata
 from groundstation.core.errors import RecordingError
 from groundstation.core.records import MODE_CODES, Event
 from groundstation.core.types import UavMode
-from groundstation.record.layout import EVENT_TOPIC, FORMAT, MAGIC, TICK_TOPIC
+from groundstation.record.layout import EVENT_TOPIC, FORMATS, MAGIC, TICK_TOPIC
 from groundstation.record.logproto import classes as _gs_classes
 from groundstation.record.schema import TICK_FIELDS, trace_columns
-from groundstation.record.tick_codec import decode_tick_columns
+from groundstation.record.tick_codec import decode_blocks, decode_tick_columns
 from groundstation.record.trace import Trace, TraceArrays, trace_arrays_from_columns
 
 log = logging.getLogger(__name__)
 
 # MCAP record opcodes and layouts (the MCAP specification's binary format)
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-_OP_ATTACHMENT, _OP_METADATA, _OP_DATA_END = 0x09, 0x0C, 0x0F
+_OP_MESSAGE_INDEX, _OP_ATTACHMENT, _OP_METADATA, _OP_DATA_END = 0x07, 0x09, 0x0C, 0x0F
+_INDEX_ENTRY = np.dtype([("log_ns", "<u8"), ("offset", "<u8")])
 _REC = struct.Struct("<BQ")
 _MSG = struct.Struct("<HIQQ")
 _CHUNK_HEAD = struct.Struct("<QQQII")
@@ -54,6 +57,7 @@ class _Scan:
     complete: bool = False
     bad_chunks: int = 0
     first_publish_ns: dict = field(default_factory=dict)  # topic -> publish time of its first message
+    known: set = field(default_factory=set)  # every channel id seen
 
 
 def _prefixed_str(buf, off: int) -> tuple[str, int]:
@@ -95,9 +99,29 @@ def _scan_records(buf, start: int, end: int, scan: _Scan) -> None:
         elif op == _OP_CHANNEL:
             cid, _schema_id = struct.unpack_from("<HH", buf, body)
             topic, _ = _prefixed_str(buf, body + 4)
+            scan.known.add(cid)
             if topic in wanted:
                 channels[cid] = topic
         off = nxt
+
+
+def _take_indexed(data, index: dict, scan: _Scan) -> None:
+    """The wanted channels' messages of a decompressed chunk, found by its message indexes
+    (`index`: channel id -> (buffer, start, byte length) of the index entries)."""
+    mv = memoryview(data)
+    for cid, (buf, start, length) in index.items():
+        topic = scan.channels.get(cid)
+        if topic is None or not length:
+            continue
+        entries = np.frombuffer(buf[start : start + length], _INDEX_ENTRY)
+        lst = scan.payloads[topic]
+        for o in np.sort(entries["offset"]).tolist():
+            op, rlen = _REC.unpack_from(mv, o)
+            if op != _OP_MESSAGE or o + 9 + rlen > len(data):
+                raise RecordingError(f"message index points at byte {o}, not a message")
+            if not lst:
+                scan.first_publish_ns[topic] = _MSG.unpack_from(mv, o + 9)[3]
+            lst.append(bytes(mv[o + 9 + 22 : o + 9 + rlen]))
 
 
 def _scan_file(path: Path, topics: Iterable[str]) -> _Scan:
@@ -129,11 +153,14 @@ def _scan_file(path: Path, topics: Iterable[str]) -> _Scan:
 
 def _walk(buf, size: int, scan: _Scan, path: Path) -> None:
     off = len(MAGIC)
+    chunk = None  # (body, offset, {channel id: index entries}) of a chunk whose message indexes are being read
     while off + 9 <= size:
         op, length = _REC.unpack_from(buf, off)
         body = off + 9
         nxt = body + length
         if nxt > size:
+            if chunk is not None:  # its message indexes may be cut: read the whole chunk
+                _scan_chunk(buf, chunk[0], chunk[1], scan, path, None)
             log.warning(
                 "%s: truncated record at byte %d (no footer: the writer did not finish); "
                 "reading up to the last complete chunk",
@@ -141,8 +168,16 @@ def _walk(buf, size: int, scan: _Scan, path: Path) -> None:
                 off,
             )
             return
+        if op == _OP_MESSAGE_INDEX and chunk is not None:
+            cid, n = struct.unpack_from("<HI", buf, body)
+            chunk[2][cid] = (buf, body + 6, n)
+            off = nxt
+            continue
+        if chunk is not None:
+            _scan_chunk(buf, chunk[0], chunk[1], scan, path, chunk[2])
+            chunk = None
         if op == _OP_CHUNK:
-            _scan_chunk(buf, body, off, scan, path)
+            chunk = (body, off, {})
         elif op in (_OP_MESSAGE, _OP_CHANNEL):
             _scan_records(buf, off, nxt, scan)
         elif op == _OP_METADATA:
@@ -155,10 +190,15 @@ def _walk(buf, size: int, scan: _Scan, path: Path) -> None:
             scan.complete = True
             return
         off = nxt
+    if chunk is not None:
+        _scan_chunk(buf, chunk[0], chunk[1], scan, path, None)
     log.warning("%s: no footer (the writer did not finish); read up to the last complete chunk", path)
 
 
-def _scan_chunk(buf, body: int, off: int, scan: _Scan, path: Path) -> None:
+def _scan_chunk(buf, body: int, off: int, scan: _Scan, path: Path, index: dict | None) -> None:
+    """One chunk; `index`: its message indexes (None or {}: unknown, read every record)."""
+    if index and scan.known.issuperset(index) and not any(cid in scan.channels for cid in index):
+        return  # none of the wanted channels: not even decompressed
     _start, _end, usize, crc, clen = _CHUNK_HEAD.unpack_from(buf, body)
     p = body + _CHUNK_HEAD.size
     compression = bytes(buf[p : p + clen]).decode()
@@ -168,8 +208,17 @@ def _scan_chunk(buf, body: int, off: int, scan: _Scan, path: Path) -> None:
     if crc and zlib.crc32(data) != crc:
         scan.bad_chunks += 1
         log.warning("%s: chunk at byte %d fails its CRC; skipped", path, off)
+    elif index and scan.known.issuperset(index):
+        _take_indexed(data, index, scan)
     else:
         _scan_records(data, 0, len(data), scan)
+
+
+def _decode_ticks(session: dict, payloads: list, n: int, fields) -> dict[str, np.ndarray]:
+    """/gs/tick's messages into columns, by the log's format (gs-log/1: per tick, else blocks)."""
+    if session.get("format") == "gs-log/1":
+        return decode_tick_columns(payloads, n, fields)
+    return decode_blocks(payloads, n, fields)
 
 
 def _decode_events(payloads: list[bytes]) -> tuple[Event, ...]:
@@ -201,8 +250,11 @@ def read_log(path: str | Path) -> tuple[TraceArrays, dict, dict]:
 def _read_log(path: Path) -> tuple[TraceArrays, dict, dict]:
     scan = _scan_file(path, (TICK_TOPIC, EVENT_TOPIC))
     session = scan.metadata.get("session")
-    if session is None or session.get("format") != FORMAT:
-        raise RecordingError(f"{path}: not a gs flight log (metadata 'session' with format {FORMAT} missing)")
+    if session is None or session.get("format") not in FORMATS:
+        raise RecordingError(
+            f"{path}: not a gs flight log this gs reads (metadata 'session' with format one of {', '.join(FORMATS)}"
+            f" missing; found {None if session is None else session.get('format')!r})"
+        )
     if "config.yaml" not in scan.attachments:
         raise RecordingError(f"{path}: the attachment config.yaml is missing")
     config_dict = yaml.safe_load(scan.attachments["config.yaml"].decode())
@@ -217,7 +269,7 @@ def _read_log(path: Path) -> tuple[TraceArrays, dict, dict]:
         for e in events:
             empty.event(e)
         return empty.arrays(), config_dict, metadata
-    cols = decode_tick_columns(ticks, len(names), trace_columns())
+    cols = _decode_ticks(session, ticks, len(names), trace_columns())
     # the file's one clock: publish_time(tick) = offset + t_s (also for a crashed log without "recording")
     metadata["read"]["epoch_offset_ns"] = str(scan.first_publish_ns[TICK_TOPIC] - int(round(cols["t_s"][0] * 1e9)))
     try:
@@ -235,7 +287,7 @@ def read_controller_terms(path: str | Path) -> dict[str, np.ndarray]:
     scan = _scan_file(path, (TICK_TOPIC,))
     session = scan.metadata.get("session") or {}
     n = len(json.loads(session.get("names", "[]")))
-    cols = decode_tick_columns(scan.payloads[TICK_TOPIC], n, _TERMS)
+    cols = _decode_ticks(session, scan.payloads[TICK_TOPIC], n, _TERMS)
     cols["accel_limited"] = cols["accel_limited"].astype(bool)
     return {name: cols[name] for name in ("h", "e_m", "accel_limited", "has_terms")}
 

@@ -62,13 +62,12 @@ Take = Callable[[TickView], object]
 def _path(path: str) -> Take:
     """`a` or `a.b` of the record; None where `a` is None."""
     head, _, tail = path.partition(".")
-    if not tail:
-        return lambda v: getattr(v.record, head)
 
     def take(v: TickView):
         obj = getattr(v.record, head)
-        return None if obj is None else getattr(obj, tail)
+        return obj if not tail or obj is None else getattr(obj, tail)
 
+    take.path = path  # block_columns reads such fields straight from the records
     return take
 
 

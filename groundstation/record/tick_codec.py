@@ -1,10 +1,16 @@
-"""`gs.TickArrays`, the log's per-tick message, to and from TickRecords: the encoder the writer
-runs once per tick and the block decoder behind `read_log`, both generated from the tick's field
-table (schema). Arrays travel as raw little-endian bytes (see logproto)."""
+"""The log's tick messages, to and from TickRecords, generated from the tick's field table
+(schema); arrays travel as raw little-endian bytes (see logproto).
+
+* `gs.TickBlock` (gs-log/2, written today): the ticks of one flush interval column-wise, one
+  message: `block_columns` stacks the records, `encode_block` packs the columns, and
+  `decode_blocks` reads any number of blocks back into columns.
+* `gs.TickArrays` (gs-log/1, one message per tick): `TickEncoder` (kept for tests and tools)
+  and `decode_tick_columns`, so logs written before gs-log/2 still read."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from operator import attrgetter
 
 import numpy as np
 
@@ -98,3 +104,142 @@ def decode_tick_columns(
             out[name][k0:k1] = np.frombuffer(buf[name], wire).reshape((k1 - k0, *f.dims(n)))
     out.update({name: np.asarray(lst, dtype=str) for name, lst in strs.items()})
     return {f.name: out[f.name] for f in fields}
+
+
+# -- gs-log/2: blocks of ticks, column-wise
+
+_WIRE = {"f64": "<f8", "u64": "<u8", "u32": "<u4", "bool": np.uint8, "mode": np.uint8}
+
+
+def block_wire(f: TickField):
+    """numpy dtype of a field's column in a `gs.TickBlock` (None: a repeated string)."""
+    return None if f.kind == "str" else _WIRE[f.kind]
+
+
+def _path_values(f: TickField, records, heads: dict) -> list | None:
+    """A record-path field's values, read directly (None: not a path field)."""
+    path = getattr(f.take, "path", None)
+    if path is None:
+        return None
+    head, _, tail = path.partition(".")
+    if head not in heads:
+        heads[head] = [getattr(r, head) for r in records]
+    objs = heads[head]
+    if not tail:
+        return objs
+    get = attrgetter(tail)
+    return [None if o is None else get(o) for o in objs]
+
+
+_SP_KEYS = {
+    "sp_sent": "sent",
+    "sp_pos_m": "pos_m",
+    "sp_vel_m_s": "vel_m_s",
+    "sp_acc_m_s2": "acc_m_s2",
+    "sp_yaw_deg": "yaw_deg",
+}
+
+
+def _setpoint_values(records, names, index) -> dict[str, list]:
+    """sp_* values of every record (None: no setpoints), scattered onto `names` by name."""
+    out = {k: [] for k in _SP_KEYS}
+    n = len(names)
+    for r in records:
+        sp = r.setpoints
+        if sp is None or not len(sp.names):
+            for lst in out.values():
+                lst.append(None)
+        elif sp.names == names:
+            out["sp_sent"].append(np.ones(n, bool))
+            for k in ("sp_pos_m", "sp_vel_m_s", "sp_acc_m_s2", "sp_yaw_deg"):
+                out[k].append(getattr(sp, _SP_KEYS[k]))
+        else:
+            d = TickView(r, names, index).setpoints
+            for k, key in _SP_KEYS.items():
+                out[k].append(d[key])
+    return out
+
+
+def block_columns(records, names: tuple[str, ...], fields: Sequence[TickField] = TICK_FIELDS) -> dict[str, np.ndarray]:
+    """Stack records into columns (K, *shape), as `columns_from_records` (NaN/0 where a value is
+    not available, the logged dtypes), field by field; RecordingError names a malformed record."""
+    n = len(names)
+    index = {x: i for i, x in enumerate(names)}
+    heads: dict = {}
+    sp = None
+    views = None
+    out = {}
+    for f in fields:
+        vals = _path_values(f, records, heads)
+        if vals is None and f.name in _SP_KEYS:
+            sp = sp or _setpoint_values(records, names, index)
+            vals = sp[f.name]
+        if vals is None:
+            views = views or [TickView(r, names, index) for r in records]
+            vals = [f.take(v) for v in views]
+        if f.kind == "str":
+            out[f.name] = vals
+            continue
+        dims = f.dims(n)
+        if f.shape:
+            fill = f.fill(n)
+            if fill is not None and any(v is None for v in vals):
+                vals = [fill if v is None else v for v in vals]
+            try:
+                col = np.array(vals, dtype=f.dtype)
+            except (ValueError, TypeError):
+                col = None
+            if col is None or col.shape[1:] != dims:
+                for r, v in zip(records, vals):
+                    if np.shape(v) != dims:
+                        raise RecordingError(f"tick {r.tick}: {f.source} has shape {np.shape(v)}, expected {dims}")
+            out[f.name] = col
+        else:
+            out[f.name] = np.array(vals, dtype=f.dtype)
+    return out
+
+
+def encode_block(cols: dict[str, np.ndarray], n_uav: int, msg_cls=None, fields: Sequence[TickField] = TICK_FIELDS):
+    """The `gs.TickBlock` holding `block_columns`' output."""
+    cls = msg_cls or classes().TickBlock
+    k = len(cols["tick"])
+    kw = {"n_ticks": k, "n_uav": n_uav}
+    for f in fields:
+        if f.name == "n_uav":
+            continue
+        c = cols[f.name]
+        kw[f.name] = c if f.kind == "str" else np.ascontiguousarray(c, dtype=block_wire(f)).tobytes()
+    return cls(**kw)
+
+
+def decode_blocks(payloads: list[bytes | None], n: int, fields: Sequence[TickField] | None = None, msg_cls=None):
+    """Decode `gs.TickBlock` messages into columns (K, *shape), as `decode_tick_columns` does
+    for per-tick messages (consumes `payloads`)."""
+    fields = trace_columns() if fields is None else tuple(fields)
+    fields = tuple(f for f in fields if f.name != "n_uav")
+    cls = msg_cls or classes().TickBlock
+    parts = {f.name: [] for f in fields}
+    k_all = 0
+    for i, raw in enumerate(payloads):
+        m = cls.FromString(raw)
+        payloads[i] = None
+        if m.n_uav != n:
+            raise RecordingError(f"tick block {i}: {m.n_uav} UAVs, the log's session says {n}")
+        k_all += m.n_ticks
+        for f in fields:
+            v = getattr(m, f.name)
+            parts[f.name].append(list(v) if f.kind == "str" else v)
+    out = {}
+    for f in fields:
+        if f.kind == "str":
+            out[f.name] = np.asarray([x for p in parts[f.name] for x in p], dtype=str)
+            continue
+        buf = b"".join(parts[f.name])
+        col = np.frombuffer(buf, block_wire(f))
+        want = k_all * int(np.prod(f.dims(n), dtype=np.int64))
+        if len(col) != want:
+            raise RecordingError(f"tick blocks: field {f.name} holds {len(col)} values, expected {want}")
+        out[f.name] = col.reshape((k_all, *f.dims(n))).astype(f.dtype, copy=False)
+    if any(len(v) != k_all for v in out.values()):
+        raise RecordingError("tick blocks: a string field does not hold one value per tick")
+    return out

@@ -2,13 +2,16 @@
 scene, the event log) and the per-UAV and swarm status messages, for Foxglove's panels and Rerun's
 views. Each tick's full data is in `/gs/tick`; these are for looking at, at `viewer_rate_hz`.
 
-`write_viewer` hands each message to `add(topic, message, publish_ns)` in the order the file has
-always had them (per UAV status then pose, the target, `/tf`, `/swarm/status`, the formation).
+`viewer_records` encodes all viewer messages of a batch of ticks at once, with numpy (wire.py),
+straight into MCAP Message records, in the order the file has always had them within a tick
+(per UAV status then pose, the target, `/tf`, `/swarm/status`, the formation). The bytes are
+those protobuf's own serializer writes for the same messages (tests compare them).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
@@ -17,17 +20,20 @@ from foxglove_schemas_protobuf.Log_pb2 import Log
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 
-from groundstation.core.records import Event, TickRecord
-from groundstation.core.types import UavMode
+from groundstation.core.records import MODES_BY_CODE, Event
 from groundstation.record.layout import WORLD
 from groundstation.record.logproto import UAV_MODES
+from groundstation.record.mcapfile import message_heads
+from groundstation.record.wire import Rows, gather, repeated
 
-Add = Callable[[str, object, int], None]  # (topic, message, publish time in epoch ns)
-ToNs = Callable[[float], int]  # clock seconds -> epoch ns
+ToNs = Callable[[np.ndarray], np.ndarray]  # clock seconds -> epoch ns (vectorised)
 
 _LOG_LEVEL = {"info": Log.INFO, "warning": Log.WARNING, "error": Log.ERROR}
-_GS_MODE = {m: UAV_MODES.index(m.name) if m.name in UAV_MODES else 0 for m in UavMode}
-_NAN3 = (np.nan,) * 3
+# logged mode code (MODE_CODES) -> gs.UavMode enum number
+_GS_MODE = np.array([UAV_MODES.index(m.name) if m.name in UAV_MODES else 0 for m in MODES_BY_CODE], np.uint64)
+_LINE_LOOP = LinePrimitive.LINE_LOOP
+_W = b"world"
+assert WORLD == _W.decode()
 
 
 def viewer_channels(names: Sequence[str], gs) -> list[tuple[str, type]]:
@@ -46,130 +52,261 @@ def event_log(e: Event, pub_ns: int) -> Log:
     return lg
 
 
-def _set_vec3(msg, v) -> None:
-    msg.x, msg.y, msg.z = float(v[0]), float(v[1]), float(v[2])
+@dataclass
+class ViewerChannels:
+    """Channel ids of the viewer topics and each one's last sequence number."""
+
+    swarm: int
+    pose: np.ndarray  # (N,) per UAV
+    status: np.ndarray
+    target: int
+    centre: int
+    tf: int
+    scene: int
+    seq: dict  # channel id -> last sequence number written
+
+    @classmethod
+    def from_ids(cls, ids: dict[str, int], names: Sequence[str]) -> ViewerChannels:
+        return cls(
+            ids["/swarm/status"],
+            np.array([ids[f"/{n}/pose"] for n in names], np.int64),
+            np.array([ids[f"/{n}/status"] for n in names], np.int64),
+            ids["/target/pose"],
+            ids["/formation/centre"],
+            ids["/tf"],
+            ids["/formation/scene"],
+            {},
+        )
+
+    def seqs(self, channel: np.ndarray) -> np.ndarray:
+        """Sequence numbers for messages on `channel` (in order), continuing each channel's count."""
+        out = np.empty(len(channel), np.int64)
+        ids, inv = np.unique(channel, return_inverse=True)
+        for j, cid in enumerate(ids.tolist()):
+            sel = inv == j
+            base = self.seq.get(cid, 0)
+            n = int(sel.sum())
+            out[sel] = np.arange(base + 1, base + n + 1)
+            self.seq[cid] = base + n
+        return out
 
 
-def _finite_or(t: float, fallback: float) -> float:
-    return t if np.isfinite(t) else fallback
+def _finite_or(t: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    return np.where(np.isfinite(t), t, fallback)
 
 
-def _pose(p, t_ns: int) -> PoseInFrame:
-    pose = PoseInFrame(frame_id=WORLD)
-    pose.timestamp.FromNanoseconds(t_ns)
-    _set_vec3(pose.pose.position, p)
-    pose.pose.orientation.w = 1.0
-    return pose
+def viewer_records(
+    cols: dict, names: Sequence[str], ch: ViewerChannels, log_ns: np.ndarray, pub_ns: np.ndarray, to_ns: ToNs
+):
+    """All viewer messages of K ticks as MCAP Message records in file order (tick by tick, in
+    each tick the order above): (bytes, (M+1,) offsets, channel ids (M,), log times (M,)).
+    `cols`: the K ticks' columns (tick_codec.block_columns); `log_ns`, `pub_ns`: each tick's log
+    time and deadline in epoch ns; `to_ns`: the file's clock, vectorised."""
+    k, n = len(log_ns), len(names)
+    slots = 2 * n + 5
+    pos = cols["est_pos_m"]
+    active = cols["active"].astype(bool)
+    t_s = cols["t_s"]
+    meas = to_ns(_finite_or(cols["stamp_s"], t_s[:, None]))  # (K, N)
+    finite = np.all(np.isfinite(pos), axis=2)
+    groups = []  # (rows, channel, pub, key) per message kind
 
-
-def _add_transform(tf: FrameTransforms, child: str, p, t_ns: int) -> None:
-    t = tf.transforms.add(parent_frame_id=WORLD, child_frame_id=child)
-    t.timestamp.FromNanoseconds(t_ns)
-    _set_vec3(t.translation, p)
-    t.rotation.w = 1.0
-
-
-def write_viewer(add: Add, gs, r: TickRecord, names: Sequence[str], pub_ns: int, to_ns: ToNs) -> None:
-    """All viewer messages of one tick (`pub_ns`: its deadline; `to_ns`: the file's clock)."""
-    active = np.asarray(r.active, bool)
-    tf = FrameTransforms()
-    _write_uavs(add, gs, r, names, active, tf, to_ns)
-    tg = r.target
-    if np.all(np.isfinite(tg.pos_m)):
-        t_meas = to_ns(_finite_or(tg.t_s - tg.age_s, r.t_s))
-        add("/target/pose", _pose(tg.pos_m, t_meas), t_meas)
-        _add_transform(tf, "target", tg.pos_m, t_meas)
-    if len(tf.transforms):
-        add("/tf", tf, pub_ns)
-    pts, centre, min_d = _formation(r.snapshot.pos_m, active)
-    add("/swarm/status", _swarm_status(gs, r, active, centre, min_d, pub_ns), pub_ns)
-    if len(pts):
-        add("/formation/centre", _pose(centre, pub_ns), pub_ns)
-        add("/formation/scene", _formation_scene(pts, tg.pos_m, pub_ns), pub_ns)
-
-
-def _write_uavs(add: Add, gs, r: TickRecord, names, active, tf: FrameTransforms, to_ns: ToNs) -> None:
-    s = r.snapshot
-    sp_idx = {n: k for k, n in enumerate(r.setpoints.names)} if r.setpoints is not None else {}
-    for i, name in enumerate(names):
-        meas = to_ns(_finite_or(float(s.stamp_s[i]), r.t_s))
-        add(f"/{name}/status", _uav_status(gs, r, i, name, bool(active[i]), sp_idx.get(name), meas), meas)
-        p = s.pos_m[i]
-        if np.all(np.isfinite(p)):
-            add(f"/{name}/pose", _pose(p, meas), meas)
-            _add_transform(tf, name, p, meas)
-
-
-def _uav_status(gs, r: TickRecord, i: int, name: str, active: bool, sp_k: int | None, meas_ns: int):
-    """UAV i's `gs.UavStatus` (`sp_k`: its row in the tick's setpoints, None: none sent)."""
-    s = r.snapshot
-    st = gs.UavStatus(
-        uav=name,
-        mode=_GS_MODE[r.modes[i]],
-        active=active,
-        battery_v=float(s.battery_v[i]),
-        link_age_s=float(s.t_s - s.stamp_s[i]),
-        is_flying=bool(s.is_flying[i]),
+    # per-UAV status, every UAV every tick (rows tick-major)
+    kk = np.repeat(np.arange(k), n)
+    ii = np.tile(np.arange(n), k)
+    groups.append((_uav_status(cols, names, active, meas, k, n), ch.status[ii], meas.ravel(), kk * slots + 2 * ii))
+    # poses where the estimate is finite
+    sel = finite.ravel()
+    pk, pi = kk[sel], ii[sel]
+    groups.append(
+        (_pose(pos.reshape(-1, 3)[sel], meas.ravel()[sel]), ch.pose[pi], meas.ravel()[sel], pk * slots + 2 * pi + 1)
     )
-    st.timestamp.FromNanoseconds(meas_ns)
-    _set_vec3(st.position_m, s.pos_m[i])
-    _set_vec3(st.velocity_m_s, s.vel_m_s[i])
-    _set_vec3(st.setpoint_pos_m, r.setpoints.pos_m[sp_k] if sp_k is not None else _NAN3)
-    _set_vec3(st.setpoint_vel_m_s, r.setpoints.vel_m_s[sp_k] if sp_k is not None else _NAN3)
-    if r.terms is not None:
-        _set_vec3(st.u_m_s2, r.terms.u_m_s2[i])
-        st.error_m = float(np.linalg.norm(r.terms.e_m[i])) if active else float("nan")
-        st.accel_limited = bool(r.terms.accel_limited[i])
-    else:
-        st.error_m = float("nan")
-    return st
-
-
-def _formation(pos_m: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """The active UAVs' finite positions, their centre (NaN: none) and smallest pairwise distance."""
-    pts = pos_m[active] if active.any() else np.zeros((0, 3))
-    pts = pts[np.all(np.isfinite(pts), axis=1)]
-    centre = pts.mean(axis=0) if len(pts) else np.full(3, np.nan)
-    if len(pts) > 1:
-        d = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2)
-        return pts, centre, float(d[np.triu_indices(len(pts), 1)].min())
-    return pts, centre, float("nan")
-
-
-def _swarm_status(gs, r: TickRecord, active, centre, min_d: float, pub_ns: int):
-    tg = r.target
-    sw = gs.SwarmStatus(
-        tick=int(r.tick),
-        phase=r.phase,
-        n_active=int(active.sum()),
-        lyapunov=float(r.terms.lyapunov) if r.terms is not None else float("nan"),
-        centroid_error_xy_m=float(np.linalg.norm(centre[:2] - np.asarray(tg.pos_m)[:2])),
-        min_distance_m=min_d,
-        target_age_s=float(tg.age_s),
-        target_valid=bool(tg.valid),
-        lateness_ms=r.lateness_s * 1e3,
-        work_ms=r.work_s * 1e3,
+    # target
+    tg = cols["target_pos_m"]
+    tg_ok = np.all(np.isfinite(tg), axis=1)
+    t_meas = to_ns(_finite_or(cols["target_t_s"] - cols["target_age_s"], t_s))
+    tk = np.flatnonzero(tg_ok)
+    groups.append((_pose(tg[tk], t_meas[tk]), np.full(len(tk), ch.target), t_meas[tk], tk * slots + 2 * n))
+    # /tf: world -> each UAV with a finite estimate, then the target
+    tf_rows = _transforms(names, pos, finite, meas, tg, tg_ok, t_meas)
+    tf_k = np.flatnonzero(finite.any(axis=1) | tg_ok)
+    tf = Rows(len(tf_k)).ragged(None, *tf_rows(tf_k))
+    groups.append((tf, np.full(len(tf_k), ch.tf), pub_ns[tf_k], tf_k * slots + 2 * n + 1))
+    # swarm status and the formation
+    pts_ok = active & finite
+    cnt = pts_ok.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        centre = np.where(pts_ok[..., None], pos, 0.0).sum(axis=1) / cnt[:, None]
+    centre[cnt == 0] = np.nan
+    min_d = _min_distance(pos, pts_ok)
+    groups.append(
+        (
+            _swarm_status(cols, active, centre, min_d, tg, pub_ns),
+            np.full(k, ch.swarm),
+            pub_ns,
+            np.arange(k) * slots + 2 * n + 2,
+        )
     )
-    sw.timestamp.FromNanoseconds(pub_ns)
-    _set_vec3(sw.centroid_m, centre)
-    return sw
+    fk = np.flatnonzero(cnt > 0)
+    groups.append((_pose(centre[fk], pub_ns[fk]), np.full(len(fk), ch.centre), pub_ns[fk], fk * slots + 2 * n + 3))
+    groups.append(
+        (_scene(pos, pts_ok, tg, tg_ok, pub_ns, fk), np.full(len(fk), ch.scene), pub_ns[fk], fk * slots + 2 * n + 4)
+    )
+
+    row_tick = np.concatenate([(key // slots) for *_, key in groups])
+    channel = np.concatenate([c for _, c, _, _ in groups]).astype(np.int64)
+    keys = np.concatenate([key for *_, key in groups])
+    order = np.argsort(keys, kind="stable")
+    channel_o = channel[order]
+    seq_o = ch.seqs(channel_o)
+    seq = np.empty_like(seq_o)
+    seq[order] = seq_o
+    datas, offs, start = [], [], 0
+    lo = 0
+    for rows, c, pub, key in groups:
+        m = len(c)
+        lens = rows.lengths()
+        rows._parts.insert(0, (message_heads(c, seq[lo : lo + m], log_ns[key // slots], pub, lens), None))
+        d, o = rows.build()
+        datas.append(d)
+        offs.append(o[:-1] + start)
+        start += len(d)
+        lo += m
+    data = np.concatenate(datas) if datas else np.zeros(0, np.uint8)
+    offsets = np.append(np.concatenate(offs), start) if offs else np.zeros(1, np.int64)
+    data, offsets = gather(data, offsets, order)
+    return data, offsets, channel_o, log_ns[row_tick][order]
 
 
-def _formation_scene(pts: np.ndarray, target_pos_m, pub_ns: int) -> SceneUpdate:
-    """The formation outline (a loop through the active UAVs) and the target as a sphere."""
-    scene = SceneUpdate()
-    ent = scene.entities.add(frame_id=WORLD, id="formation")
-    ent.timestamp.FromNanoseconds(pub_ns)
-    line = ent.lines.add(type=LinePrimitive.LINE_LOOP, thickness=0.01)
-    line.pose.orientation.w = 1.0
-    line.color.g, line.color.a = 0.8, 1.0
-    for p in pts:
-        q = line.points.add()
-        q.x, q.y, q.z = float(p[0]), float(p[1]), float(p[2])
-    if np.all(np.isfinite(target_pos_m)):
-        sph = ent.spheres.add()
-        _set_vec3(sph.pose.position, target_pos_m)
-        sph.pose.orientation.w = 1.0
-        sph.size.x = sph.size.y = sph.size.z = 0.2
-        sph.color.r, sph.color.a = 0.9, 0.8
-    return scene
+def _vec(rows: Rows, number: int, xyz, present=None) -> Rows:
+    return rows.vec(number, xyz, present=present)
+
+
+def _uav_status(cols, names, active, meas, k: int, n: int) -> Rows:
+    kn = k * n
+    rows = Rows(kn).timestamp(1, meas.ravel())
+    rows.string_table(2, [x.encode() for x in names], np.tile(np.arange(n), k))
+    rows.uint(3, _GS_MODE[cols["mode"].ravel()])
+    rows.uint(4, active.ravel())
+    rows.double(5, cols["battery_v"].ravel())
+    rows.double(6, (cols["snapshot_t_s"][:, None] - cols["stamp_s"]).ravel())
+    _vec(rows, 7, cols["est_pos_m"].reshape(kn, 3))
+    _vec(rows, 8, cols["est_vel_m_s"].reshape(kn, 3))
+    _vec(rows, 9, cols["sp_pos_m"].reshape(kn, 3))
+    _vec(rows, 10, cols["sp_vel_m_s"].reshape(kn, 3))
+    has = np.repeat(cols["has_terms"].astype(bool), n)
+    _vec(rows, 11, cols["u_m_s2"].reshape(kn, 3), present=has)
+    e = cols["e_m"].reshape(kn, 3)
+    err = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2])  # as np.linalg.norm of one row
+    rows.double(12, np.where(has & active.ravel(), err, np.nan))
+    rows.uint(13, cols["is_flying"].ravel())
+    rows.uint(14, np.where(has, cols["accel_limited"].ravel(), 0))
+    return rows
+
+
+def _pose(p: np.ndarray, t_ns: np.ndarray) -> Rows:
+    """foxglove.PoseInFrame rows (frame world, identity orientation)."""
+    m = len(t_ns)
+    pose = Rows(m)
+    pose.vec(1, p)
+    pose.message(2, Rows(m).double(4, np.ones(m)))
+    return Rows(m).timestamp(1, t_ns).string_table(2, [_W], np.zeros(m, np.intp)).message(3, pose)
+
+
+def _transforms(names, pos, finite, meas, tg, tg_ok, t_meas):
+    """A function of the ticks that have /tf: their transforms, as (bytes, offsets) per tick."""
+    k, n = finite.shape
+    child = [x.encode() for x in names] + [b"target"]
+
+    def build(tf_k):
+        sel = np.zeros((k, n + 1), bool)
+        sel[:, :n] = finite
+        sel[:, n] = tg_ok
+        sel = sel[tf_k]
+        rk, ri = np.nonzero(sel)  # tick-major, UAVs in order then the target
+        tick = tf_k[rk]
+        p = np.concatenate([pos, tg[:, None, :]], axis=1)[tick, ri]
+        t = np.concatenate([meas, t_meas[:, None]], axis=1)[tick, ri]
+        m = len(rk)
+        rows = Rows(m).timestamp(1, t).string_table(2, [_W], np.zeros(m, np.intp)).string_table(3, child, ri)
+        rows.vec(4, p)
+        rows.message(5, Rows(m).double(4, np.ones(m)))
+        return repeated(1, rows, rk, len(tf_k))
+
+    return build
+
+
+def _min_distance(pos: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """Per tick, the smallest pairwise distance among the `ok` UAVs (NaN: fewer than two);
+    sqrt of the smallest squared distance, summed as np.linalg.norm sums (same value)."""
+    k, n = ok.shape
+    if n < 2:
+        return np.full(k, np.nan)
+    iu, ju = np.triu_indices(n, 1)
+    d2 = np.zeros((k, len(iu)))
+    for j in range(3):
+        c = np.ascontiguousarray(pos[:, :, j])
+        dc = c[:, iu] - c[:, ju]
+        d2 += dc * dc
+    d2[~(ok[:, iu] & ok[:, ju])] = np.inf
+    out = np.sqrt(d2.min(axis=1))
+    out[ok.sum(axis=1) < 2] = np.nan
+    return out
+
+
+def _swarm_status(cols, active, centre, min_d, tg, pub_ns) -> Rows:
+    k = len(pub_ns)
+    phases = list(dict.fromkeys(cols["phase"]))
+    rows = Rows(k).timestamp(1, pub_ns).uint(2, cols["tick"])
+    rows.string_table(3, [p.encode() for p in phases], [phases.index(p) for p in cols["phase"]])
+    rows.uint(4, active.sum(axis=1))
+    rows.double(5, cols["lyapunov"])
+    rows.vec(6, centre)
+    d = centre[:, :2] - tg[:, :2]
+    rows.double(7, np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]))
+    rows.double(8, min_d)
+    rows.double(9, cols["target_age_s"])
+    rows.uint(10, cols["target_valid"])
+    rows.double(11, cols["lateness_s"] * 1e3)
+    rows.double(12, cols["work_s"] * 1e3)
+    return rows
+
+
+def _color(m: int, r=0.0, g=0.0, b=0.0, a=0.0) -> Rows:
+    rows = Rows(m)
+    for num, v in ((1, r), (2, g), (3, b), (4, a)):
+        if v:
+            rows.double(num, np.full(m, v))
+    return rows
+
+
+def _scene(pos, ok, tg, tg_ok, pub_ns, fk) -> Rows:
+    """foxglove.SceneUpdate rows for the ticks `fk`: the formation outline (a loop through the
+    active UAVs) and the target as a sphere."""
+    m = len(fk)
+    sel = ok[fk]
+    rk, ri = np.nonzero(sel)
+    pts = pos[fk[rk], ri]
+    points = Rows(len(rk))
+    for j, num in enumerate((1, 2, 3)):
+        points.double(num, pts[:, j])
+    line = Rows(m).uint(1, np.full(m, _LINE_LOOP))
+    line.message(2, Rows(m).message(2, Rows(m).double(4, np.ones(m))))
+    line.double(3, np.full(m, 0.01))
+    line.ragged(None, *repeated(5, points, rk, m))
+    line.message(6, _color(m, g=0.8, a=1.0))
+    has_t = tg_ok[fk]
+    sph_pose = Rows(m).vec(1, np.where(has_t[:, None], tg[fk], 0.0)).message(2, Rows(m).double(4, np.ones(m)))
+    sph = Rows(m).message(1, sph_pose).message(2, _size(m)).message(3, _color(m, r=0.9, a=0.8))
+    ent = Rows(m).timestamp(1, pub_ns[fk]).string_table(2, [_W], np.zeros(m, np.intp))
+    ent.string_table(3, [b"formation"], np.zeros(m, np.intp))
+    ent.message(9, sph, present=has_t)
+    ent.message(11, line)
+    return Rows(m).message(2, ent)
+
+
+def _size(m: int) -> Rows:
+    rows = Rows(m)
+    for num in (1, 2, 3):
+        rows.double(num, np.full(m, 0.2))
+    return rows

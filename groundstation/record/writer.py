@@ -1,9 +1,17 @@
 """The MCAP flight-log writer: `McapRecorder`, a `Recorder` (see layout for what the file holds).
 
-Threads and crash safety: `put`/`event` only enqueue (a few microseconds); a writer thread encodes
-and writes, and closes the open chunk (`Writer.flush`) at least every `recording.flush_interval_s`,
-so a SIGKILLed run loses at most that much. A full queue drops records (counted, logged) rather
-than block the 20 Hz loop.
+Blocks: the recorder collects the ticks (and events) of one flush interval and writes them as one
+block: `/gs/tick` as one `gs.TickBlock` (the ticks column-wise), the events and transitions, in
+one chunk; the viewer topics of the same ticks, encoded all at once with numpy
+(viewer_topics), in a second chunk (so `gs replay` never decompresses them). A block closes when
+its ticks span `recording.flush_interval_s` of mission time, when `flush_interval_s` of wall
+time has passed since the last block, or near `chunk_size_bytes`.
+
+Threads and crash safety: `put`/`event` only enqueue (a few microseconds); a writer thread
+encodes and writes each block and flushes it to the OS, at least every `flush_interval_s`, so a
+SIGKILLed run loses at most that much. A full queue drops records (counted, logged) rather than
+block the 20 Hz loop. `threaded=False` (gs sim, benchmarks, tools) writes on the caller's thread
+on the same schedule.
 """
 
 from __future__ import annotations
@@ -14,37 +22,34 @@ import json
 import logging
 import math
 import queue
+import struct
 import threading
 import time
-from array import array
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import yaml
 from foxglove_schemas_protobuf.Log_pb2 import Log
-from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from groundstation import __version__
 from groundstation.core.errors import RecordingError
-from groundstation.core.records import MODE_CODES, Event, TickRecord
+from groundstation.core.records import MODE_CODES, MODES_BY_CODE, Event, TickRecord
 from groundstation.record.layout import EVENT_LOG_TOPIC, EVENT_TOPIC, FORMAT, LIBRARY, TICK_TOPIC, TRANSITION_TOPIC
 from groundstation.record.logproto import classes as _gs_classes
-from groundstation.record.tick_codec import TickEncoder
-from groundstation.record.viewer_topics import event_log, viewer_channels, write_viewer
+from groundstation.record.mcapfile import MESSAGE_HEAD_SIZE, OP_MESSAGE, McapFile
+from groundstation.record.schema import TICK_FIELDS
+from groundstation.record.tick_codec import block_columns, encode_block
+from groundstation.record.viewer_topics import ViewerChannels, event_log, viewer_channels, viewer_records
 
 log = logging.getLogger(__name__)
 
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+_COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": ""}
 _STOP = object()
 _U64_MAX = 2**64 - 1
-# mcap's Writer keeps every chunk's index until finish() writes the summary, and offers no public
-# way to reach them: `_flush` packs them through this private attribute (see PackedOffsets). That
-# is why pyproject pins mcap exactly; a release that renames it leaves the indexes unpacked (the
-# file is still right, but memory grows ~1 MB a minute at 100 UAVs) and logs a warning.
-_CHUNK_INDICES = "_Writer__chunk_indices"
+_HEAD = struct.Struct("<BQHIQQ")
 
 
 @dataclass(frozen=True)
@@ -60,34 +65,27 @@ class _Clock:
             return min(max(0, self.offset_ns), _U64_MAX)
         return min(max(0, self.offset_ns + int(round(ns))), _U64_MAX)
 
+    def ns_array(self, t_s) -> np.ndarray:
+        """`ns` of every element (uint64 array of the same shape)."""
+        t = np.asarray(t_s, np.float64)
+        if not 0 <= self.offset_ns < 4e18:  # a clock far from the epoch: one at a time
+            return np.array([self.ns(x) for x in t.ravel().tolist()], np.uint64).reshape(t.shape)
+        with np.errstate(over="ignore", invalid="ignore"):
+            ns = t * 1e9
+            ok = np.abs(ns) < 4e18  # False for NaN/inf too
+        out = self.offset_ns + np.rint(np.where(ok, ns, 0.0)).astype(np.int64)
+        out = np.maximum(out, 0).astype(np.uint64)
+        if not ok.all():
+            for idx in zip(*np.nonzero(~ok)):
+                out[idx] = self.ns(float(t[idx]))
+        return out
 
-class PackedOffsets(Mapping):
-    """A chunk index's channel id → message-index offset map, as two packed arrays. The MCAP writer
-    keeps every chunk's index until `finish()` writes the summary. With a chunk a second and an
-    entry per channel (two per UAV), a dict of Python ints costs ~16 KB a chunk at 100 UAVs
-    (~1 MB a minute of flight); packed, an entry is 10 bytes (~2 KB a chunk). Same items in the
-    same order, so the file written is the same."""
 
-    __slots__ = ("_ids", "_offsets")
-
-    def __init__(self, offsets: Mapping[int, int]):
-        self._ids = array("H", offsets.keys())
-        self._offsets = array("Q", offsets.values())
-
-    def __getitem__(self, channel_id: int) -> int:
-        for i, off in zip(self._ids, self._offsets):
-            if i == channel_id:
-                return off
-        raise KeyError(channel_id)
-
-    def __iter__(self):
-        return iter(self._ids)
-
-    def __len__(self) -> int:
-        return len(self._ids)
-
-    def items(self):  # one pass, in order (the writer serialises them); Mapping's would look each up
-        return list(zip(self._ids, self._offsets))
+def _tick_bytes(n: int) -> int:
+    """A tick's bytes in a block (its array and number columns), for the chunk size limit."""
+    return (
+        sum(int(np.prod(f.dims(n), dtype=np.int64)) * (8 if f.kind in ("f64", "u64") else 1) for f in TICK_FIELDS) + 16
+    )
 
 
 class McapRecorder:
@@ -104,6 +102,7 @@ class McapRecorder:
         self._viewer_period_s = 1.0 / rc.viewer_rate_hz
         self._viewer_next_s = -math.inf
         self._flush_interval_s = rc.flush_interval_s
+        self._block_max_ticks = max(1, rc.chunk_size_bytes // _tick_bytes(len(self.names)))
         self._queue: queue.Queue = queue.Queue(maxsize=rc.queue_max_records)
         self._closed = False
         self._error: BaseException | None = None
@@ -114,10 +113,10 @@ class McapRecorder:
         if clock is not None:
             self._clock = _Clock(time.time_ns() - int(round(clock.now() * 1e9)))
         self._prev_phase: str | None = None
-        self._packed_chunks = 0
-        self._prev_modes: tuple | None = None
+        self._prev_modes: np.ndarray | None = None
+        self._pending: list = []  # (kind, obj, t_rec) of the open block
+        self._pending_ticks = 0
         self._gs = _gs_classes()
-        self._encode = TickEncoder(self.names, self._gs.TickArrays)
         self._start_file(config)
         self._threaded = threaded
         self._next_flush = time.monotonic() + self._flush_interval_s
@@ -137,39 +136,34 @@ class McapRecorder:
         except OSError as exc:
             raise RecordingError(f"{self.path}: cannot open for writing: {exc.strerror}") from None
         try:
-            self._writer = Writer(self._file, chunk_size=rc.chunk_size_bytes, compression=_COMPRESSION[rc.compression])
-            self._writer.start(profile="", library=LIBRARY)
+            self._mcap = McapFile(self._file, library=LIBRARY, compression=_COMPRESSION[rc.compression])
             self._register_channels()
             self._write_header_records(config)
-            self._writer.flush()
+            self._mcap.flush()
         except (OSError, ValueError) as exc:
             self._file.close()
             raise RecordingError(f"{self.path}: cannot start the log: {exc}") from exc
 
     def _register_channels(self) -> None:
-        w = self._writer
-        schema_ids: dict[str, int] = {}
+        w = self._mcap
 
         def channel(topic: str, cls) -> int:
-            name = cls.DESCRIPTOR.full_name
-            if name not in schema_ids:
-                schema_ids[name] = w.register_schema(
-                    name=name, encoding="protobuf", data=build_file_descriptor_set(cls).SerializeToString()
-                )
-            return w.register_channel(topic=topic, message_encoding="protobuf", schema_id=schema_ids[name])
+            sid = w.schema(cls.DESCRIPTOR.full_name, "protobuf", build_file_descriptor_set(cls).SerializeToString())
+            return w.channel(topic, sid, "protobuf")
 
         g = self._gs
-        topics = [(TICK_TOPIC, g.TickArrays), (EVENT_TOPIC, g.Event), (TRANSITION_TOPIC, g.Transition)]
+        topics = [(TICK_TOPIC, g.TickBlock), (EVENT_TOPIC, g.Event), (TRANSITION_TOPIC, g.Transition)]
         topics.append((EVENT_LOG_TOPIC, Log))
         if self._viewer:
             topics += viewer_channels(self.names, g)
         self._ch: dict[str, int] = {topic: channel(topic, cls) for topic, cls in topics}
         self._seq = dict.fromkeys(self._ch.values(), 0)
+        self._viewer_ch = ViewerChannels.from_ids(self._ch, self.names) if self._viewer else None
 
     def _write_header_records(self, config) -> None:
         now_ns = time.time_ns()
         cfg = config.to_dict()
-        self._writer.add_metadata(
+        self._mcap.metadata(
             "session",
             {
                 "format": FORMAT,
@@ -184,16 +178,10 @@ class McapRecorder:
         )
         for n in self.names:
             u = (cfg.get("uavs") or {}).get(n) or {}
-            self._writer.add_metadata(
-                f"uav/{n}", {k: json.dumps(u[k]) for k in ("uri", "type", "initial_pos_m") if k in u}
-            )
-        self._writer.add_attachment(
-            create_time=now_ns,
-            log_time=now_ns,
-            name="config.yaml",
-            media_type="application/yaml",
-            data=yaml.safe_dump(cfg, sort_keys=False).encode(),
-        )
+            self._mcap.metadata(f"uav/{n}", {k: json.dumps(u[k]) for k in ("uri", "type", "initial_pos_m") if k in u})
+        dumper = getattr(yaml, "CSafeDumper", yaml.SafeDumper)  # libyaml: ~10x faster at 100 UAVs, same YAML
+        data = yaml.dump(cfg, Dumper=dumper, sort_keys=False).encode()
+        self._mcap.attachment("config.yaml", "application/yaml", data, now_ns, now_ns)
 
     # -- Recorder protocol (tick thread)
     def put(self, record: TickRecord) -> None:
@@ -213,8 +201,10 @@ class McapRecorder:
         if self._thread is not None:
             self._queue.put(_STOP)
             self._thread.join()
+        else:
+            self._guarded(self._write_block)
         try:
-            self._writer.add_metadata(
+            self._mcap.metadata(
                 "recording",
                 {
                     "ticks": str(self.written_ticks),
@@ -224,7 +214,7 @@ class McapRecorder:
                     "error": repr(self._error) if self._error else "",
                 },
             )
-            self._writer.finish()
+            self._mcap.finish()
         except (OSError, ValueError) as exc:
             self._error = self._error or exc
         finally:
@@ -247,12 +237,11 @@ class McapRecorder:
     def _enqueue(self, item) -> None:
         if self._closed:
             raise RecordingError(f"{self.path}: put after close")
-        if not self._threaded:  # inline (benchmarks, tools): write now, flush on the same schedule
+        if not self._threaded:  # inline: collect now, write blocks on the same schedule
             if self._error is None:
-                self._write(item)
+                self._guarded(self._write, item)
                 if time.monotonic() >= self._next_flush:
-                    self._flush()
-                    self._next_flush = time.monotonic() + self._flush_interval_s
+                    self._guarded(self._write_block)
             return
         try:
             self._queue.put_nowait(item)
@@ -261,102 +250,164 @@ class McapRecorder:
             if self.dropped == 1:
                 log.error("%s: recording queue full, dropping records", self.path)
 
+    def _guarded(self, fn, *args) -> None:
+        if self._error is not None:
+            return
+        try:
+            fn(*args)
+        except Exception as exc:  # noqa: BLE001 - keep the file finishable; close() reports it
+            log.exception("%s: cannot write the log; recording stops here", self.path)
+            self._error = exc
+
     # -- writer thread
     def _run(self) -> None:
-        next_flush = time.monotonic() + self._flush_interval_s
-        dirty = False
         while True:
             try:
-                item = self._queue.get(timeout=max(0.0, next_flush - time.monotonic()))
+                item = self._queue.get(timeout=max(0.0, self._next_flush - time.monotonic()))
             except queue.Empty:
                 item = None
             if item is _STOP:
                 break
-            if item is not None and self._error is None:
-                try:
-                    self._write(item)
-                    dirty = True
-                except Exception as exc:  # noqa: BLE001 - the thread must live on to finish the file
-                    log.exception("%s: cannot write a %s record; recording stops here", self.path, item[0])
-                    self._error = exc
-            if time.monotonic() >= next_flush:
-                if dirty and self._error is None:
-                    try:
-                        self._flush()
-                    except OSError as exc:
-                        log.exception("%s: flush failed", self.path)
-                        self._error = exc
-                    dirty = False
-                next_flush = time.monotonic() + self._flush_interval_s
+            if item is not None:
+                self._guarded(self._write, item)
+            if time.monotonic() >= self._next_flush:
+                self._guarded(self._write_block)
+        self._guarded(self._write_block)
 
-    def _flush(self) -> None:
-        """Close the chunk, write it out, and pack the chunk indexes the writer keeps until finish."""
-        self._writer.flush()
-        indexes = getattr(self._writer, _CHUNK_INDICES, None)  # private: see _CHUNK_INDICES
-        if indexes is None:
-            if self._packed_chunks == 0:
-                log.warning("%s: this mcap keeps no %s; chunk indexes stay unpacked", self.path, _CHUNK_INDICES)
-                self._packed_chunks = -1  # warned once
+    # -- blocks
+    def _write(self, item) -> None:
+        """Take one record into the open block (writing the block first if the record starts a new one)."""
+        kind, obj, _ = item
+        if kind == "tick":
+            if self._pending_ticks >= self._block_max_ticks:
+                self._write_block()
+            self._pending_ticks += 1
+        self._pending.append(item)
+
+    def _write_block(self) -> None:
+        """Encode and write the open block (see the module docstring), then flush it to the OS."""
+        self._next_flush = time.monotonic() + self._flush_interval_s
+        items, self._pending = self._pending, []
+        self._pending_ticks = 0
+        if not items:
             return
-        for ci in indexes[self._packed_chunks :]:
-            ci.message_index_offsets = PackedOffsets(ci.message_index_offsets)
-        self._packed_chunks = len(indexes)
+        clk = self._ensure_clock(items[0][2])
+        ticks = [(i, obj) for i, (kind, obj, _) in enumerate(items) if kind == "tick"]
+        recs = [r for _, r in ticks]
+        try:
+            cols = block_columns(recs, self.names) if recs else None
+        except RecordingError:
+            good = self._good_prefix(recs)
+            self._write_items(items[: ticks[good][0]], clk)  # everything before the malformed record
+            raise
+        self._write_items(items, clk, cols)
 
-    def _add(self, topic: str, msg, log_ns: int, pub_ns: int) -> None:
+    def _good_prefix(self, recs) -> int:
+        for k, r in enumerate(recs):
+            try:
+                block_columns([r], self.names)
+            except RecordingError:
+                return k
+        return len(recs)
+
+    def _write_items(self, items, clk: _Clock, cols=None) -> None:
+        recs = [obj for kind, obj, _ in items if kind == "tick"]
+        if recs and cols is None:
+            cols = block_columns(recs, self.names)
+        t_rec = np.array([t for kind, _, t in items if kind == "tick"], np.float64)
+        msgs: list[bytes] = []  # chunk 1: /gs/*, /events
+        chans: list[int] = []
+        logs: list[int] = []
+        if recs:
+            log_ns = clk.ns_array(t_rec)
+            pub_ns = clk.ns_array(cols["t_s"])
+            block = encode_block(cols, len(self.names), self._gs.TickBlock).SerializeToString()
+            self._message(msgs, chans, logs, TICK_TOPIC, block, int(log_ns[0]), int(pub_ns[0]))
+            trans = self._transitions(cols, pub_ns)
+        k = 0
+        for kind, obj, t in items:
+            if kind == "tick":
+                for uav, a, b in trans.get(k, ()):
+                    m = self._gs.Transition(t_s=obj.t_s, uav=uav, from_state=a, to_state=b)
+                    m.timestamp.FromNanoseconds(int(pub_ns[k]))
+                    self._message(
+                        msgs, chans, logs, TRANSITION_TOPIC, m.SerializeToString(), int(log_ns[k]), int(pub_ns[k])
+                    )
+                k += 1
+            else:
+                self._event(msgs, chans, logs, obj, clk.ns(t), clk)
+        data = b"".join(msgs)
+        offsets = np.zeros(len(msgs) + 1, np.int64)
+        np.cumsum([len(m) for m in msgs], out=offsets[1:])
+        self._mcap.chunk(data, offsets, chans, logs)
+        if recs and self._viewer:
+            sel = self._viewer_ticks(cols["t_s"])
+            if len(sel):
+                vcols = {
+                    name: (v[sel] if isinstance(v, np.ndarray) else [v[i] for i in sel]) for name, v in cols.items()
+                }
+                with np.errstate(over="ignore", invalid="ignore"):  # inf/NaN estimates stay as they are
+                    vdata, voff, vch, vlog = viewer_records(
+                        vcols, self.names, self._viewer_ch, log_ns[sel], pub_ns[sel], clk.ns_array
+                    )
+                self._mcap.chunk(vdata, voff, vch, vlog)
+        self._mcap.flush()
+        self.written_ticks += len(recs)
+        self.written_events += len(items) - len(recs)
+
+    def _viewer_ticks(self, t_s: np.ndarray) -> np.ndarray:
+        sel = []
+        for k, t in enumerate(t_s.tolist()):
+            if t >= self._viewer_next_s - 1e-9:
+                self._viewer_next_s = max(self._viewer_next_s, t) + self._viewer_period_s
+                sel.append(k)
+        return np.array(sel, np.intp)
+
+    def _message(self, msgs, chans, logs, topic: str, data: bytes, log_ns: int, pub_ns: int) -> None:
         cid = self._ch[topic]
         self._seq[cid] += 1
-        self._writer.add_message(
-            cid, log_time=log_ns, data=msg.SerializeToString(), publish_time=pub_ns, sequence=self._seq[cid]
+        msgs.append(
+            _HEAD.pack(OP_MESSAGE, MESSAGE_HEAD_SIZE - 9 + len(data), cid, self._seq[cid], log_ns, pub_ns) + data
         )
+        chans.append(cid)
+        logs.append(log_ns)
+
+    def _event(self, msgs, chans, logs, e: Event, log_ns: int, clk: _Clock) -> None:
+        pub = clk.ns(e.t_s)
+        m = self._gs.Event(t_s=e.t_s, kind=e.kind, uav=e.uav or "", message=e.message, level=e.level)
+        m.timestamp.FromNanoseconds(pub)
+        self._message(msgs, chans, logs, EVENT_TOPIC, m.SerializeToString(), log_ns, pub)
+        self._message(msgs, chans, logs, EVENT_LOG_TOPIC, event_log(e, pub).SerializeToString(), log_ns, pub)
+
+    def _transitions(self, cols, pub_ns) -> dict[int, list]:
+        """Tick row -> its (uav, from, to) phase and mode changes (the first tick: from "")."""
+        out: dict[int, list] = {}
+        modes = cols["mode"]
+        for k, phase in enumerate(cols["phase"]):
+            if phase != self._prev_phase:
+                out.setdefault(k, []).append(("", self._prev_phase or "", phase))
+                self._prev_phase = phase
+        first = self._prev_modes is None
+        if first:
+            out.setdefault(0, []).extend((n, "", MODES_BY_CODE[c].value) for n, c in zip(self.names, modes[0].tolist()))
+        stacked = modes if first else np.vstack([self._prev_modes[None, :], modes])
+        rows, uav = np.nonzero(stacked[1:] != stacked[:-1])
+        for r, i in zip(rows.tolist(), uav.tolist()):  # stacked row r+1 is tick row r+1 (first) or r
+            a, b = int(stacked[r, i]), int(stacked[r + 1, i])
+            out.setdefault(r + 1 if first else r, []).append(
+                (self.names[i], MODES_BY_CODE[a].value, MODES_BY_CODE[b].value)
+            )
+        self._prev_modes = modes[-1].copy()
+        return out
 
     def _ensure_clock(self, t_s: float) -> _Clock:
         if self._clock is None:
             self._clock = _Clock(time.time_ns() - (int(round(t_s * 1e9)) if np.isfinite(t_s * 1e9) else 0))
         return self._clock
 
-    def _write(self, item) -> None:
-        kind, obj, t_rec = item
-        clk = self._ensure_clock(t_rec)
-        if kind == "tick":
-            self._write_tick(obj, clk.ns(t_rec), clk)
-            self.written_ticks += 1
-        else:
-            self._write_event(obj, clk.ns(t_rec), clk)
-            self.written_events += 1
-
-    def _write_event(self, e: Event, log_ns: int, clk: _Clock) -> None:
-        pub = clk.ns(e.t_s)
-        m = self._gs.Event(t_s=e.t_s, kind=e.kind, uav=e.uav or "", message=e.message, level=e.level)
-        m.timestamp.FromNanoseconds(pub)
-        self._add(EVENT_TOPIC, m, log_ns, pub)
-        self._add(EVENT_LOG_TOPIC, event_log(e, pub), log_ns, pub)
-
-    def _write_tick(self, r: TickRecord, log_ns: int, clk: _Clock) -> None:
-        pub = clk.ns(r.t_s)
-        self._add(TICK_TOPIC, self._encode(r), log_ns, pub)
-        self._write_transitions(r, log_ns, pub)
-        if self._viewer and r.t_s >= self._viewer_next_s - 1e-9:
-            self._viewer_next_s = max(self._viewer_next_s, r.t_s) + self._viewer_period_s
-            write_viewer(lambda topic, m, t_ns: self._add(topic, m, log_ns, t_ns), self._gs, r, self.names, pub, clk.ns)
-
-    def _write_transitions(self, r: TickRecord, log_ns: int, pub: int) -> None:
-        modes = tuple(m.value for m in r.modes)
-        changes = []
-        if r.phase != self._prev_phase:
-            changes.append(("", self._prev_phase or "", r.phase))
-        if self._prev_modes is not None:
-            changes += [(n, a, b) for n, a, b in zip(self.names, self._prev_modes, modes) if a != b]
-        else:
-            changes += [(n, "", b) for n, b in zip(self.names, modes)]
-        self._prev_phase, self._prev_modes = r.phase, modes
-        for uav, a, b in changes:
-            m = self._gs.Transition(t_s=r.t_s, uav=uav, from_state=a, to_state=b)
-            m.timestamp.FromNanoseconds(pub)
-            self._add(TRANSITION_TOPIC, m, log_ns, pub)
-
 
 def open_recorder(path: str | Path, config, names: Iterable[str], *, clock=None, threaded: bool = True) -> McapRecorder:
     """Start writing `path` (parents created). `config`: the run's Config; `names`: the UAVs in
     snapshot order; `clock`: the mission's Clock, for log times (optional, see layout);
-    `threaded=False` writes inside put/event (benchmarks and tools, not the 20 Hz loop)."""
+    `threaded=False` writes inside put/event (gs sim, benchmarks and tools, not the 20 Hz loop)."""
     return McapRecorder(Path(path), config, tuple(names), clock, threaded)

@@ -80,7 +80,8 @@ def test_the_log_has_foxglove_geometry_and_project_topics(tmp_path, cfg):
     assert info["/tf"]["schema"] == "foxglove.FrameTransforms"
     assert info["/events"]["schema"] == "foxglove.Log"
     assert info["/formation/scene"]["schema"] == "foxglove.SceneUpdate"
-    assert info["/gs/tick"] == {"schema": "gs.TickArrays", "messages": 40}
+    assert info["/gs/tick"]["schema"] == "gs.TickBlock"  # one message per block of ticks (1 s of wall time)
+    assert 1 <= info["/gs/tick"]["messages"] <= 40
     assert info["/cf2/status"]["schema"] == "gs.UavStatus"
     assert info["/swarm/status"]["messages"] == 40
     assert info["/gs/transition"]["messages"] >= 4  # initial modes and phase, then changes
@@ -91,7 +92,7 @@ def test_viewer_topics_are_written_at_most_at_their_rate_while_every_tick_is_kep
     names = names_for(2)
     record_both(tmp_path / "log.mcap", cfg10, synthetic_records(2, 40), names)  # 2 s at 20 Hz
     info = log_info(tmp_path / "log.mcap")
-    assert info["/gs/tick"]["messages"] == 40
+    assert read_log(tmp_path / "log.mcap")[0].t_s.shape == (40,)
     assert info["/swarm/status"]["messages"] == 10
 
 
@@ -119,10 +120,11 @@ def test_log_times_are_recording_times_and_publish_times_measurement_times(tmp_p
         rows = list(reader.iter_decoded_messages(topics=["/gs/tick", "/cf2/pose"]))
     ticks = [(m, d) for _, c, m, d in rows if c.topic == "/gs/tick"]
     poses = [(m, d) for _, c, m, d in rows if c.topic == "/cf2/pose"]
-    m0, d0 = ticks[0]
-    m1, _ = ticks[1]
+    m0, d0 = ticks[0]  # a block: its first tick's times
     assert m0.log_time - m0.publish_time == pytest.approx(10_000_000, abs=2)
-    assert m1.publish_time - m0.publish_time == pytest.approx(50_000_000, abs=2)
+    assert sum(d.n_ticks for _, d in ticks) == 30
+    if len(ticks) > 1:
+        assert ticks[1][0].publish_time - m0.publish_time == pytest.approx(d0.n_ticks * 50_000_000, abs=2)
     pm, pd = poses[0]
     stamp_ns = pd.timestamp.seconds * 10**9 + pd.timestamp.nanos
     assert stamp_ns == pm.publish_time
@@ -227,27 +229,31 @@ def test_any_sequence_of_tick_records_reads_back_equal_to_the_trace(tmp_path_fac
     assert_arrays_equal(got, want)
 
 
-def test_chunk_indexes_are_packed_in_memory_and_still_index_every_message(tmp_path):
-    from mcap.reader import make_reader
-
-    from groundstation.record.writer import PackedOffsets
+def test_the_file_passes_the_mcap_readers_checks_and_its_indexes_find_every_message(tmp_path):
+    from mcap.reader import NonSeekingReader, make_reader
 
     cfg = load_config(overrides=["recording.viewer_rate_hz=20", "recording.chunk_size_bytes=20000"])
     names = names_for(5)
     rec = open_recorder(tmp_path / "log.mcap", cfg, names, threaded=False)  # written on this thread
     for r in synthetic_records(5, 200):
         (rec.put if isinstance(r, TickRecord) else rec.event)(r)
-    rec._flush()  # what the writer does every flush_interval_s
-    kept = rec._writer._Writer__chunk_indices
-    assert len(kept) > 5 and all(isinstance(ci.message_index_offsets, PackedOffsets) for ci in kept)
-    assert max(len(ci.message_index_offsets) for ci in kept) >= 2 * len(names)
     rec.close()
+    with open(tmp_path / "log.mcap", "rb") as f:  # every record, CRCs checked (chunks, data section)
+        streamed = list(NonSeekingReader(f, validate_crcs=True).iter_messages())
     with open(tmp_path / "log.mcap", "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
         counts = summary.statistics.channel_message_counts
+        assert summary.statistics.message_count == len(streamed) == sum(counts.values())
+        assert len(summary.chunk_indexes) == summary.statistics.chunk_count > 10
+        assert {m.name for m in reader.iter_metadata()} >= {"session", "recording", "uav/cf1"}
+        assert [a.name for a in reader.iter_attachments()] == ["config.yaml"]
         by_topic = {c.topic: cid for cid, c in summary.channels.items()}
         # topic-filtered reads go through each chunk index's message-index offsets
-        for topic in ("/cf2/pose", "/cf5/status", "/gs/tick"):
-            got = sum(1 for _ in reader.iter_messages(topics=[topic]))
-            assert got == counts[by_topic[topic]] > 0, topic
+        for topic in ("/cf2/pose", "/cf5/status", "/gs/tick", "/tf", "/formation/scene", "/gs/transition"):
+            got = list(reader.iter_messages(topics=[topic]))
+            assert len(got) == counts[by_topic[topic]] > 0, topic
+            seqs = [m.sequence for _, _, m in got]
+            assert seqs == list(range(1, len(got) + 1)), topic
+        times = [m.log_time for _, _, m in reader.iter_messages(log_time_order=True)]
+        assert times == sorted(times) and len(times) == len(streamed)

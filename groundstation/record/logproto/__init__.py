@@ -26,7 +26,7 @@ from collections.abc import Mapping, Sequence
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory, timestamp_pb2
 
-from groundstation.record.schema import TICK_FIELDS, TickField
+from groundstation.record.schema import SHAPE_TEXT, TICK_FIELDS, TickField
 
 PACKAGE = "gs"
 FILE_NAME = "gs/log.proto"
@@ -39,11 +39,31 @@ def tick_message_spec(fields: Sequence[TickField]) -> list[tuple[str, int, str, 
     return [(f.name, f.number, f.proto_type, f.comment) for f in fields]
 
 
+def tick_block_spec(fields: Sequence[TickField]) -> list[tuple[str, int, str, str]]:
+    """`gs.TickBlock`: the same fields for n_ticks ticks, column-wise (gs-log/2). Every value is a
+    bytes column of n_ticks x shape little-endian values (uint64/uint32/float64; bool and modes
+    uint8), strings are repeated (one per tick); n_uav stays one number."""
+    wire = {"u64": "uint64", "u32": "uint32", "f64": "float64", "bool": "uint8", "mode": "uint8"}
+    out = [("n_ticks", 100, "uint32", "ticks in this block")]
+    for f in fields:
+        if f.name == "n_uav":
+            out.append((f.name, f.number, "uint32", "N"))
+        elif f.kind == "str":
+            out.append((f.name, f.number, "repeated string", f"one per tick: {f.note}".rstrip(": ")))
+        else:
+            shape = SHAPE_TEXT.get(f.shape, "()")[1:-1].rstrip(",")
+            dims = f"(n_ticks, {shape})" if shape else "(n_ticks)"
+            note = f.note.replace("empty: none", "NaN: none")
+            out.append((f.name, f.number, "bytes", f"{dims} {wire[f.kind]} {note}".rstrip()))
+    return out
+
+
 UAV_MODES = ("UAV_MODE_UNKNOWN", "IDLE", "TAKING_OFF", "TRACKING", "HOLDING", "FAILED", "LANDING", "LANDED")
 
 MESSAGES: dict[str, list[tuple[str, int, str, str]]] = {
     "Vec3": [("x", 1, "double", ""), ("y", 2, "double", ""), ("z", 3, "double", "")],
     "TickArrays": tick_message_spec(TICK_FIELDS),
+    "TickBlock": tick_block_spec(TICK_FIELDS),
     "UavStatus": [
         ("timestamp", 1, "Timestamp", "when the estimate arrived"),
         ("uav", 2, "string", ""),
@@ -115,7 +135,10 @@ def file_descriptor_proto(messages: Spec = MESSAGES) -> descriptor_pb2.FileDescr
     for mname, fields in messages.items():
         m = fdp.message_type.add(name=mname)
         for fname, number, ftype, _ in fields:
-            f = m.field.add(name=fname, number=number, label=descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL)
+            label = descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL
+            if ftype.startswith("repeated "):
+                ftype, label = ftype.removeprefix("repeated "), descriptor_pb2.FieldDescriptorProto.LABEL_REPEATED
+            f = m.field.add(name=fname, number=number, label=label)
             if ftype in _SCALARS:
                 f.type = _SCALARS[ftype]
             elif ftype.startswith("enum "):
