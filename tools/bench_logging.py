@@ -212,19 +212,23 @@ def _child_fly100(tmp: Path, n_ticks: int) -> dict:
 
 
 def _time_recorder(cfg, names, items, path: Path) -> dict:
-    """CPU (time.process_time) of open + every put/event + close, inline (threaded=False: the
-    writer thread's work, on this thread), per tick; and the file's size per flight-hour."""
+    """CPU (time.process_time) of every put/event and close, inline (threaded=False: the writer
+    thread's work, on this thread), per tick (the file's opening, once before the run, apart);
+    and the file's size per flight-hour."""
     n_ticks = sum(isinstance(x, TickRecord) for x in items)
     c0 = time.process_time()
     rec = open_recorder(path, cfg, names, threaded=False)
+    c1 = time.process_time()
     for x in items:
         (rec.put if isinstance(x, TickRecord) else rec.event)(x)
     rec.close()
-    cpu_s = time.process_time() - c0
+    c2 = time.process_time()
     hours = n_ticks / cfg.scheduler.rate_hz / 3600
     return {
         "ticks": n_ticks,
-        "cpu_ms_per_tick": cpu_s / n_ticks * 1e3,
+        "cpu_ms_per_tick": (c2 - c1) / n_ticks * 1e3,
+        "cpu_ms_per_tick_with_open": (c2 - c0) / n_ticks * 1e3,
+        "open_ms": (c1 - c0) * 1e3,
         "mb_per_hour": path.stat().st_size / 1e6 / hours,
     }
 
@@ -307,6 +311,13 @@ def recording_rows(quick: bool = False, before_root: Path = MAIN_ROOT) -> list[d
     rows = []
     specs = [
         ("recording CPU per tick, 5 UAVs (gs sim matlab-s2, inline)", "sim5", "cpu_ms_per_tick", "ms", 0.1),
+        (
+            "... the same with the file's opening (config attachment) spread over the run",
+            "sim5",
+            "cpu_ms_per_tick_with_open",
+            "ms",
+            0.1,
+        ),
         (
             "recording CPU per tick, 100 UAVs with viewer topics (gs fly's recorder)",
             "fly100",
