@@ -15,7 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.distance import cdist
+
+from groundstation.core.kernels import count_nonzero, einsum, euclidean
 
 Z_UP = np.array([0.0, 0.0, 1.0])
 R_FLOOR_M = 0.01  # 1 cm: far inside a collision; keeps x_i·Σc - Σc·x_j well conditioned
@@ -86,11 +87,11 @@ def pairwise_gradient(pos_m: np.ndarray, a: float, radius_m: float = 0.0) -> tup
     m = len(pos_m)
     if m < 2:
         return np.zeros_like(pos_m), 0.0
-    r = cdist(pos_m, pos_m)
+    r = euclidean(pos_m, pos_m)  # cdist(pos_m, pos_m), without its argument checks
     # Coincident UAVs (e.g. one exactly above another in the planar potential) have no defined
     # direction: floor the distance so the sum stays finite; the acceleration limit caps the rest.
     np.maximum(r, R_FLOOR_M, out=r)
-    r_sum = float(r.sum()) - m * R_FLOOR_M  # the diagonal holds the floor, not a distance
+    r_sum = float(np.add.reduce(r, None)) - m * R_FLOOR_M  # the diagonal holds the floor, not a distance
     r.flat[:: m + 1] = np.inf  # the diagonal (what np.fill_diagonal does, without its overhead)
     inv_r = np.reciprocal(r, out=r)  # in place (large N: fewer passes over N² memory); 0 on the diagonal
     coef = inv_r * inv_r
@@ -100,14 +101,14 @@ def pairwise_gradient(pos_m: np.ndarray, a: float, radius_m: float = 0.0) -> tup
     if radius_m > 0:
         coef *= neighbour_taper(1.0 / np.where(inv_r > 0, inv_r, np.inf), radius_m)
     h = pos_m * coef.sum(axis=1, keepdims=True) - coef @ pos_m
-    v_sum = r_sum + a * float(inv_r.sum())
+    v_sum = r_sum + a * float(np.add.reduce(inv_r, None))  # inv_r.sum(), without its wrapper
     return h, v_sum
 
 
 def obstacle_gradient(pos_m: np.ndarray, obstacles_m: np.ndarray, a: float) -> tuple[np.ndarray, float]:
     """Repulsion of UAVs (M, d) from fixed obstacles (K, d): the same potential V = r + a/r, but only
     its repulsive side (r < √a; V shifted to 0 at √a), so an obstacle pushes away and never pulls."""
-    r = cdist(pos_m, obstacles_m)
+    r = euclidean(pos_m, obstacles_m)
     np.maximum(r, R_FLOOR_M, out=r)
     close = r < np.sqrt(a)
     if not close.any():
@@ -137,7 +138,7 @@ def control(
     avoidance term includes that push, `h` (and the equilibrium residual) does not."""
     n = len(pos_m)
     active = np.asarray(active, bool)
-    everyone = np.count_nonzero(active) == n
+    everyone = count_nonzero(active) == n
     if everyone:
         x, v = pos_m, vel_m_s
     else:
@@ -165,16 +166,16 @@ def control(
     u_a = pd_a + ff_a + av_a
     lim = np.zeros(len(x), bool)
     if p.max_accel_m_s2 > 0 and len(x):
-        norm = np.sqrt(np.einsum("ij,ij->i", u_a, u_a))
+        norm = np.sqrt(einsum("ij,ij->i", u_a, u_a))
         lim = norm > p.max_accel_m_s2
-        if np.count_nonzero(lim):
+        if count_nonzero(lim):
             u_a[lim] *= (p.max_accel_m_s2 / norm[lim])[:, None]
     lyap = (
         (
             0.5 * p.k2 * v_sum
             + p.k2 * v_obs
-            + 0.5 * p.mass * float(np.einsum("ij,ij->", e_dot, e_dot))
-            + 0.5 * p.k1 * float(np.einsum("ij,ij->", e, e))
+            + 0.5 * p.mass * float(einsum("ij,ij->", e_dot, e_dot))
+            + 0.5 * p.k1 * float(einsum("ij,ij->", e, e))
         )
         if len(x)
         else 0.0

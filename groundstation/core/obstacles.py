@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from groundstation.core.kernels import count_nonzero
 from groundstation.core.records import MODE_CODES
 from groundstation.core.types import UavMode
 
@@ -35,8 +36,8 @@ def failed_obstacles(pos_m: np.ndarray, age_s: np.ndarray, out_of_formation: np.
     seen above the floor and heard recently, or unheard for less than safety.lost_obstacle_s
     (a silent Crazyflie hovers until its watchdog cuts it). None when there is none."""
     sc = cfg.safety
-    if not sc.avoid_failed_uavs or not np.count_nonzero(out_of_formation):
+    if not sc.avoid_failed_uavs or not count_nonzero(out_of_formation):
         return None
     up = np.isfinite(pos_m).all(axis=1) & (pos_m[:, 2] > cfg.detection.landed_z_m)
     keep = out_of_formation & up & (age_s <= max(sc.lost_obstacle_s, cfg.detection.stale_s))
-    return pos_m[keep] if np.count_nonzero(keep) else None
+    return pos_m[keep] if count_nonzero(keep) else None

@@ -15,8 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.distance import cdist
 
+from groundstation.core.kernels import count_nonzero, einsum, sqeuclidean
 from groundstation.core.types import SetpointBatch
 
 
@@ -52,7 +52,7 @@ class Fence:
         """Rows whose position is outside the fence by more than the margin (NaN rows: False,
         since comparisons with NaN are false)."""
         out = (pos_m < self.min_m - self.margin_m) | (pos_m > self.max_m + self.margin_m)
-        return out.any(axis=1) if np.count_nonzero(out) else np.zeros(len(pos_m), bool)
+        return out.any(axis=1) if count_nonzero(out) else np.zeros(len(pos_m), bool)
 
 
 @dataclass(frozen=True)
@@ -66,7 +66,7 @@ class Limited:
     @property
     def any(self) -> bool:
         # count_nonzero: a C fast path, a quarter of ndarray.any() on a tick's few UAVs
-        return bool(np.count_nonzero(self.fence) or np.count_nonzero(self.step) or np.count_nonzero(self.speed))
+        return bool(count_nonzero(self.fence) or count_nonzero(self.step) or count_nonzero(self.speed))
 
 
 def limit_setpoints(
@@ -81,21 +81,21 @@ def limit_setpoints(
     step_lim = speed_lim = none
     if prev_pos_m is not None and max_step_m > 0 and m:
         d = pos - prev_pos_m
-        d2 = np.einsum("ij,ij->i", d, d)  # NaN rows (no previous setpoint) compare False
+        d2 = einsum("ij,ij->i", d, d)  # NaN rows (no previous setpoint) compare False
         step_lim = d2 > max_step_m * max_step_m
-        if np.count_nonzero(step_lim):
+        if count_nonzero(step_lim):
             pos = pos.copy()
             norm = np.sqrt(d2[step_lim])
             pos[step_lim] = prev_pos_m[step_lim] + d[step_lim] * (max_step_m / norm)[:, None]
     if max_speed_m_s > 0 and m:
-        sp2 = np.einsum("ij,ij->i", vel, vel)
+        sp2 = einsum("ij,ij->i", vel, vel)
         speed_lim = sp2 > (max_speed_m_s * (1 + 1e-9)) ** 2
-        if np.count_nonzero(speed_lim):
+        if count_nonzero(speed_lim):
             vel = vel.copy()
             vel[speed_lim] *= (max_speed_m_s / np.sqrt(sp2[speed_lim]))[:, None]
     outside = (pos < fence.min_m) | (pos > fence.max_m)
     fence_lim = none
-    if np.count_nonzero(outside):
+    if count_nonzero(outside):
         fence_lim = outside.any(axis=1)
         pos = np.clip(pos, fence.min_m, fence.max_m)
         # At the wall: no velocity or acceleration feedforward pushing through it.
@@ -115,10 +115,10 @@ def close_pairs(pos_m: np.ndarray, mask: np.ndarray, distance_m: float) -> list[
     if len(idx) < 2:
         return []
     p = pos_m if len(idx) == len(pos_m) else pos_m[idx]
-    d2 = cdist(p, p, "sqeuclidean")
+    d2 = sqeuclidean(p, p)
     close = d2 < distance_m * distance_m
     close.flat[:: len(idx) + 1] = False  # not a UAV with itself
-    if not np.count_nonzero(close):  # the usual tick: every UAV keeps its distance
+    if not count_nonzero(close):  # the usual tick: every UAV keeps its distance
         return []
     a, b = close.nonzero()
     keep = a < b  # each pair once

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from groundstation.core.kernels import count_nonzero
 from groundstation.core.types import SetpointBatch, SetpointKind
 
 
@@ -44,7 +45,7 @@ def clamp_norm(v: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
         return v, np.zeros(len(v), bool)
     norm = np.sqrt((v * v).sum(axis=1))  # np.linalg.norm(v, axis=1), exactly, without its overhead
     over = norm > limit
-    if np.count_nonzero(over):
+    if count_nonzero(over):
         v = v.copy()
         v[over] *= (limit / norm[over])[:, None]
     return v, over
@@ -63,7 +64,7 @@ def step_reference(
     v_new, limited = clamp_norm(v_new, max_speed_m_s)
     acc = (v_new - ref.vel_m_s) / dt_s
     p_new = ref.pos_m + 0.5 * (ref.vel_m_s + v_new) * dt_s
-    if np.count_nonzero(active) == len(active):  # the common case: every UAV is tracking
+    if count_nonzero(active) == len(active):  # the common case: every UAV is tracking
         return Reference(p_new, v_new), acc, limited
     pos = np.where(active[:, None], p_new, ref.pos_m)
     vel = np.where(active[:, None], v_new, ref.vel_m_s)

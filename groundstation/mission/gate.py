@@ -20,6 +20,7 @@ class SetpointGate:
         self.link = link
         self._emit = emit
         self._index = {nm: i for i, nm in enumerate(names)}
+        self._rows: dict[tuple[str, ...], np.ndarray] = {}  # batch names -> their rows (the same few each flight)
         self.prev_sp = np.full((len(names), 3), np.nan)  # last position setpoint sent, per UAV
         self.limited = np.zeros(len(names), bool)  # a safety limit touched this UAV's last setpoint
 
@@ -27,7 +28,11 @@ class SetpointGate:
         """Limit `batch`, send it, and return what was sent."""
         if not len(batch.names):
             return batch
-        idx = np.array([self._index[nm] for nm in batch.names], int)
+        idx = self._rows.get(batch.names)
+        if idx is None:
+            if len(self._rows) > 64:  # subsets change only with modes: a few per flight
+                self._rows.clear()
+            idx = self._rows[batch.names] = np.array([self._index[nm] for nm in batch.names], int)
         batch, lim = limit_setpoints(
             batch, self.prev_sp[idx], self.fence, self.cfg.safety.max_step_m, self.cfg.controller.max_speed_m_s
         )

@@ -22,6 +22,7 @@ from groundstation.core.clock import Clock
 from groundstation.core.controller import AUTO_ALL_PAIRS_UP_TO
 from groundstation.core.formation import settled_radius_m
 from groundstation.core.interfaces import SwarmLink, TargetSource
+from groundstation.core.kernels import count_nonzero
 from groundstation.core.obstacles import failed_obstacles, out_of_formation
 from groundstation.core.records import Event, Recorder, TickRecord
 from groundstation.core.safety import Fence, preflight_checks
@@ -36,6 +37,7 @@ from groundstation.mission.supervision import Supervisor
 from groundstation.mission.tracking import Tracker
 
 ALTITUDE_REACHED_M = 0.07
+_PHASE_VALUE = {p: p.value for p in Phase}  # enum .value is a descriptor call: ~1 µs a tick saved
 NO_COMMAND = (None, None, None, None)  # a track tick that computed no command: terms, pos, vel, batch
 
 
@@ -111,6 +113,7 @@ class Mission:
         self.failures: dict[str, dict] = {}
         self.fault_injected = False
         self.stop_at = np.full(len(names), np.inf)  # motors off at this time for UAVs that cannot confirm a landing
+        self._n_pending_stops = 0  # how many of stop_at are finite (kept with it: checked every tick)
         self.connect_errors: dict[str, str] = {}
         self.preflight_report: dict[str, list] = {}
         self.timing: dict = {}
@@ -251,9 +254,9 @@ class Mission:
             tick=self.tick,
             t_s=t_s,
             t_track_s=self._t_track(t_s),
-            phase=phase.value,
+            phase=_PHASE_VALUE[phase],
             snapshot=snap,
-            modes=tuple(self.uavs.modes),
+            modes=self.uavs.modes_tuple(),
             active=self.uavs.mask(_In.FORMATION),
             target=tgt,
             true_pos_m=self._uav_truth() if self._uav_truth is not None else None,
@@ -277,7 +280,7 @@ class Mission:
         watched = self.uavs.mask(_In.WATCHED)
         for i, why in self.supervisor.decide(snap, t_s, self.uavs, watched):
             self._fail(i, t_s, why)
-        if np.count_nonzero(watched):
+        if self.uavs.count(_In.WATCHED):
             self._separation(snap, t_s)
 
     def _separation(self, snap: SwarmSnapshot, t_s: float) -> None:
@@ -310,16 +313,18 @@ class Mission:
         if land:
             self.link.land([name], self.cfg.mission.land_duration_s)
             self.stop_at[i] = t_s + self.cfg.mission.land_timeout_s
+            self._n_pending_stops = int(count_nonzero(np.isfinite(self.stop_at)))
 
     def _touchdowns(self, snap: SwarmSnapshot, t_s: float) -> None:
         """A landing UAV on the floor (or no longer flying) is landed; its motors are stopped.
         A failed UAV is stopped once down, or when its landing is overdue."""
+        n_pending = self._n_pending_stops
+        if not (n_pending or self.uavs.count(_In.LANDING)):
+            return
         pending = np.isfinite(self.stop_at)
         landing = self.uavs.mask(_In.LANDING)
-        if not (np.count_nonzero(pending) or np.count_nonzero(landing)):
-            return
         down = (snap.pos_m[:, 2] < self.cfg.detection.landed_z_m) | ~snap.is_flying
-        if np.count_nonzero(pending):
+        if n_pending:
             failed = self.uavs.mask(_In.FAILED)
             due = pending & failed & ((down & np.isfinite(snap.pos_m[:, 2])) | (t_s >= self.stop_at))
             for i in np.flatnonzero(due):
@@ -328,6 +333,7 @@ class Mission:
                     msg = f"{self.names[i]}: motors stopped (landing not confirmed)"
                     self._emit(t_s, "stopped", self.names[i], msg, "warning")
                 self.stop_at[i] = np.inf
+            self._n_pending_stops = int(count_nonzero(np.isfinite(self.stop_at)))
         for i in np.flatnonzero(landing & down & (t_s - self.land_t0 >= 0.5)):
             self.uavs.set(i, UavMode.LANDED, t_s)
             self._emit(t_s, "landed", self.names[i], f"{self.names[i]} landed")
@@ -425,8 +431,8 @@ class Mission:
             self._start_landing(t_s, "operator stop" if self.stop_event.is_set() else "mission complete")
             return NO_COMMAND
         flying = self.uavs.mask(_In.FORMATION)
-        if not np.count_nonzero(flying):
-            if not np.count_nonzero(self.uavs.mask(_In.LANDING)):
+        if not self.uavs.count(_In.FORMATION):
+            if not self.uavs.count(_In.LANDING):
                 self._start_landing(t_s, "no UAV left tracking")
             return NO_COMMAND
         if self._target_stale(snap, tgt, t_s, flying):
@@ -437,8 +443,8 @@ class Mission:
         held = self.uavs.mask(_In.HOLDING)  # operator holds: obstacles in the sum, not commanded
         terms, ctrl_pos, ctrl_vel, batch = self.tracker.command(snap, tgt, active, held, self._obstacles(snap), t_s)
         batch = self.gate.send(batch, t_s)
-        if np.count_nonzero(active):
-            self.latency_s.append(self.clock.now() - float(np.max(snap.stamp_s[active])))
+        if self.uavs.count(_In.TRACKING):
+            self.latency_s.append(self.clock.now() - float(np.maximum.reduce(snap.stamp_s[active], None)))
         return terms, ctrl_pos, ctrl_vel, batch
 
     def _target_stale(self, snap: SwarmSnapshot, tgt: TargetState, t_s: float, flying: np.ndarray) -> bool:

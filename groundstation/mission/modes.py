@@ -53,6 +53,10 @@ class ModeBook:
         self.modes = [UavMode.IDLE] * len(names)
         self.codes = np.full(len(names), MODE_CODES[UavMode.IDLE], int)
         self._emit = emit
+        # Modes change a few times a flight, masks are taken about ten times a tick: keep each
+        # mask (read-only, shared) and its count until the next change.
+        self._masks: dict[int, tuple[np.ndarray, int]] = {}
+        self._modes_tuple: tuple[UavMode, ...] | None = None
 
     def set(self, i: int, mode: UavMode, t_s: float, why: str = "") -> None:
         if self.modes[i] is mode:
@@ -60,12 +64,37 @@ class ModeBook:
         old = self.modes[i]
         self.modes[i] = mode
         self.codes[i] = MODE_CODES[mode]
+        self._masks.clear()
+        self._modes_tuple = None
         nm = self.names[i]
         self._emit(t_s, "mode", nm, f"{nm}: {old.value} -> {mode.value}" + (f" ({why})" if why else ""))
 
     def mask(self, modes: np.ndarray) -> np.ndarray:
-        """Which UAVs are in the set `modes` (one of the `_In` tables), as a new array."""
-        return modes[self.codes]
+        """Which UAVs are in the set `modes` (one of the `_In` tables), read-only (the same array
+        until a UAV changes mode: combine it into new arrays, never change it in place)."""
+        hit = self._masks.get(id(modes))
+        if hit is None:
+            hit = self._cache(modes)
+        return hit[0]
+
+    def count(self, modes: np.ndarray) -> int:
+        """How many UAVs are in the set `modes`: `np.count_nonzero(self.mask(modes))`."""
+        hit = self._masks.get(id(modes))
+        if hit is None:
+            hit = self._cache(modes)
+        return hit[1]
+
+    def _cache(self, modes: np.ndarray) -> tuple[np.ndarray, int]:
+        m = modes[self.codes]
+        m.setflags(write=False)
+        hit = self._masks[id(modes)] = (m, int(np.count_nonzero(m)))
+        return hit
+
+    def modes_tuple(self) -> tuple[UavMode, ...]:
+        """`tuple(self.modes)`, the same object until a UAV changes mode."""
+        if self._modes_tuple is None:
+            self._modes_tuple = tuple(self.modes)
+        return self._modes_tuple
 
     def names_in(self, mask: np.ndarray) -> list[str]:
         return [self.names[i] for i in np.flatnonzero(mask)]

@@ -9,6 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from groundstation.core.kernels import count_nonzero, einsum
 from groundstation.core.safety import Fence
 from groundstation.core.types import SwarmSnapshot
 from groundstation.mission.modes import ModeBook, _In
@@ -39,7 +40,7 @@ class Supervisor:
     def decide(self, snap: SwarmSnapshot, t_s: float, modes: ModeBook, watched: np.ndarray) -> Sequence[Failure]:
         """The UAVs that failed this tick, each with why, in index order; `watched` is
         `modes.mask(_In.WATCHED)`. Call it every tick (it remembers this tick's estimates)."""
-        out = self._decide(snap, t_s, modes, watched) if np.count_nonzero(watched) else NO_FAILURE
+        out = self._decide(snap, t_s, modes, watched) if count_nonzero(watched) else NO_FAILURE
         self.last_pos = snap.pos_m
         return out
 
@@ -48,7 +49,7 @@ class Supervisor:
         age = snap.age_s
         stale = age > d.stale_s
         finite_pos, finite_vel = np.isfinite(snap.pos_m), np.isfinite(snap.vel_m_s)
-        if np.count_nonzero(finite_pos) + np.count_nonzero(finite_vel) == finite_pos.size + finite_vel.size:
+        if count_nonzero(finite_pos) + count_nonzero(finite_vel) == finite_pos.size + finite_vel.size:
             nonfinite = np.zeros(len(age), bool)  # the usual tick: no row to reduce
         else:
             nonfinite = ~(finite_pos.all(axis=1) & finite_vel.all(axis=1))
@@ -63,11 +64,11 @@ class Supervisor:
         airborne = modes.mask(_In.AIRBORNE)
         fence = airborne & self.fence.breached(snap.pos_m)
         step = snap.pos_m - self.last_pos  # NaN rows compare False below: no warning, no failure
-        jump = airborne & (np.einsum("ij,ij->i", step, step) > self._jump2)
+        jump = airborne & (einsum("ij,ij->i", step, step) > self._jump2)
         battery = self._battery(snap, t_s, airborne)
         bad = watched & (stale | nonfinite | locked | grounded | low | fence | jump | battery)
         bad &= ~landing | stale  # a landing UAV is only failed when we cannot hear it any more
-        if not np.count_nonzero(bad):
+        if not count_nonzero(bad):
             return NO_FAILURE
         flags = (stale, nonfinite, jump, fence, battery, locked, grounded)
         return [Failure(int(i), self._why(snap, int(i), flags)) for i in bad.nonzero()[0]]
@@ -102,7 +103,7 @@ class Supervisor:
 
     def _battery(self, snap: SwarmSnapshot, t_s: float, airborne: np.ndarray) -> np.ndarray:
         low = airborne & (snap.battery_v < self._crit_v)
-        if not np.count_nonzero(low) and np.count_nonzero(np.isnan(self.low_battery_since)) == len(low):
+        if not count_nonzero(low) and count_nonzero(np.isnan(self.low_battery_since)) == len(low):
             return low
         self.low_battery_since = np.where(
             low, np.where(np.isnan(self.low_battery_since), t_s, self.low_battery_since), np.nan

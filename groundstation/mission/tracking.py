@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from groundstation.core.controller import ControlParams, ControlTerms, control
+from groundstation.core.kernels import count_nonzero
 from groundstation.core.setpoints import (
     Reference,
     hold_setpoints,
@@ -20,7 +21,7 @@ from groundstation.core.types import SetpointBatch, SwarmSnapshot, TargetState
 def finite(a: np.ndarray) -> np.ndarray:
     """`a` with non-finite entries (UAVs never heard from) set to 0."""
     ok = np.isfinite(a)
-    return a if np.count_nonzero(ok) == ok.size else np.where(ok, a, 0.0)
+    return a if count_nonzero(ok) == ok.size else np.where(ok, a, 0.0)
 
 
 def _concat(a: SetpointBatch, b: SetpointBatch) -> SetpointBatch:
@@ -106,7 +107,7 @@ class Tracker:
         """Terms, the controller's input state (position, velocity) and the setpoints (not yet
         limited): `active` UAVs are commanded, `held` ones are obstacles in the sum, held in place."""
         c = self.c
-        any_held = bool(np.count_nonzero(held))
+        any_held = bool(count_nonzero(held))
         in_sum = active | held
         idx = active.nonzero()[0]
         pos_meas = finite(snap.pos_m)
@@ -147,7 +148,7 @@ class Tracker:
         d = ref.pos_m - pos_meas
         dev = np.sqrt((d * d).sum(axis=1))  # np.linalg.norm(d, axis=1), exactly, without its overhead
         bad = active & (dev > c.deviation_alarm_m)
-        if np.count_nonzero(bad):
+        if count_nonzero(bad):
             for i in bad.nonzero()[0]:
                 self._emit(
                     t_s, "deviation", self.names[i], f"{self.names[i]}: {dev[i]:.2f} m from its reference", "warning"

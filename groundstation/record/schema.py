@@ -36,14 +36,18 @@ class TickView:
         self.record = record
         self.names = names
         # sent, pos_m, vel_m_s, acc_m_s2, yaw_deg as (N, ...) arrays; None: no setpoint this tick
-        self.setpoints = _scatter_setpoints(record, index, len(names))
+        self.setpoints = _scatter_setpoints(record, index, len(names), names)
 
 
-def _scatter_setpoints(r: TickRecord, index: dict[str, int], n: int) -> dict[str, np.ndarray] | None:
+def _scatter_setpoints(
+    r: TickRecord, index: dict[str, int], n: int, names: tuple[str, ...] = ()
+) -> dict[str, np.ndarray] | None:
     sp = r.setpoints
     if sp is None or not len(sp.names):
         return None
-    if len(sp.names) == n and all(index.get(x) == i for i, x in enumerate(sp.names)):  # all, in order
+    if len(sp.names) == n and (
+        sp.names == names or all(index.get(x) == i for i, x in enumerate(sp.names))
+    ):  # all, in order
         keys = ("pos_m", "vel_m_s", "acc_m_s2", "yaw_deg")
         return {"sent": np.ones(n, bool), **{k: np.asarray(getattr(sp, k), np.float64) for k in keys}}
     idx = np.fromiter((index[x] for x in sp.names), np.intp, len(sp.names))
@@ -78,6 +82,23 @@ def _setpoint(key: str) -> Take:
 
     take.source = f"setpoints.{key} (by name)"
     return take
+
+
+_last_modes: tuple = (None, None)  # (modes tuple, its codes), replaced in one assignment (thread-safe)
+
+
+def _mode_codes(v: TickView) -> np.ndarray:
+    """MODE_CODES of the record's modes (uint8, read-only). The mission hands the same tuple until a
+    mode changes, so the last tuple's codes are kept: without it, a dict look-up per UAV per record
+    (2.4 M of them for 100 UAVs x 6000 ticks, stacked and written)."""
+    global _last_modes
+    modes = v.record.modes
+    last, codes = _last_modes
+    if modes is not last:
+        codes = np.array([MODE_CODES[m] for m in modes], np.uint8)
+        codes.setflags(write=False)
+        _last_modes = (modes, codes)
+    return codes
 
 
 def _lyapunov(v: TickView) -> float:
@@ -156,7 +177,7 @@ TICK_FIELDS: tuple[TickField, ...] = (
     F("is_flying", 11, "bool", "n", "snapshot.is_flying", "0/1"),
     F("is_locked", 12, "bool", "n", "snapshot.is_locked", "0/1"),
     F("is_tumbled", 13, "bool", "n", "snapshot.is_tumbled", "0/1"),
-    F("mode", 14, "mode", "n", lambda v: [MODE_CODES[m] for m in v.record.modes],
+    F("mode", 14, "mode", "n", _mode_codes,
       "codes into the session metadata's mode_codes", trace=True, source="modes"),
     F("active", 15, "bool", "n", lambda v: np.asarray(v.record.active, bool), "0/1: in the controller's sum",
       trace=True),

@@ -102,20 +102,27 @@ class Trace:
     _rows: list = field(default_factory=list)
     events: list = field(default_factory=list)
     fields: tuple[TickField, ...] = field(default=TICK_FIELDS, repr=False)
+    _arrays: object = field(default=None, repr=False, compare=False)  # arrays() until the next put/event
 
     def put(self, r: TickRecord) -> None:
         self._rows.append(r)  # records are immutable: keep them, stack at the end (off the tick)
+        self._arrays = None
 
     def event(self, e: Event) -> None:
         self.events.append(e)
+        self._arrays = None
 
     def close(self) -> None:
         pass
 
     def arrays(self):
-        """The run so far as a TraceArrays (of `trace_arrays_class(self.fields)`)."""
-        names = tuple(self.names)
-        cols = columns_from_records(self._rows, names, trace_columns(self.fields))
-        return trace_arrays_from_columns(
-            self.names, cols, k1=self.k1, k2=self.k2, events=self.events, fields=self.fields
-        )
+        """The run so far as a TraceArrays (of `trace_arrays_class(self.fields)`). Stacked once and
+        kept until the next record or event: `gs sim` asks for it several times at the end of a run
+        (a 100-UAV, 300 s run stacks 6000 records in seconds). Treat its arrays as read-only."""
+        if self._arrays is None:
+            names = tuple(self.names)
+            cols = columns_from_records(self._rows, names, trace_columns(self.fields))
+            self._arrays = trace_arrays_from_columns(
+                self.names, cols, k1=self.k1, k2=self.k2, events=self.events, fields=self.fields
+            )
+        return self._arrays
