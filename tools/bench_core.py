@@ -14,7 +14,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import statistics
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -127,6 +129,106 @@ def bench_feedback(quick: bool):
     return rows
 
 
+LOOP_RUNS = (  # (label, scenario, uavs, tracking duration s)
+    ("matlab-s2 (5 UAVs, ideal model)", "matlab-s2", None, None),
+    ("100 UAVs x 60 s (crazyflie model)", None, 100, 60.0),
+)
+MAIN_ROOT = Path("/work/main")  # `before`: the main checkout and its venv, when present
+
+
+# Run by `python -c` in a fresh process on a checkout (this one or main): it must import only that
+# checkout's groundstation, so it is source text, not a function of this module.
+_LOOP_CHILD = """
+import json, logging, sys, time
+root, scenario, uavs, duration_s, reps = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4]), int(sys.argv[5])
+sys.path.insert(0, root)
+logging.disable(logging.WARNING)
+from groundstation.apps.runner import run_sim
+from groundstation.config import load_config
+from groundstation.mission import machine
+over = [f"mission.duration_s={duration_s}"] if duration_s else []
+cfg = load_config(scenario or None, overrides=over, uavs=uavs or None)
+spans = []
+inner = machine.Mission.run
+def timed(self):
+    t = time.perf_counter()
+    try:
+        return inner(self)
+    finally:
+        spans.append(time.perf_counter() - t)
+machine.Mission.run = timed
+for k in range(reps + 1):  # run 0: warm-up (numba cache load, first-call costs)
+    _, trace = run_sim(cfg)
+a = trace.arrays()
+print(json.dumps({"walls_s": spans[1:], "simulated_s": float(a.t_s[-1] - a.t_s[0]), "ticks": len(a.t_s),
+                  "module": machine.__file__}))
+"""
+
+
+def _loop_measure(python: str, root: Path, scenario, uavs, duration_s, reps: int) -> dict:
+    """`Mission.run` timed inside `run_sim(cfg)` (which records only the in-memory trace: no MCAP
+    log, no figures, no summary), `reps` runs after one warm-up, in a fresh process on `root`."""
+    args = [python, "-c", _LOOP_CHILD, str(root), scenario or "", str(uavs or 0), str(duration_s or 0.0), str(reps)]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    out = subprocess.run(args, capture_output=True, text=True, env=env, cwd=root, check=True)
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    if not res["module"].startswith(str(root)):
+        raise RuntimeError(f"loop bench: {root} ran {res['module']}")
+    return res
+
+
+def loop_rows(quick: bool) -> list[dict]:
+    """Issue 14: the mission loop alone >= 1,000x real time on matlab-s2, and its speed at 100 UAVs.
+
+    Each run is `Mission.run` timed inside `run_sim(cfg)` (no MCAP log, no figures: see
+    `_loop_child`), in a fresh process, median of >= 5 runs after one warm-up. `before` runs the
+    same measurement with /work/main's venv on /work/main (when it exists), `after` this checkout,
+    alternated in the same session; ratio = before / after wall time."""
+    here = Path(__file__).resolve().parents[1]
+    main_py = MAIN_ROOT / ".venv/bin/python"
+    have_main = main_py.exists() and MAIN_ROOT.resolve() != here
+    rows = []
+    for label, scen, uavs, dur in LOOP_RUNS:
+        if quick and uavs:
+            dur = 10.0
+        reps = 5 if not quick else 3
+        rounds = 1 if quick else 2  # before/after alternated, each round `reps` runs in one process
+        before, after = [], []
+        sim_s = ticks = None
+        for _ in range(rounds):
+            if have_main:
+                before += _loop_measure(str(main_py), MAIN_ROOT, scen, uavs, dur, reps)["walls_s"]
+            m = _loop_measure(sys.executable, here, scen, uavs, dur, reps)
+            after += m["walls_s"]
+            sim_s, ticks = m["simulated_s"], m["ticks"]
+        w_after = statistics.median(after)
+        w_before = statistics.median(before) if before else None
+        rtf = sim_s / w_after
+        goal_rtf = 1000.0 if scen == "matlab-s2" else None
+        rows.append(
+            {
+                "goal": f"mission loop alone, {label}" + (" >= 1,000x real time" if goal_rtf else ""),
+                "value": f"{rtf:.0f}x real time ({w_after * 1e3:.0f} ms for {sim_s:.1f} s, "
+                f"{w_after / ticks * 1e6:.0f} us/tick)"
+                + (f"; before {sim_s / w_before:.0f}x, ratio {w_before / w_after:.2f}" if w_before else ""),
+                "verdict": (rtf >= goal_rtf) if goal_rtf else None,
+                "raw": {
+                    "simulated_s": sim_s,
+                    "ticks": ticks,
+                    "after_walls_s": after,
+                    "before_walls_s": before,
+                    "after_median_s": w_after,
+                    "before_median_s": w_before,
+                    "realtime_factor": rtf,
+                    "ratio_before_over_after": (w_before / w_after) if w_before else None,
+                    "how": "Mission.run timed inside run_sim(cfg) (trace only: no MCAP, figures or summary), "
+                    "fresh process, 1 warm-up, median",
+                },
+            }
+        )
+    return rows
+
+
 def table(rows, title):
     if not rows:
         return
@@ -144,7 +246,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="fewer repeats (a smoke run)")
     ap.add_argument("--json", metavar="FILE", help="also write the results as JSON")
-    ap.add_argument("--only", choices=("controller", "sim", "feedback"))
+    ap.add_argument("--only", choices=("controller", "sim", "feedback", "loop"))
     args = ap.parse_args(argv)
     out = {}
     if args.only in (None, "controller"):
@@ -153,6 +255,12 @@ def main(argv=None):
     if args.only in (None, "sim"):
         out["sim"] = bench_sim(args.quick)
         table(out["sim"], "gs sim speed (median wall time, virtual clock)")
+    if args.only in (None, "loop"):
+        out["loop"] = loop_rows(args.quick)
+        table(
+            [{"goal": r["goal"], "value": r["value"], "verdict": r["verdict"]} for r in out["loop"]],
+            "Mission loop alone",
+        )
     if args.only in (None, "feedback"):
         out["feedback"] = bench_feedback(args.quick)
         table(out["feedback"], "Closing the loop on the firmware-like model (median over seeds)")
