@@ -192,7 +192,7 @@ def loop_rows(quick: bool) -> list[dict]:
         if quick and uavs:
             dur = 10.0
         reps = 5 if not quick else 3
-        rounds = 1 if quick else 2  # before/after alternated, each round `reps` runs in one process
+        rounds = 1 if quick or uavs else 2  # before/after alternated, each round `reps` runs in one process
         before, after = [], []
         sim_s = ticks = None
         for _ in range(rounds):

@@ -38,6 +38,6 @@ def failed_obstacles(pos_m: np.ndarray, age_s: np.ndarray, out_of_formation: np.
     sc = cfg.safety
     if not sc.avoid_failed_uavs or not count_nonzero(out_of_formation):
         return None
-    up = np.isfinite(pos_m).all(axis=1) & (pos_m[:, 2] > cfg.detection.landed_z_m)
+    up = np.logical_and.reduce(np.isfinite(pos_m), 1) & (pos_m[:, 2] > cfg.detection.landed_z_m)
     keep = out_of_formation & up & (age_s <= max(sc.lost_obstacle_s, cfg.detection.stale_s))
     return pos_m[keep] if count_nonzero(keep) else None

@@ -48,10 +48,15 @@ class Fence:
         out = np.clip(pos_m, self.min_m, self.max_m)
         return out, np.any(out != pos_m, axis=1)
 
+    def __post_init__(self):
+        # The breach bounds, once (breached() runs every tick): min - margin, max + margin.
+        object.__setattr__(self, "_breach_lo", self.min_m - self.margin_m)
+        object.__setattr__(self, "_breach_hi", self.max_m + self.margin_m)
+
     def breached(self, pos_m: np.ndarray) -> np.ndarray:
         """Rows whose position is outside the fence by more than the margin (NaN rows: False,
         since comparisons with NaN are false)."""
-        out = (pos_m < self.min_m - self.margin_m) | (pos_m > self.max_m + self.margin_m)
+        out = (pos_m < self._breach_lo) | (pos_m > self._breach_hi)
         return out.any(axis=1) if count_nonzero(out) else np.zeros(len(pos_m), bool)
 
 
@@ -111,7 +116,7 @@ def limit_setpoints(
 
 def close_pairs(pos_m: np.ndarray, mask: np.ndarray, distance_m: float) -> list[tuple[int, int, float]]:
     """Pairs (i, j, r) among `mask` with r < distance_m (3-D distance on the given positions)."""
-    idx = (mask & np.isfinite(pos_m).all(axis=1)).nonzero()[0]
+    idx = (mask & np.logical_and.reduce(np.isfinite(pos_m), 1)).nonzero()[0]  # .all(axis=1), without its wrapper
     if len(idx) < 2:
         return []
     p = pos_m if len(idx) == len(pos_m) else pos_m[idx]

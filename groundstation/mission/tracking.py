@@ -108,7 +108,7 @@ class Tracker:
         limited): `active` UAVs are commanded, `held` ones are obstacles in the sum, held in place."""
         c = self.c
         any_held = bool(count_nonzero(held))
-        in_sum = active | held
+        in_sum = active | held if any_held else active
         idx = active.nonzero()[0]
         pos_meas = finite(snap.pos_m)
         vel_meas = finite(snap.vel_m_s)

@@ -117,3 +117,37 @@ def test_each_mode_table_holds_exactly_the_modes_it_names():
     for name, modes in expect.items():
         table = getattr(_In, name)
         assert {m for m in UavMode if table[codes[m]]} == modes, name
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    arrays(np.float64, st.tuples(st.integers(1, 12), st.just(3)), elements=st.floats(-50, 50)),
+    arrays(np.float64, st.tuples(st.integers(1, 6), st.just(3)), elements=st.floats(-50, 50)),
+)
+def test_the_unwrapped_kernels_give_what_the_public_functions_give_bit_for_bit(a, b):
+    from scipy.spatial.distance import cdist
+
+    from groundstation.core import kernels
+
+    planar = a[:, :2]  # a strided view, as the controller passes it
+    assert np.array_equal(kernels.euclidean(planar, planar), cdist(planar, planar))
+    assert np.array_equal(kernels.euclidean(a, b), cdist(a, b))
+    assert np.array_equal(kernels.sqeuclidean(a, a), cdist(a, a, "sqeuclidean"))
+    assert np.array_equal(kernels.einsum("ij,ij->i", a, a), np.einsum("ij,ij->i", a, a))
+    assert kernels.count_nonzero(a > 0) == np.count_nonzero(a > 0)
+
+
+def test_a_kept_mode_mask_is_read_only_and_a_mode_change_gives_a_new_one():
+    from groundstation.mission.modes import ModeBook
+
+    events = []
+    book = ModeBook(("a", "b", "c"), lambda *e: events.append(e))
+    first = book.mask(_In.IDLE)
+    assert book.mask(_In.IDLE) is first and book.count(_In.IDLE) == 3
+    assert not first.flags.writeable
+    modes_before = book.modes_tuple()
+    book.set(1, UavMode.TRACKING, 0.0)
+    assert first.tolist() == [True, True, True]  # what was handed out earlier is unchanged
+    assert book.mask(_In.IDLE).tolist() == [True, False, True] and book.count(_In.IDLE) == 2
+    assert book.mask(_In.TRACKING).tolist() == [False, True, False]
+    assert book.modes_tuple() == (UavMode.IDLE, UavMode.TRACKING, UavMode.IDLE) != modes_before

@@ -104,3 +104,20 @@ def test_a_record_with_a_wrongly_shaped_array_is_refused_naming_where_it_came_fr
 def test_a_table_entry_whose_shape_does_not_fit_its_kind_is_refused(kind, shape):
     with pytest.raises(ValueError, match="tick field x"):
         TickField("x", 99, kind, shape, "t_s")
+
+
+def test_the_trace_stacks_its_records_once_and_again_after_a_new_record_or_event():
+    from groundstation.core.records import Event
+
+    names = names_for(3)
+    records = [r for r in synthetic_records(3, 4, fail_at_tick=99) if isinstance(r, TickRecord)]
+    trace = Trace(names)
+    for r in records[:3]:
+        trace.put(r)
+    first = trace.arrays()
+    assert trace.arrays() is first and len(first.t_s) == 3
+    trace.put(records[3])
+    assert len(trace.arrays().t_s) == 4
+    stacked = trace.arrays()
+    trace.event(Event(0.0, "phase", None, "track"))
+    assert trace.arrays() is not stacked and len(trace.arrays().events) == 1
