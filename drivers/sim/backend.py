@@ -108,7 +108,10 @@ class SimSwarmLink:
         self.flow_deck = np.ones(n, bool)
         self.loss = np.zeros(n)  # probability a packet (setpoint or state sample) is lost
         self.latency_s = np.zeros(n)  # one-way delay of setpoints and of state samples
-        self._hist: list[tuple[float, np.ndarray, np.ndarray]] = []  # (t, pos, vel) for delayed state
+        # Delayed state: the estimates' times, positions and velocities (one list each, in step).
+        self._hist_t: list[float] = []
+        self._hist_p: list[np.ndarray] = []
+        self._hist_v: list[np.ndarray] = []
         mock = world.config.mock
         for name in names:
             for key, value in vars(mock.faults_for(name)).items():
@@ -230,28 +233,35 @@ class SimSwarmLink:
         )
 
     def _delayed(self, t_s: float, pos: np.ndarray, vel: np.ndarray):
-        """The estimate as measured latency_s ago (linear between the two bracketing samples)."""
-        self._hist.append((t_s, pos, vel))
+        """The estimate as measured latency_s ago (linear between the two bracketing samples).
+        Vectorised over the UAVs: each one's bracketing samples are gathered from the history (usually
+        every link has the same latency, so one pair of samples serves them all)."""
+        ht, hp, hv = self._hist_t, self._hist_p, self._hist_v
+        ht.append(t_s)
+        hp.append(pos)
+        hv.append(vel)
         horizon = t_s - float(self.latency_s.max()) - 1.0
-        while len(self._hist) > 2 and self._hist[1][0] < horizon:
-            self._hist.pop(0)
-        ts = np.array([h[0] for h in self._hist])
-        P = np.stack([h[1] for h in self._hist])
-        V = np.stack([h[2] for h in self._hist])
+        while len(ht) > 2 and ht[1] < horizon:
+            del ht[0], hp[0], hv[0]
+        ks = (self.latency_s > 0).nonzero()[0]
         out_p, out_v = pos.copy(), vel.copy()
-        for k, i in enumerate(self._idx):
-            if self.latency_s[k] <= 0:
+        if not len(ks):
+            return out_p, out_v
+        ts = np.array(ht)
+        tq = t_s - self.latency_s[ks]
+        js = np.searchsorted(ts, tq)
+        rows = self._idx[ks]
+        last = len(ts) - 1
+        for j in np.unique(js).tolist():
+            m = js == j
+            i = rows[m]
+            if j == 0 or j > last:
+                out_p[i], out_v[i] = hp[min(j, last)][i], hv[min(j, last)][i]
                 continue
-            tq = t_s - self.latency_s[k]
-            j = int(np.searchsorted(ts, tq))
-            if j == 0:
-                out_p[i], out_v[i] = P[0, i], V[0, i]
-            elif j >= len(ts):
-                out_p[i], out_v[i] = P[-1, i], V[-1, i]
-            else:
-                w = (tq - ts[j - 1]) / (ts[j] - ts[j - 1])
-                out_p[i] = P[j - 1, i] + w * (P[j, i] - P[j - 1, i])
-                out_v[i] = V[j - 1, i] + w * (V[j, i] - V[j - 1, i])
+            w = ((tq[m] - ts[j - 1]) / (ts[j] - ts[j - 1]))[:, None]
+            p0, v0 = hp[j - 1][i], hv[j - 1][i]
+            out_p[i] = p0 + w * (hp[j][i] - p0)
+            out_v[i] = v0 + w * (hv[j][i] - v0)
         return out_p, out_v
 
     def _targets(self, names: Iterable[str]) -> list[tuple[int, int]]:
@@ -280,10 +290,16 @@ class SimSwarmLink:
         if not np.count_nonzero(self.latency_s[ks_ok]):
             self._apply(fleet, batch.kind, self._idx[ks_ok], t, pos, vel, acc)
             return
-        for delay in np.unique(self.latency_s[ks_ok]):
-            m = self.latency_s[ks_ok] == delay
-            idx = self._idx[ks_ok][m]
-            args = (pos[m], vel[m], acc[m])
+        lat = self.latency_s[ks_ok]
+        rows = self._idx[ks_ok]
+        if not np.count_nonzero(lat != lat[0]):  # one latency on every link (the usual case)
+            groups = [(lat[0], rows, (pos, vel.copy(), acc.copy()))]  # copies: applied later, as the masks made
+        else:
+            groups = []
+            for delay in np.unique(lat):
+                m = lat == delay
+                groups.append((delay, rows[m], (pos[m], vel[m], acc[m])))
+        for delay, idx, args in groups:
             self.world.deliver(t + delay, lambda tt, idx=idx, args=args: self._apply(fleet, batch.kind, idx, tt, *args))
 
     @staticmethod

@@ -53,8 +53,9 @@ def supervise(fleet, t: float) -> np.ndarray:
         fleet.commander.hl_tick(ts, fleet.hl_planner_enabled & (fleet.source != _LOW))
         on = fleet.motors_on
         acc_g = np.zeros((fleet.n, 3))
-        acc_g[:, 2] = np.where(on, 1.0, np.where(fleet.pos[:, 2] <= 0.0, 1.0, 0.0))  # thrust / floor / free fall
-        acc_g[fleet.tumbled, 2] = -1.0  # lying upside down
+        acc_g[:, 2] = on | (fleet.pos[:, 2] <= 0.0)  # 1 g: thrust or the floor; 0: free fall
+        if np.count_nonzero(fleet.tumbled):
+            acc_g[fleet.tumbled, 2] = -1.0  # lying upside down
         sup.update(
             ts,
             on,
@@ -67,8 +68,7 @@ def supervise(fleet, t: float) -> np.ndarray:
         fleet._sup_blocked = sup.motors_blocked
         fleet._sup_grounded = ~sup.can_fly
         fleet._sup_level = sup.level_out
-        lock = (sup.state == fw_supervisor.State.LOCKED) | (sup.state == fw_supervisor.State.EXCEPT_FREE_FALL)
-        fleet.locked |= lock
+        fleet.locked |= sup.locks
         fleet._sup_any = bool(np.count_nonzero(fleet._sup_blocked | fleet._sup_grounded | fleet.locked))
     if not fleet._sup_any:  # nothing blocked (the usual case): skip the per-step masks
         return fleet.source == _LOW

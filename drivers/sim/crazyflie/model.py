@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 
 import numpy as np
 
@@ -83,6 +84,7 @@ class LowKind(enum.IntEnum):
 # Plain ints for the per-step code paths (enum attribute look-ups are slow in a 100 Hz loop).
 _NONE, _HL, _LOW = int(Source.NONE), int(Source.HIGH_LEVEL), int(Source.LOW_LEVEL)
 _POS, _FULL, _VEL = int(LowKind.POSITION), int(LowKind.FULL_STATE), int(LowKind.VELOCITY)
+_IDLE = int(PlanState.IDLE)
 
 
 def _row_norm(v: np.ndarray) -> np.ndarray:
@@ -98,6 +100,7 @@ class CrazyflieFleet:
         p0 = np.array(initial_pos_m, float).reshape(-1, 3)
         n = len(p0)
         self.n = n
+        self._rows = np.arange(n)  # every UAV's row, in order
         self.cfg = cfg
         self.ideal = cfg.model == "ideal"
         self.rng = rng if rng is not None else np.random.default_rng(cfg.seed)
@@ -134,6 +137,7 @@ class CrazyflieFleet:
         # Faults owned by the UAV itself.
         self.fault_landing = np.zeros(n, bool)
         self.flyaway_t0 = np.full(n, np.nan)  # fault: since when the UAV flies off on its own (nan: never)
+        self._flying_away = False  # any flyaway_t0 set (skips its mask on every step)
         # Estimator.
         self.est_origin = np.zeros((n, 3))  # estimate = true - origin (+ drift)
         self.drift = np.zeros((n, 3))
@@ -193,6 +197,9 @@ class CrazyflieFleet:
         if np.count_nonzero(ignores):
             ok = ~ignores
             idx, pos_m, vel_m_s, acc_m_s2 = idx[ok], pos_m[ok], vel_m_s[ok], acc_m_s2[ok]
+        elif len(idx) == self.n and not np.count_nonzero(idx != self._rows):
+            self._full_state_all(t, pos_m, vel_m_s, acc_m_s2)  # every UAV in order (the usual tick)
+            return
         self.sp_kind[idx] = _FULL
         self.sp_pos[idx] = pos_m
         self.sp_vel[idx] = vel_m_s
@@ -205,6 +212,28 @@ class CrazyflieFleet:
         self._low_priority(idx)
         self.motors_on[idx] = True
         self.leveled[idx] = False
+
+    def _full_state_all(self, t: float, pos_m, vel_m_s, acc_m_s2) -> None:
+        """`set_full_state_batch` for every UAV, none ignoring it: the same writes as whole arrays."""
+        self.sp_kind[:] = _FULL
+        self.sp_pos[:] = pos_m
+        self.sp_vel[:] = vel_m_s
+        self.sp_acc[:] = acc_m_s2
+        self.sp_time[:] = t
+        cmd = self.commander
+        taken = PRIORITY_CRTP >= cmd.priority  # commanderSetSetpoint, as Commander.set_setpoint_batch
+        if np.count_nonzero(taken) == self.n:
+            cmd.stamp_t[:] = t
+            cmd.priority[:] = PRIORITY_CRTP
+        else:
+            cmd.stamp_t[taken] = t
+            cmd.priority[taken] = PRIORITY_CRTP
+        self.hl_planner_enabled[:] = True
+        self.relaxed_at[:] = np.nan
+        self.source[:] = _LOW
+        self._low_priority(self._rows)
+        self.motors_on[:] = True
+        self.leveled[:] = False
 
     def set_position_batch(self, idx: np.ndarray, t: float, pos_m) -> None:
         z = np.zeros_like(pos_m)
@@ -224,10 +253,12 @@ class CrazyflieFleet:
     def _low_priority(self, idx: np.ndarray) -> None:
         """commanderSetSetpoint at CRTP priority: the streamed setpoint wins and stops the planner."""
         self.priority[idx] = _PRIO_CRTP
-        flying = idx[self.hl_state[idx] != int(PlanState.IDLE)]
+        flying = idx[self.hl_state[idx] != _IDLE]
+        if not len(flying):
+            return
         for i in flying:
             self.hl[i].planner.stop()
-        self.hl_state[flying] = int(PlanState.IDLE)
+        self.hl_state[flying] = _IDLE
 
     def hl_commander(self, i: int) -> HlCommander:
         """UAV i's high-level commander (its trajectory memory is the memory port's MEM_TYPE_TRAJ)."""
@@ -380,6 +411,7 @@ class CrazyflieFleet:
         if not self.ideal:  # the firmware's controllers: an absolute setpoint moving at vel_m_s (Mellinger
             self.sp_kind[i] = _FULL  # ignores velocity-mode setpoints), from where the UAV is now
             self.flyaway_t0[i] = t
+            self._flying_away = True
 
     def drain_battery(self, i: int, volts: float) -> None:
         self.extra_drain_v[i] += volts
@@ -429,14 +461,17 @@ class CrazyflieFleet:
     def _hl_ticks(self, t: float) -> None:
         """Run the high-level commander's 100 Hz tick if one fell due by t (crtpCommanderHighLevelGetSetpoint
         then commanderSetSetpoint at HL priority, as the stabilizer does)."""
-        k = int(np.floor(self.uptime_s(t) * HL_RATE_HZ + 1e-9))
+        k = math.floor((t - self.boot_s) * HL_RATE_HZ + 1e-9)
         if k <= self.hl_tick:
             return
         self.hl_tick = k
         up = k / HL_RATE_HZ
-        blocked = self._hl_blocked()
         idle = int(PlanState.IDLE)
         busy = (self.hl_state != idle).nonzero()[0]
+        relaxed = (self.priority <= _PRIO_HL) & (self.source != _NONE)
+        if not len(busy) and not np.count_nonzero(relaxed):
+            return  # no plan and no streamed setpoint to replace (the usual tracking tick): nothing changes
+        blocked = self._hl_blocked()
         for i in busy:
             hl = self.hl[i]
             if blocked[i]:
@@ -465,15 +500,14 @@ class CrazyflieFleet:
         low = self._supervise(t)
         level = low & self._sup_level
         self.leveled = level
-        vel_mode = low & (self.sp_kind == _VEL)
-        away = ~np.isnan(self.flyaway_t0)
-        if np.count_nonzero(away):
+        if self._flying_away:
+            away = ~np.isnan(self.flyaway_t0)
             sp_p[away] = self.sp_pos[away] + self.sp_vel[away] * (t - self.flyaway_t0[away])[:, None]
         self._hl_ticks(t)
         hl = (self.source == _HL).nonzero()[0]
         if len(hl):
             sp_p[hl], sp_v[hl], sp_a[hl] = self.hl_sp_pos[hl], self.hl_sp_vel[hl], self.hl_sp_acc[hl]
-        return sp_p, sp_v, sp_a, level, vel_mode
+        return sp_p, sp_v, sp_a, level
 
     def _supervise(self, t: float) -> np.ndarray:
         return supervise(self, t)
@@ -522,7 +556,7 @@ class CrazyflieFleet:
             np.copyto(self.acc, 0.0, where=rest[:, None])
 
     def _step_ideal(self, t_s: float, dt: float) -> None:
-        sp_p, sp_v, sp_a, level, vel_mode = self._targets(self.t_s)
+        sp_p, sp_v, sp_a, level = self._targets(self.t_s)
         on = self.motors_on
         a = sp_a if np.count_nonzero(on) == len(on) else np.where(on[:, None], sp_a, FREE_FALL_M_S2)
         low = self.source == _LOW
@@ -586,7 +620,7 @@ class CrazyflieFleet:
 
     def _firmware_setpoints(self, t: float) -> None:
         """setpoint_t rows for every UAV at time t, as the firmware's commander would hold them."""
-        sp_p, sp_v, sp_a, level, _ = self._targets(t)
+        sp_p, sp_v, sp_a, level = self._targets(t)
         on = self.motors_on
         self._fill_setpoints(self._stab.sp, sp_p, sp_v, sp_a, level, on, self.source, self.sp_kind, self.yaw_deg)
         self._stab.enabled[:] = on & ~self.motor_failed & ~self.locked

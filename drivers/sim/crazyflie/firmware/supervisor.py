@@ -169,6 +169,11 @@ def pack_table(table: dict) -> tuple[np.ndarray, np.ndarray]:
     return rows, lengths
 
 
+# Per-state masks as look-up tables (an ndarray compared with an IntEnum member costs ~8 us).
+_IS_FLYING_LUT = np.isin(np.arange(len(State)), (State.FLYING, State.WARNING_LEVEL_OUT))
+_LEVEL_OUT_LUT = np.arange(len(State)) == State.WARNING_LEVEL_OUT
+_LOCKED_LUT = np.arange(len(State)) == State.LOCKED
+_LOCKS_LUT = np.isin(np.arange(len(State)), (State.LOCKED, State.EXCEPT_FREE_FALL))  # locked for good
 _LUT = np.array([_CAN_FLY_LUT, _MOTORS_ALLOWED_LUT, np.isin(np.arange(len(State)), _ARMED_STATES)])
 
 
@@ -241,15 +246,20 @@ class Supervisor:
 
     @property
     def is_flying(self) -> np.ndarray:
-        return (self.state == S.FLYING) | (self.state == S.WARNING_LEVEL_OUT)
+        return _IS_FLYING_LUT[self.state]
 
     @property
     def level_out(self) -> np.ndarray:
-        return self.state == S.WARNING_LEVEL_OUT
+        return _LEVEL_OUT_LUT[self.state]
 
     @property
     def locked(self) -> np.ndarray:
-        return self.state == S.LOCKED
+        return _LOCKED_LUT[self.state]
+
+    @property
+    def locks(self) -> np.ndarray:
+        """Locked or ExceptFreeFall: the UAV is locked until it reboots."""
+        return _LOCKS_LUT[self.state]
 
     # --- requests (CRTP commands, params) ------------------------------------------------------
 
