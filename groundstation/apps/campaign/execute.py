@@ -57,12 +57,13 @@ def execute_run(task: Mapping) -> dict:
             config_from_snapshot(task["snapshot"], ov) if task.get("snapshot") is not None else b.config(p.overrides())
         )
         result, trace = run_sim(cfg)
-        s = summarize(trace.arrays(), cfg)
+        arrays = trace.arrays()  # stacked once: the summary and the tracking error read the same arrays
+        s = summarize(arrays, cfg)
     except Exception as exc:  # noqa: BLE001 - recorded in the row, counted in the report
         log.error("run %d:%d failed: %s: %s", p.seed, p.index, type(exc).__name__, exc)
         row.update(error=f"{type(exc).__name__}: {exc}", completed=False, wall_s=time.perf_counter() - t0)
         return row
-    row.update(_outcome(p, s, tracking_error(trace.arrays())))
+    row.update(_outcome(p, s, tracking_error(arrays)))
     row.update(completed=bool(result.completed), aborted_reason=result.aborted_reason, wall_s=time.perf_counter() - t0)
     return row
 
