@@ -84,7 +84,8 @@ def test_the_dask_executor_on_a_local_cluster_gives_identical_rows(campaign, tmp
     c.run_campaign(RUNS, seed=SEED, jobs=2, out_dir=tmp_path, duration_s=DURATION_S, executor="dask", progress=None)
     a, b = _rows(out / "runs.csv"), _rows(tmp_path / "runs.csv")
     for ra, rb in zip(a, b, strict=True):
-        ra.pop("wall_s"), rb.pop("wall_s")
+        for k in ("wall_s", "cpu_s"):
+            ra.pop(k), rb.pop(k)
         assert ra == rb
 
 

@@ -49,7 +49,7 @@ def execute_run(task: Mapping) -> dict:
         _quiet_worker()
     p: RunParams = task["params"]
     row = {**p.row(), **{k: None for k in OUTCOME_COLUMNS}, **task.get("tags", {})}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         b = Base.of(task["base"])
         ov = [*b.overrides, *p.overrides()]
@@ -61,11 +61,17 @@ def execute_run(task: Mapping) -> dict:
         s = summarize(arrays, cfg)
     except Exception as exc:  # noqa: BLE001 - recorded in the row, counted in the report
         log.error("run %d:%d failed: %s: %s", p.seed, p.index, type(exc).__name__, exc)
-        row.update(error=f"{type(exc).__name__}: {exc}", completed=False, wall_s=time.perf_counter() - t0)
+        row.update(error=f"{type(exc).__name__}: {exc}", completed=False, **_cost(t0, c0))
         return row
     row.update(_outcome(p, s, tracking_error(arrays)))
-    row.update(completed=bool(result.completed), aborted_reason=result.aborted_reason, wall_s=time.perf_counter() - t0)
+    row.update(completed=bool(result.completed), aborted_reason=result.aborted_reason, **_cost(t0, c0))
     return row
+
+
+def _cost(t0: float, c0: float) -> dict:
+    """What the run cost its worker: wall_s and cpu_s (the worker process's CPU time; a worker flies
+    one run at a time, so on a busy machine cpu_s is the run's own cost and wall_s is not)."""
+    return {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
 
 
 def _outcome(p: RunParams, s: Mapping, track_err: tuple[float | None, float | None]) -> dict:

@@ -79,6 +79,7 @@ OUTCOME_COLUMNS = [
     "completed",
     "aborted_reason",
     "wall_s",
+    "cpu_s",
     "error",
 ]
 COLUMNS = PARAM_COLUMNS + OUTCOME_COLUMNS

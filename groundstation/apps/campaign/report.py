@@ -189,6 +189,12 @@ def campaign_report(
         "by_n_uavs": _by_n_uavs(ok, coll_runs),
         "completed": sum(1 for r in ok if r["completed"]),
         "run_wall_s": _stats(r["wall_s"] for r in rows),
+        "run_cpu_s": _stats(r.get("cpu_s") for r in rows),
+        "core_s_per_run": (
+            round(meta["wall_s"] * meta["jobs"] / len(rows), 3)
+            if meta.get("wall_s") and meta.get("jobs") and rows
+            else None
+        ),
         "worst_runs": [
             {k: r[k] for k in _WORST_KEYS} | {"reproduce": reproduce_commands(by_index[r["index"]], base)}
             for r in seps[:worst]
@@ -243,7 +249,25 @@ def _md_summary(rep: Mapping) -> list[str]:
         f"detected but never re-converged; {f['spurious_runs']} runs ({f['spurious_total']} UAVs) declared "
         f"a UAV failed that was not (link loss); never converged at all: {rep['never_converged_runs']} runs.",
         "",
+        _md_cost(rep),
+        "",
     ]
+
+
+def _md_cost(rep: Mapping) -> str:
+    """The per-run cost: each run's CPU time in its worker, and the campaign's wall time per run."""
+    cpu, wall = rep.get("run_cpu_s"), rep.get("run_wall_s")
+    parts = []
+    if cpu:
+        parts.append(f"median {cpu['median']:.2f} s of CPU per run (mean {cpu['mean']:.2f}, max {cpu['max']:.2f})")
+    if wall:
+        parts.append(f"median {wall['median']:.2f} s wall per run in its worker")
+    if rep.get("core_s_per_run"):
+        parts.append(
+            f"{rep['core_s_per_run']:.2f} core-seconds per run for the whole campaign ({rep['wall_s']:g} s wall "
+            f"x {rep['jobs']} jobs / {rep['runs']} runs)"
+        )
+    return "Per-run cost: " + ("; ".join(parts) if parts else "—") + "."
 
 
 def _md_breakdowns(rep: Mapping) -> list[str]:
