@@ -1,6 +1,6 @@
 """Every benchmark of issue 7 in one command: one table of goal, measured value and verdict.
 
-    /tmp/venv/bin/python tools/bench.py [--quick] [--json FILE] [--only SECTION ...]
+    python tools/bench.py [--quick] [--json FILE] [--only SECTION ...] [--before DIR]
 
 Sections (run in this order, one after the other, so nothing competes with a measurement):
   controller  control() per tick for N = 3 .. 1000 vs the per-pair Python loop (tools/bench_core.py)
@@ -13,7 +13,18 @@ Sections (run in this order, one after the other, so nothing competes with a mea
   replay      a synthetic one-hour, 10-UAV log: gs replay end to end (tools/bench_logging.py)
   memory      `gs fly --uavs 100` for 10 minutes on the default mock: RSS sampled every second,
               peak and the slope after warm-up (least squares), plus the run's own summary
-Full run: about 16 minutes on the 2-core machine (radio window 60 s, memory 600 s of tracking).
+Issue 14's sections, "where a user waits" (with --before DIR, each also times that earlier checkout
+with its own venv, interleaved with this one, and prints before, after and the ratio):
+  wall        whole commands as a user runs them (start-up, log and figures included): gs sim
+              matlab-s2, lab-s2, 100 UAVs x 300 s, gs replay of a one-hour 10-UAV log (tools/bench_wall.py)
+  loop        the mission loop alone, no log and no figures (tools/bench_core.py)
+  recording   the MCAP writer's CPU per tick at 5 and at 100 UAVs, MB per flight-hour, reading back
+              (tools/bench_logging.py)
+  campaign    gs sim --monte-carlo N --jobs 2, whole process, per-run cost, Dask 2 workers vs 1
+              (tools/bench_campaign.py)
+  latency     gs fly --uavs 4 over udp:// to gs mock: state-to-setpoint p50/p99, late ticks
+              (tools/bench_latency.py)
+Full run of issue 7's sections: about 16 minutes on the 2-core machine (radio window 60 s, memory 600 s of tracking).
 --quick: about 5 minutes (radio window 10 s, memory 60 s, a 10 s 100-UAV sim and a 6-minute log,
 whose times are projected linearly and marked "projected").
 
@@ -49,7 +60,9 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
 log = logging.getLogger("bench")
-SECTIONS = ("controller", "sim", "radio", "replay", "memory")
+SECTIONS = ("controller", "sim", "radio", "replay", "memory")  # issue 7's goals
+WAIT_SECTIONS = ("wall", "loop", "recording", "campaign", "latency")  # issue 14's: where a user waits
+ALL_SECTIONS = SECTIONS + WAIT_SECTIONS
 RATE_MIN_HZ = 19.5
 CPU_RATIO_MAX = 1.2
 MEMORY_SLOPE_MAX_MB_MIN = 1.0
@@ -71,6 +84,13 @@ def _row(section: str, goal: str, value: str, verdict: bool | None, ratio: float
         "verdict": "reported" if verdict is None else ("met" if verdict else "NOT met"),
         "raw": raw,
     }
+
+
+def _adopt(section: str, rows: list[dict]) -> list[dict]:
+    """Rows from a bench_* tool's `*_rows` function (goal, value, verdict, raw) in this table's form."""
+    return [
+        _row(section, r["goal"], str(r["value"]), r["verdict"], r.get("ratio"), **(r.get("raw") or {})) for r in rows
+    ]
 
 
 def _load() -> list[float]:
@@ -478,7 +498,37 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def run(sections, quick: bool) -> dict:
+def section_wall(quick: bool, before: Path | None) -> list[dict]:
+    import bench_wall
+
+    return _adopt("wall", bench_wall.wall_rows(quick, before_root=before))
+
+
+def section_loop(quick: bool, before: Path | None) -> list[dict]:
+    import bench_core
+
+    return _adopt("loop", bench_core.loop_rows(quick, before_root=before))
+
+
+def section_recording(quick: bool, before: Path | None) -> list[dict]:
+    import bench_logging
+
+    return _adopt("recording", bench_logging.recording_rows(quick, before_root=before))
+
+
+def section_campaign(quick: bool, before: Path | None) -> list[dict]:
+    import bench_campaign
+
+    return _adopt("campaign", bench_campaign.campaign_rows(quick, before_root=before))
+
+
+def section_latency(quick: bool, before: Path | None) -> list[dict]:
+    import bench_latency
+
+    return _adopt("latency", bench_latency.latency_rows(quick, before_root=before))
+
+
+def run(sections, quick: bool, before: Path | None = None) -> dict:
     fns = {
         "controller": section_controller,
         "sim": section_sim,
@@ -486,6 +536,8 @@ def run(sections, quick: bool) -> dict:
         "replay": section_replay,
         "memory": section_memory,
     }
+    for name in WAIT_SECTIONS:
+        fns[name] = (lambda f: lambda q: f(q, before))(globals()[f"section_{name}"])
     rows, loads, walls = [], {}, {}
     for name in sections:
         before = _load()
@@ -504,6 +556,7 @@ def run(sections, quick: bool) -> dict:
         "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "quick": quick,
         "command": " ".join(["python", "tools/bench.py", *sys.argv[1:]]),
+        "before": str(before) if before else None,
         "machine": machine(),
         "load": loads,
         "section_wall_s": walls,
@@ -524,10 +577,20 @@ def main(argv=None) -> int:
         default=str(ROOT / "benchmarks" / "results.json"),
         help="where to write the results (default benchmarks/results.json)",
     )
-    ap.add_argument("--only", nargs="+", choices=SECTIONS, help="run only these sections")
+    ap.add_argument("--only", nargs="+", choices=ALL_SECTIONS, help="run only these sections")
+    ap.add_argument(
+        "--before",
+        metavar="DIR",
+        type=Path,
+        default=os.environ.get("GS_BENCH_BEFORE") or None,
+        help="an earlier checkout with its own .venv (e.g. `git worktree add DIR REV`, then a venv with "
+        "`pip install -e DIR`): the issue-14 sections time it too, interleaved, and print the ratio",
+    )
     args = ap.parse_args(argv)
+    if args.before is not None and not (Path(args.before) / ".venv" / "bin" / "python").exists():
+        ap.error(f"--before {args.before}: no .venv/bin/python there")
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    result = run(args.only or SECTIONS, args.quick)
+    result = run(args.only or ALL_SECTIONS, args.quick, args.before)
     m = result["machine"]
     print(
         f"\ngs benchmarks, {result['date']}, {'quick' if args.quick else 'full'} run; {m['cpus']} CPUs "

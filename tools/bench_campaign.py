@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import json
 import os
 import resource
@@ -34,6 +35,13 @@ GOAL_DASK_RATIO = 1.8
 def _gs() -> str:
     here = Path(sys.executable).parent / "gs"
     return str(here) if here.exists() else (shutil.which("gs") or "gs")
+
+
+def _rows_digest(rows: list[dict]) -> str:
+    """A digest of runs.csv without the columns that measure the machine (wall_s, cpu_s): equal
+    digests mean every run had the same outcome, to the last digit."""
+    keep = [{k: v for k, v in sorted(r.items()) if k not in ("wall_s", "cpu_s")} for r in rows]
+    return hashlib.sha256(json.dumps(keep, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def campaign_wall(runs: int, jobs: int = 2, executor: str = "process", gs: str | None = None) -> dict:
@@ -67,14 +75,46 @@ def campaign_wall(runs: int, jobs: int = 2, executor: str = "process", gs: str |
             "process_cpu_s": round(cpu_total, 2),  # every process of the command (start-up and report too)
             "process_cpu_s_per_run": round(cpu_total / runs, 3),
             "collisions": sum(int(r["collisions"] or 0) for r in rows),
+            "rows_digest": _rows_digest(rows),
             "load_avg": os.getloadavg()[0],
         }
     finally:
         shutil.rmtree(out, ignore_errors=True)
 
 
-def campaign_rows(quick: bool = False, gs: str | None = None, runs: int | None = None, dask: bool = True) -> list[dict]:
+def _before_after(before_root: Path, runs: int, gs: str | None) -> dict:
+    """The same campaign by the earlier checkout and by this one, alternated (B A B A): per-run wall."""
+    old = str(Path(before_root) / ".venv" / "bin" / "gs")
+    b, a = [], []
+    for _ in range(2):
+        b.append(campaign_wall(runs, 2, "process", old))
+        a.append(campaign_wall(runs, 2, "process", gs))
+    wb = statistics.median(x["wall_s"] for x in b)
+    wa = statistics.median(x["wall_s"] for x in a)
+    same = len({x["rows_digest"] for x in a + b}) == 1
+    return dict(
+        goal=f"campaign: {runs} runs, whole process, before vs after (median of 2 each, alternated)",
+        value=f"{wa:.1f} s (before {wb:.1f} s, {wb / wa:.2f}x faster); every row identical: {same}",
+        verdict=None,
+        raw={"before": b, "after": a},
+    )
+
+
+def campaign_rows(
+    quick: bool = False,
+    gs: str | None = None,
+    runs: int | None = None,
+    dask: bool = True,
+    before_root: Path | None = None,
+    before_runs: int = 40,
+) -> list[dict]:
+    """Issue 14's campaign goals. With `before_root` (an earlier checkout with its own .venv), the
+    same `before_runs`-run campaign is flown by both, before/after alternated, for the ratio of the
+    per-run wall (the 1,000-run time of the earlier code is not re-measured: it is 17+ minutes)."""
     n = runs or (100 if quick else 1000)
+    rows = []
+    if before_root is not None:
+        rows.append(_before_after(before_root, before_runs, gs))
     r = campaign_wall(n, 2, "process", gs)
     scale = 1000 / n
     fixed_s = max(r["wall_s"] - (r["campaign_wall_s"] or r["wall_s"]), 0.0)  # start-up + report, paid once
@@ -82,7 +122,7 @@ def campaign_rows(quick: bool = False, gs: str | None = None, runs: int | None =
     proj_1000 = r["wall_s"] if n == 1000 else fixed_s + per_run_wall * 1000
     proj_10000 = fixed_s + per_run_wall * 10000
     tag = "" if n == 1000 else f" (projected from {n} runs)"
-    rows = [
+    rows += [
         dict(
             goal=f"campaign: gs sim --monte-carlo 1000 --jobs 2, whole process <= {GOAL_1000_S:g} s{tag}",
             value=round(proj_1000, 1),

@@ -133,7 +133,6 @@ LOOP_RUNS = (  # (label, scenario, uavs, tracking duration s)
     ("matlab-s2 (5 UAVs, ideal model)", "matlab-s2", None, None),
     ("100 UAVs x 60 s (crazyflie model)", None, 100, 60.0),
 )
-MAIN_ROOT = Path("/work/main")  # `before`: the main checkout and its venv, when present
 
 
 # Run by `python -c` in a fresh process on a checkout (this one or main): it must import only that
@@ -177,16 +176,16 @@ def _loop_measure(python: str, root: Path, scenario, uavs, duration_s, reps: int
     return res
 
 
-def loop_rows(quick: bool) -> list[dict]:
+def loop_rows(quick: bool, before_root: Path | None = None) -> list[dict]:
     """Issue 14: the mission loop alone >= 1,000x real time on matlab-s2, and its speed at 100 UAVs.
 
     Each run is `Mission.run` timed inside `run_sim(cfg)` (no MCAP log, no figures: see
-    `_loop_child`), in a fresh process, median of >= 5 runs after one warm-up. `before` runs the
-    same measurement with /work/main's venv on /work/main (when it exists), `after` this checkout,
-    alternated in the same session; ratio = before / after wall time."""
+    `_loop_child`), in a fresh process, median of >= 5 runs after one warm-up. With `before_root`
+    (an earlier checkout with its own .venv) the same measurement runs there too, alternated with
+    this checkout in the same session; ratio = before / after wall time."""
     here = Path(__file__).resolve().parents[1]
-    main_py = MAIN_ROOT / ".venv/bin/python"
-    have_main = main_py.exists() and MAIN_ROOT.resolve() != here
+    main_py = before_root / ".venv/bin/python" if before_root else None
+    have_main = main_py is not None and main_py.exists() and before_root.resolve() != here
     rows = []
     for label, scen, uavs, dur in LOOP_RUNS:
         if quick and uavs:
@@ -197,7 +196,7 @@ def loop_rows(quick: bool) -> list[dict]:
         sim_s = ticks = None
         for _ in range(rounds):
             if have_main:
-                before += _loop_measure(str(main_py), MAIN_ROOT, scen, uavs, dur, reps)["walls_s"]
+                before += _loop_measure(str(main_py), before_root, scen, uavs, dur, reps)["walls_s"]
             m = _loop_measure(sys.executable, here, scen, uavs, dur, reps)
             after += m["walls_s"]
             sim_s, ticks = m["simulated_s"], m["ticks"]
