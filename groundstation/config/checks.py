@@ -42,9 +42,20 @@ def ring_radius_m(n_uavs: int, k1: float, k2: float, a: float) -> float:
         return lo
     while f(hi) < 0:
         hi *= 2
-    from scipy.optimize import brentq  # not at the top: scipy.optimize takes ~0.8 s to import
-
-    return brentq(f, lo, hi, xtol=1e-13)  # default rtol: 4 machine epsilons
+    # r f(r) = k1 r³ + (k2/2) Σc r² - (k2/2) a Σ1/c is convex and increasing for r > 0, so Newton's
+    # method from hi (right of the root) falls monotonically onto it; it stops when a step no longer
+    # moves r down, i.e. at the root to a few ulps (brentq's xtol 1e-13 answer, without importing
+    # scipy.optimize: ~0.7 s of `gs sim`'s start).
+    b, c = 0.5 * k2 * tot, 0.5 * k2 * a * inv
+    r = hi
+    for _ in range(200):
+        g = (k1 * r + b) * r * r - c
+        step = g / ((3 * k1 * r + 2 * b) * r)
+        nxt = max(r - step, lo)
+        if not nxt < r:
+            break
+        r = nxt
+    return r
 
 
 def check_config(cfg: Config, source) -> None:

@@ -1,5 +1,5 @@
 """The config package's parts: pydantic dataclasses that still behave as dataclasses, pydantic's errors
-said in our one line (and the first one in the schema's order), the ring radius by brentq."""
+said in our one line (and the first one in the schema's order), the ring radius (Newton on its cubic, checked against brentq and the older bisection)."""
 
 import dataclasses
 import math
@@ -27,10 +27,21 @@ def _bisection_ring_radius_m(n, k1, k2, a):
 
 
 @pytest.mark.parametrize("k1, k2, a", [(1.0, 1.0, 1.0), (2.0, 0.5, 4.0), (0.3, 3.0, 0.25)])
-def test_the_ring_radius_by_brentq_matches_the_old_bisection_for_3_to_100_uavs(k1, k2, a):
+def test_the_ring_radius_matches_the_old_bisection_for_3_to_100_uavs(k1, k2, a):
     for n in range(3, 101):
         assert abs(ring_radius_m(n, k1, k2, a) - _bisection_ring_radius_m(n, k1, k2, a)) < 1e-9, n
     assert ring_radius_m(1, k1, k2, a) == 0.0
+
+
+@pytest.mark.parametrize("k1, k2, a", [(1.0, 1.0, 1.0), (2.0, 0.5, 4.0), (0.3, 3.0, 0.25), (0.01, 100.0, 1e-6)])
+def test_the_ring_radius_without_scipy_is_brentqs_root_within_its_tolerance(k1, k2, a):
+    brentq = pytest.importorskip("scipy.optimize").brentq  # what ring_radius_m used until it dropped scipy
+
+    for n in [*range(2, 120), 500, 2000]:
+        chords = [2 * math.sin(math.pi * j / n) for j in range(1, n)]
+        inv, tot = sum(1 / c for c in chords), sum(chords)
+        ref = brentq(lambda r: k1 * r * r - 0.5 * k2 * (a * inv / r - r * tot), 1e-9, 1e3, xtol=1e-13)
+        assert abs(ring_radius_m(n, k1, k2, a) - ref) <= 1e-13 + 4 * 2.2e-16 * ref, n
 
 
 def test_config_objects_are_still_dataclasses_and_replace_validates_again():
