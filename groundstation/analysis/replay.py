@@ -14,16 +14,17 @@ import logging
 import math
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from groundstation.config import build_config, config_dir, deep_merge, read_yaml
-from groundstation.core.controller import ControlParams, control
 from groundstation.core.errors import ConfigError, RecordingError
-from groundstation.core.filtering import butterworth_lowpass
-from groundstation.core.obstacles import failed_obstacles, out_of_formation
-from groundstation.record.reader import read_controller_terms, read_log
-from groundstation.record.trace import TraceArrays
+
+if TYPE_CHECKING:
+    from groundstation.record.trace import TraceArrays
+
+# The rest is imported where used: the figure process imports this module for FILTERED_FIELDS, and
+# `gs replay` should not wait for scipy.signal (the post-filter) before it starts reading the log.
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +42,8 @@ FILTERED_FIELDS = (
 def config_from_log(config_dict: dict, source: str):
     """The logged config as a Config; a log from an older gs whose config lacks keys added since
     is completed with today's defaults (with a warning), so old logs stay replayable."""
+    from groundstation.config import build_config, config_dir, deep_merge, read_yaml
+
     try:
         return build_config(config_dict, source)
     except ConfigError as first:
@@ -59,6 +62,8 @@ def sample_rate_hz(arrays: TraceArrays, config) -> float:
 
 def filtered_arrays(arrays: TraceArrays, fs_hz: float, cutoff_hz: float, order: int) -> TraceArrays:
     """A copy of `arrays` with the measured series (FILTERED_FIELDS) low-pass filtered."""
+    from groundstation.core.filtering import butterworth_lowpass
+
     if len(arrays.t_s) == 0:
         return arrays
     return dataclasses.replace(
@@ -68,6 +73,9 @@ def filtered_arrays(arrays: TraceArrays, fs_hz: float, cutoff_hz: float, order: 
 
 def recompute_controller(arrays: TraceArrays, terms: dict, config) -> dict:
     """Re-run `controller.control` on the logged controller inputs; largest differences to the log."""
+    from groundstation.core.controller import ControlParams, control
+    from groundstation.core.obstacles import failed_obstacles, out_of_formation
+
     params = ControlParams.from_config(config.controller, len(arrays.names))
     has = terms["has_terms"]
     worst = {"u_m_s2": 0.0, "pd_m_s2": 0.0, "ff_m_s2": 0.0, "avoid_m_s2": 0.0, "h": 0.0, "e_m": 0.0, "lyapunov": 0.0}
@@ -123,6 +131,17 @@ def recompute_controller(arrays: TraceArrays, terms: dict, config) -> dict:
     }
 
 
+def _write_replay_figures_here(arrays, out: Path, cfg, filter: bool, fs: float) -> list[Path]:
+    from groundstation.analysis.figures import write_figures
+    from groundstation.analysis.replay_figures import write_replay_figures
+
+    rc = cfg.replay
+    plotted = filtered_arrays(arrays, fs, rc.cutoff_hz, rc.filter_order) if filter else arrays
+    out.mkdir(parents=True, exist_ok=True)
+    paths = list(write_figures(plotted, out, cfg) or [])
+    return paths + write_replay_figures(plotted, out, cfg, raw=arrays)
+
+
 def _json_default(o):
     if isinstance(o, np.generic):
         return o.item()
@@ -145,18 +164,27 @@ def _clean(o):
 
 
 def run_replay(
-    log_path, out_dir=None, *, filter: bool = True, recompute: bool = False, viewer=None, figures: bool = True
+    log_path,
+    out_dir=None,
+    *,
+    filter: bool = True,
+    recompute: bool = False,
+    viewer=None,
+    figures: bool = True,
+    figure_process=None,
 ) -> dict:
     """Replay a log: read it, summarise (raw data), write summary.json and figures into `out_dir`
     (default: the log's folder), optionally re-run the controller and send the log to Rerun.
 
     `viewer(log_path, arrays, out_dir, epoch_offset_ns) -> dict`: sends the log to a viewer (the CLI
     passes the Rerun one, groundstation.apps.liveview.send_log_to_rerun); its answer is the
-    summary's `replay.rerun`.
+    summary's `replay.rerun`. `figure_process`: a started analysis.figure_process.FigureProcess
+    that draws the figures while this process summarises (None: drawn here).
     Returns the summary dict, with a `replay` section (log, completeness, filter, timings, figures,
     recompute result).
     """
     from groundstation.analysis.metrics import summarize
+    from groundstation.record.reader import read_controller_terms, read_log
 
     t0 = time.perf_counter()
     log_path = Path(log_path)
@@ -164,9 +192,12 @@ def run_replay(
     arrays, config_dict, metadata = read_log(log_path)
     cfg = config_from_log(config_dict, f"{log_path} (config.yaml)")
     t_read = time.perf_counter()
-    summary = summarize(arrays, cfg)
     rc = cfg.replay
     fs = sample_rate_hz(arrays, cfg)
+    if figures and figure_process is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        figure_process.submit_replay(arrays, out, cfg, filter=filter, fs_hz=fs)
+    summary = summarize(arrays, cfg)
     info = {
         "log": str(log_path),
         "complete": metadata["read"]["complete"] == "true",
@@ -184,13 +215,9 @@ def run_replay(
         log.warning("%s has no footer: the run did not finish writing it; replaying what was flushed", log_path)
     t_fig = time.perf_counter()
     if figures:
-        from groundstation.analysis.figures import write_figures
-        from groundstation.analysis.replay_figures import write_replay_figures
-
-        plotted = filtered_arrays(arrays, fs, rc.cutoff_hz, rc.filter_order) if filter else arrays
-        out.mkdir(parents=True, exist_ok=True)
-        paths = list(write_figures(plotted, out, cfg) or [])
-        paths += write_replay_figures(plotted, out, cfg, raw=arrays)
+        paths = figure_process.wait() if figure_process is not None else None
+        if paths is None:
+            paths = _write_replay_figures_here(arrays, out, cfg, filter, fs)
         info["figures"] = [str(p) for p in paths]
     t_done_fig = time.perf_counter()
     if recompute:

@@ -1,8 +1,9 @@
 """`gs replay`'s own figures, beside the paper's (groundstation.analysis.figures): pairwise distances,
 velocity errors, H over time and tick timing (matplotlib Agg: no display needed).
 
-Long logs are drawn decimated to at most MAX_POINTS samples per line (after the post-filter);
-minimum distances are drawn from per-bin minima, so a near-miss never disappears from the plot.
+Long logs are drawn decimated (after the post-filter) to each line's min/max envelope
+(analysis.decimate): at most 2 x ENVELOPE_BINS points per line, a near-miss, a spike or a late tick
+never disappears from the plot. Histograms and the axis scales use every sample.
 """
 
 from __future__ import annotations
@@ -11,9 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from groundstation.analysis.decimate import envelope
 from groundstation.record.trace import TraceArrays
-
-MAX_POINTS = 4000
 
 
 def _plt():
@@ -23,22 +23,6 @@ def _plt():
     import matplotlib.pyplot as plt
 
     return plt
-
-
-def _step(k: int) -> int:
-    return max(1, int(np.ceil(k / MAX_POINTS)))
-
-
-def _binned_min(t: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    s = _step(len(t))
-    if s == 1:
-        return t, y
-    m = len(t) // s * s
-    yb = y[:m].reshape(-1, s, *y.shape[1:])
-    with np.errstate(invalid="ignore"):
-        all_nan = np.all(np.isnan(yb), axis=1)
-        yb = np.where(np.isnan(yb), np.inf, yb).min(axis=1)
-    return t[:m:s], np.where(all_nan, np.nan, yb)
 
 
 def pair_distances(a: TraceArrays) -> tuple[list[tuple[str, str]], np.ndarray]:
@@ -66,14 +50,13 @@ def write_replay_figures(a: TraceArrays, out_dir, config=None, raw: TraceArrays 
     fig_dir.mkdir(parents=True, exist_ok=True)
     if len(a.t_s) == 0:
         return []
-    s = _step(len(a.t_track_s))
     figures = (
         ("pair_distances.png", _pair_distances_figure(plt, a, getattr(config, "safety", None))),
-        ("velocity_errors.png", _velocity_errors_figure(plt, a, s)),
-        ("lyapunov.png", _lyapunov_figure(plt, raw, s)),
+        ("velocity_errors.png", _velocity_errors_figure(plt, a)),
+        ("lyapunov.png", _lyapunov_figure(plt, raw)),
         (
             "tick_timing.png",
-            _tick_timing_figure(plt, raw, s, getattr(getattr(config, "scheduler", None), "rate_hz", None)),
+            _tick_timing_figure(plt, raw, getattr(getattr(config, "scheduler", None), "rate_hz", None)),
         ),
     )
     paths = []
@@ -89,10 +72,10 @@ def write_replay_figures(a: TraceArrays, out_dir, config=None, raw: TraceArrays 
 def _pair_distances_figure(plt, a: TraceArrays, safety):
     pairs, d = pair_distances(a)
     fig, ax = plt.subplots(figsize=(9, 4.5))
-    tb, db = _binned_min(a.t_track_s, d)
+    tb, db = envelope(a.t_track_s, d)
     show_labels = len(pairs) <= 10
     for p, (u, v) in enumerate(pairs):
-        ax.plot(tb, db[:, p], lw=0.8, label=f"{u}-{v}" if show_labels else None)
+        ax.plot(tb[:, p] if tb.ndim > 1 else tb, db[:, p], lw=0.8, label=f"{u}-{v}" if show_labels else None)
     if safety is not None:
         ax.axhline(safety.min_separation_m, color="orange", ls="--", lw=1, label="min separation")
         ax.axhline(safety.collision_distance_m, color="red", ls="--", lw=1, label="collision")
@@ -104,12 +87,11 @@ def _pair_distances_figure(plt, a: TraceArrays, safety):
     return fig
 
 
-def _velocity_errors_figure(plt, a: TraceArrays, s: int):
-    t = a.t_track_s
-    ve = velocity_errors(a)
+def _velocity_errors_figure(plt, a: TraceArrays):
+    t, ve = envelope(a.t_track_s, velocity_errors(a))
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for i, name in enumerate(a.names):
-        ax.plot(t[::s], ve[::s, i], lw=0.8, label=name)
+        ax.plot(t[:, i] if t.ndim > 1 else t, ve[:, i], lw=0.8, label=name)
     ax.set_xlabel("time since tracking started [s]")
     ax.set_ylabel("|v_i - v_target| (x-y) [m/s]")
     ax.set_title("velocity errors")
@@ -118,10 +100,10 @@ def _velocity_errors_figure(plt, a: TraceArrays, s: int):
     return fig
 
 
-def _lyapunov_figure(plt, raw: TraceArrays, s: int):
+def _lyapunov_figure(plt, raw: TraceArrays):
     fig, ax = plt.subplots(figsize=(9, 4.5))
     h = raw.lyapunov
-    ax.plot(raw.t_track_s[::s], h[::s], lw=1)
+    ax.plot(*envelope(raw.t_track_s, h), lw=1)
     if np.any(np.isfinite(h)) and np.nanmin(h) > 0 and np.nanmax(h) / np.nanmin(h) > 100:
         ax.set_yscale("log")
     for e in raw.events:
@@ -142,12 +124,12 @@ def _lyapunov_figure(plt, raw: TraceArrays, s: int):
     return fig
 
 
-def _tick_timing_figure(plt, raw: TraceArrays, s: int, rate_hz: float | None):
+def _tick_timing_figure(plt, raw: TraceArrays, rate_hz: float | None):
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [3, 1]})
     late, work = raw.lateness_s * 1e3, raw.work_s * 1e3
     tt = raw.t_s - raw.t_s[0]
-    ax1.plot(tt[::s], late[::s], lw=0.7, label="lateness")
-    ax1.plot(tt[::s], work[::s], lw=0.7, label="work (previous tick)")
+    ax1.plot(*envelope(tt, late), lw=0.7, label="lateness")
+    ax1.plot(*envelope(tt, work), lw=0.7, label="work (previous tick)")
     if rate_hz:
         ax1.axhline(1e3 / rate_hz, color="red", ls="--", lw=1, label="tick period")
     ax1.set_xlabel("run time [s]")

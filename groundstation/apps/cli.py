@@ -230,10 +230,21 @@ def cmd_campaign(args) -> int:
 
 
 def cmd_sim(args) -> int:
-    import time
-
     if args.monte_carlo is not None or args.break_map:
         return cmd_campaign(args)
+    from groundstation.analysis.figure_process import FigureProcess
+
+    figures = FigureProcess.start()  # imports matplotlib on the other core while the mission flies
+    try:
+        return _sim_one(args, figures)
+    finally:
+        if figures is not None:
+            figures.close()
+
+
+def _sim_one(args, figures) -> int:
+    import time
+
     if args.monte_carlo_run:
         from groundstation.apps import campaign
 
@@ -246,10 +257,10 @@ def cmd_sim(args) -> int:
     wall0 = time.perf_counter()
     result, trace = run_sim(cfg, make_recorders=run_recorders(args, cfg, d, "progress", realtime=False))
     wall = time.perf_counter() - wall0
-    sim_s = trace.arrays().t_s[-1] - trace.arrays().t_s[0] if trace._rows else 0.0
-    return finish_run(
-        d, cfg, trace, result, {"wall_s": wall, "realtime_factor": sim_s / wall if wall > 0 else None}, quiet=args.quiet
-    )
+    arrays = trace.arrays()  # stacked once: at 100 UAVs x 6,000 ticks that takes seconds
+    sim_s = arrays.t_s[-1] - arrays.t_s[0] if len(arrays.t_s) else 0.0
+    extra = {"wall_s": wall, "realtime_factor": sim_s / wall if wall > 0 else None}
+    return finish_run(d, cfg, arrays, result, extra, quiet=args.quiet, figure_process=figures)
 
 
 # --- gs fly -------------------------------------------------------------------------------------
@@ -286,7 +297,7 @@ def cmd_fly(args) -> int:
         }
     extra["signals"] = result.signals
     extra["radio_budget"] = [dataclasses.asdict(r) for r in rows]
-    code = finish_run(d, cfg, trace, result, extra, quiet=args.quiet)
+    code = finish_run(d, cfg, a, result, extra, quiet=args.quiet)
     if result.signals and code == EXIT_OK:  # landed cleanly, but on request: say so
         return 128 + {"SIGINT": 2, "SIGTERM": 15}.get(result.signals[0], 0)
     return code
@@ -346,6 +357,17 @@ def cmd_bench(args) -> int:
 
 
 def cmd_replay(args) -> int:
+    from groundstation.analysis.figure_process import FigureProcess
+
+    figures = FigureProcess.start(replay=True)  # imports matplotlib and scipy.signal while the log is read
+    try:
+        return _replay(args, figures)
+    finally:
+        if figures is not None:
+            figures.close()
+
+
+def _replay(args, figures) -> int:
     from groundstation.analysis.replay import run_replay
 
     mode = None
@@ -365,7 +387,9 @@ def cmd_replay(args) -> int:
                 live.close()
             return sent
 
-    s = run_replay(args.log, args.out, filter=not args.no_filter, recompute=args.recompute, viewer=viewer)
+    s = run_replay(
+        args.log, args.out, filter=not args.no_filter, recompute=args.recompute, viewer=viewer, figure_process=figures
+    )
     if not args.quiet:
         print_summary(s)
         rp = s.get("replay", {})

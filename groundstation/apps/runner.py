@@ -85,11 +85,15 @@ def close_all(recorders) -> list[str]:
     return errors
 
 
-def finish_run(d: Path, cfg, trace, result, extra: dict | None = None, quiet: bool = False) -> int:
-    from groundstation.analysis.figures import write_figures
+def finish_run(d: Path, cfg, trace, result, extra: dict | None = None, quiet: bool = False, figure_process=None) -> int:
+    """summary.json and the figures of a finished run; the exit code. `trace`: the run's trace (its
+    `arrays()` are read once) or those TraceArrays themselves. `figure_process`: a started
+    analysis.figure_process.FigureProcess that draws the figures while the summary is computed."""
     from groundstation.analysis.metrics import summarize
 
-    arrays = trace.arrays()
+    arrays = trace.arrays() if hasattr(trace, "arrays") else trace
+    if figure_process is not None:
+        figure_process.submit_sim(arrays, d, cfg)
     summary = summarize(arrays, cfg)
     summary.update(
         {
@@ -108,12 +112,20 @@ def finish_run(d: Path, cfg, trace, result, extra: dict | None = None, quiet: bo
     if result.timing:
         summary.update({k: v for k, v in result.timing.items() if k.startswith("state_to_setpoint")})
     write_summary(d, summary)
-    write_figures(arrays, d, cfg)
+    _write_figures(arrays, d, cfg, figure_process)
     if not quiet:
         print_summary(summary)
         print(f"wrote {d / 'summary.json'} and {d / 'figures'}/")
     safe = result.completed and not summary["collisions"] and not summary["recording_errors"]
     return EXIT_OK if safe else EXIT_UNSAFE
+
+
+def _write_figures(arrays, d: Path, cfg, figure_process) -> None:
+    if figure_process is not None and figure_process.wait() is not None:
+        return
+    from groundstation.analysis.figures import write_figures
+
+    write_figures(arrays, d, cfg)
 
 
 def sim_uris(cfg) -> tuple[dict[str, str], str]:

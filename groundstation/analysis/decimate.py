@@ -1,0 +1,46 @@
+"""Fewer points for long time series, keeping what a figure shows: per bin (a fraction of a pixel
+column) the minimum and the maximum at the times they occur, in time order. A spike of one
+sample, a near-miss or a gap of a whole bin stays visible, where plain striding drops them.
+
+At most 2 * bins points per line; a series of up to that many points is returned as it is (a
+short run's figure is drawn from every sample).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+ENVELOPE_BINS = 2000  # >= 2 bins per pixel column of the widest axes drawn (about 900 px)
+
+
+def envelope(t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) of the min/max envelope of `y` (K,) or (K, M) over `t` (K,). With columns, `t` comes
+    back (2B, M): each column's extremes sit at their own times. NaN only where a whole bin is NaN
+    (a gap wider than a bin stays a gap)."""
+    t = np.asarray(t)
+    y = np.asarray(y)
+    k = len(t)
+    if k <= 2 * bins:
+        return t, y
+    step = -(-k // bins)  # ceil: every bin but the last holds `step` samples
+    nb = -(-k // step)
+    pad = nb * step - k
+    y2 = y.reshape(k, -1).astype(float, copy=False)
+    if pad:
+        y2 = np.concatenate([y2, np.full((pad, y2.shape[1]), np.nan)])
+    yb = y2.reshape(nb, step, -1)
+    nan = np.isnan(yb)
+    with np.errstate(invalid="ignore"):
+        i_min = np.where(nan, np.inf, yb).argmin(axis=1)  # (nb, M) index inside the bin
+        i_max = np.where(nan, -np.inf, yb).argmax(axis=1)
+    first, second = np.minimum(i_min, i_max), np.maximum(i_min, i_max)
+    base = (np.arange(nb) * step)[:, None]
+    idx = np.stack([base + first, base + second], axis=1).reshape(2 * nb, -1)  # (2B, M) in time order
+    empty = np.repeat(nan.all(axis=1), 2, axis=0)
+    idx = np.minimum(idx, k - 1)  # the padded tail never holds an extreme of a non-empty bin
+    cols = np.arange(y2.shape[1])[None, :]
+    yo = np.where(empty, np.nan, y2[idx, cols])
+    to = t[idx]
+    if y.ndim == 1:
+        return to[:, 0], yo[:, 0]
+    return to, yo.reshape(2 * nb, *y.shape[1:])
