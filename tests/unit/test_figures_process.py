@@ -1,0 +1,93 @@
+"""The figures drawn faster: in a second process (the same PNGs as in-process), from min/max
+envelopes of long series (every extreme kept), and the replay's post-filter applied in the child
+only to the drawn fields with the same numbers as analysis.replay.filtered_arrays."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from groundstation.analysis.decimate import envelope
+from groundstation.analysis.figure_process import FigureProcess, _replay_arrays
+from groundstation.analysis.figures import write_figures
+from groundstation.analysis.replay import filtered_arrays
+from groundstation.record.synthetic import names_for, synthetic_records
+from groundstation.record.trace import TickRecord, Trace
+
+
+def _arrays(n_uav=3, n_ticks=120, truth=True):
+    trace = Trace(names_for(n_uav))
+    for item in synthetic_records(n_uav, n_ticks, truth=truth):
+        (trace.put if isinstance(item, TickRecord) else trace.event)(item)
+    return trace.arrays()
+
+
+def test_an_envelope_keeps_every_bins_extremes_in_time_order_and_whole_nan_bins_as_gaps():
+    rng = np.random.default_rng(1)
+    t = np.arange(50_000) * 0.05
+    y = np.sin(t / 40) + rng.normal(0, 0.01, len(t))
+    y[1234] = 7.0  # a one-sample spike: striding would drop it
+    y[30_000:30_200] = np.nan  # a gap of several bins
+    to, yo = envelope(t, y, bins=1000)
+    assert len(to) <= 2000 and np.all(np.diff(to) >= 0)
+    assert np.nanmax(yo) == 7.0 and np.nanmin(yo) == np.nanmin(y)
+    assert np.isnan(yo).any()
+    ys = np.stack([y, -y], axis=1)
+    tc, yc = envelope(t, ys, bins=1000)
+    assert yc.shape == tc.shape == (len(to), 2)
+    assert np.nanmin(yc[:, 1]) == -7.0
+    short_t, short_y = envelope(t[:100], y[:100], bins=1000)
+    assert short_t is t[:100] or np.array_equal(short_t, t[:100])  # a short series is drawn whole
+
+
+@pytest.mark.parametrize("truth", [True, False])
+def test_the_figure_child_filters_the_drawn_fields_to_the_same_numbers_as_filtered_arrays(truth):
+    a = _arrays(truth=truth)
+    ref = filtered_arrays(a, 20.0, 2.0, 4)
+    data = {
+        f: getattr(a, f)
+        for f in (
+            "t_s",
+            "t_track_s",
+            "phase",
+            "active",
+            "target_pos_m",
+            "target_true_pos_m",
+            "est_pos_m",
+            "true_pos_m",
+            "est_vel_m_s",
+            "target_vel_m_s",
+        )
+    }
+    plotted, _ = _replay_arrays({**data, "names": a.names, "events": a.events}, (20.0, 2.0, 4))
+    np.testing.assert_array_equal(plotted.best_pos_m, ref.best_pos_m)
+    np.testing.assert_array_equal(plotted.est_vel_m_s, ref.est_vel_m_s)
+    np.testing.assert_array_equal(plotted.target_vel_m_s, ref.target_vel_m_s)
+    tgt = lambda x: np.where(np.isfinite(x.target_true_pos_m), x.target_true_pos_m, x.target_pos_m)  # noqa: E731
+    np.testing.assert_array_equal(tgt(plotted), tgt(ref))
+
+
+@pytest.mark.slow  # a child importing matplotlib; the gs sim CLI test runs this path by default
+def test_figures_from_the_second_process_are_the_same_pngs_as_drawn_in_process(tmp_path):
+    a = _arrays()
+    cfg = SimpleNamespace(name="unit")
+    fp = FigureProcess.start()
+    assert fp is not None
+    fp.submit_sim(a, tmp_path / "child", SimpleNamespace(**_cfg_view()))
+    paths = fp.wait()
+    here = write_figures(a, tmp_path / "here", cfg)
+    assert [p.name for p in paths] == [p.name for p in here]
+    for p, q in zip(paths, here):
+        assert p.read_bytes() == q.read_bytes(), p.name
+
+
+def _cfg_view():
+    safety = SimpleNamespace(min_separation_m=0.3, collision_distance_m=0.15)
+    return {"name": "unit", "safety": safety, "scheduler": SimpleNamespace(rate_hz=20)}
+
+
+@pytest.mark.slow
+def test_a_figure_process_without_a_job_exits_when_closed():
+    fp = FigureProcess.start()
+    fp.close()
+    assert fp._proc.returncode == 0
