@@ -20,6 +20,20 @@ def _pairs(n: int):
     return list(itertools.combinations(range(n), 2))
 
 
+def _pair_distances(pos: np.ndarray, ii: np.ndarray, jj: np.ndarray) -> np.ndarray:
+    """(k, P) |pos_i - pos_j| for pos (k, N, 3): the same numbers as np.linalg.norm(pos[:, ii] -
+    pos[:, jj], axis=2) (sqrt of dx² + dy² + dz², summed in that order), from 2-D gathers per axis,
+    a third of its time at 100 UAVs."""
+    x, y, z = (np.ascontiguousarray(pos[..., c]) for c in range(3))
+    dx = x[:, ii] - x[:, jj]
+    s = dx * dx
+    dy = y[:, ii] - y[:, jj]
+    s += dy * dy
+    dz = z[:, ii] - z[:, jj]
+    s += dz * dz
+    return np.sqrt(s, out=s)
+
+
 def _first_hold(t: np.ndarray, ok: np.ndarray, hold_s: float, start: float) -> float | None:
     """First time ≥ start from which ok stays true for hold_s (None if never)."""
     run_start = None
@@ -120,8 +134,9 @@ def _separation(a: TraceArrays, pos: np.ndarray, t: np.ndarray, cfg) -> tuple[di
     best = (np.inf, 0, 0)
     first_close: dict[int, tuple[float, float]] = {}  # pair -> (t of first contact, closest distance)
     for ks in _chunks(len(t), len(pairs)):  # bounded memory: K x P gets large for 100 UAVs
-        d = np.linalg.norm(pos[ks, ii] - pos[ks, jj], axis=2)  # (k, P)
-        dm = np.where(in_air[ks, ii] & in_air[ks, jj] & np.isfinite(d), d, np.inf)
+        d = _pair_distances(pos[ks], ii, jj)  # (k, P)
+        air = in_air[ks]
+        dm = np.where(air[:, ii] & air[:, jj] & np.isfinite(d), d, np.inf)
         k, p = np.unravel_index(np.argmin(dm), dm.shape)
         if dm[k, p] < best[0]:
             best = (float(dm[k, p]), int(p), int(ks.start + k))
@@ -219,8 +234,9 @@ def _pair_rate(a: TraceArrays, pos: np.ndarray) -> np.ndarray:
     dt = np.diff(a.t_s)
     for ks in _chunks(k_n - 1, len(pairs)):
         kk = slice(ks.start, ks.stop + 1)  # one tick of overlap for the difference
-        d = np.linalg.norm(pos[kk, ii] - pos[kk, jj], axis=2)
-        both = a.active[ks.start + 1 : ks.stop + 1, ii] & a.active[ks.start + 1 : ks.stop + 1, jj]
+        d = _pair_distances(pos[kk], ii, jj)
+        act = a.active[ks.start + 1 : ks.stop + 1]
+        both = act[:, ii] & act[:, jj]
         dd = np.abs(np.diff(d, axis=0)) / dt[ks, None]
         val = np.where(both, dd, 0.0).max(axis=1)
         out[ks.start + 1 : ks.stop + 1] = np.where(same[ks], val, np.inf)
