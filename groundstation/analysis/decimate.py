@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-ENVELOPE_BINS = 2000  # >= 2 bins per pixel column of the widest axes drawn (about 900 px)
+ENVELOPE_BINS = 1000  # >= 1 bin per pixel column of every time axis drawn (at most ~850 px wide)
 
 
 def envelope(t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS) -> tuple[np.ndarray, np.ndarray]:

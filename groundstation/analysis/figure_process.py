@@ -1,16 +1,19 @@
-"""Figures drawn in a second process, so that importing matplotlib (and scipy.signal for the
-replay's post-filter) and rendering happen on the other core while the run flies or the log is read.
+"""Figures drawn in two other processes, so that importing matplotlib (and scipy.signal for the
+replay's post-filter) and rendering happen beside the run or the log's reading, not after it.
 
-`FigureProcess.start()` is called first thing by `gs sim` and `gs replay`: the child imports its
+`FigureProcess.start()` is called first thing by `gs sim` and `gs replay`: each child imports its
 libraries and draws a small warm-up figure (fonts, the Agg renderer) while the parent works, then
 waits for one job on its stdin. `submit_sim` / `submit_replay` send only the arrays the figures
-read (pickled, written from a thread so the parent never waits on the child's imports); `wait()`
-returns the paths once the figures are written. The user still waits for the figures: the command
-ends after `wait()`. If the child fails, `wait()` logs why and returns None, and the caller draws
-in its own process instead. A child whose stdin closes without a job (the run failed) exits.
+read (pickled, written from a thread so the parent never waits on a child's imports), and each
+child draws its share of the figures (SIM_SHARES, REPLAY_SHARES: about equal drawing times), so
+two cores draw at once. `wait()` returns the paths once every figure is written: the user still
+waits for the figures, the command ends after `wait()`. If a child fails, `wait()` logs why and
+returns None, and the caller draws every figure in its own process. A child whose stdin closes
+without a job (the run failed) exits.
 
 The figures are the same functions as in-process (analysis.figures, analysis.replay_figures) on
-the same numbers: the replay's filtering is `filtering.butterworth_lowpass` on the same raw arrays.
+the same numbers: the replay's filtering is `filtering.butterworth_lowpass` on the same raw arrays,
+applied in each child only to the fields its figures read.
 """
 
 from __future__ import annotations
@@ -33,6 +36,13 @@ SIM_FIELDS = ("t_s", "t_track_s", "phase", "active", "target_pos_m", "target_tru
 # What the replay figures read besides those: the post-filtered ones raw (the child filters them).
 REPLAY_RAW_FIELDS = ("est_pos_m", "true_pos_m", "est_vel_m_s", "target_vel_m_s")
 REPLAY_PLAIN_FIELDS = ("lyapunov", "lateness_s", "work_s")
+# Which child draws which figures (measured on a one-hour, 10-UAV log and on 100 UAVs: the x-y
+# tracks are the slowest figure by far).
+SIM_SHARES = (("xy_tracks.png",), ("centroid.png",))
+REPLAY_SHARES = (
+    ("xy_tracks.png", "lyapunov.png", "tick_timing.png"),
+    ("centroid.png", "pair_distances.png", "velocity_errors.png"),
+)
 
 
 def _config_view(cfg) -> SimpleNamespace:
@@ -47,31 +57,33 @@ def _config_view(cfg) -> SimpleNamespace:
 
 
 class FigureProcess:
-    def __init__(self, proc: subprocess.Popen):
-        self._proc = proc
-        self._sender: threading.Thread | None = None
-        self._send_error: BaseException | None = None
+    def __init__(self, procs: list[subprocess.Popen]):
+        self._procs = procs
+        self._senders: list[threading.Thread] = []
+        self._send_errors: list[BaseException] = []
 
     @classmethod
-    def start(cls, *, replay: bool = False) -> FigureProcess | None:
-        """Start the child (None if it cannot be started: the figures are then drawn in-process).
-        `replay`: it also imports the post-filter (scipy.signal) while it waits."""
+    def start(cls, *, replay: bool = False, workers: int = 2) -> FigureProcess | None:
+        """Start the children (None if they cannot be started: the figures are then drawn in-process).
+        `replay`: they also import the post-filter (scipy.signal) while they wait."""
+        argv = [sys.executable, "-m", "groundstation.analysis.figure_process", *(["--replay"] if replay else [])]
+        procs = []
         try:
-            proc = subprocess.Popen(
-                [sys.executable, "-m", "groundstation.analysis.figure_process", *(["--replay"] if replay else [])],
-                stdin=subprocess.PIPE,
-                stdout=subprocess.PIPE,
-            )
+            for _ in range(workers):
+                procs.append(subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE))
         except OSError as exc:
             log.warning("figures: cannot start a figure process (%s); drawing them in this one", exc)
+            for p in procs:
+                p.stdin.close()
+                p.wait()
             return None
-        return cls(proc)
+        return cls(procs)
 
     def submit_sim(self, a, out_dir, cfg) -> None:
         """The paper figures of a run (analysis.figures.write_figures) into out_dir/figures/."""
         data = {f: getattr(a, f) for f in SIM_FIELDS}
         data.update(names=a.names, events=tuple(a.events), best_pos_m=a.best_pos_m)
-        self._send({"kind": "sim", "out_dir": str(out_dir), "config": _config_view(cfg), "arrays": data})
+        self._send({"kind": "sim", "out_dir": str(out_dir), "config": _config_view(cfg), "arrays": data}, SIM_SHARES)
 
     def submit_replay(self, a, out_dir, cfg, *, filter: bool, fs_hz: float) -> None:
         """The replay's figures (paper + replay figures, post-filtered unless `filter` is False)."""
@@ -85,50 +97,63 @@ class FigureProcess:
             "arrays": data,
             "filter": (fs_hz, rc.cutoff_hz, rc.filter_order) if filter else None,
         }
-        self._send(job)
+        self._send(job, REPLAY_SHARES)
 
-    def _send(self, job: dict) -> None:
-        payload = pickle.dumps(job, protocol=pickle.HIGHEST_PROTOCOL)
+    def _send(self, job: dict, shares) -> None:
+        if len(self._procs) < len(shares):  # fewer children: the shares merged into the last
+            shares = (*shares[: len(self._procs) - 1], tuple(f for s in shares[len(self._procs) - 1 :] for f in s))
+        arrays = pickle.dumps(job.pop("arrays"), protocol=pickle.HIGHEST_PROTOCOL)  # once for all children
+        for proc, share in zip(self._procs, shares):
+            head = pickle.dumps({**job, "only": share}, protocol=pickle.HIGHEST_PROTOCOL)
+            t = threading.Thread(target=self._write, args=(proc, head, arrays), name="gs-figures-send", daemon=True)
+            t.start()
+            self._senders.append(t)
 
-        def write():
-            try:
-                self._proc.stdin.write(payload)
-                self._proc.stdin.close()
-            except BaseException as exc:  # noqa: BLE001 - reported by wait()
-                self._send_error = exc
-
-        self._sender = threading.Thread(target=write, name="gs-figures-send", daemon=True)
-        self._sender.start()
+    def _write(self, proc, head: bytes, arrays: bytes) -> None:
+        try:
+            proc.stdin.write(head)
+            proc.stdin.write(arrays)
+            proc.stdin.close()
+        except BaseException as exc:  # noqa: BLE001 - reported by wait()
+            self._send_errors.append(exc)
 
     def wait(self) -> list[Path] | None:
-        """The written figures' paths, once the child is done; None if it failed (logged: the caller
-        then draws the figures itself)."""
-        if self._sender is not None:
-            self._sender.join()
-        out = self._proc.stdout.read()
-        code = self._proc.wait()
-        if self._send_error is not None or code != 0:
-            why = self._send_error or "its error is above"
-            log.warning("figures: the figure process failed (exit %s; %s); drawing them in this one", code, why)
+        """Every written figure's path, once the children are done; None if one failed (logged: the
+        caller then draws the figures itself)."""
+        for t in self._senders:
+            t.join()
+        paths, codes = [], []
+        for proc in self._procs:
+            out = proc.stdout.read()
+            codes.append(proc.wait())
+            if codes[-1] == 0 and out:
+                paths += [Path(p) for p in json.loads(out)]
+        if self._send_errors or any(codes):
+            why = self._send_errors[0] if self._send_errors else "its error is above"
+            log.warning("figures: a figure process failed (exit %s; %s); drawing them in this one", codes, why)
             return None
-        return [Path(p) for p in json.loads(out)]
+        from groundstation.analysis import figures, replay_figures
+
+        order = {name: k for k, name in enumerate((*figures.FIGURES, *replay_figures.FIGURES))}
+        return sorted(paths, key=lambda p: order.get(p.name, len(order)))  # the in-process order
 
     def close(self) -> None:
-        """End the child if the run failed before wait(): without a job its stdin closes and it exits;
-        with one it is terminated (nobody waits for those figures)."""
-        if self._proc.poll() is not None:
-            return
-        if self._sender is None:
-            try:
-                self._proc.stdin.close()
-            except OSError:
-                pass
-        else:
-            self._proc.terminate()
-        self._proc.wait()
+        """End the children if the run failed before wait(): without a job a child's stdin closes
+        and it exits; with one it is terminated (nobody waits for those figures)."""
+        for proc in self._procs:
+            if proc.poll() is not None:
+                continue
+            if not self._senders:
+                try:
+                    proc.stdin.close()
+                except OSError:
+                    pass
+            else:
+                proc.terminate()
+            proc.wait()
 
 
-# --- the child ----------------------------------------------------------------------------------
+# --- the children -------------------------------------------------------------------------------
 
 
 def _warm_up(plt) -> None:
@@ -149,28 +174,43 @@ def _best_pos_m(true_pos_m: np.ndarray, est_pos_m: np.ndarray) -> np.ndarray:
     return true_pos_m if np.isfinite(true_pos_m).any() else est_pos_m
 
 
-def _replay_arrays(data: dict, filter_args) -> tuple[SimpleNamespace, SimpleNamespace]:
-    """(plotted, raw) for the replay's figures: what analysis.replay's `filtered_arrays` gives for
-    every field they draw, by the same butterworth_lowpass calls on the same arrays, but only for
-    those fields (about half the filtering). The post-filter keeps each value's finiteness, so the
-    filtered `best_pos_m` is the filtered true positions exactly when the raw one is the raw true
-    ones, and the target's estimate is drawn only where its truth is not finite."""
+class _Filtered:
+    """The replay's plotted arrays: what analysis.replay's `filtered_arrays` gives for every field
+    the figures draw, by the same butterworth_lowpass call on the same array, computed when a figure
+    first reads it (a child filters only what its figures draw). The post-filter keeps each value's
+    finiteness, so the filtered `best_pos_m` is the filtered true positions exactly when the raw
+    one is the raw true positions; `target_pos_m` is drawn only where the target's truth is not
+    finite, so it is filtered only if some truth is not finite (else it is the raw one, unused)."""
+
+    def __init__(self, raw: SimpleNamespace, lowpass):
+        self._raw = raw
+        self._lowpass = lowpass
+        self._done: dict[str, np.ndarray] = {}
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        if name in ("true_pos_m", "est_pos_m"):
+            raise AttributeError(f"{name}: the figures draw best_pos_m")
+        if name not in ("best_pos_m", "target_true_pos_m", "target_pos_m", "est_vel_m_s", "target_vel_m_s"):
+            return getattr(self._raw, name)
+        if name not in self._done:
+            raw = getattr(self._raw, name)
+            if name == "target_pos_m" and np.isfinite(self._raw.target_true_pos_m).all():
+                self._done[name] = raw
+            else:
+                self._done[name] = self._lowpass(raw)
+        return self._done[name]
+
+
+def _replay_arrays(data: dict, filter_args) -> tuple[object, SimpleNamespace]:
+    """(plotted, raw) for the replay's figures (see _Filtered)."""
     raw = SimpleNamespace(**data, best_pos_m=_best_pos_m(data["true_pos_m"], data["est_pos_m"]))
     if filter_args is None or len(raw.t_s) == 0:
         return raw, raw
     from groundstation.core.filtering import butterworth_lowpass
 
-    def lowpass(x):
-        return butterworth_lowpass(x, *filter_args)
-
-    plotted = {k: v for k, v in data.items() if k not in ("true_pos_m", "est_pos_m")}
-    plotted["best_pos_m"] = lowpass(raw.best_pos_m)
-    plotted["target_true_pos_m"] = lowpass(data["target_true_pos_m"])
-    if not np.isfinite(data["target_true_pos_m"]).all():
-        plotted["target_pos_m"] = lowpass(data["target_pos_m"])
-    plotted["est_vel_m_s"] = lowpass(data["est_vel_m_s"])
-    plotted["target_vel_m_s"] = lowpass(data["target_vel_m_s"])
-    return SimpleNamespace(**plotted), raw
+    return _Filtered(raw, lambda x: butterworth_lowpass(x, *filter_args)), raw
 
 
 def _serve(argv: list[str]) -> int:
@@ -186,15 +226,15 @@ def _serve(argv: list[str]) -> int:
         job = pickle.load(stdin)
     except EOFError:  # the run ended without figures
         return 0
-    cfg = job["config"]
-    out = job["out_dir"]
+    arrays = pickle.load(stdin)
+    cfg, out, only = job["config"], job["out_dir"], job["only"]
     if job["kind"] == "sim":
-        paths = figures.write_figures(SimpleNamespace(**job["arrays"]), out, cfg)
+        paths = figures.write_figures(SimpleNamespace(**arrays), out, cfg, only=only)
     else:
-        plotted, raw = _replay_arrays(job["arrays"], job["filter"])
+        plotted, raw = _replay_arrays(arrays, job["filter"])
         Path(out).mkdir(parents=True, exist_ok=True)
-        paths = list(figures.write_figures(plotted, out, cfg) or [])
-        paths += replay_figures.write_replay_figures(plotted, out, cfg, raw=raw)
+        paths = list(figures.write_figures(plotted, out, cfg, only=only) or [])
+        paths += replay_figures.write_replay_figures(plotted, out, cfg, raw=raw, only=only)
     sys.stdout.write(json.dumps([str(p) for p in paths]))
     sys.stdout.flush()
     return 0

@@ -30,8 +30,12 @@ def _failure_points(a):
     return out
 
 
-def write_figures(a, out_dir, config=None, title: str | None = None) -> list[Path]:
-    """Write figures/xy_tracks.png and figures/centroid.png into out_dir; return their paths."""
+FIGURES = ("xy_tracks.png", "centroid.png")
+
+
+def write_figures(a, out_dir, config=None, title: str | None = None, only=None) -> list[Path]:
+    """Write figures/xy_tracks.png and figures/centroid.png into out_dir (`only`: those of FIGURES);
+    return their paths."""
     plt = _plt()
     fig_dir = Path(out_dir) / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -44,6 +48,8 @@ def write_figures(a, out_dir, config=None, title: str | None = None) -> list[Pat
         ("centroid.png", lambda: _centroid_figure(plt, a, pos, tgt)),
     )
     for name, draw in drawings:  # one open figure at a time
+        if only is not None and name not in only:
+            continue
         fig = draw()
         path = fig_dir / name
         fig.tight_layout()

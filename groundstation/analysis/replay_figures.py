@@ -41,26 +41,31 @@ def velocity_errors(a: TraceArrays) -> np.ndarray:
     return np.where(a.active, err, np.nan)
 
 
-def write_replay_figures(a: TraceArrays, out_dir, config=None, raw: TraceArrays | None = None) -> list[Path]:
-    """Write figures/{pair_distances,velocity_errors,lyapunov,tick_timing}.png; return the paths.
-    `a`: the (possibly post-filtered) arrays to plot; `raw`: the unfiltered ones, for timing and H."""
+FIGURES = ("pair_distances.png", "velocity_errors.png", "lyapunov.png", "tick_timing.png")
+
+
+def write_replay_figures(a: TraceArrays, out_dir, config=None, raw: TraceArrays | None = None, only=None) -> list[Path]:
+    """Write figures/{pair_distances,velocity_errors,lyapunov,tick_timing}.png (`only`: those of
+    FIGURES); return the paths. `a`: the (possibly post-filtered) arrays to plot; `raw`: the
+    unfiltered ones, for timing and H."""
     plt = _plt()
     raw = raw if raw is not None else a
     fig_dir = Path(out_dir) / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     if len(a.t_s) == 0:
         return []
-    figures = (
-        ("pair_distances.png", _pair_distances_figure(plt, a, getattr(config, "safety", None))),
-        ("velocity_errors.png", _velocity_errors_figure(plt, a)),
-        ("lyapunov.png", _lyapunov_figure(plt, raw)),
-        (
-            "tick_timing.png",
-            _tick_timing_figure(plt, raw, getattr(getattr(config, "scheduler", None), "rate_hz", None)),
-        ),
+    rate_hz = getattr(getattr(config, "scheduler", None), "rate_hz", None)
+    drawings = (
+        ("pair_distances.png", lambda: _pair_distances_figure(plt, a, getattr(config, "safety", None))),
+        ("velocity_errors.png", lambda: _velocity_errors_figure(plt, a)),
+        ("lyapunov.png", lambda: _lyapunov_figure(plt, raw)),
+        ("tick_timing.png", lambda: _tick_timing_figure(plt, raw, rate_hz)),
     )
     paths = []
-    for name, fig in figures:
+    for name, draw in drawings:  # one open figure at a time
+        if only is not None and name not in only:
+            continue
+        fig = draw()
         path = fig_dir / name
         fig.tight_layout()
         fig.savefig(path, dpi=100)

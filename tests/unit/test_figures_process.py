@@ -90,4 +90,4 @@ def _cfg_view():
 def test_a_figure_process_without_a_job_exits_when_closed():
     fp = FigureProcess.start()
     fp.close()
-    assert fp._proc.returncode == 0
+    assert [p.returncode for p in fp._procs] == [0, 0]
