@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -42,6 +43,9 @@ LABELS = {
     "uavs100": "gs sim --uavs 100 --duration 300, whole process",
     "replay1h": "gs replay of a one-hour 10-UAV log, whole process",
 }
+
+
+CPU_S: dict[str, list[float]] = {}  # every timed run's CPU (user + sys, with its children), per gs
 
 
 def _load() -> list[float]:
@@ -89,16 +93,20 @@ def commands(log: Path | None) -> dict[str, list[str]]:
 
 
 def time_once(gs: Path, key: str, argv: list[str], work: Path) -> float:
-    """One whole command: spawn to exit, in a fresh output folder; raises if it fails."""
+    """One whole command: spawn to exit, in a fresh output folder; raises if it fails. The CPU time
+    of it and its children (user + sys) goes to CPU_S[gs] (on a shared machine the wall follows it)."""
     out = Path(tempfile.mkdtemp(prefix=f"{key}_", dir=work))
     args = [str(gs), *argv]
     if argv[0] == "sim":
         args += ["--out", str(out)]
     elif argv[0] == "replay":
         args += ["--out", str(out)]
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     done = subprocess.run(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    CPU_S.setdefault(str(gs), []).append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
     if done.returncode not in (0, 1):  # 1: the run finished but judged unsafe; still a whole run
         raise RuntimeError(f"{' '.join(args)}: exit {done.returncode}: {done.stderr.decode()[-400:]}")
     shutil.rmtree(out, ignore_errors=True)
@@ -122,10 +130,12 @@ def measure(bins: dict[str, Path], quick: bool, only=None) -> dict[str, dict]:
         for key, argv in cmds.items():
             load0 = _load()
             walls = {name: [] for name in bins}
+            cpus = {name: [] for name in bins}
             for _ in range(runs_for(key, quick)):
                 for name, gs in bins.items():
                     walls[name].append(time_once(gs, key, argv, work))
-            res[key] = {"walls_s": walls, "load": {"before": load0, "after": _load()}}
+                    cpus[name].append(CPU_S[str(gs)][-1])
+            res[key] = {"walls_s": walls, "cpu_s": cpus, "load": {"before": load0, "after": _load()}}
             print(f"[bench_wall] {key}: " + ", ".join(f"{n} {statistics.median(w):.2f} s" for n, w in walls.items()),
                   file=sys.stderr, flush=True)  # fmt: skip
     finally:
@@ -151,7 +161,14 @@ def wall_rows(quick: bool, gs: Path = GS, only=None) -> list[dict]:
                 goal=LABELS[key] + (f" <= {goal:g} s" if goal else ""),
                 value=f"{med:.2f} s (median of {len(walls)}, numba cache warm)",
                 verdict=_verdict(key, med),
-                raw={"walls_s": walls, "median_s": med, "load": r["load"], "numba_cache": "warm", "gs": str(gs)},
+                raw={
+                    "walls_s": walls,
+                    "median_s": med,
+                    "cpu_s": r["cpu_s"]["gs"],
+                    "load": r["load"],
+                    "numba_cache": "warm",
+                    "gs": str(gs),
+                },
             )
         )
     return rows
@@ -159,13 +176,15 @@ def wall_rows(quick: bool, gs: Path = GS, only=None) -> list[dict]:
 
 def compare(before: Path, after: Path, quick: bool, only=None) -> tuple[list[dict], str]:
     res = measure({"before": before, "after": after}, quick, only)
-    rows, lines = [], ["| command | before (s) | after (s) | after/before | goal |", "|---|---|---|---|---|"]
+    head = "| command | before (s) | after (s) | after/before | CPU before/after (s) | goal |"
+    rows, lines = [], [head, "|---|---|---|---|---|---|"]
     for key, r in res.items():
         b, a = (statistics.median(r["walls_s"][n]) for n in ("before", "after"))
+        cb, ca = (statistics.median(r["cpu_s"][n]) for n in ("before", "after"))
         goal = GOALS_S[key]
         rows.append({"key": key, "before_s": b, "after_s": a, "ratio": a / b, **r})
         verdict = "" if goal is None else (f"<= {goal:g} s: " + ("met" if a <= goal else "NOT met"))
-        lines.append(f"| {LABELS[key]} | {b:.2f} | {a:.2f} | {a / b:.2f} | {verdict} |")
+        lines.append(f"| {LABELS[key]} | {b:.2f} | {a:.2f} | {a / b:.2f} | {cb:.2f} / {ca:.2f} | {verdict} |")
     return rows, "\n".join(lines)
 
 

@@ -1,4 +1,4 @@
-"""Figures drawn in two other processes, so that importing matplotlib (and scipy.signal for the
+"""Figures drawn in one or two other processes, so that importing matplotlib (and scipy.signal for the
 replay's post-filter) and rendering happen beside the run or the log's reading, not after it.
 
 `FigureProcess.start()` is called first thing by `gs sim` and `gs replay`: each child imports its
@@ -6,7 +6,7 @@ libraries and draws a small warm-up figure (fonts, the Agg renderer) while the p
 waits for one job on its stdin. `submit_sim` / `submit_replay` send only the arrays the figures
 read (pickled, written from a thread so the parent never waits on a child's imports), and each
 child draws its share of the figures (SIM_SHARES, REPLAY_SHARES: about equal drawing times), so
-two cores draw at once. `wait()` returns the paths once every figure is written: the user still
+two cores draw at once when two are idle (idle_workers). `wait()` returns the paths once every figure is written: the user still
 waits for the figures, the command ends after `wait()`. If a child fails, `wait()` logs why and
 returns None, and the caller draws every figure in its own process. A child whose stdin closes
 without a job (the run failed) exits.
@@ -45,6 +45,18 @@ REPLAY_SHARES = (
 )
 
 
+def idle_workers() -> int:
+    """Two figure processes when about two cores are idle beside this one (the load average), else
+    one: on a busy machine a second child only adds its imports' CPU to what everyone waits for."""
+    import os
+
+    try:
+        idle = (os.cpu_count() or 1) - os.getloadavg()[0]
+    except OSError:
+        return 1
+    return 2 if idle >= 1.5 else 1
+
+
 def _config_view(cfg) -> SimpleNamespace:
     """The few config values the figures read, as plain numbers (the child never imports config)."""
     return SimpleNamespace(
@@ -63,9 +75,11 @@ class FigureProcess:
         self._send_errors: list[BaseException] = []
 
     @classmethod
-    def start(cls, *, replay: bool = False, workers: int = 2) -> FigureProcess | None:
+    def start(cls, *, replay: bool = False, workers: int | None = None) -> FigureProcess | None:
         """Start the children (None if they cannot be started: the figures are then drawn in-process).
-        `replay`: they also import the post-filter (scipy.signal) while they wait."""
+        `replay`: they also import the post-filter (scipy.signal) while they wait. `workers`: how
+        many (default: idle_workers())."""
+        workers = idle_workers() if workers is None else workers
         argv = [sys.executable, "-m", "groundstation.analysis.figure_process", *(["--replay"] if replay else [])]
         procs = []
         try:
