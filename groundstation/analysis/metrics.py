@@ -20,7 +20,7 @@ def _pairs(n: int):
     return list(itertools.combinations(range(n), 2))
 
 
-def _pair_distances(pos: np.ndarray, ii: np.ndarray, jj: np.ndarray) -> np.ndarray:
+def pair_distances_m(pos: np.ndarray, ii: np.ndarray, jj: np.ndarray) -> np.ndarray:
     """(k, P) |pos_i - pos_j| for pos (k, N, 3): the same numbers as np.linalg.norm(pos[:, ii] -
     pos[:, jj], axis=2) (sqrt of dx² + dy² + dz², summed in that order), from 2-D gathers per axis,
     a third of its time at 100 UAVs."""
@@ -134,7 +134,7 @@ def _separation(a: TraceArrays, pos: np.ndarray, t: np.ndarray, cfg) -> tuple[di
     best = (np.inf, 0, 0)
     first_close: dict[int, tuple[float, float]] = {}  # pair -> (t of first contact, closest distance)
     for ks in _chunks(len(t), len(pairs)):  # bounded memory: K x P gets large for 100 UAVs
-        d = _pair_distances(pos[ks], ii, jj)  # (k, P)
+        d = pair_distances_m(pos[ks], ii, jj)  # (k, P)
         air = in_air[ks]
         dm = np.where(air[:, ii] & air[:, jj] & np.isfinite(d), d, np.inf)
         k, p = np.unravel_index(np.argmin(dm), dm.shape)
@@ -234,7 +234,7 @@ def _pair_rate(a: TraceArrays, pos: np.ndarray) -> np.ndarray:
     dt = np.diff(a.t_s)
     for ks in _chunks(k_n - 1, len(pairs)):
         kk = slice(ks.start, ks.stop + 1)  # one tick of overlap for the difference
-        d = _pair_distances(pos[kk], ii, jj)
+        d = pair_distances_m(pos[kk], ii, jj)
         act = a.active[ks.start + 1 : ks.stop + 1]
         both = act[:, ii] & act[:, jj]
         dd = np.abs(np.diff(d, axis=0)) / dt[ks, None]

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from groundstation.analysis.decimate import envelope
+from groundstation.analysis.metrics import pair_distances_m
 from groundstation.record.trace import TraceArrays
 
 
@@ -30,7 +31,7 @@ def pair_distances(a: TraceArrays) -> tuple[list[tuple[str, str]], np.ndarray]:
     pos = a.best_pos_m
     n = len(a.names)
     i, j = np.triu_indices(n, 1)
-    d = np.linalg.norm(pos[:, i] - pos[:, j], axis=2)
+    d = pair_distances_m(pos, i, j)
     both = a.active[:, i] & a.active[:, j]
     return [(a.names[p], a.names[q]) for p, q in zip(i, j)], np.where(both, d, np.nan)
 

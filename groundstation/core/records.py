@@ -7,12 +7,14 @@ MCAP writer (groundstation.record). Pure data, no I/O.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from groundstation.core.controller import ControlTerms
 from groundstation.core.types import SetpointBatch, SwarmSnapshot, TargetState, UavMode
+
+if TYPE_CHECKING:  # an annotation only: reading a log (gs replay) needs no controller nor scipy.spatial
+    from groundstation.core.controller import ControlTerms
 
 MODE_CODES = {m: k for k, m in enumerate(UavMode)}
 MODES_BY_CODE = list(UavMode)

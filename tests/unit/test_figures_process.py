@@ -91,3 +91,14 @@ def test_a_figure_process_without_a_job_exits_when_closed():
     fp = FigureProcess.start()
     fp.close()
     assert [p.returncode for p in fp._procs] == [0, 0]
+
+
+def test_pair_distances_per_axis_are_bitwise_np_linalg_norm():
+    from groundstation.analysis.metrics import pair_distances_m
+
+    rng = np.random.default_rng(3)
+    pos = rng.normal(0, 3, (200, 12, 3))
+    pos[17, 4] = np.nan
+    i, j = np.triu_indices(12, 1)
+    want = np.linalg.norm(pos[:, i] - pos[:, j], axis=2)
+    np.testing.assert_array_equal(pair_distances_m(pos, i, j), want)
