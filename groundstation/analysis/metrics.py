@@ -8,6 +8,7 @@ detected.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import numpy as np
@@ -76,9 +77,10 @@ def summarize(a: TraceArrays, config) -> dict:
     track = a.phase == "track"
     pos = a.best_pos_m
     tgt_pos = np.where(np.isfinite(a.target_true_pos_m), a.target_true_pos_m, a.target_pos_m)
-    min_sep, collisions = _separation(a, pos, t, cfg)
+    scan = _scan_pairs(a, pos, t, cfg)  # one pass over the pair distances for both uses
+    min_sep, collisions = _separation(a, pos, t, cfg, scan)
     cen_err = _centroid_error(a, pos, tgt_pos)
-    conv, failures, rms = _convergence(a, pos, t, track, cen_err, cfg.metrics)
+    conv, failures, rms = _convergence(a, t, track, cen_err, cfg.metrics, scan.rate)
     final = _final_state(a, pos, tgt_pos, track, cen_err)
     late = a.lateness_s
     dt = float(np.median(np.diff(a.t_s))) if len(a.t_s) > 1 else 0.05
@@ -118,48 +120,85 @@ def _rms_norm(d: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
 
 
-def _separation(a: TraceArrays, pos: np.ndarray, t: np.ndarray, cfg) -> tuple[dict, list[dict]]:
-    """The closest pair over the whole flight and every pair closer than the collision distance,
-    among UAVs in the air (above `detection.landed_z_m`)."""
-    names = a.names
+@dataclasses.dataclass
+class _PairScan:
+    """What one pass over every pair's distance per tick gives: the closest pair in the air
+    (distance, pair, tick), each pair's first contact below the collision distance and closest
+    distance then, and the per-tick pair rate before its smoothing (see _pair_rate)."""
+
+    pairs: tuple[np.ndarray, np.ndarray]
+    best: tuple[float, int, int]
+    first_close: dict[int, tuple[float, float]]
+    rate: np.ndarray | None
+
+
+def _scan_pairs(a: TraceArrays, pos: np.ndarray, t: np.ndarray, cfg) -> _PairScan:
+    """The pair distances in chunks of ticks (bounded memory: K x P gets large for 100 UAVs),
+    each chunk computed once for the separation and the pair rate. Any chunking gives the same
+    numbers: every value is per tick, the closest pair is the first in (tick, pair) order."""
+    n, k_n = len(a.names), len(t)
+    pairs = _pairs(n)
+    ii = np.array([p[0] for p in pairs], dtype=np.intp)
+    jj = np.array([p[1] for p in pairs], dtype=np.intp)
+    scan = _PairScan((ii, jj), (np.inf, 0, 0), {}, None)
+    if k_n > 1:
+        scan.rate = np.full(k_n, np.inf)
+        if n < 2:
+            scan.rate[1:] = 0.0
+    if not (pairs and k_n):
+        return scan
     in_air = pos[..., 2] > cfg.detection.landed_z_m
-    pairs = _pairs(len(names))
-    min_sep = {"distance_m": None, "pair": None, "t_s": None}
-    collisions = []
     cd = cfg.safety.collision_distance_m
-    if not (pairs and len(t)):
-        return min_sep, collisions
-    ii = np.array([p[0] for p in pairs])
-    jj = np.array([p[1] for p in pairs])
-    best = (np.inf, 0, 0)
-    first_close: dict[int, tuple[float, float]] = {}  # pair -> (t of first contact, closest distance)
-    for ks in _chunks(len(t), len(pairs)):  # bounded memory: K x P gets large for 100 UAVs
+    same = np.all(a.active[1:] == a.active[:-1], axis=1)
+    dt = np.diff(a.t_s)
+    prev = None  # the previous chunk's last tick of distances (the rate's difference spans chunks)
+    for ks in _chunks(k_n, len(pairs)):
         d = pair_distances_m(pos[ks], ii, jj)  # (k, P)
         air = in_air[ks]
         dm = np.where(air[:, ii] & air[:, jj] & np.isfinite(d), d, np.inf)
         k, p = np.unravel_index(np.argmin(dm), dm.shape)
-        if dm[k, p] < best[0]:
-            best = (float(dm[k, p]), int(p), int(ks.start + k))
+        if dm[k, p] < scan.best[0]:
+            scan.best = (float(dm[k, p]), int(p), int(ks.start + k))
         for p in np.flatnonzero((dm < cd).any(axis=0)):
             col = dm[:, p]
             close = np.flatnonzero(col < cd)
-            t_first, dmin = first_close.get(int(p), (float(t[ks.start + close[0]]), np.inf))
-            first_close[int(p)] = (t_first, min(dmin, float(col[close].min())))
-    if np.isfinite(best[0]):
-        _, p, k = best
-        min_sep = {"distance_m": best[0], "pair": [names[ii[p]], names[jj[p]]], "t_s": float(t[k])}
-    for p, (t_first, dmin) in sorted(first_close.items()):
+            t_first, dmin = scan.first_close.get(int(p), (float(t[ks.start + close[0]]), np.inf))
+            scan.first_close[int(p)] = (t_first, min(dmin, float(col[close].min())))
+        if scan.rate is not None:
+            ext = d if prev is None else np.concatenate([prev, d])
+            m0 = ks.start + 1 if prev is None else ks.start  # the tick of ext's first difference
+            if ks.stop > m0:
+                dd = np.abs(np.diff(ext, axis=0)) / dt[m0 - 1 : ks.stop - 1, None]
+                act = a.active[m0 : ks.stop]
+                val = np.where(act[:, ii] & act[:, jj], dd, 0.0).max(axis=1)
+                scan.rate[m0 : ks.stop] = np.where(same[m0 - 1 : ks.stop - 1], val, np.inf)
+        prev = d[-1:]
+    return scan
+
+
+def _separation(a: TraceArrays, pos: np.ndarray, t: np.ndarray, cfg, scan: _PairScan | None = None):
+    """(min_separation_m, collisions): the closest pair over the whole flight and every pair closer
+    than the collision distance, among UAVs in the air (above `detection.landed_z_m`)."""
+    scan = scan or _scan_pairs(a, pos, t, cfg)
+    names = a.names
+    ii, jj = scan.pairs
+    min_sep = {"distance_m": None, "pair": None, "t_s": None}
+    collisions = []
+    if np.isfinite(scan.best[0]):
+        dist, p, k = scan.best
+        min_sep = {"distance_m": dist, "pair": [names[ii[p]], names[jj[p]]], "t_s": float(t[k])}
+    for p, (t_first, dmin) in sorted(scan.first_close.items()):
         collisions.append({"pair": [names[ii[p]], names[jj[p]]], "t_s": t_first, "distance_m": dmin})
     return min_sep, collisions
 
 
-def _convergence(a: TraceArrays, pos, t, track, cen_err, mc) -> tuple[float | None, list[dict], float | None]:
+def _convergence(a: TraceArrays, t, track, cen_err, mc, rate_raw) -> tuple[float | None, list[dict], float | None]:
     """(converged_at_s, failures with t_reconverged_s, centroid error RMS over the settled part)."""
     failures = _failures(a)
     t_first_fail = min((f["t_detected_s"] for f in failures if f["t_detected_s"] is not None), default=np.inf)
     ok = np.zeros(len(t), bool)
     if len(t) > 1:
-        rate = _pair_rate(a, pos)
+        rate = _pair_rate(a, rate_raw)
         ok = track & (cen_err < mc.centroid_tol_m) & (rate < mc.rate_tol_m_s)
     conv = _first_hold(t, ok & (t < t_first_fail), mc.hold_s, 0.0)
     for f in failures:
@@ -218,28 +257,13 @@ def _chunks(k: int, pairs: int, budget: int = 2_000_000):
     return [slice(s, min(s + step, k)) for s in range(0, k, step)]
 
 
-def _pair_rate(a: TraceArrays, pos: np.ndarray) -> np.ndarray:
-    """max_ij |d r_ij / dt| among active UAVs per tick (inf where the active set just changed)."""
+def _pair_rate(a: TraceArrays, raw: np.ndarray) -> np.ndarray:
+    """max_ij |d r_ij / dt| among active UAVs per tick (inf where the active set just changed),
+    smoothed; `raw`: _scan_pairs' unsmoothed rate. A single UAV: 0 (inf on the first tick)."""
     k_n = len(a.t_s)
-    n = len(a.names)
-    out = np.full(k_n, np.inf)
-    if n < 2:
-        out[:] = 0.0
-        out[0] = np.inf
+    out = raw
+    if len(a.names) < 2:
         return out
-    pairs = _pairs(n)
-    ii = np.array([p[0] for p in pairs])
-    jj = np.array([p[1] for p in pairs])
-    same = np.all(a.active[1:] == a.active[:-1], axis=1)
-    dt = np.diff(a.t_s)
-    for ks in _chunks(k_n - 1, len(pairs)):
-        kk = slice(ks.start, ks.stop + 1)  # one tick of overlap for the difference
-        d = pair_distances_m(pos[kk], ii, jj)
-        act = a.active[ks.start + 1 : ks.stop + 1]
-        both = act[:, ii] & act[:, jj]
-        dd = np.abs(np.diff(d, axis=0)) / dt[ks, None]
-        val = np.where(both, dd, 0.0).max(axis=1)
-        out[ks.start + 1 : ks.stop + 1] = np.where(same[ks], val, np.inf)
     # Smooth over ~0.5 s so estimate noise does not flicker the flag.
     w = max(1, int(round(0.5 / max(float(np.median(np.diff(a.t_s))), 1e-6))))
     if w > 1:
