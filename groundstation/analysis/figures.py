@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from groundstation.analysis.decimate import envelope
+
 
 def _plt():
     import matplotlib
@@ -28,8 +30,12 @@ def _failure_points(a):
     return out
 
 
-def write_figures(a, out_dir, config=None, title: str | None = None) -> list[Path]:
-    """Write figures/xy_tracks.png and figures/centroid.png into out_dir; return their paths."""
+FIGURES = ("xy_tracks.png", "centroid.png")
+
+
+def write_figures(a, out_dir, config=None, title: str | None = None, only=None) -> list[Path]:
+    """Write figures/xy_tracks.png and figures/centroid.png into out_dir (`only`: those of FIGURES);
+    return their paths."""
     plt = _plt()
     fig_dir = Path(out_dir) / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -42,6 +48,8 @@ def write_figures(a, out_dir, config=None, title: str | None = None) -> list[Pat
         ("centroid.png", lambda: _centroid_figure(plt, a, pos, tgt)),
     )
     for name, draw in drawings:  # one open figure at a time
+        if only is not None and name not in only:
+            continue
         fig = draw()
         path = fig_dir / name
         fig.tight_layout()
@@ -95,7 +103,7 @@ def _centroid_figure(plt, a, pos, tgt):
     ax1.set_title("formation centre vs target (x-y)")
     err = np.linalg.norm(cen[:, :2] - tgt[:, :2], axis=1)
     tt = track_time(a)
-    ax2.plot(tt[track], err[track], "r")
+    ax2.plot(*envelope(tt[track], err[track]), "r")
     for _, k in _failure_points(a):
         ax2.axvline(tt[k], color="k", ls=":", lw=1)
     ax2.set_xlabel("time since tracking started [s]")
