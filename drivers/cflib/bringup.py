@@ -163,6 +163,7 @@ def start_logging(u: Uav, clock_now: Callable[[], float], mirror=None, i: int = 
             clock_now(),
         )
         u.state_rx += 1
+        u.state_stamps.append(u.state[6])
         if mirror is not None:
             mirror.state(i, u.state)
         u.first_state.set()

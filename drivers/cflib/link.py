@@ -57,21 +57,32 @@ from collections.abc import Iterable, Mapping
 import numpy as np
 
 from groundstation.core.errors import LinkError
+from groundstation.core.scheduler import arrival_phase_s, phase_restarts
 from groundstation.core.types import FailMode, SetpointBatch, SetpointKind, SwarmSnapshot
 from gs_drivers.cflib import highlevel as hl
 from gs_drivers.cflib.bench_probe import ProbeTiming, bench_probe
 from gs_drivers.cflib.bringup import attach_link_callbacks, bring_up, start_logging
 from gs_drivers.cflib.keepalive import Keepalive
+from gs_drivers.cflib.latency import LatencyStats
 from gs_drivers.cflib.mailboxes import Uav, snapshot_from_mailboxes
 from gs_drivers.cflib.radios import check_radios
 from gs_drivers.cflib.sender import InlineSender, LinkSender, needs_sender_thread
 from gs_drivers.cflib.settings import FaultInjector, LinkSettings, inject_hardware_fault
 from gs_drivers.cflib.units import full_state_rates_arg_from_rad_s, hl_yaw_rad_from_deg, quat_xyzw_from_yaw_deg
-from gs_drivers.cflib.wire import EMERGENCY_STOP_REPEATS, SB_CAN_FLY, close_links, init_cflib, toc_cache_dir
+from gs_drivers.cflib.wire import (
+    EMERGENCY_STOP_REPEATS,
+    SB_CAN_FLY,
+    STATE_LOG_PERIOD_MS,
+    close_links,
+    init_cflib,
+    toc_cache_dir,
+)
 
 log = logging.getLogger(__name__)
 
-LATENCY_RING_TICKS = 1200  # state-to-setpoint latencies kept for latency_stats(): 60 s at 20 Hz, fixed memory
+ALIGN_WINDOW_S = 0.4  # state arrivals watched before judging the log blocks' phases (8 samples)
+ALIGN_ATTEMPTS = 3
+ALIGN_TOL_S = 0.002  # a stream this close to the reference phase is in step
 
 
 class CflibSwarmLink:
@@ -103,8 +114,8 @@ class CflibSwarmLink:
         self._closed = False
         self._index = {u.name: i for i, u in enumerate(self._uavs)}
         self._read_stamps: np.ndarray | None = None  # state stamps of the last read(), for latency_stats
-        self._latency_ring = np.full((LATENCY_RING_TICKS, len(self._uavs)), np.nan)
-        self._latency_ticks = 0
+        self._sent_s = math.nan  # when the tick sent the next batch, if it ran elsewhere (the link process)
+        self._latency = LatencyStats()  # drivers/cflib/latency.py: the whole run, fixed memory
 
     # --- connect --------------------------------------------------------------------------------
 
@@ -146,7 +157,43 @@ class CflibSwarmLink:
                 u.sender = LinkSender(u.name)
         if any(u.ready for u in self._uavs) and not self._keepalive.started:
             self._keepalive.start()
+        threading.Thread(target=self._align_state_logs, name="gs-cflib-align-logs", daemon=True).start()
         return result
+
+    def _align_state_logs(self) -> None:
+        """Restart every UAV's state log block in one burst, so that their estimates arrive in step and
+        one tick can come just after all of them (the scheduler's phase lock,
+        groundstation/core/scheduler.py). A Crazyflie runs each block on its own timer from the
+        block's start (firmware log.c: a FreeRTOS timer per block, restarted by a start command), and
+        connecting starts them one UAV at a time. Runs once after connect, in the background (a
+        restart costs one sample at most); checked, and tried again a few times, then it says which
+        UAVs stay out of step."""
+        uavs = [u for u in self._uavs if u.ready and any(c.name == "gs_state" for c in u.log_configs)]
+        if len(uavs) < 2:
+            return
+        period = STATE_LOG_PERIOD_MS * 1e-3
+        restart = np.zeros(len(uavs), bool)
+        for attempt in range(ALIGN_ATTEMPTS + 1):
+            time.sleep(ALIGN_WINDOW_S)
+            if self._closed:
+                return
+            phases = np.array([arrival_phase_s(np.array(u.state_stamps), period) for u in uavs])
+            _, restart = phase_restarts(phases, period, ALIGN_TOL_S)
+            if attempt > 0 and not restart.any():
+                log.info("state log blocks of %d UAVs in step", len(uavs))
+                return
+            if attempt == ALIGN_ATTEMPTS:
+                break
+            confs = [next(c for c in u.log_configs if c.name == "gs_state") for u in uavs]
+            for u in uavs:
+                u.state_stamps.clear()
+            for c in confs:
+                c.start()  # restarts the block's timer
+        log.warning(
+            "state log blocks of %s not in step with the others after %d restarts: their estimates wait longer",
+            ", ".join(u.name for u, r in zip(uavs, restart) if r),
+            ALIGN_ATTEMPTS,
+        )
 
     @staticmethod
     def _attach_extras(u: Uav) -> None:
@@ -167,14 +214,16 @@ class CflibSwarmLink:
         self._read_stamps = snap.stamp_s
         return snap
 
-    def note_state_stamps(self, stamps_s: np.ndarray) -> None:
-        """The estimate stamps the next `send` was computed from, when `read` ran elsewhere (the link
-        process: drivers/cflib/linkproc.py); what latency_stats measures from."""
+    def note_state_stamps(self, stamps_s: np.ndarray, sent_s: float = math.nan) -> None:
+        """The estimate stamps the next `send` was computed from, and when the tick sent it, when the
+        tick ran elsewhere (the link process: drivers/cflib/linkproc.py); what latency_stats measures."""
         self._read_stamps = stamps_s
+        self._sent_s = sent_s
 
     def send(self, batch: SetpointBatch) -> None:
         """One setpoint per UAV to its link's sender: at once on a udp link, else latest-wins on the
         link's own thread (drivers/cflib/sender.py), so a radio link that blocks never holds the caller."""
+        taken_s = self._clock.now()
         pos = batch.pos_m.tolist()
         yaw = batch.yaw_deg.tolist()
         by_name = self._by_name
@@ -206,28 +255,18 @@ class CflibSwarmLink:
             u.setpoints_sent += 1
             sent.append(j)
         if sent and self._read_stamps is not None:
-            self._note_latency([self._index[batch.names[j]] for j in sent])
-
-    def _note_latency(self, idx: list[int]) -> None:
-        """State received (stamp of the snapshot's estimate) -> every setpoint of this tick handed to cflib."""
-        row = self._latency_ring[self._latency_ticks % LATENCY_RING_TICKS]
-        row.fill(np.nan)
-        row[idx] = self._clock.now() - self._read_stamps[idx]
-        self._latency_ticks += 1
+            idx = [self._index[batch.names[j]] for j in sent]
+            sent_s = taken_s if math.isnan(self._sent_s) else self._sent_s
+            self._latency.note(self._read_stamps[idx], sent_s, taken_s, self._clock.now())
 
     def latency_stats(self) -> dict[str, float]:
-        """State-to-setpoint latency inside gs over the last LATENCY_RING_TICKS sends: the age of the
-        estimate each setpoint was computed from when the tick's last setpoint was handed to cflib."""
-        ring = self._latency_ring[: min(self._latency_ticks, LATENCY_RING_TICKS)]
-        lat = ring[np.isfinite(ring)]
-        if not len(lat):
-            return {"samples": 0, "p50_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan}
-        p50, p99 = np.percentile(lat, [50, 99]) * 1e3
-        return {"samples": int(len(lat)), "p50_ms": float(p50), "p99_ms": float(p99), "max_ms": float(lat.max() * 1e3)}
+        """State-to-setpoint latency inside gs over the run (since the last reset): per setpoint, its
+        estimate's arrival to the tick's setpoints handed to cflib, and each hop on its way
+        (drivers/cflib/latency.py): samples, p50_ms, p99_ms, max_ms, tick_/hop_/cflib_p50_ms/p99_ms."""
+        return self._latency.stats()
 
     def reset_latency_stats(self) -> None:
-        self._latency_ring.fill(np.nan)
-        self._latency_ticks = 0
+        self._latency.reset()
 
     # --- high-level commands ----------------------------------------------------------------------
 

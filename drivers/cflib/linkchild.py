@@ -154,7 +154,7 @@ class Sender:
             self.serve_once()
 
     def peek_batch(self):
-        """The newest setpoint batch not yet handed to cflib: (number, batch, stamps), or None."""
+        """The newest setpoint batch not yet handed to cflib: (number, batch, stamps, sent_s), or None."""
         got = self._block.newest_setpoints(self._sent_batch)
         if got is None:
             return None
@@ -167,12 +167,13 @@ class Sender:
         batch = SetpointBatch(
             tuple(names[i] for i in idx), KINDS[kind], rows[:, 0:3], rows[:, 3:6], rows[:, 6:9], rows[:, 9].copy()
         )
-        return batch_no, batch, stamps
+        sent_s = float(rows[0, 11]) if len(rows) else math.nan
+        return batch_no, batch, stamps, sent_s
 
     def hand_over(self, got) -> None:
-        batch_no, batch, stamps = got
+        batch_no, batch, stamps, sent_s = got
         self._sent_batch = batch_no
-        self._link.note_state_stamps(stamps)
+        self._link.note_state_stamps(stamps, sent_s)
         try:
             self._link.send(batch)
         except LinkError as exc:

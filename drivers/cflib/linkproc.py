@@ -31,7 +31,8 @@ place, as the mission's land), waits for them to touch down, then closes its lin
 closing at once would send cflib's zero-thrust setpoint to a flying Crazyflie.
 
 The latency figure (`latency_stats`) is measured in the child: from the estimate's arrival stamp to
-the setpoint handed to cflib, so it includes the hop between the processes. time.monotonic() is the
+the setpoint handed to cflib, so it includes the hop between the processes (each hop on its own:
+drivers/cflib/latency.py). time.monotonic() is the
 same clock in both (CLOCK_MONOTONIC). `motors` and `link` faults go to the run's fault injector from
 this process, as with the in-process driver.
 """
@@ -205,6 +206,7 @@ class LinkProcess:
         values[:, 6:9] = batch.acc_m_s2
         values[:, 9] = batch.yaw_deg
         values[:, 10] = self._stamps[idx]
+        values[:, 11] = self._clock.now()
         with self._cmd_lock:
             self._batch_no += 1
             if not block.write_setpoints(self._batch_no, KIND_CODE[batch.kind], idx, values):

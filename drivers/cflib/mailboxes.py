@@ -18,6 +18,7 @@ from groundstation.core.types import SwarmSnapshot
 from gs_drivers.cflib.wire import SB_IS_FLYING, SB_IS_LOCKED, SB_IS_TUMBLED
 
 KEEPALIVE_RTT_SAMPLES = 100  # round trips kept per UAV for health()["latency_p95_ms"] (cflib keeps 100)
+STATE_STAMPS_KEPT = 16  # latest state arrivals per UAV (drivers/cflib/link.py aligns the log blocks' phases)
 ROW_LEN = 7
 NAN_STATE = (math.nan,) * 6 + (-math.inf,)  # x, y, z, vx, vy, vz, stamp_s
 NAN_STATUS = (math.nan, -1, 0, math.nan, math.nan, math.nan, -math.inf)  # vbat, pm.state, info, var xyz, stamp
@@ -61,6 +62,7 @@ class Uav:
     link_quality: float = float("nan")  # cflib's radio link quality, percent (radio links only)
     uplink_rssi: float = float("nan")  # dBm (radio links only)
     echo_rtt_s: deque = field(default_factory=lambda: deque(maxlen=KEEPALIVE_RTT_SAMPLES))
+    state_stamps: deque = field(default_factory=lambda: deque(maxlen=STATE_STAMPS_KEPT))  # arrivals, for the log phase
 
 
 def empty_rows(n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -44,7 +44,7 @@ log = logging.getLogger(__name__)
 READ_WAIT_S = 0.0005  # the tick's longest wait for a block lock before keeping its previous rows
 WRITE_WAIT_S = 0.002  # the child's longest wait for a block lock before carrying its row over
 SLOT_WAIT_S = 0.005  # the child's longest wait for a setpoint slot the tick is writing
-SP_LEN = 11  # pos 3, vel 3, acc 3, yaw_deg, state stamp_s
+SP_LEN = 12  # pos 3, vel 3, acc 3, yaw_deg, state stamp_s, sent_s (the tick's send, for latency_stats)
 N_SLOTS = 2
 
 

@@ -247,6 +247,7 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None,
     from groundstation.apps.hardware import cflib_uris
     from groundstation.core.clock import RealClock
     from groundstation.core.realtime import settle_heap
+    from groundstation.core.scheduler import PhaseLockParams
     from groundstation.mission import Mission
     from groundstation.record.trace import Trace
 
@@ -280,14 +281,32 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None,
             target_truth=server.true_state if server else None,
             on_track_start=[mock.arm_events] if mock is not None else [],
             on_connected=[settle_heap],
+            phase_lock=PhaseLockParams(),
         )
         result = _run_with_operator(mission, link, console, quiet)
         result.recording_errors = close_all(recorders)  # before reading the log back
         closed.append(True)
+        _link_latency(result, link)
         extra = {"timing": result.timing, "link_health": link.health()}
         if hasattr(target, "health"):
             extra["target_health"] = target.health()
         return result, trace, extra
+
+
+def _link_latency(result, link) -> None:
+    """State-to-setpoint latency as the cflib link measured it (drivers/cflib/latency.py: per UAV, the
+    estimate's arrival to its setpoint handed to cflib, in the link process) replaces the mission's
+    own figure, which stops at the tick's send and takes the freshest UAV's estimate only."""
+    stats = getattr(link, "latency_stats", None)
+    lat = stats() if stats is not None else None
+    if lat and lat["samples"]:
+        result.timing.update(
+            {
+                "state_to_setpoint_ms_p50": lat["p50_ms"],
+                "state_to_setpoint_ms_p99": lat["p99_ms"],
+                "state_to_setpoint": lat,
+            }
+        )
 
 
 def _target_uri(stack, cfg, quiet: bool):

@@ -25,7 +25,7 @@ from groundstation.core.interfaces import SwarmLink, TargetSource
 from groundstation.core.obstacles import failed_obstacles, out_of_formation
 from groundstation.core.records import Event, Recorder, TickRecord
 from groundstation.core.safety import Fence, preflight_checks
-from groundstation.core.scheduler import Scheduler
+from groundstation.core.scheduler import PhaseLock, PhaseLockParams, Scheduler
 from groundstation.core.types import SwarmSnapshot, TargetState, UavMode
 from groundstation.mission.events import EventLog
 from groundstation.mission.gate import SetpointGate
@@ -79,11 +79,14 @@ class Mission:
         target_truth: Callable[[float], TargetState] | None = None,
         on_track_start: list[Callable[[float], None]] = (),
         on_connected: list[Callable[[], object]] = (),
+        phase_lock: PhaseLockParams | None = None,
     ):
         """`uav_truth` / `target_truth`: ground truth from a simulated world, for metrics only.
         `on_track_start`: called with the clock time when tracking starts (e.g. arm timed faults).
-        `on_connected`: called once the links are up, before the first tick (e.g. settle the heap)."""
+        `on_connected`: called once the links are up, before the first tick (e.g. settle the heap).
+        `phase_lock`: tick just after the state estimates arrive (groundstation.core.scheduler; gs fly)."""
         self.cfg = config
+        self._phase_lock = phase_lock
         self.link = link
         self.target = target
         self.clock = clock
@@ -198,7 +201,9 @@ class Mission:
         if self.connect_errors and not cfg.mission.fly_with_missing:
             self.link.close()
             return self._result(False, f"UAVs did not connect: {sorted(self.connect_errors)}")
-        sched = Scheduler(self.clock, cfg.scheduler.rate_hz)
+        rate = cfg.scheduler.rate_hz
+        lock = PhaseLock(1.0 / rate, self._phase_lock) if self._phase_lock is not None else None
+        sched = Scheduler(self.clock, rate, phase_lock=lock)
         self.phase, self.phase_t0 = Phase.PREFLIGHT, sched.deadline()
         while self.phase is not Phase.DONE:
             due = sched.wait_next()
@@ -233,6 +238,7 @@ class Mission:
 
     def _tick(self, t_s: float, sched: Scheduler) -> None:
         snap = self.link.read(t_s)
+        sched.note_arrivals(snap.stamp_s)
         tgt = self.target.state(t_s)
         self.operator.apply(snap, t_s)
         self._supervise(snap, t_s)
