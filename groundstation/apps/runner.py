@@ -247,7 +247,6 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None,
     from groundstation.apps.hardware import cflib_uris
     from groundstation.core.clock import RealClock
     from groundstation.core.realtime import settle_heap
-    from groundstation.core.scheduler import PhaseLockParams
     from groundstation.mission import Mission
     from groundstation.record.trace import Trace
 
@@ -281,7 +280,7 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None,
             target_truth=server.true_state if server else None,
             on_track_start=[mock.arm_events] if mock is not None else [],
             on_connected=[settle_heap],
-            phase_lock=PhaseLockParams(),
+            phase_lock=FLY_PHASE_LOCK,
         )
         result = _run_with_operator(mission, link, console, quiet)
         result.recording_errors = close_all(recorders)  # before reading the log back
@@ -291,6 +290,13 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None,
         if hasattr(target, "health"):
             extra["target_health"] = target.health()
         return result, trace, extra
+
+
+# The scheduler's phase lock for gs fly (groundstation.core.scheduler.PhaseLockParams()), off for now:
+# on the simulated Crazyflies of this 2-core machine it brings the estimate's age at the tick from
+# p50 ~22 ms to ~5 ms, but their arrival jitter (p99 +12 ms; the mock emits on a 10 ms grid that
+# re-phases under load) makes 1-2 % of estimates miss the tick, so p99 rises from ~26 to ~55 ms.
+FLY_PHASE_LOCK = None
 
 
 def _link_latency(result, link) -> None:

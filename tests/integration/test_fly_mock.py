@@ -30,6 +30,9 @@ def test_gs_fly_with_four_uavs_detects_the_failure_and_the_survivors_reform(tmp_
     assert s["ground_truth"] and s["target_estimate_error"]["pos_rms_m"] < 0.05
     # Wall-clock figures, bounded against a real regression only: today p50 15 ms (p99 32 ms), 0 late ticks of 331.
     assert s["state_to_setpoint_ms_p50"] < 100
+    lat = s["state_to_setpoint"]  # measured by the link per UAV and setpoint, with each hop (drivers/cflib/latency.py)
+    assert lat["samples"] > 3 * 12 * 20 and lat["p50_ms"] == s["state_to_setpoint_ms_p50"]
+    assert {"tick_p99_ms", "hop_p99_ms", "cflib_p99_ms"} <= set(lat)
     assert s["ticks"] > 12 * 20 and s["late_ticks"] <= 0.05 * s["ticks"]
     assert (tmp_path / "figures" / "xy_tracks.png").exists()
 

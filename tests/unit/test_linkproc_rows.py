@@ -8,7 +8,7 @@ import threading
 import numpy as np
 import pytest
 
-from gs_drivers.cflib.shm import Layout, RowWriter, SharedBlock, read_rows
+from gs_drivers.cflib.shm import SP_LEN, Layout, RowWriter, SharedBlock, read_rows
 
 
 def _lay(n):
@@ -67,14 +67,14 @@ def test_the_child_gets_the_newest_batch_and_the_tick_writes_beside_a_slot_the_c
     try:
         assert block.newest_setpoints(0) is None
         for k in (1, 2):
-            assert block.write_setpoints(k, 0, [0, 2], np.full((2, 11), float(k)))
+            assert block.write_setpoints(k, 0, [0, 2], np.full((2, SP_LEN), float(k)))
         got = block.newest_setpoints(0)
         assert got[0] == 2 and list(got[2]) == [True, False, True] and np.all(got[3][[0, 2]] == 2.0)
         assert block.newest_setpoints(2) is None  # nothing newer than what was handed over
         held = [j for j, s in enumerate(block.lay.slots) if s.batch[0] == 2][0]
         block.handle.slot_locks[held].acquire()  # the child, mid-copy of batch 2
         try:
-            assert block.write_setpoints(3, 1, [1], np.full((1, 11), 3.0))  # never waits
+            assert block.write_setpoints(3, 1, [1], np.full((1, SP_LEN), 3.0))  # never waits
         finally:
             block.handle.slot_locks[held].release()
         got = block.newest_setpoints(2)
@@ -154,7 +154,7 @@ def test_the_child_never_sees_a_torn_setpoint_batch_while_the_tick_hammers_the_s
         k = 0
         while reader.is_alive() and k < 200000:
             k += 1
-            assert block.write_setpoints(k, 0, list(range(n)), np.full((n, 11), float(k)))
+            assert block.write_setpoints(k, 0, list(range(n)), np.full((n, SP_LEN), float(k)))
         seen, torn = out.get(timeout=30)
         assert torn == 0 and seen > 100
     finally:
