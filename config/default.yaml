@@ -68,6 +68,15 @@ controller:
 
 scheduler:
   rate_hz: 20.0              # setpoint and control rate (the paper's lab: 20 Hz)
+  wake_on_state:             # gs fly on cflib links: a tick fires as soon as every live UAV's new state
+                             # estimate is in, never after its deadline (the 20 Hz grid), so a dead link
+                             # never delays it; gs sim ticks on its deadlines
+    enabled: true
+    min_spacing_s: 0.030     # never two ticks closer (unless a deadline asks for it); below 1/rate_hz
+    stale_s: 0.1             # a UAV without a new estimate for this long is not waited for
+    quorum: 1.0              # the fraction of the live UAVs whose new estimate fires the tick
+    phase_lock: true         # deadlines half a period after the estimates' arrival, so that an early or
+                             # late one still falls between two deadlines and fires its own tick
 
 mission:
   duration_s: 60.0           # length of the tracking phase; takeoff and landing come on top

@@ -21,6 +21,7 @@ import numpy as np
 
 from groundstation.core.errors import LinkError
 from groundstation.core.types import FailMode, SetpointBatch, SetpointKind
+from gs_drivers.cflib.arrivals import ArrivalBell
 from gs_drivers.cflib.link import CflibSwarmLink
 from gs_drivers.cflib.settings import LinkSettings
 from gs_drivers.cflib.shm import BlockHandle, RowWriter, SharedBlock
@@ -34,11 +35,14 @@ KIND_CODE = {k: i for i, k in enumerate(KINDS)}
 class Mirror:
     """CflibSwarmLink's mirror: each new mailbox row into the shared block."""
 
-    def __init__(self, state: RowWriter, status: RowWriter):
+    def __init__(self, state: RowWriter, status: RowWriter, bell: ArrivalBell | None = None):
         self._state, self._status = state, status
+        self._bell = bell
 
     def state(self, i: int, row) -> None:
         self._state.write(i, row)
+        if self._bell is not None:
+            self._bell.ring()  # after the row: the tick's wake-up never comes before its estimate
 
     def status(self, i: int, row) -> None:
         self._status.write(i, row)
@@ -51,7 +55,7 @@ class Mirror:
 def child_main(
     settings: LinkSettings, uris: dict, handle: BlockHandle, pipes: tuple, log_queue, log_level: int, inherited_fds
 ) -> None:
-    """The link process (module docstring). `pipes`: the child's ends (calls, commands, doorbell);
+    """The link process (module docstring). `pipes`: the child's ends (calls, commands, doorbell, arrivals);
     `inherited_fds`: the ground station's ends, open here only under `fork`, closed first so that
     the child sees the pipes close when the ground station dies."""
     from groundstation.core.clock import RealClock
@@ -62,9 +66,9 @@ def child_main(
         except OSError:
             pass
     _own_signals_and_logging(log_queue, log_level)
-    calls, commands, doorbell = pipes
+    calls, commands, doorbell, arrivals = pipes
     block = SharedBlock.attach(handle)
-    mirror = Mirror(*block.row_writers())
+    mirror = Mirror(*block.row_writers(), ArrivalBell(arrivals))
     link = CflibSwarmLink(uris, settings, RealClock(), mirror=mirror)
     sender = Sender(link, block, commands, doorbell)
     sender.start()

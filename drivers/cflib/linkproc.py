@@ -51,6 +51,7 @@ import numpy as np
 
 from groundstation.core.errors import LinkError
 from groundstation.core.types import FailMode, SetpointBatch, SwarmSnapshot
+from gs_drivers.cflib.arrivals import PipeArrivals
 from gs_drivers.cflib.bench_probe import ProbeTiming
 from gs_drivers.cflib.linkchild import KIND_CODE, child_main
 from gs_drivers.cflib.mailboxes import empty_rows, snapshot_from_mailboxes
@@ -79,7 +80,7 @@ class LinkProcess:
         self._faults = faults
         self._block: SharedBlock | None = None
         self._proc = None
-        self._calls = self._commands = self._doorbell = None
+        self._calls = self._commands = self._doorbell = self._arrivals = None
         self._log_listener = None
         self._call_lock = threading.Lock()
         self._cmd_lock = threading.Lock()
@@ -102,10 +103,11 @@ class LinkProcess:
         commands_child, self._commands = mpc.Pipe(duplex=False)
         doorbell_child, self._doorbell = mpc.Pipe(duplex=False)
         os.set_blocking(self._doorbell.fileno(), False)
+        self._arrivals, arrivals_child = mpc.Pipe(duplex=False)  # the child rings on each state arrival
         log_queue = mpc.Queue()
         self._log_listener = logging.handlers.QueueListener(log_queue, _Relay(), respect_handler_level=False)
         self._log_listener.start()
-        ours = (self._calls, self._commands, self._doorbell)
+        ours = (self._calls, self._commands, self._doorbell, self._arrivals)
         inherited = [c.fileno() for c in ours] if mpc.get_start_method() == "fork" else []
         self._proc = mpc.Process(
             target=child_main,
@@ -115,7 +117,7 @@ class LinkProcess:
                 self._settings,
                 self._uris,
                 self._block.handle,
-                (calls_child, commands_child, doorbell_child),
+                (calls_child, commands_child, doorbell_child, arrivals_child),
                 log_queue,
                 logging.getLogger().getEffectiveLevel(),
                 inherited,
@@ -123,7 +125,7 @@ class LinkProcess:
         )
         with main_not_reimported():
             self._proc.start()
-        for end in (calls_child, commands_child, doorbell_child):
+        for end in (calls_child, commands_child, doorbell_child, arrivals_child):
             end.close()
         self._answer("start", START_TIMEOUT_S)
         log.info("cflib links in a child process (pid %d) for %d UAVs", self._proc.pid, len(self.names))
@@ -194,6 +196,19 @@ class LinkProcess:
         snap = snapshot_from_mailboxes(t_s, self.names, st, ss)
         self._stamps = snap.stamp_s
         return snap
+
+    def state_arrivals(self) -> PipeArrivals | None:
+        """The scheduler's StateArrivals (WakeOnState): the child rings on each estimate written
+        (drivers/cflib/arrivals.py); None before connect."""
+        if self._arrivals is None:
+            return None
+        return PipeArrivals(self._arrivals, self._arrival_stamps)
+
+    def _arrival_stamps(self) -> np.ndarray:
+        block = self._block
+        if block is None or block.lay is None:
+            return self._last_state[:, 6]
+        return block.read_state(self._last_state)[:, 6]
 
     def send(self, batch: SetpointBatch) -> None:
         block = self._block
@@ -288,7 +303,7 @@ class LinkProcess:
             if self._proc.is_alive():
                 self._proc.kill()
                 self._proc.join(2.0)
-        for conn in (self._calls, self._commands, self._doorbell):
+        for conn in (self._calls, self._commands, self._doorbell, self._arrivals):
             if conn is not None:
                 conn.close()
         if self._log_listener is not None:

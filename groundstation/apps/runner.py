@@ -280,7 +280,7 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None,
             target_truth=server.true_state if server else None,
             on_track_start=[mock.arm_events] if mock is not None else [],
             on_connected=[settle_heap],
-            phase_lock=FLY_PHASE_LOCK,
+            **fly_tick_timing(cfg),
         )
         result = _run_with_operator(mission, link, console, quiet)
         result.recording_errors = close_all(recorders)  # before reading the log back
@@ -292,11 +292,31 @@ def run_fly(cfg, recorders=(), quiet=True, stop_event=None, make_recorders=None,
         return result, trace, extra
 
 
-# The scheduler's phase lock for gs fly (groundstation.core.scheduler.PhaseLockParams()), off for now:
+# The scheduler's phase lock for gs fly alone (groundstation.core.scheduler.PhaseLockParams()), off:
 # on the simulated Crazyflies of this 2-core machine it brings the estimate's age at the tick from
 # p50 ~22 ms to ~5 ms, but their arrival jitter (p99 +12 ms; the mock emits on a 10 ms grid that
 # re-phases under load) makes 1-2 % of estimates miss the tick, so p99 rises from ~26 to ~55 ms.
+# With `scheduler.wake_on_state` the tick fires on the arrival itself and the lock only places the
+# deadlines half a period after the arrivals (PhaseLockParams.centre; fly_tick_timing).
 FLY_PHASE_LOCK = None
+
+
+def fly_tick_timing(cfg) -> dict:
+    """The Mission's `phase_lock` and `wake` for gs fly, from `scheduler.wake_on_state`."""
+    from groundstation.core.errors import ConfigError
+    from groundstation.core.scheduler import PhaseLockParams, WakeOnState
+
+    w = cfg.scheduler.wake_on_state
+    if not w.enabled:
+        return {"phase_lock": FLY_PHASE_LOCK, "wake": None}
+    wake = WakeOnState(min_spacing_s=w.min_spacing_s, stale_s=w.stale_s, quorum=w.quorum)
+    if not w.min_spacing_s < 1.0 / cfg.scheduler.rate_hz:
+        raise ConfigError(
+            f"scheduler.wake_on_state.min_spacing_s: {w.min_spacing_s!r} must be below 1/scheduler.rate_hz "
+            f"({1.0 / cfg.scheduler.rate_hz:g} s)"
+        )
+    lock = PhaseLockParams(centre=True) if w.phase_lock else None
+    return {"phase_lock": lock, "wake": wake}
 
 
 def _link_latency(result, link) -> None:

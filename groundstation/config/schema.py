@@ -107,8 +107,20 @@ class ControllerConfig:
 
 
 @section
+class WakeOnStateConfig:
+    """gs fly on cflib links: tick on the state estimates' arrival (groundstation.core.scheduler)."""
+
+    enabled: Bool
+    min_spacing_s: Positive  # never two ticks closer; below 1/rate_hz
+    stale_s: Positive  # a UAV whose estimate is older is not waited for
+    quorum: Annotated[Positive, Field(le=1.0)]  # fraction of the live UAVs whose new estimate fires the tick
+    phase_lock: Bool  # deadlines half a period after the arrivals (PhaseLockParams.centre)
+
+
+@section
 class SchedulerConfig:
     rate_hz: Positive
+    wake_on_state: WakeOnStateConfig
 
 
 @section

@@ -1,8 +1,14 @@
 """Time as a dependency: a real monotonic clock and an instant virtual one.
 
-The scheduler only calls `now()` and `sleep_until(t)`. `RealClock` sleeps against absolute
-deadlines on `time.monotonic()`; `VirtualClock` jumps, and tells its listeners (the simulated
-world) to advance to the new time first, so a 60 s mission runs in milliseconds.
+The scheduler only calls `now()`, `sleep_until(t)` and `wait_until(t, wakeup)`. `RealClock` sleeps
+against absolute deadlines on `time.monotonic()`; `VirtualClock` jumps, and tells its listeners
+(the simulated world) to advance to the new time first, so a 60 s mission runs in milliseconds.
+
+`wait_until(t, wakeup)` waits for a condition (`Wakeup.ready()`, e.g. every live UAV's new state
+estimate is in) but never past the deadline `t`: the real clock sleeps on the wakeup's signal
+(`Wakeup.wait`, e.g. a pipe the link process writes a byte to on each arrival) and checks the
+condition each time it is woken; the virtual clock jumps to the next time the condition may change
+(`Wakeup.next_s`), so a test of it runs instantly.
 """
 
 from __future__ import annotations
@@ -13,10 +19,22 @@ from collections.abc import Callable
 from typing import Protocol
 
 
+class Wakeup(Protocol):
+    """What a clock can wait for besides its deadline (module docstring)."""
+
+    def ready(self) -> bool: ...  # the condition waited for
+
+    def wait(self, timeout_s: float) -> None: ...  # real time: return on a signal that it may hold, or after timeout_s
+
+    def next_s(self) -> float: ...  # virtual time: when it may next change (inf: never by itself)
+
+
 class Clock(Protocol):
     def now(self) -> float: ...
 
     def sleep_until(self, t_s: float) -> None: ...
+
+    def wait_until(self, t_s: float, wakeup: Wakeup) -> bool: ...
 
 
 SPIN_S = 0.0005  # RealClock spins the last 0.5 ms before a deadline
@@ -48,6 +66,22 @@ class RealClock:
                     pass
                 return
 
+    def wait_until(self, t_s: float, wakeup: Wakeup) -> bool:
+        """Return as soon as `wakeup.ready()` (True), checked whenever its signal wakes us, or at the
+        deadline `t_s` (False; spun the last SPIN_S as `sleep_until`)."""
+        while True:
+            if wakeup.ready():
+                return True
+            left = t_s - time.monotonic()
+            if left <= 0 or (self._stop is not None and self._stop.is_set()):
+                return False
+            if left > SPIN_S:
+                wakeup.wait(min(left - SPIN_S, 0.05) if self._stop is not None else left - SPIN_S)
+            else:
+                while time.monotonic() < t_s:
+                    pass
+                return wakeup.ready()
+
 
 class VirtualClock:
     """Simulated seconds starting at `t0_s`; sleeping advances time and the listeners with it."""
@@ -69,6 +103,17 @@ class VirtualClock:
         for advance in self._listeners:
             advance(t_s)
         self._t = float(t_s)
+
+    def wait_until(self, t_s: float, wakeup: Wakeup) -> bool:
+        """Jump from one possible change of `wakeup` (`next_s`) to the next until it is ready (True)
+        or the deadline `t_s` is reached (False)."""
+        while not wakeup.ready():
+            nxt = wakeup.next_s()
+            if not nxt < t_s or nxt <= self._t:
+                self.sleep_until(t_s)
+                return wakeup.ready()
+            self.sleep_until(nxt)
+        return True
 
     def advance(self, dt_s: float) -> None:
         self.sleep_until(self._t + dt_s)

@@ -14,6 +14,21 @@ rate is unchanged on average): later as soon as the arrivals creep up on the tic
 clock a little slower than ours: half the margin gone), earlier only when that gains more than `hysteresis_s`. It only ever
 shifts deadlines that the scheduler keeps on its own: no estimate arriving (a lost link) leaves
 the offset where it is, and the ticks on their deadlines.
+
+Wake on arrival (`WakeOnState`, optional): with the phase lock the tick still waits from the
+estimates' arrival to a deadline placed after nearly all of them (their jitter). Instead, tick k
+fires as soon as every live UAV has a new estimate since tick k-1 that arrived after the deadline of
+tick k-1 (its slot of the grid; `FreshEstimates`: the link's
+arrival stamps, woken by its arrival signal), but never later than its deadline, never sooner than
+`min_spacing_s` after tick k-1 and never before the deadline of tick k-1 (so there is exactly
+one tick per period of the grid: 20 Hz on average, and no two ticks closer than `min_spacing_s`
+unless the deadline asks for it, after a late tick). A UAV whose estimate is older than `stale_s` (a lost link) is not waited
+for; with no live UAV the ticks fall on their deadlines. So a missing or dead link never delays a
+tick past its deadline: the heartbeat does not depend on any link. Lateness is measured against
+the deadline: a tick that fires early is not late (`early_s` says by how much it was early).
+With both (`PhaseLockParams.centre`), the phase lock places the deadlines half a period after the
+arrivals' median: the arrivals fall mid-way between two deadlines, so an arrival may come up to
+about half a period early or late (less the spacing) and still fire its own tick at once.
 """
 
 from __future__ import annotations
@@ -38,9 +53,12 @@ class TickTiming:
 
     lateness_s: array = field(default_factory=_series)
     work_s: array = field(default_factory=_series)
+    early_s: array = field(default_factory=_series)  # how long before its deadline the tick fired (0: on it or late)
     late_ticks: int = 0
     skipped: int = 0
+    on_state_ticks: int = 0  # fired on the estimates' arrival (WakeOnState), not on the deadline
     phase_lock: PhaseLock | None = None  # the scheduler's, if it has one (its state goes in the summary)
+    wake: WakeOnState | None = None
 
     def summary(self) -> dict:
         lat = np.asarray(self.lateness_s) if self.lateness_s else np.zeros(1)
@@ -55,6 +73,17 @@ class TickTiming:
             "work_ms_p50": float(np.percentile(work, 50) * 1e3),
             "work_ms_p99": float(np.percentile(work, 99) * 1e3),
             **({"phase_lock": self.phase_lock.summary()} if self.phase_lock is not None else {}),
+            **({"wake_on_state": self._wake_summary()} if self.wake is not None else {}),
+        }
+
+    def _wake_summary(self) -> dict:
+        early = np.asarray(self.early_s) if self.early_s else np.zeros(1)
+        return {
+            "on_state_ticks": self.on_state_ticks,
+            "on_deadline_ticks": len(self.lateness_s) - self.on_state_ticks,
+            "early_ms_p50": float(np.percentile(early, 50) * 1e3),
+            "early_ms_max": float(early.max() * 1e3),
+            "min_spacing_ms": self.wake.min_spacing_s * 1e3,
         }
 
 
@@ -70,6 +99,7 @@ class PhaseLockParams:
     hysteresis_s: float = 0.002  # move only if that lowers the quantile by more than this
     max_step_s: float = 0.002  # the most the offset moves in one tick (ticks >= dt - this apart)
     bin_s: float = 0.00025  # resolution of the phase estimate
+    centre: bool = False  # WakeOnState: the deadline half a period after the arrivals' median instead
 
 
 class PhaseLock:
@@ -138,6 +168,9 @@ class PhaseLock:
         return (k + 1) * w
 
     def _update(self) -> None:
+        if self.p.centre:
+            self._update_centre()
+            return
         nb, w = self._n_bins, self.dt_s / self._n_bins
         shifts = (np.arange(nb) - nb // 2) * w  # -dt/2 .. dt/2: the shorter way round
         cost = self.age_quantile_s(shifts)
@@ -152,13 +185,114 @@ class PhaseLock:
             self.goal_s += shift
             self.moves += 1
 
+    def _update_centre(self) -> None:
+        """`centre`: the arrivals mid-way between two deadlines, as far from either as they can be
+        (a tick woken on arrival then has half a period of jitter either way before it misses)."""
+        lead = self._lead[np.isfinite(self._lead)]
+        if len(lead) < self.p.min_samples:
+            return
+        self.updates += 1
+        dt = self.dt_s
+        goal = dt / 2 - arrival_phase_s(lead, dt)  # lead + offset = dt/2: the age at the deadline
+        shift = float(np.mod(goal - self.goal_s + dt / 2, dt) - dt / 2)  # the shorter way round
+        if abs(shift) > self.p.hysteresis_s:
+            self.goal_s += shift
+            self.moves += 1
+
+
+@dataclass(frozen=True)
+class WakeOnState:
+    """When a tick may fire on the estimates' arrival (module docstring)."""
+
+    min_spacing_s: float = 0.030  # never two ticks closer (unless a deadline asks for it)
+    stale_s: float = 0.1  # a UAV whose latest estimate is older is not waited for (a lost link)
+    quorum: float = 1.0  # the fraction of the live UAVs whose new estimate fires the tick
+
+
+class StateArrivals:
+    """What a link offers for `WakeOnState`: its estimates' arrival stamps, read without waiting
+    (one per UAV, -inf: none yet), and a signal of a new arrival. A real link implements `wait`; a
+    simulated one on a virtual clock `next_s` (groundstation.core.clock.Wakeup)."""
+
+    def stamps(self) -> np.ndarray:
+        raise NotImplementedError
+
+    def wait(self, timeout_s: float) -> None:
+        raise NotImplementedError
+
+    def next_s(self) -> float:
+        return math.inf
+
+
+class FreshEstimates:
+    """The `Wakeup` of a tick on the estimates' arrival: ready when at least `quorum` of the live UAVs
+    (latest estimate younger than `stale_s`) have a new one since the stamps of the last tick
+    (`mark`); never with no live UAV. Pure but for the clock it reads the estimates' age on."""
+
+    def __init__(self, arrivals: StateArrivals, clock: Clock, params: WakeOnState):
+        self.arrivals = arrivals
+        self.clock = clock
+        self.p = params
+        self._used: np.ndarray | None = None  # the stamps the last tick read
+        self._after_s = -math.inf
+
+    def mark(self, stamps_s: np.ndarray) -> None:
+        self._used = np.asarray(stamps_s, float).copy()
+
+    def open_slot(self, start_s: float) -> None:
+        """Only estimates that arrived after `start_s` (the last deadline) count for this tick."""
+        self._after_s = start_s
+
+    def ready(self) -> bool:
+        return fresh_quorum(
+            self.arrivals.stamps(), self._used, self.clock.now(), self.p.stale_s, self.p.quorum, self._after_s
+        )
+
+    def wait(self, timeout_s: float) -> None:
+        self.arrivals.wait(timeout_s)
+
+    def next_s(self) -> float:
+        return self.arrivals.next_s()
+
+
+def fresh_quorum(
+    stamps_s: np.ndarray,
+    used_s: np.ndarray | None,
+    now_s: float,
+    stale_s: float,
+    quorum: float,
+    after_s: float = -math.inf,
+) -> bool:
+    """Whether at least `quorum` of the live UAVs (estimate younger than `stale_s` at `now_s`) have an
+    estimate newer than `used_s` (the last tick's; None: every estimate is new) that arrived after
+    `after_s` (the tick's slot: one that came before the last deadline belongs to the tick before,
+    else the ticks could settle a whole arrival behind). False with none live."""
+    st = np.asarray(stamps_s, float)
+    live = np.isfinite(st) & (now_s - st < stale_s)
+    n_live = int(np.count_nonzero(live))
+    if not n_live:
+        return False
+    new = live & (st > after_s)
+    if used_s is not None and len(used_s) == len(st):
+        new &= ~(st <= used_s)
+    return int(np.count_nonzero(new)) >= math.ceil(quorum * n_live - 1e-9)
+
 
 class Scheduler:
     """Run ticks at `rate_hz` on `clock`. A tick is late if it starts more than `late_fraction`·dt
     after its deadline. With `phase_lock`, deadlines follow the state estimates' arrival phase
-    (`note_arrivals`; module docstring)."""
+    (`note_arrivals`); with `wake` and `arrivals`, a tick fires as soon as the estimates are in,
+    bounded by its deadline (module docstring)."""
 
-    def __init__(self, clock: Clock, rate_hz: float, late_fraction: float = 0.5, phase_lock: PhaseLock | None = None):
+    def __init__(
+        self,
+        clock: Clock,
+        rate_hz: float,
+        late_fraction: float = 0.5,
+        phase_lock: PhaseLock | None = None,
+        wake: WakeOnState | None = None,
+        arrivals: StateArrivals | None = None,
+    ):
         self.clock = clock
         self.dt_s = 1.0 / rate_hz
         self.late_s = late_fraction * self.dt_s
@@ -168,6 +302,9 @@ class Scheduler:
         self.phase_lock = phase_lock
         self.timing.phase_lock = phase_lock
         self.offset_s = 0.0
+        self.fresh = FreshEstimates(arrivals, clock, wake) if wake is not None and arrivals is not None else None
+        self.timing.wake = wake if self.fresh is not None else None
+        self._fired_s = -math.inf  # when the last tick fired
 
     def deadline(self, k: int | None = None) -> float:
         return self.t0_s + (self.k if k is None else k) * self.dt_s + self.offset_s
@@ -176,22 +313,37 @@ class Scheduler:
         """The estimate stamps the current tick read (one per UAV), for the phase lock."""
         if self.phase_lock is not None:
             self.phase_lock.observe(self.t0_s + self.k * self.dt_s, stamps_s)
+        if self.fresh is not None:
+            self.fresh.mark(stamps_s)
 
     def wait_next(self) -> float:
-        """Sleep until the next tick's deadline; return that deadline (the tick's nominal time)."""
+        """Sleep until the next tick's deadline (or, with `wake`, until the estimates are in, within
+        its bounds); return the tick's time: its deadline, or when it fired if that was earlier."""
         due = self.deadline()
-        self.clock.sleep_until(due)
+        if self.fresh is None:
+            self.clock.sleep_until(due)
+        else:
+            spacing = self.fresh.p.min_spacing_s
+            # Not sooner than the spacing after the last tick, nor before the last deadline (one tick
+            # per period); the deadline itself wins over the spacing (after a late tick).
+            self.fresh.open_slot(due - self.dt_s)
+            self.clock.sleep_until(min(max(self._fired_s + spacing, due - self.dt_s), due))
+            if self.clock.wait_until(due, self.fresh) and self.clock.now() < due:
+                self.timing.on_state_ticks += 1
         woke = self.clock.now()
+        self._fired_s = woke
         late = woke - due
-        self.timing.lateness_s.append(late)
+        self.timing.lateness_s.append(max(late, 0.0))
+        if self.fresh is not None:
+            self.timing.early_s.append(max(-late, 0.0))
         if late > self.late_s:
             self.timing.late_ticks += 1
-        return due
+        return min(due, woke)
 
     def done_tick(self) -> None:
         """Mark the tick's work done; advance to the next deadline still ahead."""
         now = self.clock.now()
-        self.timing.work_s.append(now - self.deadline())
+        self.timing.work_s.append(now - min(self.deadline(), self._fired_s))
         self.k += 1
         if self.phase_lock is not None:
             self.offset_s = self.phase_lock.step()

@@ -25,7 +25,7 @@ from groundstation.core.interfaces import SwarmLink, TargetSource
 from groundstation.core.obstacles import failed_obstacles, out_of_formation
 from groundstation.core.records import Event, Recorder, TickRecord
 from groundstation.core.safety import Fence, preflight_checks
-from groundstation.core.scheduler import PhaseLock, PhaseLockParams, Scheduler
+from groundstation.core.scheduler import PhaseLock, PhaseLockParams, Scheduler, WakeOnState
 from groundstation.core.types import SwarmSnapshot, TargetState, UavMode
 from groundstation.mission.events import EventLog
 from groundstation.mission.gate import SetpointGate
@@ -80,13 +80,17 @@ class Mission:
         on_track_start: list[Callable[[float], None]] = (),
         on_connected: list[Callable[[], object]] = (),
         phase_lock: PhaseLockParams | None = None,
+        wake: WakeOnState | None = None,
     ):
         """`uav_truth` / `target_truth`: ground truth from a simulated world, for metrics only.
         `on_track_start`: called with the clock time when tracking starts (e.g. arm timed faults).
         `on_connected`: called once the links are up, before the first tick (e.g. settle the heap).
-        `phase_lock`: tick just after the state estimates arrive (groundstation.core.scheduler; gs fly)."""
+        `phase_lock`: tick just after the state estimates arrive (groundstation.core.scheduler; gs fly).
+        `wake`: tick on the estimates' arrival, within its deadline, if the link signals arrivals
+        (`state_arrivals()`; groundstation.core.scheduler.WakeOnState; gs fly)."""
         self.cfg = config
         self._phase_lock = phase_lock
+        self._wake = wake
         self.link = link
         self.target = target
         self.clock = clock
@@ -203,7 +207,9 @@ class Mission:
             return self._result(False, f"UAVs did not connect: {sorted(self.connect_errors)}")
         rate = cfg.scheduler.rate_hz
         lock = PhaseLock(1.0 / rate, self._phase_lock) if self._phase_lock is not None else None
-        sched = Scheduler(self.clock, rate, phase_lock=lock)
+        arrivals = getattr(self.link, "state_arrivals", None)
+        arrivals = arrivals() if self._wake is not None and arrivals is not None else None
+        sched = Scheduler(self.clock, rate, phase_lock=lock, wake=self._wake, arrivals=arrivals)
         self.phase, self.phase_t0 = Phase.PREFLIGHT, sched.deadline()
         while self.phase is not Phase.DONE:
             due = sched.wait_next()
