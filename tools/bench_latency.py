@@ -31,17 +31,34 @@ sys.path.insert(0, str(ROOT / "tools"))
 GOAL_P99_MS = 10.0
 
 
-def fly_once(gs: str, duration_s: float) -> dict:
-    import bench_radio
+READ_LOG = """
+import json, sys
+import numpy as np
+from groundstation.record.reader import read_log
+a = read_log(sys.argv[1])[0]
+print(json.dumps({k: np.asarray(getattr(a, k)).tolist() for k in ("t_s", "stamp_s", "active", "lateness_s", "phase")}))
+"""
 
-    from groundstation.record.reader import read_log
+
+def _log_arrays(gs: str, log_path: Path) -> dict:
+    """The log's arrays, read by the reader of the tree whose gs wrote it (formats may differ)."""
+    py = Path(gs).parent / "python"
+    tree = Path(gs).parents[2]  # <tree>/.venv/bin/gs
+    out = subprocess.run(
+        [str(py), "-c", READ_LOG, str(log_path)], cwd=tree, capture_output=True, text=True, check=True, timeout=300
+    ).stdout
+    return json.loads(out)  # NaN and -Infinity as Python's json writes them
+
+
+def fly_once(gs: str, duration_s: float, extra: tuple[str, ...] = ()) -> dict:
+    import bench_radio
 
     out = Path(tempfile.mkdtemp(prefix="bench_latency_"))
     sleeper = bench_radio.SleepLoopProcess(duration_s + 40.0)
     t0 = time.monotonic()
     with open(out / "stderr.txt", "w") as err:
         rc = subprocess.run(
-            [gs, "fly", "--uavs", "4", "--duration", f"{duration_s:g}", "--quiet", "--out", str(out / "run")],
+            [gs, "fly", "--uavs", "4", "--duration", f"{duration_s:g}", "--quiet", "--out", str(out / "run"), *extra],
             cwd=ROOT,
             stdout=subprocess.DEVNULL,
             stderr=err,
@@ -50,12 +67,12 @@ def fly_once(gs: str, duration_s: float) -> dict:
     wall_s = time.monotonic() - t0
     try:
         s = json.loads((out / "run" / "summary.json").read_text())
-        a = read_log(out / "run" / "log.mcap")[0]
-        track = np.asarray(a.phase) == "track"
-        t, st = np.asarray(a.t_s)[track], np.asarray(a.stamp_s)[track]
-        age_ms = ((t[:, None] - st) * 1e3)[np.asarray(a.active)[track]]
-        late_s = np.asarray(a.lateness_s)
-        shared = bench_radio.machine_stalls(np.asarray(a.t_s), late_s, sleeper, sleeper.result())
+        a = _log_arrays(gs, out / "run" / "log.mcap")
+        t_s, st, active, late_s = (np.asarray(a[k], float) for k in ("t_s", "stamp_s", "active", "lateness_s"))
+        track = np.asarray(a["phase"]) == "track"
+        t, st = t_s[track], st[track]
+        age_ms = ((t[:, None] - st) * 1e3)[active[track] > 0]
+        shared = bench_radio.machine_stalls(t_s, late_s, sleeper, sleeper.result())
         late = int(np.count_nonzero(late_s > 0.5 * bench_radio.DT_S))
         return {
             "rc": rc,
@@ -68,18 +85,31 @@ def fly_once(gs: str, duration_s: float) -> dict:
             "late_ticks": late,
             "late_with_machine": shared,
             "phase_lock": (s.get("timing") or {}).get("phase_lock"),
+            "wake_on_state": (s.get("timing") or {}).get("wake_on_state"),
         }
     finally:
         shutil.rmtree(out, ignore_errors=True)
 
 
-def latency_rows(quick: bool, before: str = "/work/main/.venv/bin/gs", repeats: int = 2) -> list[dict]:
+def latency_rows(
+    quick: bool, before: str = "/work/main/.venv/bin/gs", repeats: int = 2, variants: dict | None = None
+) -> list[dict]:
+    """`variants`: more "after" runs, name -> extra gs fly arguments (e.g. ("--set", "k=v")),
+    interleaved with the others and reported in `raw` only."""
     after = str(ROOT / ".venv" / "bin" / "gs")
     duration = 20.0 if quick else 60.0
-    runs: dict[str, list[dict]] = {"before": [], "after": []}
+    plan = [("before", before, ()), ("after", after, ())] + [(k, after, tuple(v)) for k, v in (variants or {}).items()]
+    runs: dict[str, list[dict]] = {who: [] for who, _, _ in plan}
     for _ in range(repeats):
-        for who, gs in (("before", before), ("after", after)):
-            runs[who].append(fly_once(gs, duration))
+        for who, gs, extra in plan:
+            runs[who].append(fly_once(gs, duration, extra))
+            r = runs[who][-1]
+            print(
+                f"{who}: p50/p99 {r['summary_p50_ms']:.1f} / {r['summary_p99_ms']:.1f} ms, age p99 "
+                f"{r['age_p99_ms']:.1f}, late {r['late_ticks']}",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def med(who, key):
         vals = [r[key] for r in runs[who] if r.get(key) is not None]
@@ -107,8 +137,19 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--before", default="/work/main/.venv/bin/gs")
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        metavar="NAME=KEY=VALUE[,KEY=VALUE]",
+        help="another after run with these --set overrides (raw only)",
+    )
     args = ap.parse_args(argv)
-    for row in latency_rows(args.quick, args.before, args.repeats):
+    variants = {}
+    for v in args.variant:
+        name, sets = v.split("=", 1)
+        variants[name] = [a for kv in sets.split(",") for a in ("--set", kv)]
+    for row in latency_rows(args.quick, args.before, args.repeats, variants):
         print(json.dumps(row, indent=1, default=str))
     return 0
 

@@ -34,6 +34,10 @@ def test_gs_fly_with_four_uavs_detects_the_failure_and_the_survivors_reform(tmp_
     assert lat["samples"] > 3 * 12 * 20 and lat["p50_ms"] == s["state_to_setpoint_ms_p50"]
     assert {"tick_p99_ms", "hop_p99_ms", "cflib_p99_ms"} <= set(lat)
     assert s["ticks"] > 12 * 20 and s["late_ticks"] <= 0.05 * s["ticks"]
+    # The ticks woke on the estimates' arrival (scheduler.wake_on_state), cf4's lost estimates included,
+    # and none fired after its deadline (lateness counts from the deadline; early is not late).
+    wake = s["timing"]["wake_on_state"]
+    assert wake["on_state_ticks"] > 0.5 * s["ticks"] and wake["early_ms_max"] < 50.0 + 1e-6
     assert (tmp_path / "figures" / "xy_tracks.png").exists()
 
 
