@@ -74,7 +74,8 @@ scheduler:
     enabled: true
     min_spacing_s: 0.030     # never two ticks closer (unless a deadline asks for it); below 1/rate_hz
     stale_s: 0.1             # a UAV without a new estimate for this long is not waited for
-    quorum: 1.0              # the fraction of the live UAVs whose new estimate fires the tick
+    quorum: 1.0              # the fraction of the live UAVs whose new estimate fires the tick,
+    grace_s: 0.010           #   or this long after the first one (a straggler's estimate waits a tick)
     phase_lock: true         # deadlines half a period after the estimates' arrival, so that an early or
                              # late one still falls between two deadlines and fires its own tick
 

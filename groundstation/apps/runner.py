@@ -309,7 +309,7 @@ def fly_tick_timing(cfg) -> dict:
     w = cfg.scheduler.wake_on_state
     if not w.enabled:
         return {"phase_lock": FLY_PHASE_LOCK, "wake": None}
-    wake = WakeOnState(min_spacing_s=w.min_spacing_s, stale_s=w.stale_s, quorum=w.quorum)
+    wake = WakeOnState(min_spacing_s=w.min_spacing_s, stale_s=w.stale_s, quorum=w.quorum, grace_s=w.grace_s)
     if not w.min_spacing_s < 1.0 / cfg.scheduler.rate_hz:
         raise ConfigError(
             f"scheduler.wake_on_state.min_spacing_s: {w.min_spacing_s!r} must be below 1/scheduler.rate_hz "

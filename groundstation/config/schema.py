@@ -114,6 +114,7 @@ class WakeOnStateConfig:
     min_spacing_s: Positive  # never two ticks closer; below 1/rate_hz
     stale_s: Positive  # a UAV whose estimate is older is not waited for
     quorum: Annotated[Positive, Field(le=1.0)]  # fraction of the live UAVs whose new estimate fires the tick
+    grace_s: Positive  # or this long after the slot's first new estimate
     phase_lock: Bool  # deadlines half a period after the arrivals (PhaseLockParams.centre)
 
 

@@ -15,17 +15,20 @@ clock a little slower than ours: half the margin gone), earlier only when that g
 shifts deadlines that the scheduler keeps on its own: no estimate arriving (a lost link) leaves
 the offset where it is, and the ticks on their deadlines.
 
-Wake on arrival (`WakeOnState`, optional): with the phase lock the tick still waits from the
-estimates' arrival to a deadline placed after nearly all of them (their jitter). Instead, tick k
-fires as soon as every live UAV has a new estimate since tick k-1 that arrived after the deadline of
-tick k-1 (its slot of the grid; `FreshEstimates`: the link's
-arrival stamps, woken by its arrival signal), but never later than its deadline, never sooner than
-`min_spacing_s` after tick k-1 and never before the deadline of tick k-1 (so there is exactly
-one tick per period of the grid: 20 Hz on average, and no two ticks closer than `min_spacing_s`
-unless the deadline asks for it, after a late tick). A UAV whose estimate is older than `stale_s` (a lost link) is not waited
-for; with no live UAV the ticks fall on their deadlines. So a missing or dead link never delays a
-tick past its deadline: the heartbeat does not depend on any link. Lateness is measured against
-the deadline: a tick that fires early is not late (`early_s` says by how much it was early).
+Wake on arrival (`WakeOnState`, optional): with the phase lock alone the tick still waits from
+the estimates' arrival to a deadline placed after nearly all of them (their jitter). Instead, tick
+k fires as soon as every live UAV has a new estimate since tick k-1 that arrived after the deadline
+of tick k-1 (its slot of the grid; `FreshEstimates`: the link's arrival stamps, woken by its
+arrival signal), or `grace_s` after the slot's first new estimate without the stragglers if they
+are fewer than half (a lost packet, a slow radio: their estimates wait for the next tick, the
+others do not wait for them).
+Never later than its deadline, never sooner than `min_spacing_s` after tick k-1 and never before
+the deadline of tick k-1: exactly one tick per period of the grid, 20 Hz on average, no two ticks
+closer than `min_spacing_s` unless a deadline asks for it (after a late tick). A UAV whose
+estimate is older than `stale_s` (a lost link) is not waited for; with no live UAV the ticks fall
+on their deadlines. So a missing or dead link never delays a tick past its deadline: the heartbeat
+does not depend on any link. Lateness is measured against the deadline: a tick that fires early
+is not late (`early_s` says by how much it was early).
 With both (`PhaseLockParams.centre`), the phase lock places the deadlines half a period after the
 arrivals' median: the arrivals fall mid-way between two deadlines, so an arrival may come up to
 about half a period early or late (less the spacing) and still fire its own tick at once.
@@ -207,6 +210,7 @@ class WakeOnState:
     min_spacing_s: float = 0.030  # never two ticks closer (unless a deadline asks for it)
     stale_s: float = 0.1  # a UAV whose latest estimate is older is not waited for (a lost link)
     quorum: float = 1.0  # the fraction of the live UAVs whose new estimate fires the tick
+    grace_s: float = 0.010  # or this long after the slot's first new estimate (a straggler waits a tick)
 
 
 class StateArrivals:
@@ -235,6 +239,7 @@ class FreshEstimates:
         self.p = params
         self._used: np.ndarray | None = None  # the stamps the last tick read
         self._after_s = -math.inf
+        self._first_s = math.inf  # the slot's first new estimate (for grace_s)
 
     def mark(self, stamps_s: np.ndarray) -> None:
         self._used = np.asarray(stamps_s, float).copy()
@@ -244,15 +249,38 @@ class FreshEstimates:
         self._after_s = start_s
 
     def ready(self) -> bool:
-        return fresh_quorum(
-            self.arrivals.stamps(), self._used, self.clock.now(), self.p.stale_s, self.p.quorum, self._after_s
+        st, now, p = self.arrivals.stamps(), self.clock.now(), self.p
+        self._first_s = first_new_s(st, self._used, now, p.stale_s, self._after_s)
+        if fresh_quorum(st, self._used, now, p.stale_s, p.quorum, self._after_s):
+            return True
+        # grace_s after the first: without the stragglers, if they are fewer than half (a lone late
+        # estimate of the slot before must not fire the tick ahead of the punctual ones)
+        return now >= self._first_s + p.grace_s and fresh_quorum(
+            st, self._used, now, p.stale_s, GRACE_QUORUM, self._after_s
         )
 
+    def _grace_s(self) -> float:
+        """When the grace of this slot ends, if it is still ahead (else inf)."""
+        end = self._first_s + self.p.grace_s
+        return end if end > self.clock.now() else math.inf
+
     def wait(self, timeout_s: float) -> None:
-        self.arrivals.wait(timeout_s)
+        self.arrivals.wait(min(timeout_s, self._grace_s() - self.clock.now()))
 
     def next_s(self) -> float:
-        return self.arrivals.next_s()
+        return min(self.arrivals.next_s(), self._grace_s())
+
+
+GRACE_QUORUM = 0.5 + 1e-6  # more than half of the live UAVs
+
+
+def first_new_s(stamps_s: np.ndarray, used_s: np.ndarray | None, now_s: float, stale_s: float, after_s: float) -> float:
+    """When the first new estimate of the slot arrived (as `fresh_quorum` counts them); inf: none yet."""
+    st = np.asarray(stamps_s, float)
+    new = np.isfinite(st) & (now_s - st < stale_s) & (st > after_s)
+    if used_s is not None and len(used_s) == len(st):
+        new &= ~(st <= used_s)
+    return float(st[new].min()) if new.any() else math.inf
 
 
 def fresh_quorum(
@@ -299,10 +327,12 @@ class Scheduler:
         self.timing = TickTiming()
         self.t0_s = clock.now()
         self.k = 0
+        self.fresh = FreshEstimates(arrivals, clock, wake) if wake is not None and arrivals is not None else None
+        if phase_lock is not None and phase_lock.p.centre and self.fresh is None:
+            phase_lock = None  # centred deadlines are for ticks woken on arrival: the worst place for the others
         self.phase_lock = phase_lock
         self.timing.phase_lock = phase_lock
         self.offset_s = 0.0
-        self.fresh = FreshEstimates(arrivals, clock, wake) if wake is not None and arrivals is not None else None
         self.timing.wake = wake if self.fresh is not None else None
         self._fired_s = -math.inf  # when the last tick fired
 

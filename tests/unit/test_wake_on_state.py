@@ -166,3 +166,25 @@ def test_the_real_clock_returns_on_the_signal_before_its_deadline():
         timer.cancel()
         os.close(r)
         os.close(w)
+
+
+def test_a_straggler_is_waited_for_grace_s_at_most():
+    times = grid(60, 0.02)
+    times[5::3, 2] += 0.03  # cf3's estimate 30 ms late every third period
+    s, ticks = run(times, 40, WakeOnState(grace_s=0.01))
+    for t, due, st in ticks[2:]:
+        first = st[:2].max()  # the punctual ones arrived together
+        assert t <= due and t <= first + 0.01 + 1e-9
+    assert s.timing.late_ticks == 0
+
+
+def test_centred_deadlines_only_for_ticks_woken_on_arrival():
+    clock = VirtualClock()
+    lock = PhaseLock(DT, PhaseLockParams(centre=True))
+    assert Scheduler(clock, 1 / DT, phase_lock=lock).phase_lock is None  # a link without arrival signal
+    assert (
+        Scheduler(
+            clock, 1 / DT, phase_lock=lock, wake=WakeOnState(), arrivals=Scheduled(clock, grid(2, 0.0))
+        ).phase_lock
+        is lock
+    )
