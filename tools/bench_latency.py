@@ -2,12 +2,15 @@
 before (main's gs) and after (this tree's gs), whole processes, interleaved A/B.
 
     .venv/bin/python tools/bench_latency.py [--quick] [--before /work/main/.venv/bin/gs] [--repeats 2]
+        [--variant NAME=KEY=VALUE[,KEY=VALUE]]   # more after runs with --set overrides, raw only
 
 Per run: summary.json's state_to_setpoint p50/p99 (this tree: per UAV, arrival in the link process
 to the setpoint handed to cflib, drivers/cflib/latency.py; main: the freshest UAV's estimate to the
 tick's send), and one definition computed the same way for both from the run's log: each UAV's
 estimate age at its tick's deadline during tracking (the part the phase lock acts on; the hops come
-on top). Late ticks, with an idle 20 Hz sleep loop alongside to tell machine stalls (bench_radio).
+on top; each tree's log read by its own reader). Late ticks (lateness counted from the deadline: a
+tick woken early on the estimates' arrival is not late), with an idle 20 Hz sleep loop alongside to
+tell machine stalls (bench_radio).
 """
 
 from __future__ import annotations
