@@ -21,6 +21,7 @@ import numpy as np
 
 from groundstation.core.errors import LinkError
 from groundstation.core.types import FailMode, SetpointBatch, SetpointKind
+from gs_drivers.cflib.arrivals import ArrivalBell
 from gs_drivers.cflib.link import CflibSwarmLink
 from gs_drivers.cflib.settings import LinkSettings
 from gs_drivers.cflib.shm import BlockHandle, RowWriter, SharedBlock
@@ -34,11 +35,14 @@ KIND_CODE = {k: i for i, k in enumerate(KINDS)}
 class Mirror:
     """CflibSwarmLink's mirror: each new mailbox row into the shared block."""
 
-    def __init__(self, state: RowWriter, status: RowWriter):
+    def __init__(self, state: RowWriter, status: RowWriter, bell: ArrivalBell | None = None):
         self._state, self._status = state, status
+        self._bell = bell
 
     def state(self, i: int, row) -> None:
         self._state.write(i, row)
+        if self._bell is not None:
+            self._bell.ring()  # after the row: the tick's wake-up never comes before its estimate
 
     def status(self, i: int, row) -> None:
         self._status.write(i, row)
@@ -51,7 +55,7 @@ class Mirror:
 def child_main(
     settings: LinkSettings, uris: dict, handle: BlockHandle, pipes: tuple, log_queue, log_level: int, inherited_fds
 ) -> None:
-    """The link process (module docstring). `pipes`: the child's ends (calls, commands, doorbell);
+    """The link process (module docstring). `pipes`: the child's ends (calls, commands, doorbell, arrivals);
     `inherited_fds`: the ground station's ends, open here only under `fork`, closed first so that
     the child sees the pipes close when the ground station dies."""
     from groundstation.core.clock import RealClock
@@ -62,9 +66,9 @@ def child_main(
         except OSError:
             pass
     _own_signals_and_logging(log_queue, log_level)
-    calls, commands, doorbell = pipes
+    calls, commands, doorbell, arrivals = pipes
     block = SharedBlock.attach(handle)
-    mirror = Mirror(*block.row_writers())
+    mirror = Mirror(*block.row_writers(), ArrivalBell(arrivals))
     link = CflibSwarmLink(uris, settings, RealClock(), mirror=mirror)
     sender = Sender(link, block, commands, doorbell)
     sender.start()
@@ -154,7 +158,7 @@ class Sender:
             self.serve_once()
 
     def peek_batch(self):
-        """The newest setpoint batch not yet handed to cflib: (number, batch, stamps), or None."""
+        """The newest setpoint batch not yet handed to cflib: (number, batch, stamps, sent_s), or None."""
         got = self._block.newest_setpoints(self._sent_batch)
         if got is None:
             return None
@@ -167,12 +171,13 @@ class Sender:
         batch = SetpointBatch(
             tuple(names[i] for i in idx), KINDS[kind], rows[:, 0:3], rows[:, 3:6], rows[:, 6:9], rows[:, 9].copy()
         )
-        return batch_no, batch, stamps
+        sent_s = float(rows[0, 11]) if len(rows) else math.nan
+        return batch_no, batch, stamps, sent_s
 
     def hand_over(self, got) -> None:
-        batch_no, batch, stamps = got
+        batch_no, batch, stamps, sent_s = got
         self._sent_batch = batch_no
-        self._link.note_state_stamps(stamps)
+        self._link.note_state_stamps(stamps, sent_s)
         try:
             self._link.send(batch)
         except LinkError as exc:
