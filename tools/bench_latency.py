@@ -1,7 +1,7 @@
 """Benchmark: state-to-setpoint latency of `gs fly --uavs 4` over udp on the simulated Crazyflies,
-before (main's gs) and after (this tree's gs), whole processes, interleaved A/B.
+before (an earlier checkout's gs, --before) and after (this tree's gs), whole processes, interleaved A/B.
 
-    .venv/bin/python tools/bench_latency.py [--quick] [--before /work/main/.venv/bin/gs] [--repeats 2]
+    .venv/bin/python tools/bench_latency.py [--quick] [--before OLD/.venv/bin/gs] [--repeats 2]
         [--variant NAME=KEY=VALUE[,KEY=VALUE]]   # more after runs with --set overrides, raw only
 
 Per run: summary.json's state_to_setpoint p50/p99 (this tree: per UAV, arrival in the link process
@@ -95,14 +95,22 @@ def fly_once(gs: str, duration_s: float, extra: tuple[str, ...] = ()) -> dict:
 
 
 def latency_rows(
-    quick: bool, before: str = "/work/main/.venv/bin/gs", repeats: int = 2, variants: dict | None = None
+    quick: bool,
+    before_root: Path | None = None,
+    repeats: int = 2,
+    variants: dict | None = None,
+    before: str | None = None,
 ) -> list[dict]:
-    """`variants`: more "after" runs, name -> extra gs fly arguments (e.g. ("--set", "k=v")),
+    """`before_root`: an earlier checkout with its own .venv, flown interleaved (or `before`: its gs);
+    `variants`: more "after" runs, name -> extra gs fly arguments (e.g. ("--set", "k=v")),
     interleaved with the others and reported in `raw` only."""
-    after = str(ROOT / ".venv" / "bin" / "gs")
+    after = str(Path(sys.executable).parent / "gs")
+    if before is None and before_root is not None:
+        before = str(Path(before_root) / ".venv" / "bin" / "gs")
     duration = 20.0 if quick else 60.0
-    plan = [("before", before, ()), ("after", after, ())] + [(k, after, tuple(v)) for k, v in (variants or {}).items()]
-    runs: dict[str, list[dict]] = {who: [] for who, _, _ in plan}
+    plan = [("before", before, ())] if before else []
+    plan += [("after", after, ())] + [(k, after, tuple(v)) for k, v in (variants or {}).items()]
+    runs: dict[str, list[dict]] = {who: [] for who, _, _ in plan} | {"before": []}
     for _ in range(repeats):
         for who, gs, extra in plan:
             runs[who].append(fly_once(gs, duration, extra))
@@ -138,7 +146,7 @@ def latency_rows(
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--before", default="/work/main/.venv/bin/gs")
+    ap.add_argument("--before", help="an earlier gs executable to fly interleaved (e.g. OLD/.venv/bin/gs)")
     ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument(
         "--variant",
@@ -152,7 +160,7 @@ def main(argv=None) -> int:
     for v in args.variant:
         name, sets = v.split("=", 1)
         variants[name] = [a for kv in sets.split(",") for a in ("--set", kv)]
-    for row in latency_rows(args.quick, args.before, args.repeats, variants):
+    for row in latency_rows(args.quick, None, args.repeats, variants, before=args.before):
         print(json.dumps(row, indent=1, default=str))
     return 0
 

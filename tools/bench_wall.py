@@ -13,7 +13,7 @@ Runs: 5 of each short command, 3 of the long ones (--quick: 3 and 1). The numba 
 one untimed lab-s2 run comes first (the state is printed: "numba cache warm"). The one-hour log
 is built once (groundstation.record.synthetic, as tools/bench_logging.py does) and kept in
 $GS_BENCH_CACHE (default ~/.cache/gs-bench/).
---compare GS_BIN: time GS_BIN (before, e.g. /work/main/.venv/bin/gs) and this checkout's gs
+--compare GS_BIN: time GS_BIN (before, e.g. OLD/.venv/bin/gs of an earlier checkout) and this checkout's gs
 (after) interleaved A/B/A/B, and print before / after / ratio per command. The machine is shared:
 the load average before and after each command is in the rows.
 """
@@ -148,8 +148,11 @@ def _verdict(key: str, median_s: float):
     return None if goal is None else median_s <= goal
 
 
-def wall_rows(quick: bool, gs: Path = GS, only=None) -> list[dict]:
-    """Rows for tools/bench.py: goal, value, verdict, raw (every wall, the load, warm/cold)."""
+def wall_rows(quick: bool, gs: Path = GS, only=None, before_root: Path | None = None) -> list[dict]:
+    """Rows for tools/bench.py: goal, value, verdict, raw (every wall, the load, warm/cold). With
+    `before_root` (an earlier checkout with its own .venv) its gs is timed too, interleaved."""
+    if before_root is not None:
+        return _compare_rows(Path(before_root) / ".venv" / "bin" / "gs", gs, quick, only)
     res = measure({"gs": gs}, quick, only)
     rows = []
     for key, r in res.items():
@@ -172,6 +175,23 @@ def wall_rows(quick: bool, gs: Path = GS, only=None) -> list[dict]:
             )
         )
     return rows
+
+
+def _compare_rows(before: Path, after: Path, quick: bool, only=None) -> list[dict]:
+    out = []
+    for r in compare(before, after, quick, only)[0]:
+        key, b, a = r["key"], r["before_s"], r["after_s"]
+        goal = GOALS_S[key]
+        n = len(r["walls_s"]["after"])
+        out.append(
+            dict(
+                goal=LABELS[key] + (f" <= {goal:g} s" if goal else ""),
+                value=f"{a:.2f} s (before {b:.2f} s; {b / a:.2f}x faster; medians of {n}, interleaved)",
+                verdict=_verdict(key, a),
+                raw={k: v for k, v in r.items() if k != "key"} | {"numba_cache": "warm"},
+            )
+        )
+    return out
 
 
 def compare(before: Path, after: Path, quick: bool, only=None) -> tuple[list[dict], str]:
