@@ -9,12 +9,15 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from itertools import chain
 from operator import attrgetter
 
 import numpy as np
 
 from groundstation.core.errors import RecordingError
+from groundstation.core.records import MODE_CODES
 from groundstation.record.logproto import classes
 from groundstation.record.schema import TICK_FIELDS, TickField, TickView, check_shapes, shape_checks, trace_columns
 
@@ -138,26 +141,70 @@ _SP_KEYS = {
     "sp_acc_m_s2": "acc_m_s2",
     "sp_yaw_deg": "yaw_deg",
 }
+_SP_SHAPES = {"pos_m": (3,), "vel_m_s": (3,), "acc_m_s2": (3,), "yaw_deg": ()}
 
 
-def _setpoint_values(records, names, index) -> dict[str, list]:
-    """sp_* values of every record (None: no setpoints), scattered onto `names` by name."""
-    out = {k: [] for k in _SP_KEYS}
-    n = len(names)
-    for r in records:
+def _setpoint_columns(records, names: tuple[str, ...], index: dict) -> dict[str, np.ndarray]:
+    """The sp_* columns of all records at once (NaN/False where no setpoint was sent to a UAV),
+    scattered onto `names` by name, as `TickView.setpoints` does one record at a time."""
+    k, n = len(records), len(names)
+    sent = np.zeros((k, n), np.uint8)
+    out = {key: np.full((k, n, *shape), np.nan) for key, shape in _SP_SHAPES.items()}
+    idx_of: dict = {}  # setpoint names -> their rows in `names`
+    for row, r in enumerate(records):
         sp = r.setpoints
         if sp is None or not len(sp.names):
-            for lst in out.values():
-                lst.append(None)
-        elif sp.names == names:
-            out["sp_sent"].append(np.ones(n, bool))
-            for k in ("sp_pos_m", "sp_vel_m_s", "sp_acc_m_s2", "sp_yaw_deg"):
-                out[k].append(getattr(sp, _SP_KEYS[k]))
+            continue
+        if sp.names is names or sp.names == names:
+            idx = slice(None)
+            m = n
         else:
-            d = TickView(r, names, index).setpoints
-            for k, key in _SP_KEYS.items():
-                out[k].append(d[key])
-    return out
+            idx = idx_of.get(sp.names)
+            if idx is None:
+                idx = idx_of[sp.names] = np.fromiter((index[x] for x in sp.names), np.intp, len(sp.names))
+            m = len(idx)
+        sent[row, idx] = 1
+        for key, shape in _SP_SHAPES.items():
+            v = getattr(sp, key)
+            if np.shape(v) != (m, *shape):
+                want = (n, *shape)
+                raise RecordingError(f"tick {r.tick}: setpoints.{key} (by name) has shape {np.shape(v)}, expected {want}")
+            out[key][row, idx] = v
+    return {"sp_sent": sent, **{f"sp_{key}": col for key, col in out.items()}}
+
+
+_MODE_BY_ID = {id(m): c for m, c in MODE_CODES.items()}  # enum members are singletons
+
+
+def _mode_column(records, n: int) -> np.ndarray:
+    """(K, N) mode codes (MODE_CODES) of every record's modes."""
+    modes = [r.modes for r in records]
+    for r, m in zip(records, modes):
+        if len(m) != n:
+            raise RecordingError(f"tick {r.tick}: modes has shape ({len(m)},), expected ({n},)")
+    flat = list(chain.from_iterable(modes))
+    try:
+        codes = list(map(_MODE_BY_ID.__getitem__, map(id, flat)))
+    except KeyError:  # not the enum members themselves (e.g. equal values): look each one up
+        codes = [MODE_CODES[m] for m in flat]
+    return np.array(codes, np.uint8).reshape(len(records), n)
+
+
+def _lyapunov_values(records) -> list:
+    return [math.nan if r.terms is None else r.terms.lyapunov for r in records]
+
+
+# fields whose `take` is not a record path, read for all records at once (the same values as
+# their `take`, tests/unit/test_recording_blocks.py compares); anything else goes through TickView
+_MANY = {
+    "tick": lambda recs, n: [int(r.tick) for r in recs],
+    "n_uav": lambda recs, n: [n] * len(recs),
+    "active": lambda recs, n: [np.asarray(r.active, bool) for r in recs],
+    "has_terms": lambda recs, n: [r.terms is not None for r in recs],
+    "lyapunov": lambda recs, n: _lyapunov_values(recs),
+    "sp_kind": lambda recs, n: ["" if r.setpoints is None else r.setpoints.kind.value for r in recs],
+    "mode": lambda recs, n: _mode_column(recs, n),
+}
 
 
 def block_columns(records, names: tuple[str, ...], fields: Sequence[TickField] = TICK_FIELDS) -> dict[str, np.ndarray]:
@@ -172,8 +219,14 @@ def block_columns(records, names: tuple[str, ...], fields: Sequence[TickField] =
     for f in fields:
         vals = _path_values(f, records, heads)
         if vals is None and f.name in _SP_KEYS:
-            sp = sp or _setpoint_values(records, names, index)
-            vals = sp[f.name]
+            sp = sp or _setpoint_columns(records, names, index)
+            out[f.name] = sp[f.name]
+            continue
+        if vals is None and f.name in _MANY:
+            vals = _MANY[f.name](records, n)
+            if isinstance(vals, np.ndarray):
+                out[f.name] = vals
+                continue
         if vals is None:
             views = views or [TickView(r, names, index) for r in records]
             vals = [f.take(v) for v in views]
@@ -189,7 +242,7 @@ def block_columns(records, names: tuple[str, ...], fields: Sequence[TickField] =
                 col = np.array(vals, dtype=f.dtype)
             except (ValueError, TypeError):
                 col = None
-            if col is None or col.shape[1:] != dims:
+            if col is None or col.shape[1:] != dims or len(col) != len(records):
                 for r, v in zip(records, vals):
                     if np.shape(v) != dims:
                         raise RecordingError(f"tick {r.tick}: {f.source} has shape {np.shape(v)}, expected {dims}")

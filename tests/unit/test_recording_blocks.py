@@ -86,3 +86,19 @@ def test_a_gs_log_1_file_written_by_the_old_writer_still_reads_back_exactly():
         assert np.array_equal(getattr(got, name), getattr(want, name), equal_nan=True), name
     assert [e.kind for e in got.events] == [e.kind for e in want.events]
     assert config_dict["recording"]["flush_interval_s"] == 1.0
+
+
+@pytest.mark.parametrize("truth", [True, False])
+def test_block_columns_stack_exactly_what_the_field_table_takes_record_by_record(truth):
+    from groundstation.record.schema import TICK_FIELDS, columns_from_records
+
+    names = names_for(4)
+    recs = [r for r in synthetic_records(4, 120, fail_at_tick=30, truth=truth) if isinstance(r, TickRecord)]
+    assert any(r.setpoints is not None and r.setpoints.names != names for r in recs)  # some by name
+    assert any(r.terms is None for r in recs)
+    got = block_columns(recs, names)
+    want = columns_from_records(recs, names, TICK_FIELDS)
+    for f in TICK_FIELDS:
+        g = np.asarray(got[f.name], dtype=str) if f.kind == "str" else got[f.name]
+        assert g.dtype == want[f.name].dtype and g.shape == want[f.name].shape, f.name
+        assert np.array_equal(g, want[f.name], equal_nan=f.kind == "f64"), f.name
