@@ -150,26 +150,37 @@ def _setpoint_columns(records, names: tuple[str, ...], index: dict) -> dict[str,
     k, n = len(records), len(names)
     sent = np.zeros((k, n), np.uint8)
     out = {key: np.full((k, n, *shape), np.nan) for key, shape in _SP_SHAPES.items()}
-    idx_of: dict = {}  # setpoint names -> their rows in `names`
+    groups: dict = {}  # setpoint names -> (rows, batches) of the records sending to them
     for row, r in enumerate(records):
         sp = r.setpoints
-        if sp is None or not len(sp.names):
-            continue
-        if sp.names is names or sp.names == names:
-            idx = slice(None)
-            m = n
+        if sp is not None and len(sp.names):
+            g = groups.get(sp.names)
+            if g is None:
+                g = groups[sp.names] = ([], [])
+            g[0].append(row)
+            g[1].append(sp)
+    for sp_names, (rows, batches) in groups.items():
+        if sp_names == names:
+            at = (np.array(rows, np.intp),)
         else:
-            idx = idx_of.get(sp.names)
-            if idx is None:
-                idx = idx_of[sp.names] = np.fromiter((index[x] for x in sp.names), np.intp, len(sp.names))
-            m = len(idx)
-        sent[row, idx] = 1
+            idx = np.fromiter((index[x] for x in sp_names), np.intp, len(sp_names))
+            at = (np.array(rows, np.intp)[:, None], idx[None, :])
+        m = len(sp_names)
+        sent[at] = 1
         for key, shape in _SP_SHAPES.items():
-            v = getattr(sp, key)
-            if np.shape(v) != (m, *shape):
-                want = (n, *shape)
-                raise RecordingError(f"tick {r.tick}: setpoints.{key} (by name) has shape {np.shape(v)}, expected {want}")
-            out[key][row, idx] = v
+            vals = [getattr(sp, key) for sp in batches]
+            try:
+                col = np.array(vals, np.float64)
+            except (ValueError, TypeError):
+                col = None
+            if col is None or col.shape[1:] != (m, *shape):
+                for row, v in zip(rows, vals):
+                    if np.shape(v) != (m, *shape):
+                        raise RecordingError(
+                            f"tick {records[row].tick}: setpoints.{key} (by name) has shape {np.shape(v)},"
+                            f" expected {(n, *shape)}"
+                        )
+            out[key][at] = col
     return {"sp_sent": sent, **{f"sp_{key}": col for key, col in out.items()}}
 
 
