@@ -47,6 +47,9 @@ from groundstation.record.viewer_topics import ViewerChannels, event_log, viewer
 log = logging.getLogger(__name__)
 
 _COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": ""}
+# zstd level 2: on byte-plane tick blocks as small as level 3 within ~2 %, and at 100 UAVs
+# ~0.1 ms of CPU per tick cheaper (tools/bench_logging.py --recording)
+_ZSTD_LEVEL = 2
 _STOP = object()
 _U64_MAX = 2**64 - 1
 _HEAD = struct.Struct("<BQHIQQ")
@@ -136,7 +139,9 @@ class McapRecorder:
         except OSError as exc:
             raise RecordingError(f"{self.path}: cannot open for writing: {exc.strerror}") from None
         try:
-            self._mcap = McapFile(self._file, library=LIBRARY, compression=_COMPRESSION[rc.compression])
+            self._mcap = McapFile(
+                self._file, library=LIBRARY, compression=_COMPRESSION[rc.compression], level=_ZSTD_LEVEL
+            )
             self._register_channels()
             self._write_header_records(config)
             self._mcap.flush()

@@ -102,3 +102,35 @@ def test_block_columns_stack_exactly_what_the_field_table_takes_record_by_record
         g = np.asarray(got[f.name], dtype=str) if f.kind == "str" else got[f.name]
         assert g.dtype == want[f.name].dtype and g.shape == want[f.name].shape, f.name
         assert np.array_equal(g, want[f.name], equal_nan=f.kind == "f64"), f.name
+
+
+def test_tick_blocks_in_either_layout_decode_to_the_same_columns():
+    from groundstation.record.schema import TICK_FIELDS
+    from groundstation.record.tick_codec import LAYOUT_BYTE_PLANES, block_wire, decode_blocks, encode_block
+
+    names = names_for(3)
+    recs = [r for r in synthetic_records(3, 50) if isinstance(r, TickRecord)]
+    cols = block_columns(recs, names)
+    planes = encode_block(cols, 3)
+    assert planes.layout == LAYOUT_BYTE_PLANES
+    kw = {"n_ticks": len(recs), "n_uav": 3}  # layout 0: values row-major (gs-log/2 as first written)
+    for f in TICK_FIELDS:
+        if f.name != "n_uav":
+            c = cols[f.name]
+            kw[f.name] = c if f.kind == "str" else np.ascontiguousarray(c, dtype=block_wire(f)).tobytes()
+    values = classes().TickBlock(**kw)
+    fields = [f for f in TICK_FIELDS if f.name != "n_uav"]
+    half = len(recs) // 2
+    a = decode_blocks(
+        [
+            encode_block({k: v[:half] for k, v in cols.items()}, 3).SerializeToString(),
+            encode_block({k: v[half:] for k, v in cols.items()}, 3).SerializeToString(),
+        ],
+        3,
+        fields,
+    )
+    b = decode_blocks([values.SerializeToString()], 3, fields)
+    for f in fields:
+        want = np.asarray(cols[f.name], dtype=str) if f.kind == "str" else cols[f.name]
+        assert np.array_equal(a[f.name], want, equal_nan=f.kind == "f64"), f.name
+        assert np.array_equal(b[f.name], want, equal_nan=f.kind == "f64"), f.name

@@ -44,7 +44,10 @@ def tick_block_spec(fields: Sequence[TickField]) -> list[tuple[str, int, str, st
     bytes column of n_ticks x shape little-endian values (uint64/uint32/float64; bool and modes
     uint8), strings are repeated (one per tick); n_uav stays one number."""
     wire = {"u64": "uint64", "u32": "uint32", "f64": "float64", "bool": "uint8", "mode": "uint8"}
-    out = [("n_ticks", 100, "uint32", "ticks in this block")]
+    out = [
+        ("n_ticks", 100, "uint32", "ticks in this block"),
+        ("layout", 101, "uint32", "0: values as written above; 1: float64 columns as 8 byte planes (see tick_codec)"),
+    ]
     for f in fields:
         if f.name == "n_uav":
             out.append((f.name, f.number, "uint32", "N"))
