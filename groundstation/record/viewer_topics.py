@@ -63,7 +63,7 @@ class ViewerChannels:
     centre: int
     tf: int
     scene: int
-    seq: dict  # channel id -> last sequence number written
+    _last: np.ndarray | None = None  # channel id -> last sequence number written
 
     @classmethod
     def from_ids(cls, ids: dict[str, int], names: Sequence[str]) -> ViewerChannels:
@@ -75,19 +75,27 @@ class ViewerChannels:
             ids["/formation/centre"],
             ids["/tf"],
             ids["/formation/scene"],
-            {},
         )
 
     def seqs(self, channel: np.ndarray) -> np.ndarray:
         """Sequence numbers for messages on `channel` (in order), continuing each channel's count."""
+        channel = np.asarray(channel, np.int64)
+        if not len(channel):
+            return np.zeros(0, np.int64)
+        top = int(channel.max()) + 1
+        if self._last is None or len(self._last) < top:
+            last = np.zeros(top, np.int64)
+            if self._last is not None:
+                last[: len(self._last)] = self._last
+            self._last = last
+        order = np.argsort(channel, kind="stable")
+        ch_sorted = channel[order]
+        first = np.flatnonzero(np.r_[True, ch_sorted[1:] != ch_sorted[:-1]])
+        counts = np.diff(np.r_[first, len(channel)])
+        rank = np.arange(len(channel)) - np.repeat(first, counts)  # 0, 1, ... within each channel
         out = np.empty(len(channel), np.int64)
-        ids, inv = np.unique(channel, return_inverse=True)
-        for j, cid in enumerate(ids.tolist()):
-            sel = inv == j
-            base = self.seq.get(cid, 0)
-            n = int(sel.sum())
-            out[sel] = np.arange(base + 1, base + n + 1)
-            self.seq[cid] = base + n
+        out[order] = self._last[ch_sorted] + rank + 1
+        self._last[ch_sorted[first]] += counts
         return out
 
 

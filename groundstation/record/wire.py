@@ -37,8 +37,10 @@ def varint_bytes(v: int) -> bytes:
 def varints(values) -> tuple[np.ndarray, np.ndarray]:
     """(K, w) bytes and (K,) lengths of the varints of `values` (unsigned, < 2**64)."""
     v = np.asarray(values, dtype=np.uint64)
+    if not len(v) or int(v.max()) < 128:  # one byte each (lengths, flags, small counts)
+        return v.astype(np.uint8)[:, None], np.ones(len(v), np.int64)
     lens = np.searchsorted(_LIMITS, v, side="right") + 1
-    w = int(lens.max()) if len(v) else 1
+    w = int(lens.max())
     out = ((v[:, None] >> _SHIFTS[:w]) & np.uint64(0x7F)).astype(np.uint8)
     out |= (_CONT[:w][None, :] < lens[:, None]).view(np.uint8) << 7  # continuation bit: all but the last byte
     return out, lens
@@ -85,7 +87,7 @@ class Rows:
         t = tag(number, _VARINT)
         data, lens = varints(v)
         lens = np.where(v != 0, lens + len(t), 0)
-        return self.raw(np.hstack([np.broadcast_to(np.frombuffer(t, np.uint8), (self.k, len(t))), data]), lens)
+        return self.raw(_prefixed(t, data), lens)
 
     def string_table(self, number: int, table: list[bytes], index) -> Rows:
         """A string field whose value is table[index[k]] (empty strings left out)."""
@@ -102,8 +104,8 @@ class Rows:
         """A sub-message field (written even when empty, unless `present` is False)."""
         n = sub.lengths()
         data, lens = varints(n)
-        t = np.frombuffer(tag(number, _LEN), np.uint8)
-        pre = np.hstack([np.broadcast_to(t, (self.k, len(t))), data])
+        t = tag(number, _LEN)
+        pre = _prefixed(t, data)
         pre_lens = lens + len(t)
         if present is None:
             self.raw(pre, pre_lens)
@@ -145,17 +147,31 @@ class Rows:
         """(bytes of all K messages back to back, (K+1,) offsets)."""
         if not self._parts:
             return np.zeros(0, np.uint8), np.zeros(self.k + 1, np.int64)
-        table = np.hstack([d for d, _ in self._parts]) if len(self._parts) > 1 else self._parts[0][0]
-        keep = np.hstack(
-            [
-                np.ones(d.shape, bool) if ln is None else (np.arange(d.shape[1])[None, :] < ln[:, None])
-                for d, ln in self._parts
-            ]
-        )
+        width = sum(d.shape[1] for d, _ in self._parts)
+        table = np.empty((self.k, width), np.uint8)
+        keep = np.empty((self.k, width), bool)
+        cols = np.arange(max(d.shape[1] for d, _ in self._parts))
+        a = 0
+        for d, ln in self._parts:
+            b = a + d.shape[1]
+            table[:, a:b] = d
+            if ln is None:
+                keep[:, a:b] = True
+            else:
+                np.less(cols[: b - a], np.asarray(ln)[:, None], out=keep[:, a:b])
+            a = b
         flat = table[keep]
         offsets = np.zeros(self.k + 1, np.int64)
-        np.cumsum(keep.sum(axis=1), out=offsets[1:])
+        np.cumsum(self.lengths(), out=offsets[1:])
         return flat, offsets
+
+
+def _prefixed(prefix: bytes, data: np.ndarray) -> np.ndarray:
+    """(K, len(prefix) + w): `prefix` then each row of `data`."""
+    out = np.empty((len(data), len(prefix) + data.shape[1]), np.uint8)
+    out[:, : len(prefix)] = np.frombuffer(prefix, np.uint8)
+    out[:, len(prefix) :] = data
+    return out
 
 
 def repeated(number: int, rows: Rows, parent, n_parents: int) -> tuple[np.ndarray, np.ndarray]:
@@ -173,8 +189,9 @@ def gather(data: np.ndarray, offsets: np.ndarray, order) -> tuple[np.ndarray, np
     """The rows of (data, offsets) taken in `order`, back to back: (bytes, offsets)."""
     order = np.asarray(order, np.intp)
     starts = offsets[:-1][order]
-    lens = (offsets[1:] - offsets[:-1])[order]
+    ends = offsets[1:][order]
     out_off = np.zeros(len(order) + 1, np.int64)
-    np.cumsum(lens, out=out_off[1:])
-    idx = np.arange(out_off[-1]) + np.repeat(starts - out_off[:-1], lens)
-    return data[idx], out_off
+    np.cumsum(ends - starts, out=out_off[1:])
+    mv = memoryview(np.ascontiguousarray(data))  # one slice per row: far cheaper than a byte index
+    out = b"".join([mv[a:b] for a, b in zip(starts.tolist(), ends.tolist())])
+    return np.frombuffer(out, np.uint8), out_off

@@ -134,3 +134,18 @@ def test_tick_blocks_in_either_layout_decode_to_the_same_columns():
         want = np.asarray(cols[f.name], dtype=str) if f.kind == "str" else cols[f.name]
         assert np.array_equal(a[f.name], want, equal_nan=f.kind == "f64"), f.name
         assert np.array_equal(b[f.name], want, equal_nan=f.kind == "f64"), f.name
+
+
+def test_viewer_sequence_numbers_count_on_per_channel_across_blocks():
+    ch = ViewerChannels.from_ids(
+        {t: i + 3 for i, (t, _) in enumerate(viewer_channels(names_for(2), classes()))}, names_for(2)
+    )
+    a = np.array([5, 3, 5, 9, 3, 5])
+    b = np.array([9, 9, 12, 5])
+    got = np.concatenate([ch.seqs(a), ch.seqs(b)])
+    counts: dict = {}
+    want = []
+    for c in np.concatenate([a, b]).tolist():
+        counts[c] = counts.get(c, 0) + 1
+        want.append(counts[c])
+    assert got.tolist() == want
