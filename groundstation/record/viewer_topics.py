@@ -250,14 +250,14 @@ def _min_distance(pos: np.ndarray, ok: np.ndarray) -> np.ndarray:
     k, n = ok.shape
     if n < 2:
         return np.full(k, np.nan)
-    iu, ju = np.triu_indices(n, 1)
-    d2 = np.zeros((k, len(iu)))
-    for j in range(3):
-        c = np.ascontiguousarray(pos[:, :, j])
-        dc = c[:, iu] - c[:, ju]
-        d2 += dc * dc
-    d2[~(ok[:, iu] & ok[:, ju])] = np.inf
-    out = np.sqrt(d2.min(axis=1))
+    best = np.full(k, np.inf)
+    x, y, z = (np.ascontiguousarray(pos[:, :, j]) for j in range(3))
+    for i in range(n - 1):  # UAV i against every later one, all ticks at once
+        dx, dy, dz = x[:, i + 1 :] - x[:, i : i + 1], y[:, i + 1 :] - y[:, i : i + 1], z[:, i + 1 :] - z[:, i : i + 1]
+        d2 = dx * dx + dy * dy + dz * dz
+        d2[~(ok[:, i + 1 :] & ok[:, i : i + 1])] = np.inf
+        np.minimum(best, d2.min(axis=1), out=best)
+    out = np.sqrt(best)
     out[ok.sum(axis=1) < 2] = np.nan
     return out
 

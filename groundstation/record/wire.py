@@ -136,10 +136,8 @@ class Rows:
         lens = np.diff(offsets).astype(np.int64)
         w = int(lens.max()) if self.k else 0
         pad = np.zeros((self.k, max(w, 1)), np.uint8)
-        if len(data):
-            row = np.repeat(np.arange(self.k), lens)
-            col = np.arange(len(data)) - np.repeat(offsets[:-1], lens)
-            pad[row, col] = data
+        if len(data):  # rows back to back in data: a row-major mask of the used bytes takes them in order
+            pad[np.arange(pad.shape[1])[None, :] < lens[:, None]] = data[offsets[0] : offsets[-1]]
         return self.raw(pad, lens)
 
     # -- output
