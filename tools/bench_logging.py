@@ -347,7 +347,9 @@ if __name__ == "__main__":
     if len(sys.argv) > 2 and sys.argv[1] == "--child-root":
         _child_main(sys.argv[3:])
     elif len(sys.argv) > 1 and sys.argv[1] == "--recording":
-        for row in recording_rows(quick="--quick" in sys.argv):
+        # --before DIR: the "before" tree (default /work/main), with its own .venv
+        before = Path(sys.argv[sys.argv.index("--before") + 1]) if "--before" in sys.argv else MAIN_ROOT
+        for row in recording_rows(quick="--quick" in sys.argv, before_root=before):
             print(row["goal"], "|", row["value"], "|", row["verdict"])
     else:
         main()

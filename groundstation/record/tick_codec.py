@@ -277,16 +277,6 @@ def _byte_planes(c: np.ndarray, k: int) -> bytes:
     return b.transpose(2, 1, 0).tobytes()
 
 
-def _from_byte_planes(raw: bytes, k: int) -> np.ndarray:
-    """(k * M,) float64 values of one byte-plane column."""
-    b = np.frombuffer(raw, np.uint8)
-    if not k:
-        return np.zeros(0)
-    if len(b) % (8 * k):
-        raise RecordingError(f"tick block: a byte-plane column of {len(b)} bytes does not fit {k} ticks")
-    return np.ascontiguousarray(b.reshape(8, -1, k).transpose(2, 1, 0)).view("<f8").ravel()
-
-
 def encode_block(cols: dict[str, np.ndarray], n_uav: int, msg_cls=None, fields: Sequence[TickField] = TICK_FIELDS):
     """The `gs.TickBlock` holding `block_columns`' output (float64 columns as byte planes)."""
     cls = msg_cls or classes().TickBlock
@@ -307,11 +297,12 @@ def encode_block(cols: dict[str, np.ndarray], n_uav: int, msg_cls=None, fields: 
 
 def decode_blocks(payloads: list[bytes | None], n: int, fields: Sequence[TickField] | None = None, msg_cls=None):
     """Decode `gs.TickBlock` messages into columns (K, *shape), as `decode_tick_columns` does
-    for per-tick messages (consumes `payloads`)."""
+    for per-tick messages (consumes `payloads`). float64 columns are preallocated and each
+    block's bytes copied (byte planes: transposed back) straight into them."""
     fields = trace_columns() if fields is None else tuple(fields)
     fields = tuple(f for f in fields if f.name != "n_uav")
     cls = msg_cls or classes().TickBlock
-    parts = {f.name: [] for f in fields}
+    msgs = []
     k_all = 0
     for i, raw in enumerate(payloads):
         m = cls.FromString(raw)
@@ -320,29 +311,40 @@ def decode_blocks(payloads: list[bytes | None], n: int, fields: Sequence[TickFie
             raise RecordingError(f"tick block {i}: {m.n_uav} UAVs, the log's session says {n}")
         if m.layout not in (LAYOUT_VALUES, LAYOUT_BYTE_PLANES):
             raise RecordingError(f"tick block {i}: unknown layout {m.layout}")
-        planes = m.layout == LAYOUT_BYTE_PLANES
+        msgs.append(m)
         k_all += m.n_ticks
-        for f in fields:
+    floats = [f for f in fields if f.kind == "f64"]
+    out = {f.name: np.empty((k_all, *f.dims(n)), np.float64) for f in floats}
+    width = {f.name: int(np.prod(f.dims(n), dtype=np.int64)) for f in floats}
+    parts = {f.name: [] for f in fields if f.kind != "f64"}
+    k0 = 0
+    for m in msgs:
+        k = m.n_ticks
+        planes = m.layout == LAYOUT_BYTE_PLANES
+        for f in floats:
             v = getattr(m, f.name)
-            if f.kind == "str":
-                v = list(v)
-            elif planes and f.kind == "f64":
-                v = _from_byte_planes(v, m.n_ticks)
-            parts[f.name].append(v)
-    out = {}
+            w = width[f.name]
+            if len(v) != 8 * k * w:
+                raise RecordingError(f"tick blocks: field {f.name} holds {len(v) // 8} values, expected {k * w}")
+            dest = out[f.name][k0 : k0 + k].reshape(k, w)
+            if planes and k:
+                np.copyto(dest.view(np.uint8).reshape(k, w, 8), np.frombuffer(v, np.uint8).reshape(8, w, k).T)
+            elif k:
+                dest[:] = np.frombuffer(v, "<f8").reshape(k, w)
+        for name, lst in parts.items():
+            lst.append(getattr(m, name))
+        k0 += k
     for f in fields:
+        if f.kind == "f64":
+            continue
         if f.kind == "str":
             out[f.name] = np.asarray([x for p in parts[f.name] for x in p], dtype=str)
             continue
-        ps = parts[f.name]
-        if f.kind == "f64":
-            col = np.concatenate([np.frombuffer(p, "<f8") for p in ps]) if ps else np.zeros(0)
-        else:
-            col = np.frombuffer(b"".join(ps), block_wire(f))
+        col = np.frombuffer(b"".join(parts[f.name]), block_wire(f))
         want = k_all * int(np.prod(f.dims(n), dtype=np.int64))
         if len(col) != want:
             raise RecordingError(f"tick blocks: field {f.name} holds {len(col)} values, expected {want}")
         out[f.name] = col.reshape((k_all, *f.dims(n))).astype(f.dtype, copy=False)
     if any(len(v) != k_all for v in out.values()):
         raise RecordingError("tick blocks: a string field does not hold one value per tick")
-    return out
+    return {f.name: out[f.name] for f in fields}
