@@ -66,7 +66,8 @@ class McapFile:
             raise ValueError(f"unsupported MCAP chunk compression {compression!r}")
         self._f = file
         self._compression = compression
-        self._compress = _compressor(compression, level)
+        self._level = level
+        self._compressors = {level: _compressor(compression, level)}
         self._pos = 0
         self._crc = 0
         self._schemas: list[bytes] = []
@@ -125,9 +126,12 @@ class McapFile:
         self._write(rec)
 
     # -- messages
-    def chunk(self, records: np.ndarray | bytes, offsets: np.ndarray, channel, log_ns) -> None:
+    def chunk(
+        self, records: np.ndarray | bytes, offsets: np.ndarray, channel, log_ns, level: int | None = None
+    ) -> None:
         """One chunk of M Message records (`records`: their bytes back to back, offsets (M+1,)
-        into it; `channel`, `log_ns`: each record's channel id and log time)."""
+        into it; `channel`, `log_ns`: each record's channel id and log time; `level`: its
+        compression level, default the file's)."""
         m = len(offsets) - 1
         if m <= 0:
             return
@@ -135,7 +139,10 @@ class McapFile:
         channel = np.asarray(channel, np.int64)
         log_ns = np.asarray(log_ns, np.uint64)
         t0, t1 = int(log_ns.min()), int(log_ns.max())
-        packed = self._compress(data)
+        level = self._level if level is None else level
+        if level not in self._compressors:
+            self._compressors[level] = _compressor(self._compression, level)
+        packed = self._compressors[level](data)
         head = struct.pack("<QQQI", t0, t1, len(data), zlib.crc32(data)) + _str(self._compression)
         chunk_body = head + struct.pack("<Q", len(packed))
         chunk_start = self._pos

@@ -50,6 +50,7 @@ _COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": ""}
 # zstd level 2: on byte-plane tick blocks as small as level 3 within ~2 %, and at 100 UAVs
 # ~0.1 ms of CPU per tick cheaper (tools/bench_logging.py --recording)
 _ZSTD_LEVEL = 2
+_VIEWER_ZSTD_LEVEL = 1  # the viewer chunks: < 1 % larger than at level 2, a quarter cheaper
 _STOP = object()
 _U64_MAX = 2**64 - 1
 _HEAD = struct.Struct("<BQHIQQ")
@@ -355,7 +356,7 @@ class McapRecorder:
                     vdata, voff, vch, vlog = viewer_records(
                         vcols, self.names, self._viewer_ch, log_ns[sel], pub_ns[sel], clk.ns_array
                     )
-                self._mcap.chunk(vdata, voff, vch, vlog)
+                self._mcap.chunk(vdata, voff, vch, vlog, level=_VIEWER_ZSTD_LEVEL)
         self._mcap.flush()
         self.written_ticks += len(recs)
         self.written_events += len(items) - len(recs)
