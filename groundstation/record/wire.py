@@ -10,6 +10,8 @@ varint uses 1..10 bytes); the rows' used bytes, in slot order, are the messages.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 _VARINT, _I64, _LEN = 0, 1, 2
@@ -91,12 +93,7 @@ class Rows:
 
     def string_table(self, number: int, table: list[bytes], index) -> Rows:
         """A string field whose value is table[index[k]] (empty strings left out)."""
-        enc = [tag(number, _LEN) + varint_bytes(len(s)) + s if s else b"" for s in table]
-        w = max(len(e) for e in enc) if enc else 0
-        tab = np.zeros((len(enc), max(w, 1)), np.uint8)
-        for i, e in enumerate(enc):
-            tab[i, : len(e)] = np.frombuffer(e, np.uint8)
-        tlens = np.array([len(e) for e in enc], np.int64)
+        tab, tlens = _string_table(number, tuple(table))
         index = np.asarray(index, np.intp)
         return self.raw(tab[index], tlens[index])
 
@@ -162,6 +159,18 @@ class Rows:
         offsets = np.zeros(self.k + 1, np.int64)
         np.cumsum(self.lengths(), out=offsets[1:])
         return flat, offsets
+
+
+@functools.lru_cache(maxsize=256)
+def _string_table(number: int, table: tuple[bytes, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Each string's encoded field (tag, length, bytes; empty: left out), padded: (table, lengths)."""
+    enc = [tag(number, _LEN) + varint_bytes(len(s)) + s if s else b"" for s in table]
+    w = max(len(e) for e in enc) if enc else 0
+    tab = np.zeros((len(enc), max(w, 1)), np.uint8)
+    for i, e in enumerate(enc):
+        tab[i, : len(e)] = np.frombuffer(e, np.uint8)
+    tab.flags.writeable = False
+    return tab, np.array([len(e) for e in enc], np.int64)
 
 
 def _prefixed(prefix: bytes, data: np.ndarray) -> np.ndarray:
