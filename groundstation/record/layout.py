@@ -21,6 +21,10 @@ table, ...) and `uav/<name>`, the config as the attachment `config.yaml` (`confi
 YAML) are written when the file is opened, so a crashed run still has them; metadata `recording`
 (counts, clock offset) at close.
 
+`gs.TickBlock` columns are raw little-endian bytes; since its `layout` field is 1, every float64
+column is stored as 8 byte planes, time-contiguous (tick_codec; ~10-25 % smaller chunks);
+blocks with layout 0 (values row-major, the first gs-log/2 files) read as well.
+
 Chunks: each flush interval is written as two chunks, `/gs/*` and `/events` in one, the viewer
 topics in the other, so `read_log` decompresses only the first (it finds them by the message
 indexes after each chunk).
