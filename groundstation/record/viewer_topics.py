@@ -215,10 +215,8 @@ def _uav_status(cols, names, active, meas, k: int, n: int) -> Rows:
 def _pose(p: np.ndarray, t_ns: np.ndarray) -> Rows:
     """foxglove.PoseInFrame rows (frame world, identity orientation)."""
     m = len(t_ns)
-    pose = Rows(m)
-    pose.vec(1, p)
-    pose.message(2, Rows(m).double(4, np.ones(m)))
-    return Rows(m).timestamp(1, t_ns).string_table(2, [_W], np.zeros(m, np.intp)).message(3, pose)
+    pose = Rows(m).vec(1, p).const(_QUAT_2)
+    return Rows(m).timestamp(1, t_ns).const(_FRAME_2).message(3, pose)
 
 
 def _transforms(names, pos, finite, meas, tg, tg_ok, t_meas):
@@ -236,9 +234,9 @@ def _transforms(names, pos, finite, meas, tg, tg_ok, t_meas):
         p = np.concatenate([pos, tg[:, None, :]], axis=1)[tick, ri]
         t = np.concatenate([meas, t_meas[:, None]], axis=1)[tick, ri]
         m = len(rk)
-        rows = Rows(m).timestamp(1, t).string_table(2, [_W], np.zeros(m, np.intp)).string_table(3, child, ri)
+        rows = Rows(m).timestamp(1, t).const(_FRAME_2).string_table(3, child, ri)
         rows.vec(4, p)
-        rows.message(5, Rows(m).double(4, np.ones(m)))
+        rows.const(_QUAT_5)
         return repeated(1, rows, rk, len(tf_k))
 
     return build
@@ -298,16 +296,13 @@ def _scene(pos, ok, tg, tg_ok, pub_ns, fk) -> Rows:
     points = Rows(len(rk))
     for j, num in enumerate((1, 2, 3)):
         points.double(num, pts[:, j])
-    line = Rows(m).uint(1, np.full(m, _LINE_LOOP))
-    line.message(2, Rows(m).message(2, Rows(m).double(4, np.ones(m))))
-    line.double(3, np.full(m, 0.01))
+    line = Rows(m).const(_LINE_HEAD)
     line.ragged(None, *repeated(5, points, rk, m))
-    line.message(6, _color(m, g=0.8, a=1.0))
+    line.const(_LINE_COLOR)
     has_t = tg_ok[fk]
-    sph_pose = Rows(m).vec(1, np.where(has_t[:, None], tg[fk], 0.0)).message(2, Rows(m).double(4, np.ones(m)))
-    sph = Rows(m).message(1, sph_pose).message(2, _size(m)).message(3, _color(m, r=0.9, a=0.8))
-    ent = Rows(m).timestamp(1, pub_ns[fk]).string_table(2, [_W], np.zeros(m, np.intp))
-    ent.string_table(3, [b"formation"], np.zeros(m, np.intp))
+    sph_pose = Rows(m).vec(1, np.where(has_t[:, None], tg[fk], 0.0)).const(_QUAT_2)
+    sph = Rows(m).message(1, sph_pose).const(_SPHERE_TAIL)
+    ent = Rows(m).timestamp(1, pub_ns[fk]).const(_FRAME_2).const(_FORMATION_ID)
     ent.message(9, sph, present=has_t)
     ent.message(11, line)
     return Rows(m).message(2, ent)
@@ -318,3 +313,22 @@ def _size(m: int) -> Rows:
     for num in (1, 2, 3):
         rows.double(num, np.full(m, 0.2))
     return rows
+
+
+def _fixed(fill: Callable[[Rows], Rows]) -> bytes:
+    """The bytes of fields that are the same in every message, encoded once."""
+    data, _ = fill(Rows(1)).build()
+    return data.tobytes()
+
+
+def _unit_quaternion(number: int) -> bytes:
+    return _fixed(lambda r: r.message(number, Rows(1).double(4, np.ones(1))))
+
+
+_QUAT_2, _QUAT_5 = _unit_quaternion(2), _unit_quaternion(5)  # pose.orientation, transform.rotation
+_FRAME_2 = _fixed(lambda r: r.string_table(2, [_W], [0]))  # frame_id "world"
+_FORMATION_ID = _fixed(lambda r: r.string_table(3, [b"formation"], [0]))
+# the outline: type LINE_LOOP, pose (identity), thickness; after its points, the colour
+_LINE_HEAD = _fixed(lambda r: r.uint(1, [_LINE_LOOP]).message(2, Rows(1).const(_QUAT_2)).double(3, [0.01]))
+_LINE_COLOR = _fixed(lambda r: r.message(6, _color(1, g=0.8, a=1.0)))
+_SPHERE_TAIL = _fixed(lambda r: r.message(2, _size(1)).message(3, _color(1, r=0.9, a=0.8)))  # size, colour
