@@ -331,7 +331,7 @@ def recording_rows(quick: bool = False, before_root: Path = MAIN_ROOT) -> list[d
     ]
     for goal, what, key, unit, limit in specs:
         b, a = med("before", what, key), med("after", what, key)
-        verdict = (a <= limit) if limit is not None else (a <= b * 1.02 if unit == "MB/h" else None)
+        verdict = (a <= limit) if limit is not None else (a <= b if unit == "MB/h" else None)
         rows.append(
             dict(
                 goal=goal,
