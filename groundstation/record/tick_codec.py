@@ -184,7 +184,11 @@ def _setpoint_columns(records, names: tuple[str, ...], index: dict) -> dict[str,
     return {"sp_sent": sent, **{f"sp_{key}": col for key, col in out.items()}}
 
 
-_MODE_BY_ID = {id(m): c for m, c in MODE_CODES.items()}  # enum members are singletons
+# enum members are singletons: their ids, sorted, and each one's code (MODE_CODES)
+_MODE_IDS = np.array(sorted(id(m) for m in MODE_CODES), np.uint64)
+_MODE_CODE_OF_ID = np.array(
+    [MODE_CODES[next(m for m in MODE_CODES if id(m) == i)] for i in _MODE_IDS.tolist()], np.uint8
+)
 
 
 def _mode_column(records, n: int) -> np.ndarray:
@@ -193,12 +197,11 @@ def _mode_column(records, n: int) -> np.ndarray:
     for r, m in zip(records, modes):
         if len(m) != n:
             raise RecordingError(f"tick {r.tick}: modes has shape ({len(m)},), expected ({n},)")
-    flat = list(chain.from_iterable(modes))
-    try:
-        codes = list(map(_MODE_BY_ID.__getitem__, map(id, flat)))
-    except KeyError:  # not the enum members themselves (e.g. equal values): look each one up
-        codes = [MODE_CODES[m] for m in flat]
-    return np.array(codes, np.uint8).reshape(len(records), n)
+    ids = np.fromiter(map(id, chain.from_iterable(modes)), np.uint64, len(records) * n)
+    at = np.minimum(np.searchsorted(_MODE_IDS, ids), len(_MODE_IDS) - 1)
+    if not np.array_equal(_MODE_IDS[at], ids):  # not the enum members themselves: look each one up
+        return np.array([MODE_CODES[m] for m in chain.from_iterable(modes)], np.uint8).reshape(len(records), n)
+    return _MODE_CODE_OF_ID[at].reshape(len(records), n)
 
 
 def _lyapunov_values(records) -> list:
