@@ -331,7 +331,7 @@ def recording_rows(quick: bool = False, before_root: Path = MAIN_ROOT) -> list[d
     ]
     for goal, what, key, unit, limit in specs:
         b, a = med("before", what, key), med("after", what, key)
-        verdict = (a <= limit) if limit is not None else (a <= b * 1.02 if unit == "MB/h" else None)
+        verdict = (a <= limit) if limit is not None else (a <= b if unit == "MB/h" else None)
         rows.append(
             dict(
                 goal=goal,
@@ -347,7 +347,9 @@ if __name__ == "__main__":
     if len(sys.argv) > 2 and sys.argv[1] == "--child-root":
         _child_main(sys.argv[3:])
     elif len(sys.argv) > 1 and sys.argv[1] == "--recording":
-        for row in recording_rows(quick="--quick" in sys.argv):
+        # --before DIR: the "before" tree (default /work/main), with its own .venv
+        before = Path(sys.argv[sys.argv.index("--before") + 1]) if "--before" in sys.argv else MAIN_ROOT
+        for row in recording_rows(quick="--quick" in sys.argv, before_root=before):
             print(row["goal"], "|", row["value"], "|", row["verdict"])
     else:
         main()

@@ -9,12 +9,15 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from itertools import chain
 from operator import attrgetter
 
 import numpy as np
 
 from groundstation.core.errors import RecordingError
+from groundstation.core.records import MODE_CODES
 from groundstation.record.logproto import classes
 from groundstation.record.schema import TICK_FIELDS, TickField, TickView, check_shapes, shape_checks, trace_columns
 
@@ -138,26 +141,84 @@ _SP_KEYS = {
     "sp_acc_m_s2": "acc_m_s2",
     "sp_yaw_deg": "yaw_deg",
 }
+_SP_SHAPES = {"pos_m": (3,), "vel_m_s": (3,), "acc_m_s2": (3,), "yaw_deg": ()}
 
 
-def _setpoint_values(records, names, index) -> dict[str, list]:
-    """sp_* values of every record (None: no setpoints), scattered onto `names` by name."""
-    out = {k: [] for k in _SP_KEYS}
-    n = len(names)
-    for r in records:
+def _setpoint_columns(records, names: tuple[str, ...], index: dict) -> dict[str, np.ndarray]:
+    """The sp_* columns of all records at once (NaN/False where no setpoint was sent to a UAV),
+    scattered onto `names` by name, as `TickView.setpoints` does one record at a time."""
+    k, n = len(records), len(names)
+    sent = np.zeros((k, n), np.uint8)
+    out = {key: np.full((k, n, *shape), np.nan) for key, shape in _SP_SHAPES.items()}
+    groups: dict = {}  # setpoint names -> (rows, batches) of the records sending to them
+    for row, r in enumerate(records):
         sp = r.setpoints
-        if sp is None or not len(sp.names):
-            for lst in out.values():
-                lst.append(None)
-        elif sp.names == names:
-            out["sp_sent"].append(np.ones(n, bool))
-            for k in ("sp_pos_m", "sp_vel_m_s", "sp_acc_m_s2", "sp_yaw_deg"):
-                out[k].append(getattr(sp, _SP_KEYS[k]))
+        if sp is not None and len(sp.names):
+            g = groups.get(sp.names)
+            if g is None:
+                g = groups[sp.names] = ([], [])
+            g[0].append(row)
+            g[1].append(sp)
+    for sp_names, (rows, batches) in groups.items():
+        if sp_names == names:
+            at = (np.array(rows, np.intp),)
         else:
-            d = TickView(r, names, index).setpoints
-            for k, key in _SP_KEYS.items():
-                out[k].append(d[key])
-    return out
+            idx = np.fromiter((index[x] for x in sp_names), np.intp, len(sp_names))
+            at = (np.array(rows, np.intp)[:, None], idx[None, :])
+        m = len(sp_names)
+        sent[at] = 1
+        for key, shape in _SP_SHAPES.items():
+            vals = [getattr(sp, key) for sp in batches]
+            try:
+                col = np.array(vals, np.float64)
+            except (ValueError, TypeError):
+                col = None
+            if col is None or col.shape[1:] != (m, *shape):
+                for row, v in zip(rows, vals):
+                    if np.shape(v) != (m, *shape):
+                        raise RecordingError(
+                            f"tick {records[row].tick}: setpoints.{key} (by name) has shape {np.shape(v)},"
+                            f" expected {(n, *shape)}"
+                        )
+            out[key][at] = col
+    return {"sp_sent": sent, **{f"sp_{key}": col for key, col in out.items()}}
+
+
+# enum members are singletons: their ids, sorted, and each one's code (MODE_CODES)
+_MODE_IDS = np.array(sorted(id(m) for m in MODE_CODES), np.uint64)
+_MODE_CODE_OF_ID = np.array(
+    [MODE_CODES[next(m for m in MODE_CODES if id(m) == i)] for i in _MODE_IDS.tolist()], np.uint8
+)
+
+
+def _mode_column(records, n: int) -> np.ndarray:
+    """(K, N) mode codes (MODE_CODES) of every record's modes."""
+    modes = [r.modes for r in records]
+    for r, m in zip(records, modes):
+        if len(m) != n:
+            raise RecordingError(f"tick {r.tick}: modes has shape ({len(m)},), expected ({n},)")
+    ids = np.fromiter(map(id, chain.from_iterable(modes)), np.uint64, len(records) * n)
+    at = np.minimum(np.searchsorted(_MODE_IDS, ids), len(_MODE_IDS) - 1)
+    if not np.array_equal(_MODE_IDS[at], ids):  # not the enum members themselves: look each one up
+        return np.array([MODE_CODES[m] for m in chain.from_iterable(modes)], np.uint8).reshape(len(records), n)
+    return _MODE_CODE_OF_ID[at].reshape(len(records), n)
+
+
+def _lyapunov_values(records) -> list:
+    return [math.nan if r.terms is None else r.terms.lyapunov for r in records]
+
+
+# fields whose `take` is not a record path, read for all records at once (the same values as
+# their `take`, tests/unit/test_recording_blocks.py compares); anything else goes through TickView
+_MANY = {
+    "tick": lambda recs, n: [int(r.tick) for r in recs],
+    "n_uav": lambda recs, n: [n] * len(recs),
+    "active": lambda recs, n: [np.asarray(r.active, bool) for r in recs],
+    "has_terms": lambda recs, n: [r.terms is not None for r in recs],
+    "lyapunov": lambda recs, n: _lyapunov_values(recs),
+    "sp_kind": lambda recs, n: ["" if r.setpoints is None else r.setpoints.kind.value for r in recs],
+    "mode": lambda recs, n: _mode_column(recs, n),
+}
 
 
 def block_columns(records, names: tuple[str, ...], fields: Sequence[TickField] = TICK_FIELDS) -> dict[str, np.ndarray]:
@@ -172,8 +233,14 @@ def block_columns(records, names: tuple[str, ...], fields: Sequence[TickField] =
     for f in fields:
         vals = _path_values(f, records, heads)
         if vals is None and f.name in _SP_KEYS:
-            sp = sp or _setpoint_values(records, names, index)
-            vals = sp[f.name]
+            sp = sp or _setpoint_columns(records, names, index)
+            out[f.name] = sp[f.name]
+            continue
+        if vals is None and f.name in _MANY:
+            vals = _MANY[f.name](records, n)
+            if isinstance(vals, np.ndarray):
+                out[f.name] = vals
+                continue
         if vals is None:
             views = views or [TickView(r, names, index) for r in records]
             vals = [f.take(v) for v in views]
@@ -189,7 +256,7 @@ def block_columns(records, names: tuple[str, ...], fields: Sequence[TickField] =
                 col = np.array(vals, dtype=f.dtype)
             except (ValueError, TypeError):
                 col = None
-            if col is None or col.shape[1:] != dims:
+            if col is None or col.shape[1:] != dims or len(col) != len(records):
                 for r, v in zip(records, vals):
                     if np.shape(v) != dims:
                         raise RecordingError(f"tick {r.tick}: {f.source} has shape {np.shape(v)}, expected {dims}")
@@ -199,47 +266,88 @@ def block_columns(records, names: tuple[str, ...], fields: Sequence[TickField] =
     return out
 
 
+# `gs.TickBlock.layout`: how a float64 column's bytes are laid out
+LAYOUT_VALUES = 0  # the values row-major, (n_ticks, *shape), as gs-log/2 was first written
+# byte planes: for each of the value's 8 bytes (least significant first) that byte of every
+# element, time-contiguous, i.e. the (n_ticks, M, 8) byte array stored transposed as (8, M,
+# n_ticks). Neighbouring values in time share their sign, exponent and high mantissa bytes, so
+# zstd finds long runs: ~10-25 % smaller chunks, and level 2 compresses as well as level 3 did.
+LAYOUT_BYTE_PLANES = 1
+
+
+def _byte_planes(c: np.ndarray, k: int) -> bytes:
+    b = np.ascontiguousarray(c, dtype="<f8").view(np.uint8).reshape(k, -1, 8)
+    return b.transpose(2, 1, 0).tobytes()
+
+
 def encode_block(cols: dict[str, np.ndarray], n_uav: int, msg_cls=None, fields: Sequence[TickField] = TICK_FIELDS):
-    """The `gs.TickBlock` holding `block_columns`' output."""
+    """The `gs.TickBlock` holding `block_columns`' output (float64 columns as byte planes)."""
     cls = msg_cls or classes().TickBlock
     k = len(cols["tick"])
-    kw = {"n_ticks": k, "n_uav": n_uav}
+    kw = {"n_ticks": k, "n_uav": n_uav, "layout": LAYOUT_BYTE_PLANES}
     for f in fields:
         if f.name == "n_uav":
             continue
         c = cols[f.name]
-        kw[f.name] = c if f.kind == "str" else np.ascontiguousarray(c, dtype=block_wire(f)).tobytes()
+        if f.kind == "str":
+            kw[f.name] = c
+        elif f.kind == "f64":
+            kw[f.name] = _byte_planes(c, k)
+        else:
+            kw[f.name] = np.ascontiguousarray(c, dtype=block_wire(f)).tobytes()
     return cls(**kw)
 
 
 def decode_blocks(payloads: list[bytes | None], n: int, fields: Sequence[TickField] | None = None, msg_cls=None):
     """Decode `gs.TickBlock` messages into columns (K, *shape), as `decode_tick_columns` does
-    for per-tick messages (consumes `payloads`)."""
+    for per-tick messages (consumes `payloads`). float64 columns are preallocated and each
+    block's bytes copied (byte planes: transposed back) straight into them."""
     fields = trace_columns() if fields is None else tuple(fields)
     fields = tuple(f for f in fields if f.name != "n_uav")
     cls = msg_cls or classes().TickBlock
-    parts = {f.name: [] for f in fields}
+    msgs = []
     k_all = 0
     for i, raw in enumerate(payloads):
         m = cls.FromString(raw)
         payloads[i] = None
         if m.n_uav != n:
             raise RecordingError(f"tick block {i}: {m.n_uav} UAVs, the log's session says {n}")
+        if m.layout not in (LAYOUT_VALUES, LAYOUT_BYTE_PLANES):
+            raise RecordingError(f"tick block {i}: unknown layout {m.layout}")
+        msgs.append(m)
         k_all += m.n_ticks
-        for f in fields:
+    floats = [f for f in fields if f.kind == "f64"]
+    out = {f.name: np.empty((k_all, *f.dims(n)), np.float64) for f in floats}
+    width = {f.name: int(np.prod(f.dims(n), dtype=np.int64)) for f in floats}
+    parts = {f.name: [] for f in fields if f.kind != "f64"}
+    k0 = 0
+    for m in msgs:
+        k = m.n_ticks
+        planes = m.layout == LAYOUT_BYTE_PLANES
+        for f in floats:
             v = getattr(m, f.name)
-            parts[f.name].append(list(v) if f.kind == "str" else v)
-    out = {}
+            w = width[f.name]
+            if len(v) != 8 * k * w:
+                raise RecordingError(f"tick blocks: field {f.name} holds {len(v) // 8} values, expected {k * w}")
+            dest = out[f.name][k0 : k0 + k].reshape(k, w)
+            if planes and k:
+                np.copyto(dest.view(np.uint8).reshape(k, w, 8), np.frombuffer(v, np.uint8).reshape(8, w, k).T)
+            elif k:
+                dest[:] = np.frombuffer(v, "<f8").reshape(k, w)
+        for name, lst in parts.items():
+            lst.append(getattr(m, name))
+        k0 += k
     for f in fields:
+        if f.kind == "f64":
+            continue
         if f.kind == "str":
             out[f.name] = np.asarray([x for p in parts[f.name] for x in p], dtype=str)
             continue
-        buf = b"".join(parts[f.name])
-        col = np.frombuffer(buf, block_wire(f))
+        col = np.frombuffer(b"".join(parts[f.name]), block_wire(f))
         want = k_all * int(np.prod(f.dims(n), dtype=np.int64))
         if len(col) != want:
             raise RecordingError(f"tick blocks: field {f.name} holds {len(col)} values, expected {want}")
         out[f.name] = col.reshape((k_all, *f.dims(n))).astype(f.dtype, copy=False)
     if any(len(v) != k_all for v in out.values()):
         raise RecordingError("tick blocks: a string field does not hold one value per tick")
-    return out
+    return {f.name: out[f.name] for f in fields}

@@ -63,7 +63,7 @@ class ViewerChannels:
     centre: int
     tf: int
     scene: int
-    seq: dict  # channel id -> last sequence number written
+    _last: np.ndarray | None = None  # channel id -> last sequence number written
 
     @classmethod
     def from_ids(cls, ids: dict[str, int], names: Sequence[str]) -> ViewerChannels:
@@ -75,19 +75,27 @@ class ViewerChannels:
             ids["/formation/centre"],
             ids["/tf"],
             ids["/formation/scene"],
-            {},
         )
 
     def seqs(self, channel: np.ndarray) -> np.ndarray:
         """Sequence numbers for messages on `channel` (in order), continuing each channel's count."""
+        channel = np.asarray(channel, np.int64)
+        if not len(channel):
+            return np.zeros(0, np.int64)
+        top = int(channel.max()) + 1
+        if self._last is None or len(self._last) < top:
+            last = np.zeros(top, np.int64)
+            if self._last is not None:
+                last[: len(self._last)] = self._last
+            self._last = last
+        order = np.argsort(channel, kind="stable")
+        ch_sorted = channel[order]
+        first = np.flatnonzero(np.r_[True, ch_sorted[1:] != ch_sorted[:-1]])
+        counts = np.diff(np.r_[first, len(channel)])
+        rank = np.arange(len(channel)) - np.repeat(first, counts)  # 0, 1, ... within each channel
         out = np.empty(len(channel), np.int64)
-        ids, inv = np.unique(channel, return_inverse=True)
-        for j, cid in enumerate(ids.tolist()):
-            sel = inv == j
-            base = self.seq.get(cid, 0)
-            n = int(sel.sum())
-            out[sel] = np.arange(base + 1, base + n + 1)
-            self.seq[cid] = base + n
+        out[order] = self._last[ch_sorted] + rank + 1
+        self._last[ch_sorted[first]] += counts
         return out
 
 
@@ -207,10 +215,8 @@ def _uav_status(cols, names, active, meas, k: int, n: int) -> Rows:
 def _pose(p: np.ndarray, t_ns: np.ndarray) -> Rows:
     """foxglove.PoseInFrame rows (frame world, identity orientation)."""
     m = len(t_ns)
-    pose = Rows(m)
-    pose.vec(1, p)
-    pose.message(2, Rows(m).double(4, np.ones(m)))
-    return Rows(m).timestamp(1, t_ns).string_table(2, [_W], np.zeros(m, np.intp)).message(3, pose)
+    pose = Rows(m).vec(1, p).const(_QUAT_2)
+    return Rows(m).timestamp(1, t_ns).const(_FRAME_2).message(3, pose)
 
 
 def _transforms(names, pos, finite, meas, tg, tg_ok, t_meas):
@@ -228,9 +234,9 @@ def _transforms(names, pos, finite, meas, tg, tg_ok, t_meas):
         p = np.concatenate([pos, tg[:, None, :]], axis=1)[tick, ri]
         t = np.concatenate([meas, t_meas[:, None]], axis=1)[tick, ri]
         m = len(rk)
-        rows = Rows(m).timestamp(1, t).string_table(2, [_W], np.zeros(m, np.intp)).string_table(3, child, ri)
+        rows = Rows(m).timestamp(1, t).const(_FRAME_2).string_table(3, child, ri)
         rows.vec(4, p)
-        rows.message(5, Rows(m).double(4, np.ones(m)))
+        rows.const(_QUAT_5)
         return repeated(1, rows, rk, len(tf_k))
 
     return build
@@ -242,14 +248,14 @@ def _min_distance(pos: np.ndarray, ok: np.ndarray) -> np.ndarray:
     k, n = ok.shape
     if n < 2:
         return np.full(k, np.nan)
-    iu, ju = np.triu_indices(n, 1)
-    d2 = np.zeros((k, len(iu)))
-    for j in range(3):
-        c = np.ascontiguousarray(pos[:, :, j])
-        dc = c[:, iu] - c[:, ju]
-        d2 += dc * dc
-    d2[~(ok[:, iu] & ok[:, ju])] = np.inf
-    out = np.sqrt(d2.min(axis=1))
+    best = np.full(k, np.inf)
+    x, y, z = (np.ascontiguousarray(pos[:, :, j]) for j in range(3))
+    for i in range(n - 1):  # UAV i against every later one, all ticks at once
+        dx, dy, dz = x[:, i + 1 :] - x[:, i : i + 1], y[:, i + 1 :] - y[:, i : i + 1], z[:, i + 1 :] - z[:, i : i + 1]
+        d2 = dx * dx + dy * dy + dz * dz
+        d2[~(ok[:, i + 1 :] & ok[:, i : i + 1])] = np.inf
+        np.minimum(best, d2.min(axis=1), out=best)
+    out = np.sqrt(best)
     out[ok.sum(axis=1) < 2] = np.nan
     return out
 
@@ -290,16 +296,13 @@ def _scene(pos, ok, tg, tg_ok, pub_ns, fk) -> Rows:
     points = Rows(len(rk))
     for j, num in enumerate((1, 2, 3)):
         points.double(num, pts[:, j])
-    line = Rows(m).uint(1, np.full(m, _LINE_LOOP))
-    line.message(2, Rows(m).message(2, Rows(m).double(4, np.ones(m))))
-    line.double(3, np.full(m, 0.01))
+    line = Rows(m).const(_LINE_HEAD)
     line.ragged(None, *repeated(5, points, rk, m))
-    line.message(6, _color(m, g=0.8, a=1.0))
+    line.const(_LINE_COLOR)
     has_t = tg_ok[fk]
-    sph_pose = Rows(m).vec(1, np.where(has_t[:, None], tg[fk], 0.0)).message(2, Rows(m).double(4, np.ones(m)))
-    sph = Rows(m).message(1, sph_pose).message(2, _size(m)).message(3, _color(m, r=0.9, a=0.8))
-    ent = Rows(m).timestamp(1, pub_ns[fk]).string_table(2, [_W], np.zeros(m, np.intp))
-    ent.string_table(3, [b"formation"], np.zeros(m, np.intp))
+    sph_pose = Rows(m).vec(1, np.where(has_t[:, None], tg[fk], 0.0)).const(_QUAT_2)
+    sph = Rows(m).message(1, sph_pose).const(_SPHERE_TAIL)
+    ent = Rows(m).timestamp(1, pub_ns[fk]).const(_FRAME_2).const(_FORMATION_ID)
     ent.message(9, sph, present=has_t)
     ent.message(11, line)
     return Rows(m).message(2, ent)
@@ -310,3 +313,22 @@ def _size(m: int) -> Rows:
     for num in (1, 2, 3):
         rows.double(num, np.full(m, 0.2))
     return rows
+
+
+def _fixed(fill: Callable[[Rows], Rows]) -> bytes:
+    """The bytes of fields that are the same in every message, encoded once."""
+    data, _ = fill(Rows(1)).build()
+    return data.tobytes()
+
+
+def _unit_quaternion(number: int) -> bytes:
+    return _fixed(lambda r: r.message(number, Rows(1).double(4, np.ones(1))))
+
+
+_QUAT_2, _QUAT_5 = _unit_quaternion(2), _unit_quaternion(5)  # pose.orientation, transform.rotation
+_FRAME_2 = _fixed(lambda r: r.string_table(2, [_W], [0]))  # frame_id "world"
+_FORMATION_ID = _fixed(lambda r: r.string_table(3, [b"formation"], [0]))
+# the outline: type LINE_LOOP, pose (identity), thickness; after its points, the colour
+_LINE_HEAD = _fixed(lambda r: r.uint(1, [_LINE_LOOP]).message(2, Rows(1).const(_QUAT_2)).double(3, [0.01]))
+_LINE_COLOR = _fixed(lambda r: r.message(6, _color(1, g=0.8, a=1.0)))
+_SPHERE_TAIL = _fixed(lambda r: r.message(2, _size(1)).message(3, _color(1, r=0.9, a=0.8)))  # size, colour

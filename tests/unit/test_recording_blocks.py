@@ -86,3 +86,66 @@ def test_a_gs_log_1_file_written_by_the_old_writer_still_reads_back_exactly():
         assert np.array_equal(getattr(got, name), getattr(want, name), equal_nan=True), name
     assert [e.kind for e in got.events] == [e.kind for e in want.events]
     assert config_dict["recording"]["flush_interval_s"] == 1.0
+
+
+@pytest.mark.parametrize("truth", [True, False])
+def test_block_columns_stack_exactly_what_the_field_table_takes_record_by_record(truth):
+    from groundstation.record.schema import TICK_FIELDS, columns_from_records
+
+    names = names_for(4)
+    recs = [r for r in synthetic_records(4, 120, fail_at_tick=30, truth=truth) if isinstance(r, TickRecord)]
+    assert any(r.setpoints is not None and r.setpoints.names != names for r in recs)  # some by name
+    assert any(r.terms is None for r in recs)
+    got = block_columns(recs, names)
+    want = columns_from_records(recs, names, TICK_FIELDS)
+    for f in TICK_FIELDS:
+        g = np.asarray(got[f.name], dtype=str) if f.kind == "str" else got[f.name]
+        assert g.dtype == want[f.name].dtype and g.shape == want[f.name].shape, f.name
+        assert np.array_equal(g, want[f.name], equal_nan=f.kind == "f64"), f.name
+
+
+def test_tick_blocks_in_either_layout_decode_to_the_same_columns():
+    from groundstation.record.schema import TICK_FIELDS
+    from groundstation.record.tick_codec import LAYOUT_BYTE_PLANES, block_wire, decode_blocks, encode_block
+
+    names = names_for(3)
+    recs = [r for r in synthetic_records(3, 50) if isinstance(r, TickRecord)]
+    cols = block_columns(recs, names)
+    planes = encode_block(cols, 3)
+    assert planes.layout == LAYOUT_BYTE_PLANES
+    kw = {"n_ticks": len(recs), "n_uav": 3}  # layout 0: values row-major (gs-log/2 as first written)
+    for f in TICK_FIELDS:
+        if f.name != "n_uav":
+            c = cols[f.name]
+            kw[f.name] = c if f.kind == "str" else np.ascontiguousarray(c, dtype=block_wire(f)).tobytes()
+    values = classes().TickBlock(**kw)
+    fields = [f for f in TICK_FIELDS if f.name != "n_uav"]
+    half = len(recs) // 2
+    a = decode_blocks(
+        [
+            encode_block({k: v[:half] for k, v in cols.items()}, 3).SerializeToString(),
+            encode_block({k: v[half:] for k, v in cols.items()}, 3).SerializeToString(),
+        ],
+        3,
+        fields,
+    )
+    b = decode_blocks([values.SerializeToString()], 3, fields)
+    for f in fields:
+        want = np.asarray(cols[f.name], dtype=str) if f.kind == "str" else cols[f.name]
+        assert np.array_equal(a[f.name], want, equal_nan=f.kind == "f64"), f.name
+        assert np.array_equal(b[f.name], want, equal_nan=f.kind == "f64"), f.name
+
+
+def test_viewer_sequence_numbers_count_on_per_channel_across_blocks():
+    ch = ViewerChannels.from_ids(
+        {t: i + 3 for i, (t, _) in enumerate(viewer_channels(names_for(2), classes()))}, names_for(2)
+    )
+    a = np.array([5, 3, 5, 9, 3, 5])
+    b = np.array([9, 9, 12, 5])
+    got = np.concatenate([ch.seqs(a), ch.seqs(b)])
+    counts: dict = {}
+    want = []
+    for c in np.concatenate([a, b]).tolist():
+        counts[c] = counts.get(c, 0) + 1
+        want.append(counts[c])
+    assert got.tolist() == want
