@@ -180,8 +180,6 @@ def main(argv=None) -> None:
 
 # -- issue 14: recording cost per tick, MB per flight-hour, read time; before (main) and after in one run
 
-MAIN_ROOT = Path("/work/main")
-
 
 def _child_sim5(tmp: Path) -> dict:
     """gs sim --scenario matlab-s2's records, then the recorder fed them inline (as gs sim runs it)."""
@@ -285,15 +283,17 @@ def _run_child(root: Path, python: Path, args: list[str]) -> dict:
     raise RuntimeError(f"{' '.join(cmd)} failed: {done.stderr[-2000:]}")
 
 
-def recording_rows(quick: bool = False, before_root: Path = MAIN_ROOT) -> list[dict]:
-    """Issue 14's recording goals, before (main's tree at `before_root`) and after (this tree),
-    alternated A/B in child processes, medians. Recording CPU is measured inline
+def recording_rows(quick: bool = False, before_root: Path | None = None) -> list[dict]:
+    """Issue 14's recording goals, before (an earlier checkout with its own .venv at `before_root`,
+    optional) and after (this tree), alternated A/B in child processes, medians. Recording CPU is measured inline
     (`threaded=False`, time.process_time around open + put/event + close: all the writer thread's
     work, on one thread). Rows: CPU per tick at 5 UAVs (gs sim matlab-s2's own records) and 100
     UAVs with viewer topics (synthetic records, as gs fly's recorder gets them), MB per
     flight-hour at 5 and 100 UAVs, read_log of a 1-h (--quick: 0.1 h) 10-UAV log."""
     after_root = Path(__file__).resolve().parents[1]
-    roots = {"before": (before_root, before_root / ".venv/bin/python"), "after": (after_root, Path(sys.executable))}
+    roots = {"after": (after_root, Path(sys.executable))}
+    if before_root is not None:
+        roots = {"before": (Path(before_root), Path(before_root) / ".venv/bin/python"), **roots}
     reps = 2 if quick else 3
     n100 = 200 if quick else 600
     hours = 0.1 if quick else 1.0
@@ -330,14 +330,15 @@ def recording_rows(quick: bool = False, before_root: Path = MAIN_ROOT) -> list[d
         (f"read_log of a {hours:g} h 10-UAV log", "read", "read_s", "s", None),
     ]
     for goal, what, key, unit, limit in specs:
-        b, a = med("before", what, key), med("after", what, key)
-        verdict = (a <= limit) if limit is not None else (a <= b if unit == "MB/h" else None)
+        a = med("after", what, key)
+        b = med("before", what, key) if "before" in res else None
+        verdict = (a <= limit) if limit is not None else (a <= b if unit == "MB/h" and b is not None else None)
         rows.append(
             dict(
-                goal=goal,
-                value=f"{a:.3g} {unit} (before {b:.3g} {unit}, ratio {a / b:.2f})",
+                goal=goal + (" <= before" if unit == "MB/h" and b is not None else ""),
+                value=f"{a:.3g} {unit}" + (f" (before {b:.3g} {unit}, ratio {a / b:.2f})" if b is not None else ""),
                 verdict=verdict,
-                raw={"before": res["before"][what], "after": res["after"][what], "key": key},
+                raw={"before": res.get("before", {}).get(what), "after": res["after"][what], "key": key},
             )
         )
     return rows
@@ -347,8 +348,8 @@ if __name__ == "__main__":
     if len(sys.argv) > 2 and sys.argv[1] == "--child-root":
         _child_main(sys.argv[3:])
     elif len(sys.argv) > 1 and sys.argv[1] == "--recording":
-        # --before DIR: the "before" tree (default /work/main), with its own .venv
-        before = Path(sys.argv[sys.argv.index("--before") + 1]) if "--before" in sys.argv else MAIN_ROOT
+        # --before DIR: an earlier checkout with its own .venv (optional)
+        before = Path(sys.argv[sys.argv.index("--before") + 1]) if "--before" in sys.argv else None
         for row in recording_rows(quick="--quick" in sys.argv, before_root=before):
             print(row["goal"], "|", row["value"], "|", row["verdict"])
     else:
