@@ -1,21 +1,17 @@
-"""numpy and scipy kernels called without their Python wrappers, for the per-tick core.
+"""numpy kernels called without their Python wrappers, and the distance matrices, for the per-tick core.
 
 With a few UAVs a tick's arrays hold a handful of numbers, and the Python layer around a kernel
-costs more than the kernel: scipy's `cdist` spends ~10 µs checking its arguments, `np.einsum`
-and `np.count_nonzero` pass through numpy's dispatch wrappers. These are the very same kernels
-(the same numbers, bit for bit), each falling back to the public function if a release moves it.
+costs more than the kernel: `np.einsum` and `np.count_nonzero` pass through numpy's dispatch
+wrappers; these are the very same kernels (the same numbers, bit for bit), each falling back to
+the public function if a release moves it. The distance matrices are numpy, not scipy's `cdist`:
+importing scipy.spatial costs ~0.4 s of every command's start (it pulls in scipy.sparse), and for
+3-D rows both compute sqrt((dx² + dy²) + dz²) in that order, so the numbers are the same bit for
+bit (tests/unit/test_tick_fast_paths.py compares them with cdist).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.distance import cdist
-
-try:
-    from scipy.spatial._distance_pybind import cdist_euclidean as _euclidean
-    from scipy.spatial._distance_pybind import cdist_sqeuclidean as _sqeuclidean
-except ImportError:  # pragma: no cover - a scipy without the pybind kernels
-    _euclidean = _sqeuclidean = None
 
 try:
     from numpy._core.multiarray import c_einsum as einsum  # what np.einsum calls (optimize=False)
@@ -27,11 +23,17 @@ except ImportError:  # pragma: no cover - a numpy that moved them
 __all__ = ["count_nonzero", "einsum", "euclidean", "sqeuclidean"]
 
 
-def euclidean(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """`cdist(a, b)`: (M, K) Euclidean distances between the rows of float64 arrays a and b."""
-    return _euclidean(a, b) if _euclidean is not None else cdist(a, b)
+_add_reduce = np.add.reduce
 
 
 def sqeuclidean(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """`cdist(a, b, "sqeuclidean")`: (M, K) squared distances between the rows of a and b."""
-    return _sqeuclidean(a, b) if _sqeuclidean is not None else cdist(a, b, "sqeuclidean")
+    """`cdist(a, b, "sqeuclidean")`: (M, K) squared distances between the rows of float64 arrays
+    a (M, D) and b (K, D), summed over D in order (numpy's reduction of fewer than 8 terms is
+    sequential, as cdist's loop is)."""
+    d = a[:, None, :] - b[None, :, :]
+    return _add_reduce(d * d, axis=2)
+
+
+def euclidean(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """`cdist(a, b)`: (M, K) Euclidean distances between the rows of float64 arrays a and b."""
+    return np.sqrt(sqeuclidean(a, b))
