@@ -90,9 +90,11 @@ def child_main(
 
 
 def _own_signals_and_logging(log_queue, log_level: int) -> None:
-    # Ctrl-C reaches the whole process group: the ground station lands the swarm on it, and this
-    # process must keep the links up meanwhile (the parent closes it, or its pipe's end does).
+    # Ctrl-C and a terminal's hang-up reach the whole process group: the ground station lands the
+    # swarm on them, and this process must keep the links up meanwhile (the parent closes it, or
+    # its pipe's end does).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # under fork: not the ground station's handler
     root = logging.getLogger()
     root.handlers[:] = [logging.handlers.QueueHandler(log_queue)]

@@ -299,7 +299,7 @@ def cmd_fly(args) -> int:
     extra["radio_budget"] = [dataclasses.asdict(r) for r in rows]
     code = finish_run(d, cfg, a, result, extra, quiet=args.quiet)
     if result.signals and code == EXIT_OK:  # landed cleanly, but on request: say so
-        return 128 + {"SIGINT": 2, "SIGTERM": 15}.get(result.signals[0], 0)
+        return 128 + {"SIGHUP": 1, "SIGINT": 2, "SIGTERM": 15}.get(result.signals[0], 0)
     return code
 
 
@@ -330,7 +330,8 @@ def cmd_mock(args) -> int:
         print("Ctrl-C to stop.", flush=True)
         import signal
 
-        signal.signal(signal.SIGTERM, lambda *a: stop.set())
+        for sig in (signal.SIGTERM, signal.SIGHUP):  # a closed terminal ends gs mock as SIGTERM does
+            signal.signal(sig, lambda *a: stop.set())
         try:
             while not stop.wait(0.5):
                 pass

@@ -167,9 +167,40 @@ def run_sim(cfg, recorders=(), make_recorders=None):
     return result, trace
 
 
+def _stop_signals() -> tuple:
+    import signal
+
+    return (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+STOP_SIGNALS = _stop_signals()
+
+
+def _detach_from_terminal() -> None:
+    """Point fds 0-2 that are a terminal at /dev/null (after SIGHUP the terminal is gone)."""
+    import os
+
+    null = None
+    for fd in (0, 1, 2):
+        try:
+            if not os.isatty(fd):
+                continue
+            if null is None:
+                null = os.open(os.devnull, os.O_RDWR)
+            os.dup2(null, fd)
+        except OSError:
+            continue
+    if null is not None:
+        os.close(null)
+
+
 class Signals:
-    """First Ctrl-C / SIGTERM: land every UAV (the mission lands them and ends cleanly).
-    A second one: emergency stop every UAV (motors off, latched), at once from the handler."""
+    """First Ctrl-C / SIGTERM / SIGHUP: land every UAV (the mission lands them and ends cleanly).
+    A second one: emergency stop every UAV (motors off, latched), at once from the handler.
+
+    SIGHUP is a closed terminal or a dropped SSH session: the terminal is gone, so its file
+    descriptors are pointed at /dev/null first (a status line written to a hung-up terminal would
+    raise EIO in the middle of the landing); output redirected to files or pipes is kept."""
 
     def __init__(self, mission, link):
         import signal
@@ -177,12 +208,14 @@ class Signals:
         self.mission = mission
         self.link = link
         self.received: list[str] = []
-        self._old = {sig: signal.signal(sig, self._handle) for sig in (signal.SIGINT, signal.SIGTERM)}
+        self._old = {sig: signal.signal(sig, self._handle) for sig in STOP_SIGNALS}
 
     def _handle(self, signum, frame):
         import signal
 
         self.received.append(signal.Signals(signum).name)
+        if signum == signal.SIGHUP:
+            _detach_from_terminal()
         if len(self.received) == 1:
             print(f"gs: {self.received[0]}: landing every UAV (again to kill the motors)", file=sys.stderr)
             self.mission.request("land")

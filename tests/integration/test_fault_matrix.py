@@ -53,6 +53,7 @@ ORDER = [
     "odometry clock jump",
     "gs gets SIGINT",
     "gs gets SIGTERM",
+    "gs gets SIGHUP (terminal closed)",
     "gs gets SIGKILL",
     "gs gets SIGKILL, cflib in gs's process",
 ]
@@ -70,6 +71,20 @@ REFERENCED = {
         sees="`gs: SIGTERM: landing every UAV (again to kill the motors)`",
         log="as SIGINT, summary `signals: [SIGTERM]`",
         test="test_fly_signals.py::test_a_stop_signal_during_tracking_lands_every_uav_and_closes_the_log[SIGTERM]",
+    ),
+    "gs gets SIGHUP (terminal closed)": dict(
+        injected=(
+            "SIGHUP to gs's whole process group (a closed terminal, a dropped SSH session), "
+            "the Crazyflies served by a child process"
+        ),
+        detection="next tick (signal handler)",
+        outcome=(
+            "every UAV lands; exit 129; links and log closed; the link process and the simulated Crazyflies "
+            "ignore the hang-up, fly on until gs has landed everyone, and end with it"
+        ),
+        sees="nothing (the terminal is gone: gs points its terminal fds at /dev/null)",
+        log="as SIGINT, summary `signals: [SIGHUP]`",
+        test="test_fly_signals.py::test_a_stop_signal_during_tracking_lands_every_uav_and_closes_the_log[SIGHUP]",
     ),
 }
 HEADER = (
@@ -107,7 +122,7 @@ def matrix():
                 _cell(c)
                 for c in (
                     fault,
-                    "(see test)",
+                    r.get("injected", "(see test)"),
                     r["detection"],
                     r["outcome"],
                     r["sees"],

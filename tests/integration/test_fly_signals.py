@@ -17,7 +17,7 @@ from groundstation.record.reader import read_log
 pytestmark = pytest.mark.integration
 
 
-def start_fly(tmp_path, *extra, stdin=subprocess.DEVNULL):
+def start_fly(tmp_path, *extra, stdin=subprocess.DEVNULL, new_session=False):
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     return subprocess.Popen(
         [
@@ -40,7 +40,24 @@ def start_fly(tmp_path, *extra, stdin=subprocess.DEVNULL):
         stderr=subprocess.PIPE,
         text=True,
         env=env,
+        start_new_session=new_session,  # its own process group, as a terminal's foreground job
     )
+
+
+def _members(pgid: int) -> list[str]:
+    out = subprocess.run(["ps", "-o", "pid=,args=", "-g", str(pgid)], capture_output=True, text=True)
+    return [line.strip() for line in out.stdout.splitlines() if line.strip()]
+
+
+def _group_gone(pgid: int, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.1)
+    return False
 
 
 def wait_for(proc, needle, timeout_s=40.0):
@@ -60,17 +77,30 @@ def wait_for(proc, needle, timeout_s=40.0):
     return seen
 
 
-@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.parametrize(
+    "sig,code",
+    [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129)],
+    ids=["SIGINT", "SIGTERM", "SIGHUP"],  # the fault matrix names them so
+)
 def test_a_stop_signal_during_tracking_lands_every_uav_and_closes_the_log(tmp_path, sig, code):
-    proc = start_fly(tmp_path)
+    # SIGHUP goes to the whole process group, as a closed terminal or a dropped SSH session sends
+    # it: the link process and the simulated Crazyflies' process get it too and must fly on until
+    # gs has landed everyone.
+    group = sig == signal.SIGHUP
+    proc = start_fly(tmp_path, "--set", "mock.process_min_uavs=0", new_session=True) if group else start_fly(tmp_path)
     try:
         wait_for(proc, "phase: track")
         time.sleep(1.0)  # a second of tracking
-        proc.send_signal(sig)
+        if group:
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
         assert proc.wait(timeout=40) == code
     finally:
         if proc.poll() is None:
             proc.kill()
+    if group:  # and nothing of the group outlives gs (the link process, the simulated Crazyflies)
+        assert _group_gone(proc.pid, 10.0), f"processes of gs's group still run after it exited: {_members(proc.pid)}"
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["signals"] == [signal.Signals(sig).name]
     assert s["final_modes"] == {"cf1": "landed", "cf2": "landed", "cf3": "landed"}

@@ -1,5 +1,6 @@
 """The config package's parts: pydantic dataclasses that still behave as dataclasses, pydantic's errors
-said in our one line (and the first one in the schema's order), the ring radius (Newton on its cubic, checked against brentq and the older bisection)."""
+said in our one line (and the first one in the schema's order), the ring radius (Newton on its cubic,
+checked against brentq and the older bisection)."""
 
 import dataclasses
 import math

@@ -111,9 +111,11 @@ def _serve_child(config_dict, names, base_port, conn, truth) -> None:
     from groundstation.config import build_config
     from groundstation.core.realtime import settle_heap
 
-    # Ctrl-C reaches the whole process group; the ground station lands the swarm on it and stops
-    # this process afterwards (or its pipe's end closes): the simulated fleet must fly on meanwhile.
+    # Ctrl-C and a terminal's hang-up reach the whole process group; the ground station lands the
+    # swarm on them and stops this process afterwards (or its pipe's end closes): the simulated
+    # fleet must fly on meanwhile.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
 
     try:
         mock = start_mock(build_config(config_dict, "<gs mock parent>"), names, base_port)
