@@ -586,10 +586,10 @@ class CrazyflieFleet:
     def _init_firmware(self, p0: np.ndarray) -> None:
         from gs_drivers.sim.crazyflie.firmware.physics import default_params
         from gs_drivers.sim.crazyflie.firmware.setpoints import SRC_HL, SRC_LOW, fill_setpoints
-        from gs_drivers.sim.crazyflie.firmware.stabilizer import StabilizerArrays, run_ticks
+        from gs_drivers.sim.crazyflie.firmware.stabilizer import StabilizerArrays, select_run_ticks
 
         assert (SRC_HL, SRC_LOW) == (_HL, _LOW)
-        self._run_ticks = run_ticks
+        self._run_ticks = select_run_ticks(self.n)  # parallel over UAVs for a large fleet
         self._fill_setpoints = fill_setpoints
         self._stab = StabilizerArrays(p0)
         self.controller = self._stab.ctrl_id

@@ -58,8 +58,19 @@ def _level_keep_yaw(q):
 
 
 @njit(cache=True)
-def _motors(motor_f, pwm, supply_v, dt, tau):
-    a = 1.0 - np.exp(-dt / tau)
+def motor_lag(dt, tau):
+    """The motors' first-order lag factor over dt (constant for a fixed tick: hoist it out of loops)."""
+    return 1.0 - np.exp(-dt / tau)
+
+
+@njit(cache=True)
+def arm_xy_m(p):
+    """The motors' x/y offset from the centre [m] (arm at 45 degrees)."""
+    return p[PHYS_ARM] / np.sqrt(2.0)
+
+
+@njit(cache=True)
+def _motors(motor_f, pwm, supply_v, a):
     for m in range(4):
         motor_f[m] += (motor_thrust_n(pwm[m], supply_v) - motor_f[m]) * a
 
@@ -80,10 +91,17 @@ def _rotate(q, omega, dt):
 @njit(cache=True)
 def physics_step(pos, vel, acc, q, omega, motor_f, pwm, supply_v, dt, p, impact):
     """Advance one UAV by dt seconds with the motors at PWM ratios pwm (semi-implicit Euler)."""
-    _motors(motor_f, pwm, supply_v, dt, p[PHYS_TAU_MOTOR])
+    physics_step_fixed(pos, vel, acc, q, omega, motor_f, pwm, supply_v, dt, p, impact,
+                       motor_lag(dt, p[PHYS_TAU_MOTOR]), arm_xy_m(p))  # fmt: skip
+
+
+@njit(cache=True)
+def physics_step_fixed(pos, vel, acc, q, omega, motor_f, pwm, supply_v, dt, p, impact, lag, d):
+    """`physics_step` with its per-dt constants given: lag = motor_lag(dt, tau), d = arm_xy_m(p)
+    (the same values, computed once per call of the stabilizer instead of on every tick)."""
+    _motors(motor_f, pwm, supply_v, lag)
     f1, f2, f3, f4 = motor_f[0], motor_f[1], motor_f[2], motor_f[3]
     thrust = f1 + f2 + f3 + f4
-    d = p[PHYS_ARM] / np.sqrt(2.0)
     # M1 (+d,-d), M2 (-d,-d), M3 (-d,+d), M4 (+d,+d); M1, M3 counter-clockwise.
     tx = d * (-f1 - f2 + f3 + f4)
     ty = d * (-f1 + f2 + f3 - f4)

@@ -251,6 +251,18 @@ def _attitude_rate(state, sp, st, out):
 
 
 @njit(cache=True)
+def pid_reads_attitude_odd(state, sp):
+    """Whether `pid_update` on an odd (non-attitude) tick reads the state's attitude: only when it
+    reinitialises, on a setpoint mode change or a zero actuator thrust (the thrust is set on even ticks)."""
+    if state[PID_ACT_THRUST] == _ZERO:
+        return True
+    for j in range(7):
+        if state[PID_PREV_MODE + j] != sp[L.SP_MODE_X + j]:
+            return True
+    return False
+
+
+@njit(cache=True)
 def pid_update(state, sp, st, tick, out):
     """controllerPid for one stabilizer tick."""
     if _mode_changed(state, sp):

@@ -54,18 +54,32 @@ def power_distribution_legacy(ctl, uncapped):
 @njit(cache=True)
 def compensate_battery_voltage(i_thrust, supply_v):
     """motorsCompensateBatteryVoltage: PWM-scale command -> PWM ratio giving that thrust at supply_v."""
-    v = f32(supply_v)
-    if v < f32(2.0):
-        return f32(0.0)
+    return ratio_from_motor_volts(motor_volts(i_thrust), supply_v)
+
+
+@njit(cache=True)
+def motor_volts(i_thrust):
+    """The voltage-independent half of `compensate_battery_voltage`: the motor voltage that gives the
+    thrust of PWM-scale command i_thrust (the motor-voltage cubic inverted), or -1 below THRUST_MIN_N."""
     thrust = (f32(i_thrust) / _UINT16_MAX_F) * THRUST_MAX_N
     if thrust < THRUST_MIN_N:
-        return f32(0.0)
+        return f32(-1.0)
     q = _P * _P * _P + (VMOTOR2THRUST2 * VMOTOR2THRUST1 - f32(3.0) * VMOTOR2THRUST3 * (VMOTOR2THRUST0 - thrust)) / (
         f32(6.0) * VMOTOR2THRUST3 * VMOTOR2THRUST3
     )
     rp = _R - _P * _P
     qrp = np.sqrt(q * q + rp * rp * rp)
-    motor_v = np.cbrt(q + qrp) + np.cbrt(q - qrp) + _P
+    return np.cbrt(q + qrp) + np.cbrt(q - qrp) + _P
+
+
+@njit(cache=True)
+def ratio_from_motor_volts(motor_v, supply_v):
+    """The rest of `compensate_battery_voltage`: the PWM ratio of motor_v (from `motor_volts`) at supply_v."""
+    v = f32(supply_v)
+    if v < f32(2.0):
+        return f32(0.0)
+    if motor_v == f32(-1.0):  # below the minimum thrust
+        return f32(0.0)
     ratio = motor_v / v
     return _UINT16_MAX_F * ratio
 
@@ -94,6 +108,30 @@ def motors_from_control(ctl, supply_v, cmd, pwm):
     power_distribution_legacy(ctl, cmd)
     for m in range(4):
         cmd[m] = int(compensate_battery_voltage(cmd[m], supply_v))
+    return power_distribution_cap(cmd, pwm)
+
+
+MEMO_WIDTH = 2 * L.CT_WIDTH + 1  # control row seen, motor volts per motor, valid flag
+
+
+@njit(cache=True)
+def motors_from_control_memo(ctl, supply_v, cmd, pwm, memo):
+    """`motors_from_control`, same bits, remembering the motor volts of the last control row in memo
+    (float32[MEMO_WIDTH], valid flag last): the controller changes its output on attitude ticks only,
+    so every other tick only the battery voltage has changed and the cubic's inversion is reused."""
+    same = memo[2 * L.CT_WIDTH] != f32(0.0)
+    for k in range(L.CT_WIDTH):
+        if memo[k] != ctl[k]:
+            same = False
+    if not same:
+        power_distribution_legacy(ctl, cmd)
+        for m in range(4):
+            memo[L.CT_WIDTH + m] = motor_volts(cmd[m])
+        for k in range(L.CT_WIDTH):
+            memo[k] = ctl[k]
+        memo[2 * L.CT_WIDTH] = f32(1.0)
+    for m in range(4):
+        cmd[m] = int(ratio_from_motor_volts(memo[L.CT_WIDTH + m], supply_v))
     return power_distribution_cap(cmd, pwm)
 
 

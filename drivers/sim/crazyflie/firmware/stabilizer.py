@@ -11,20 +11,21 @@ PWM 0 whatever the controller says. The firmware's stabilizerTask starts countin
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from . import layout as L
 from .lpf2p import LPF2P_WIDTH, lpf2p_apply, lpf2p_init
 from .mellinger import MEL_STATE_WIDTH, mellinger_reset, mellinger_reset_integrators, mellinger_update
-from .physics import physics_step
-from .pid import PID_STATE_WIDTH, pid_reset, pid_update
-from .power import BATTERY_LPF_B, motors_from_control
+from .physics import PHYS_TAU_MOTOR, arm_xy_m, motor_lag, physics_step_fixed
+from .pid import PID_STATE_WIDTH, pid_reads_attitude_odd, pid_reset, pid_update
+from .power import BATTERY_LPF_B, MEMO_WIDTH, motors_from_control_memo
 
 FIRST_TICK = 1  # stabilizerTask: stabilizerStep starts at 1
 GYRO_LPF_HZ = 80.0
 SENSOR_RATE_HZ = 1000.0
 GYRO_LPF_WIDTH = 3 * LPF2P_WIDTH
 TICK_S = 0.001
+PARALLEL_MIN_UAVS = 32  # from here on run_ticks_parallel beats the serial kernel (measured crossover)
 _DEG = 180.0 / np.pi
 
 
@@ -57,23 +58,74 @@ def gyro_lpf_init(buf):
 @njit(cache=True)
 def fill_state(st, pos, vel, acc, q, omega, gyro_lpf):
     """state_t + sensorData_t row of one UAV from its ground truth (the gyro filter steps once)."""
+    fill_state_core(st, pos, vel, acc, q, omega, gyro_lpf)
+    fill_state_attitude(st, acc, q)
+
+
+@njit(cache=True)
+def fill_state_core(st, pos, vel, acc, q, omega, gyro_lpf):
+    """The part of `fill_state` needed on every tick: position, velocity, acceleration, quaternion, and
+    the gyro (its filter has to step every tick)."""
     for k in range(3):
         st[L.ST_POS + k] = pos[k]
         st[L.ST_VEL + k] = vel[k]
         st[L.ST_ACC + k] = acc[k] / 9.81
+    st[L.ST_QUAT], st[L.ST_QUAT + 1], st[L.ST_QUAT + 2], st[L.ST_QUAT + 3] = q[0], q[1], q[2], q[3]
+    for k in range(3):
+        st[L.ST_GYRO + k] = lpf2p_apply(gyro_lpf, k * LPF2P_WIDTH, np.float32(omega[k] * _DEG))
+
+
+@njit(cache=True)
+def fill_state_attitude(st, acc, q):
+    """The rest of `fill_state`: Euler angles and the body-frame accelerometer (pure functions of q, acc)."""
     x, y, z, w = q[0], q[1], q[2], q[3]
-    st[L.ST_QUAT], st[L.ST_QUAT + 1], st[L.ST_QUAT + 2], st[L.ST_QUAT + 3] = x, y, z, w
     st[L.ST_ATT] = np.arctan2(2.0 * (y * z + w * x), w * w - x * x - y * y + z * z) * _DEG
     s = min(1.0, max(-1.0, 2.0 * (w * y - x * z)))
     st[L.ST_ATT + 1] = -np.arcsin(s) * _DEG  # legacy CF2 pitch: positive = nose up
     st[L.ST_ATT + 2] = np.arctan2(2.0 * (x * y + w * z), w * w + x * x - y * y - z * z) * _DEG
-    for k in range(3):
-        st[L.ST_GYRO + k] = lpf2p_apply(gyro_lpf, k * LPF2P_WIDTH, np.float32(omega[k] * _DEG))
     # Specific force in the body frame [g]: R^T (acc + g).
     fx, fy, fz = acc[0] / 9.81, acc[1] / 9.81, acc[2] / 9.81 + 1.0
     st[L.ST_SENS_ACC] = (1 - 2 * (y * y + z * z)) * fx + 2 * (x * y + w * z) * fy + 2 * (x * z - w * y) * fz
     st[L.ST_SENS_ACC + 1] = 2 * (x * y - w * z) * fx + (1 - 2 * (x * x + z * z)) * fy + 2 * (y * z + w * x) * fz
     st[L.ST_SENS_ACC + 2] = 2 * (x * z + w * y) * fx + 2 * (y * z - w * x) * fy + (1 - 2 * (x * x + y * y)) * fz
+
+
+@njit(cache=True)
+def attitude_read(cid, pid_state, sp, tick):
+    """Whether the controller reads the state's attitude or accelerometer on this tick. Both controllers
+    read them on attitude ticks (even); on odd ticks only the PID does, when it reinitialises (a setpoint
+    mode change, or a zero thrust). A superset is harmless: skipping is only an economy, the values are
+    the same whenever computed."""
+    if tick % 2 == 0:
+        return True
+    return cid != L.CONTROLLER_MELLINGER and pid_reads_attitude_odd(pid_state, sp)
+
+
+@njit(cache=True)
+def run_uav(
+    i, n_ticks, tick, ctrl_id, sp, pid_state, mel_state, ctl, st, gyro_lpf,
+    pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact, lag, arm,
+):  # fmt: skip
+    """UAV i's n_ticks stabilizer ticks (one UAV touches only its own rows: UAVs are independent)."""
+    cmd = np.zeros(4, np.int64)
+    memo = np.zeros(MEMO_WIDTH, np.float32)  # motors_from_control's memo, fresh per call
+    cid = ctrl_id[i]
+    st_i, q_i, acc_i, sp_i, pid_i = st[i], quat[i], acc[i], sp[i], pid_state[i]
+    for k in range(n_ticks):
+        fill_state_core(st_i, pos[i], vel[i], acc_i, q_i, omega[i], gyro_lpf[i])
+        # The Euler angles and the accelerometer only where read, and on the call's last tick (st is the
+        # last state row the controller saw).
+        if k == n_ticks - 1 or attitude_read(cid, pid_i, sp_i, tick[i]):
+            fill_state_attitude(st_i, acc_i, q_i)
+        controller_step(cid, pid_i, mel_state[i], sp_i, st_i, tick[i], ctl[i])
+        vbat_filt[i] = vbat_filt[i] + BATTERY_LPF_B * (np.float32(battery_v[i]) - vbat_filt[i])
+        if enabled[i]:
+            motors_from_control_memo(ctl[i], vbat_filt[i], cmd, pwm[i], memo)
+        else:
+            pwm[i, :] = 0
+        physics_step_fixed(pos[i], vel[i], acc_i, q_i, omega[i], motor_f[i], pwm[i], battery_v[i], TICK_S,
+                           params, impact[i:i + 1], lag, arm)  # fmt: skip
+        tick[i] += 1
 
 
 @njit(cache=True)
@@ -89,20 +141,34 @@ def run_ticks(
     enabled[i] (supervisor lets the motors run), battery_v[i] [V] and its low-passed copy
     vbat_filt[i], impact[i] (most negative touchdown speed, updated).
     """
-    n = tick.shape[0]
-    cmd = np.zeros(4, np.int64)
-    for i in range(n):
-        for _ in range(n_ticks):
-            fill_state(st[i], pos[i], vel[i], acc[i], quat[i], omega[i], gyro_lpf[i])
-            controller_step(ctrl_id[i], pid_state[i], mel_state[i], sp[i], st[i], tick[i], ctl[i])
-            vbat_filt[i] = vbat_filt[i] + BATTERY_LPF_B * (np.float32(battery_v[i]) - vbat_filt[i])
-            if enabled[i]:
-                motors_from_control(ctl[i], vbat_filt[i], cmd, pwm[i])
-            else:
-                pwm[i, :] = 0
-            physics_step(pos[i], vel[i], acc[i], quat[i], omega[i], motor_f[i], pwm[i], battery_v[i], TICK_S,
-                         params, impact[i:i + 1])  # fmt: skip
-            tick[i] += 1
+    lag, arm = motor_lag(TICK_S, params[PHYS_TAU_MOTOR]), arm_xy_m(params)
+    for i in range(tick.shape[0]):
+        run_uav(i, n_ticks, tick, ctrl_id, sp, pid_state, mel_state, ctl, st, gyro_lpf,
+                pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact, lag, arm)  # fmt: skip
+
+
+@njit(cache=True, parallel=True)
+def run_ticks_parallel(
+    n_ticks, tick, ctrl_id, sp, pid_state, mel_state, ctl, st, gyro_lpf,
+    pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact,
+):  # fmt: skip
+    """`run_ticks` with the UAVs spread over numba's threads (each UAV's arithmetic is the same, so are
+    the results, bit for bit). Worth its thread start from PARALLEL_MIN_UAVS UAVs on."""
+    lag, arm = motor_lag(TICK_S, params[PHYS_TAU_MOTOR]), arm_xy_m(params)
+    for i in prange(tick.shape[0]):
+        run_uav(i, n_ticks, tick, ctrl_id, sp, pid_state, mel_state, ctl, st, gyro_lpf,
+                pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact, lag, arm)  # fmt: skip
+
+
+def select_run_ticks(n_uavs: int):
+    """The stabilizer kernel for a fleet of n_uavs: the parallel one from PARALLEL_MIN_UAVS UAVs on (and
+    only with more than one numba thread), else the serial one. Campaign fleets (a few UAVs per run, one
+    run per worker process) stay serial, so their workers never start threads on the shared cores."""
+    import numba
+
+    if n_uavs >= PARALLEL_MIN_UAVS and numba.config.NUMBA_NUM_THREADS > 1:
+        return run_ticks_parallel
+    return run_ticks
 
 
 class StabilizerArrays:
