@@ -9,6 +9,7 @@ drivers, plus `GroundTruth` for metrics.
 
 from __future__ import annotations
 
+import bisect
 import heapq
 import itertools
 import math
@@ -243,6 +244,9 @@ class SimSwarmLink:
         horizon = t_s - float(self.latency_s.max()) - 1.0
         while len(ht) > 2 and ht[1] < horizon:
             del ht[0], hp[0], hv[0]
+        lat = self.latency_s
+        if lat[0] > 0 and not np.count_nonzero(lat != lat[0]):  # one latency on every link (the usual case)
+            return self._delayed_one(t_s - float(lat[0]), pos, vel)
         ks = (self.latency_s > 0).nonzero()[0]
         out_p, out_v = pos.copy(), vel.copy()
         if not len(ks):
@@ -262,6 +266,23 @@ class SimSwarmLink:
             p0, v0 = hp[j - 1][i], hv[j - 1][i]
             out_p[i] = p0 + w * (hp[j][i] - p0)
             out_v[i] = v0 + w * (hv[j][i] - v0)
+        return out_p, out_v
+
+    def _delayed_one(self, tq: float, pos: np.ndarray, vel: np.ndarray):
+        """`_delayed` when every link has the same latency: one query time tq, one pair of samples, the
+        same arithmetic (a float64 scalar weight instead of a column of equal ones: the same bits)."""
+        ht, hp, hv = self._hist_t, self._hist_p, self._hist_v
+        j = bisect.bisect_left(ht, tq)  # np.searchsorted(ht, tq) (side left)
+        last = len(ht) - 1
+        rows = self._idx
+        out_p, out_v = pos.copy(), vel.copy()
+        if j == 0 or j > last:
+            out_p[rows], out_v[rows] = hp[min(j, last)][rows], hv[min(j, last)][rows]
+            return out_p, out_v
+        w = (tq - ht[j - 1]) / (ht[j] - ht[j - 1])
+        p0, v0 = hp[j - 1][rows], hv[j - 1][rows]
+        out_p[rows] = p0 + w * (hp[j][rows] - p0)
+        out_v[rows] = v0 + w * (hv[j][rows] - v0)
         return out_p, out_v
 
     def _targets(self, names: Iterable[str]) -> list[tuple[int, int]]:

@@ -520,11 +520,14 @@ class CrazyflieFleet:
         c = self.cfg
         if np.count_nonzero(self.drift_vel):
             self.drift += np.where(self.motors_on[:, None], self.drift_vel * dt_total, 0.0)
+        n_on = np.count_nonzero(self.motors_on)
         if not self.ideal and c.est_drift_m_sqrt_s > 0:
-            flying = self.motors_on[:, None]
             step = self.rng.normal(0.0, c.est_drift_m_sqrt_s * np.sqrt(dt_total), (self.n, 3))
             step[:, 2] = 0.0
-            self.drift += np.where(flying, step, 0.0)
+            if n_on == self.n:  # every UAV flying: np.where would select every step
+                self.drift += step
+            else:
+                self.drift += np.where(self.motors_on[:, None], step, 0.0)
         if self.ideal:
             self._step_ideal(t_s, dt_total)
         else:
@@ -532,7 +535,10 @@ class CrazyflieFleet:
         self.t_s = t_s
         self._supervise(t_s)  # the supervisor's ticks due by t_s (its state is read between steps)
         on = self.motors_on
-        self.flight_time_s[on] += dt_total
+        if np.count_nonzero(on) == self.n:
+            self.flight_time_s += dt_total
+        else:
+            self.flight_time_s[on] += dt_total
         if np.count_nonzero(self.extra_drain_rate_v_per_min):  # a fault; else the update would add 0
             self.extra_drain_v[on] += self.extra_drain_rate_v_per_min[on] * dt_total / 60.0
         self.battery_v = c.battery_full_v - c.battery_drain_v_per_min * self.flight_time_s / 60.0 - self.extra_drain_v
