@@ -10,6 +10,8 @@ PWM 0 whatever the controller says. The firmware's stabilizerTask starts countin
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 from numba import njit, prange
 
@@ -167,6 +169,10 @@ def select_run_ticks(n_uavs: int):
     import numba
 
     if n_uavs >= PARALLEL_MIN_UAVS and numba.config.NUMBA_NUM_THREADS > 1:
+        if not os.environ.get("NUMBA_THREADING_LAYER") and numba.config.THREADING_LAYER == "default":
+            # numba's own thread pool: its idle threads sleep. OpenMP's spin waiting for a while, which on a
+            # busy machine (other processes on the cores) made the parallel kernel slower than the serial.
+            numba.config.THREADING_LAYER = "workqueue"
         return run_ticks_parallel
     return run_ticks
 
