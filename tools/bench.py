@@ -537,7 +537,7 @@ def run(sections, quick: bool, before: Path | None = None) -> dict:
         "memory": section_memory,
     }
     for name in WAIT_SECTIONS:
-        fns[name] = (lambda f: lambda q: f(q, before))(globals()[f"section_{name}"])
+        fns[name] = (lambda f, root: lambda q: f(q, root))(globals()[f"section_{name}"], before)
     rows, loads, walls = [], {}, {}
     for name in sections:
         before = _load()
