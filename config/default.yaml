@@ -250,7 +250,7 @@ mock:                        # simulated Crazyflies served over CRTP (gs mock; g
 recording:                   # the flight log DIR/log.mcap (MCAP, protobuf; opens in Foxglove and Rerun)
   enabled: true
   compression: zstd          # zstd | lz4 | none (per chunk)
-  chunk_size_bytes: 1048576  # [bytes, uncompressed] a chunk is closed at this size ...
+  chunk_size_bytes: 1048576  # [bytes, uncompressed] a chunk (and a block of ticks in /gs/tick) is closed at this size ...
   flush_interval_s: 1.0      # [s] ... or after this long: a killed run loses at most this much
   queue_max_records: 1200    # [records] writer-thread backlog (60 s at 20 Hz); beyond it records are dropped, never the tick delayed
   viewer_topics: true        # also write Foxglove poses, /tf, scene and per-UAV status (false: only what gs replay needs)

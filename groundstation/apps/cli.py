@@ -410,11 +410,36 @@ def _replay(args, figures) -> int:
 # --- entry point -------------------------------------------------------------------------------
 
 
+class Terminated(BaseException):
+    """SIGTERM or SIGHUP outside a flight (gs fly's mission lands on them: runner.Signals): unwinds
+    like Ctrl-C, so every `finally` runs and the child processes and servers gs started end with
+    it (the Rerun web viewer runs in its own session and would outlive a plain death)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _terminated(signum, frame):
+    raise Terminated(signum)
+
+
+def _unwind_on_termination() -> None:
+    import signal
+
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        try:
+            signal.signal(sig, _terminated)
+        except ValueError:  # not the main thread (main() called from a test's thread): leave it
+            return
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    _unwind_on_termination()
     try:
         return int(args.func(args) or 0)
     except GsError as exc:
@@ -423,6 +448,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("gs: interrupted", file=sys.stderr)
         return 130
+    except Terminated as t:
+        import signal
+
+        try:
+            print(f"gs: {signal.Signals(t.signum).name}: stopped", file=sys.stderr)
+        except OSError:  # the terminal is gone (SIGHUP)
+            pass
+        return 128 + t.signum
 
 
 if __name__ == "__main__":  # pragma: no cover

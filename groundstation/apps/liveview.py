@@ -9,6 +9,7 @@ drops ticks when it falls behind: the 20 Hz loop only enqueues. What is logged: 
 
 from __future__ import annotations
 
+import atexit
 import logging
 import os
 import queue
@@ -101,6 +102,7 @@ class WebViewer:
         self.proc = subprocess.Popen(
             cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
         )
+        atexit.register(self.close)  # whatever ends gs (an error, SIGTERM/SIGHUP unwinding), not the viewer
         self._wait_listening(timeout_s)
         self.grpc_url = f"rerun+http://{self.host}:{self.grpc_port}/proxy"
         self.url = (
@@ -134,6 +136,7 @@ class WebViewer:
     def close(self) -> None:
         """Stop the viewer: its whole process group (the `rerun` entry point is a Python wrapper
         around the real binary, which would outlive a plain terminate)."""
+        atexit.unregister(self.close)
         for sig in (signal.SIGTERM, signal.SIGKILL):
             try:
                 os.killpg(self.proc.pid, sig)

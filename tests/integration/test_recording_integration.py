@@ -5,6 +5,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -186,3 +187,42 @@ def test_the_web_viewer_binds_to_loopback_only(rerun_env):
         viewer.close()
     assert viewer.proc.returncode is not None
     assert _listening(viewer.web_port) == [] and _listening(viewer.grpc_port) == []  # nothing left behind
+
+
+@pytest.mark.parametrize(
+    "sig",
+    ["SIGTERM", pytest.param("SIGHUP", marks=pytest.mark.slow)],  # slow: the same handler as SIGTERM
+)
+def test_gs_replay_web_ends_its_viewer_processes_and_ports_on_sigterm_and_sighup(tmp_path, rerun_env, sig):
+    """`gs replay LOG --rerun --web` serves the viewer from `rerun --serve-web` in its own session;
+    a SIGTERM (or a closed terminal's SIGHUP) to gs must end those processes and free their ports
+    (before: gs died at once and left both running, ports bound)."""
+    import re
+
+    log_path = ROOT / "tests" / "data" / "gs_log_1_3uav_60ticks.mcap"
+    env = {**rerun_env, "PYTHONPATH": str(ROOT), "PYTHONUNBUFFERED": "1"}
+    cmd = [sys.executable, "-m", "groundstation.apps.cli", "replay", str(log_path), "--rerun", "--web"]
+    proc = subprocess.Popen(
+        [*cmd, "--out", str(tmp_path / "replay")], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env
+    )
+    try:
+        url = None
+        deadline = time.monotonic() + 60
+        while url is None and time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            if not line and proc.poll() is not None:
+                break
+            m = re.search(r"http://127\.0\.0\.1:(\d+)/\?url=rerun%2Bhttp%3A%2F%2F127\.0\.0\.1%3A(\d+)", line)
+            url = m and (int(m.group(1)), int(m.group(2)))
+        assert url, f"no viewer URL (exit {proc.poll()})"
+        web, grpc = url
+        assert _listening(web) and _listening(grpc)
+        proc.send_signal(getattr(signal, sig))
+        assert proc.wait(timeout=30) == 128 + getattr(signal, sig)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    deadline = time.monotonic() + 10
+    while (_listening(web) or _listening(grpc)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _listening(web) == [] and _listening(grpc) == [], "the viewer outlived gs"
