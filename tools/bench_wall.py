@@ -21,6 +21,7 @@ the load average before and after each command is in the rows.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import resource
@@ -52,10 +53,15 @@ def _load() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
 
-def hour_log() -> Path:
-    """The one-hour, 10-UAV, 20 Hz synthetic log (built once, then reused)."""
+def hour_log(gs: Path | None = None) -> Path:
+    """The one-hour, 10-UAV, 20 Hz synthetic log (built once, then reused), written by the tree of
+    `gs` (default: this one), so that each version reads a log in its own format (gs-log/1 before
+    issue 14, gs-log/2 after) with the same content."""
     cache = Path(os.environ.get("GS_BENCH_CACHE", Path.home() / ".cache" / "gs-bench"))
-    path = cache / "hour_10uav.mcap"
+    tree = Path(gs).resolve().parents[2] if gs is not None else ROOT
+    python = Path(gs).parent / "python" if gs is not None else Path(sys.executable)
+    tag = "" if tree == ROOT else "_" + hashlib.sha1(str(tree).encode()).hexdigest()[:8]
+    path = cache / f"hour_10uav{tag}.mcap"
     if path.is_file():
         return path
     cache.mkdir(parents=True, exist_ok=True)
@@ -75,7 +81,9 @@ def hour_log() -> Path:
     )
     tmp = path.with_suffix(".partial")
     print(f"[bench_wall] building the one-hour log {path} (minutes, once)", file=sys.stderr, flush=True)
-    subprocess.run([sys.executable, "-c", code, str(tmp)], check=True, cwd=ROOT)
+    subprocess.run(
+        [str(python), "-c", code, str(tmp)], check=True, cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)}
+    )
     tmp.replace(path)
     return path
 
@@ -88,7 +96,7 @@ def commands(log: Path | None) -> dict[str, list[str]]:
         "uavs100": ["sim", "--uavs", "100", "--duration", "300"],
     }
     if log is not None:
-        out["replay1h"] = ["replay", str(log)]
+        out["replay1h"] = ["replay", str(log)]  # "{log}": each gs's own (hour_log(gs))
     return out
 
 
@@ -120,8 +128,9 @@ def runs_for(key: str, quick: bool) -> int:
 
 def measure(bins: dict[str, Path], quick: bool, only=None) -> dict[str, dict]:
     """{key: {bin_name: [walls]}, ...}, the binaries interleaved run by run."""
-    log = hour_log() if (only is None or "replay1h" in only) else None
-    cmds = {k: v for k, v in commands(log).items() if only is None or k in only}
+    want_log = only is None or "replay1h" in only
+    logs = {name: str(hour_log(gs)) for name, gs in bins.items()} if want_log else {}
+    cmds = {k: v for k, v in commands(Path("{log}") if want_log else None).items() if only is None or k in only}
     work = Path(tempfile.mkdtemp(prefix="bench_wall_"))
     try:
         for gs in bins.values():  # numba cache warm for every binary (and the .pyc files written)
@@ -133,7 +142,8 @@ def measure(bins: dict[str, Path], quick: bool, only=None) -> dict[str, dict]:
             cpus = {name: [] for name in bins}
             for _ in range(runs_for(key, quick)):
                 for name, gs in bins.items():
-                    walls[name].append(time_once(gs, key, argv, work))
+                    own = [logs.get(name, a) if a == "{log}" else a for a in argv]
+                    walls[name].append(time_once(gs, key, own, work))
                     cpus[name].append(CPU_S[str(gs)][-1])
             res[key] = {"walls_s": walls, "cpu_s": cpus, "load": {"before": load0, "after": _load()}}
             print(f"[bench_wall] {key}: " + ", ".join(f"{n} {statistics.median(w):.2f} s" for n, w in walls.items()),
