@@ -88,9 +88,12 @@ def _row(section: str, goal: str, value: str, verdict: bool | None, ratio: float
 
 def _adopt(section: str, rows: list[dict]) -> list[dict]:
     """Rows from a bench_* tool's `*_rows` function (goal, value, verdict, raw) in this table's form."""
-    return [
-        _row(section, r["goal"], str(r["value"]), r["verdict"], r.get("ratio"), **(r.get("raw") or {})) for r in rows
-    ]
+    reserved = ("section", "goal", "value", "verdict", "ratio")
+    out = []
+    for r in rows:
+        raw = {(f"raw_{k}" if k in reserved else k): v for k, v in (r.get("raw") or {}).items()}
+        out.append(_row(section, r["goal"], str(r["value"]), r["verdict"], r.get("ratio"), **raw))
+    return out
 
 
 def _load() -> list[float]:
