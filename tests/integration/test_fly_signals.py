@@ -79,7 +79,11 @@ def wait_for(proc, needle, timeout_s=40.0):
 
 @pytest.mark.parametrize(
     "sig,code",
-    [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129)],
+    [
+        pytest.param(signal.SIGINT, 130, marks=pytest.mark.slow),  # slow: the very handler SIGTERM runs
+        (signal.SIGTERM, 143),
+        (signal.SIGHUP, 129),
+    ],
     ids=["SIGINT", "SIGTERM", "SIGHUP"],  # the fault matrix names them so
 )
 def test_a_stop_signal_during_tracking_lands_every_uav_and_closes_the_log(tmp_path, sig, code):
