@@ -7,6 +7,7 @@ test_firmware_pid.py): tolerances are physical (cm), chosen well outside numeric
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from gs_drivers.sim.crazyflie.firmware import layout as L
 from gs_drivers.sim.crazyflie.firmware.physics import default_params, physics_step
@@ -61,3 +62,39 @@ def test_motor_torque_signs_follow_the_mixer():
         for _ in range(20):
             physics_step(pos, vel, acc, q, w, f, np.array(pwm, np.int64), 4.0, 0.001, p, np.zeros(1))
         assert w[axis] > 0 and abs(w[1]) < 1e-9
+
+
+@pytest.mark.slow  # compiles the parallel kernel (seconds, once per source change)
+def test_the_parallel_kernel_gives_the_serial_kernels_bits_and_two_threads_may_step_fleets_at_once():
+    import threading
+
+    from gs_drivers.sim.crazyflie.firmware import stabilizer as S
+
+    n = S.PARALLEL_MIN_UAVS + 8
+    fleets = [_Fleet(n) for _ in range(3)]
+    for f in fleets:
+        f.a.enabled[:] = True
+        for i in range(n):
+            f.hover_setpoint(i, (0.1 * i, -0.05 * i, 0.3 + 0.01 * i))
+    import numba
+
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("one numba thread: the fleet keeps the serial kernel")
+    parallel = S.select_run_ticks(n)  # as a fleet gets it (numba's workqueue layer, one launch at a time)
+    assert parallel is S._run_ticks_parallel_one_at_a_time
+
+    def step(f, kernel, ticks=300):
+        a = f.a
+        kernel(ticks, a.tick, a.ctrl_id, a.sp, a.pid_state, a.mel_state, a.ctl, a.st, a.gyro_lpf,
+               f.pos, f.vel, f.acc, a.quat, a.omega, a.motor_f, a.pwm, a.enabled, f.bv,
+               a.vbat_filt, f.p, a.impact)  # fmt: skip
+
+    step(fleets[0], S.run_ticks)
+    threads = [threading.Thread(target=step, args=(f, parallel)) for f in fleets[1:]]  # at once
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for f in fleets[1:]:
+        assert np.array_equal(f.pos, fleets[0].pos) and np.array_equal(f.a.pwm, fleets[0].a.pwm)
+        assert np.array_equal(f.a.st, fleets[0].a.st)

@@ -11,6 +11,7 @@ PWM 0 whatever the controller says. The firmware's stabilizerTask starts countin
 from __future__ import annotations
 
 import os
+import threading
 
 import numpy as np
 from numba import njit, prange
@@ -162,6 +163,16 @@ def run_ticks_parallel(
                 pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact, lag, arm)  # fmt: skip
 
 
+_PARALLEL_LOCK = threading.Lock()
+
+
+def _run_ticks_parallel_one_at_a_time(*args):
+    """numba's workqueue layer aborts the process if two threads launch parallel kernels at once:
+    fleets stepped from two threads of one process take turns."""
+    with _PARALLEL_LOCK:
+        return run_ticks_parallel(*args)
+
+
 def select_run_ticks(n_uavs: int):
     """The stabilizer kernel for a fleet of n_uavs: the parallel one from PARALLEL_MIN_UAVS UAVs on (and
     only with more than one numba thread), else the serial one. Campaign fleets (a few UAVs per run, one
@@ -173,7 +184,7 @@ def select_run_ticks(n_uavs: int):
             # numba's own thread pool: its idle threads sleep. OpenMP's spin waiting for a while, which on a
             # busy machine (other processes on the cores) made the parallel kernel slower than the serial.
             numba.config.THREADING_LAYER = "workqueue"
-        return run_ticks_parallel
+        return _run_ticks_parallel_one_at_a_time
     return run_ticks
 
 
