@@ -139,6 +139,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--rrd", metavar="FILE", help="with --rerun: write a Rerun recording instead")
     r.add_argument("--web", action="store_true", help="with --rerun: serve the Rerun web viewer on 127.0.0.1")
+    r.add_argument(
+        "--foxglove-layout",
+        metavar="FILE",
+        help="also write a Foxglove layout for this log's UAVs (in Foxglove: Layouts, Import from file)",
+    )
     r.add_argument("--quiet", action="store_true", help="print nothing but errors")
     r.set_defaults(func=cmd_replay)
     return p
@@ -371,6 +376,14 @@ def cmd_replay(args) -> int:
 def _replay(args, figures) -> int:
     from groundstation.analysis.replay import run_replay
 
+    if args.foxglove_layout:
+        from groundstation.record.foxglove_layout import write_layout
+        from groundstation.record.reader import log_uav_names
+
+        names = log_uav_names(args.log)
+        written = write_layout(args.foxglove_layout, names)
+        if not args.quiet:
+            print(f"wrote {written} (Foxglove layout for {', '.join(names)})")
     mode = None
     if args.rerun or args.rrd or args.web:
         mode = f"rrd:{args.rrd}" if args.rrd else ("web" if args.web else "spawn")

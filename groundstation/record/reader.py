@@ -305,3 +305,12 @@ def log_info(path: str | Path) -> dict[str, Any]:
         ch.topic: {"schema": summary.schemas[ch.schema_id].name, "messages": counts.get(cid, 0)}
         for cid, ch in summary.channels.items()
     }
+
+
+def log_uav_names(path: str | Path) -> tuple[str, ...]:
+    """The UAV names of a log in its order (metadata `session`), without decompressing its chunks."""
+    path = Path(path)
+    session = _scan_file(path, ()).metadata.get("session") or {}
+    if "names" not in session:
+        raise RecordingError(f"{path}: not a gs flight log (metadata 'session' with the UAV names missing)")
+    return tuple(json.loads(session["names"]))
