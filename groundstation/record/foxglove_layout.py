@@ -77,6 +77,32 @@ def message_path(topic: str, field: str) -> str:
     return f"{topic}.{field}"
 
 
+def layout_topics(layout: dict) -> set[str]:
+    """Every topic a layout made here reads: the 3D panel's topics (and `/tf`, which it reads
+    without a setting), the Log panel's, and the plotted ones. For checking a data source (a log's
+    channels, the live view's advertised channels) against the layout."""
+    out = {TF_TOPIC}
+    for pid, cfg in layout["configById"].items():
+        kind = pid.split("!")[0]
+        if kind == "3D":
+            out |= set(cfg["topics"])
+        elif kind == "RosOut":
+            out.add(cfg["topicToRender"])
+        elif kind == "Plot":
+            out |= {_path_topic(s["value"]) for s in cfg["paths"]}
+    return out
+
+
+def _path_topic(path: str) -> str:
+    """The topic of a message path as `message_path` writes it."""
+    if not path.startswith('"'):
+        return path.partition(".")[0]
+    i = 1
+    while path[i] != '"':
+        i += 2 if path[i] == "\\" else 1
+    return re.sub(r"\\(.)", r"\1", path[1:i])
+
+
 def _series(value: str, label: str, colour: str | None = None) -> dict:
     s = {"value": value, "enabled": True, "timestampMethod": "receiveTime", "label": label}
     if colour is not None:

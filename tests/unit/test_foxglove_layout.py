@@ -19,7 +19,13 @@ from google.protobuf.descriptor import FieldDescriptor
 from mcap.reader import make_reader
 
 from groundstation.config import load_config
-from groundstation.record.foxglove_layout import foxglove_layout, layout_text, message_path, write_layout
+from groundstation.record.foxglove_layout import (
+    foxglove_layout,
+    layout_text,
+    layout_topics,
+    message_path,
+    write_layout,
+)
 from groundstation.record.reader import log_uav_names
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -132,10 +138,10 @@ def test_every_topic_the_layout_names_is_a_channel_of_a_gs_sim_log_shown_by_its_
     assert channels["/tf"][0] == "foxglove.FrameTransforms"  # read by the 3D panel without a setting
     (log_panel,) = panels(layout, "RosOut").values()
     assert channels[log_panel["topicToRender"]][0] in LOG_SCHEMAS
-    for plot in panels(layout, "Plot").values():
-        for series in plot["paths"]:
-            topic, _ = split_path(series["value"])
-            assert topic in channels, f"plotted topic {topic} is not in the log"
+    plotted = {split_path(s["value"])[0] for p in panels(layout, "Plot").values() for s in p["paths"]}
+    assert plotted <= set(channels), f"plotted topics not in the log: {plotted - set(channels)}"
+    # the helper a live-view check uses (its advertised channels against the layout) finds the same
+    assert layout_topics(layout) == shown | plotted | {log_panel["topicToRender"], "/tf"}
 
 
 def test_every_plotted_message_path_is_a_numeric_field_of_its_channels_schema(channels):
@@ -243,6 +249,7 @@ def test_any_swarm_gets_each_uav_once_in_every_plot_and_in_the_3d_view_with_one_
         colours = [s["color"] for s in plot["paths"]]
         assert colours == [three_d["topics"][f"/{n}/pose"]["color"] for n in names]
         assert len(set(colours)) == len(names)
+    assert {"/uav.2/status", "/uav.2/pose", "/x-y/status"} <= layout_topics(layout)
     with pytest.raises(ValueError, match="repeat"):
         foxglove_layout(("cf1", "cf1"))
 
