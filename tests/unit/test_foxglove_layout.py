@@ -68,7 +68,8 @@ def sim_log(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def channels(sim_log):
-    """topic -> (schema name, message class from the log's embedded FileDescriptorSet, last message bytes)."""
+    """topic -> (schema name, message class from the log's embedded FileDescriptorSet, last message
+    bytes, schema bytes)."""
     with open(sim_log, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
@@ -83,7 +84,7 @@ def channels(sim_log):
         for fd in descriptor_pb2.FileDescriptorSet.FromString(schema.data).file:
             pool.Add(fd)
         cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(schema.name))
-        out[ch.topic] = (schema.name, cls, last.get(ch.topic))
+        out[ch.topic] = (schema.name, cls, last.get(ch.topic), schema.data)
     return out
 
 
@@ -152,7 +153,7 @@ def test_every_plotted_message_path_is_a_numeric_field_of_its_channels_schema(ch
             assert f"/{n}/status.{field}" in plotted
     for path in plotted:
         topic, fields = split_path(path)
-        schema, cls, data = channels[topic]
+        schema, cls, data, _ = channels[topic]
         desc, value = cls.DESCRIPTOR, cls.FromString(data)
         for f in fields:
             fd = desc.fields_by_name.get(f)
@@ -164,6 +165,14 @@ def test_every_plotted_message_path_is_a_numeric_field_of_its_channels_schema(ch
         assert isinstance(value, float | int), path
     battery = channels["/cf1/status"][1].FromString(channels["/cf1/status"][2]).battery_v
     assert math.isfinite(battery) and battery > 3.0  # the decoded value is the real one, not a default
+
+
+def test_the_live_view_offers_every_topic_of_the_layout_with_the_logs_schema(channels):
+    live_topics = pytest.importorskip("groundstation.record.live_topics")  # the live view's channels (--viz foxglove)
+    live = {topic: (name, encoding, data) for topic, name, encoding, data in live_topics.live_channels(DEFAULT_SWARM)}
+    for topic in layout_topics(foxglove_layout(DEFAULT_SWARM)):
+        assert topic in live, f"the live view has no {topic}"
+        assert live[topic] == (channels[topic][0], "protobuf", channels[topic][3]), topic
 
 
 def test_the_layout_has_the_keys_and_panel_types_foxglove_reads():
