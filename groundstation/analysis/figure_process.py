@@ -152,18 +152,16 @@ class FigureProcess:
         return sorted(paths, key=lambda p: order.get(p.name, len(order)))  # the in-process order
 
     def close(self) -> None:
-        """End the children if the run failed before wait(): without a job a child's stdin closes
-        and it exits; with one it is terminated (nobody waits for those figures)."""
+        """End the children if the run failed before wait(): they are terminated, job or not (a
+        child still importing matplotlib would otherwise hold an error's exit for seconds)."""
         for proc in self._procs:
             if proc.poll() is not None:
                 continue
-            if not self._senders:
-                try:
-                    proc.stdin.close()
-                except OSError:
-                    pass
-            else:
-                proc.terminate()
+            proc.terminate()
+            try:
+                proc.stdin.close()
+            except OSError:
+                pass
             proc.wait()
 
 

@@ -298,11 +298,25 @@ SIM_BAD = st.one_of(
 )
 
 
-@settings(
-    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture]
-)
+_SIM_FUZZ = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+
+
+# Most values are refused (0.1-0.2 s each); an accepted one is a whole short `gs sim` with its log
+# and figures. The default run tries 40 values, `-m slow` 300.
+@settings(max_examples=40, **_SIM_FUZZ)
 @given(bad=SIM_BAD)
 def test_bad_values_on_gs_sim_end_in_one_error_line_and_exit_2_never_a_traceback(bad, tmp_path):
+    _gs_sim_with(bad, tmp_path)
+
+
+@pytest.mark.slow
+@settings(max_examples=300, **_SIM_FUZZ)
+@given(bad=SIM_BAD)
+def test_many_bad_values_on_gs_sim_end_in_one_error_line_and_exit_2_never_a_traceback(bad, tmp_path):
+    _gs_sim_with(bad, tmp_path)
+
+
+def _gs_sim_with(bad, tmp_path) -> None:
     err = io.StringIO()
     argv = ["sim", "--quiet", "--duration", "0.5", "--out", str(tmp_path / "o"), *bad]
     with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
