@@ -7,8 +7,10 @@ Rows (`campaign_rows(quick)`, for tools/bench.py):
 - 10,000 runs projected from the same cost, goal <= 20 minutes;
 - Dask: the same N on a LocalCluster of 1 worker and of 2 workers, the speed-up (goal >= 1.8x).
 
-Run alone: `python tools/bench_campaign.py [--quick] [--gs PATH] [--runs N] [--no-dask]`; `--gs` picks the
-`gs` executable (e.g. main's for the before figure).
+Run alone: `python tools/bench_campaign.py [--quick] [--gs PATH] [--runs N] [--no-dask] [--before DIR
+[--before-runs N] [--ab-only]]`; `--gs` picks the `gs` executable (e.g. main's for the before figure);
+`--before DIR` (a checkout with its own .venv) adds the interleaved before/after row with the rows'
+digests, `--ab-only` runs that row alone.
 """
 
 from __future__ import annotations
@@ -92,9 +94,13 @@ def _before_after(before_root: Path, runs: int, gs: str | None) -> dict:
     wb = statistics.median(x["wall_s"] for x in b)
     wa = statistics.median(x["wall_s"] for x in a)
     same = len({x["rows_digest"] for x in a + b}) == 1
+    # CPU a run in its worker: less sensitive than the wall to other work on a shared machine
+    cb = statistics.median(x["cpu_s_per_run_median"] for x in b)
+    ca = statistics.median(x["cpu_s_per_run_median"] for x in a)
     return dict(
         goal=f"campaign: {runs} runs, whole process, before vs after (median of 2 each, alternated)",
-        value=f"{wa:.1f} s (before {wb:.1f} s, {wb / wa:.2f}x faster); every row identical: {same}",
+        value=f"{wa:.1f} s (before {wb:.1f} s, {wb / wa:.2f}x faster); CPU a run {ca:.2f} s (before {cb:.2f} s, "
+        f"{cb / ca:.2f}x); every row identical: {same}",
         verdict=None,
         raw={"before": b, "after": a},
     )
@@ -107,6 +113,7 @@ def campaign_rows(
     dask: bool = True,
     before_root: Path | None = None,
     before_runs: int = 40,
+    ab_only: bool = False,
 ) -> list[dict]:
     """Issue 14's campaign goals. With `before_root` (an earlier checkout with its own .venv), the
     same `before_runs`-run campaign is flown by both, before/after alternated, for the ratio of the
@@ -115,6 +122,8 @@ def campaign_rows(
     rows = []
     if before_root is not None:
         rows.append(_before_after(before_root, before_runs, gs))
+        if ab_only:
+            return rows
     r = campaign_wall(n, 2, "process", gs)
     scale = 1000 / n
     fixed_s = max(r["wall_s"] - (r["campaign_wall_s"] or r["wall_s"]), 0.0)  # start-up + report, paid once
@@ -176,8 +185,11 @@ def main() -> None:
     ap.add_argument("--gs", help="the gs executable (default: this venv's)")
     ap.add_argument("--runs", type=int)
     ap.add_argument("--no-dask", action="store_true")
+    ap.add_argument("--before", type=Path, help="an earlier checkout with its own .venv: the interleaved A/B row")
+    ap.add_argument("--before-runs", type=int, default=40, help="runs of each campaign of the A/B row")
+    ap.add_argument("--ab-only", action="store_true", help="only the A/B row (with --before)")
     a = ap.parse_args()
-    for row in campaign_rows(a.quick, a.gs, a.runs, not a.no_dask):
+    for row in campaign_rows(a.quick, a.gs, a.runs, not a.no_dask, a.before, a.before_runs, a.ab_only):
         print(json.dumps(row, default=str))
 
 
