@@ -1,5 +1,5 @@
 """Where a campaign run's time goes (issue 14): runs of `gs sim --monte-carlo` flown one by one in this
-process, each part's wall time summed per run.
+process, each part's CPU time summed per run.
 
     python tools/profile_campaign_run.py [--runs 20] [--seed 1] [--skip 1]
 
@@ -7,9 +7,9 @@ Prints the mean per run of: the whole run (`execute_run`), the mission's ticks, 
 steps and within them the stabilizer kernel (numba), the link's read and send, the target, the stacking
 of the trace and the summary, and the run's set-up (its Config). The parts nest (the fleet is stepped
 from inside the scheduler's wait, the kernel inside the fleet's step), so they do not add up to the
-whole. Timers wrap the methods (about a microsecond a call); the first `--skip` runs warm the numba
-kernels and are not counted. No cProfile: its per-call overhead would inflate the Python parts about
-2x against the compiled kernel.
+whole. Timers (this process's CPU time, so other work on the machine does not count) wrap the methods,
+about a microsecond a call; the first `--skip` runs warm the numba kernels and are not counted. No
+cProfile: its per-call overhead would inflate the Python parts about 2x against the compiled kernel.
 """
 
 from __future__ import annotations
@@ -27,11 +27,11 @@ def _wrap(obj, name: str, key: str, acc: collections.Counter) -> None:
     f = getattr(obj, name)
 
     def timed(*a, **k):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         try:
             return f(*a, **k)
         finally:
-            acc[key] += time.perf_counter() - t0
+            acc[key] += time.process_time() - t0
 
     setattr(obj, name, timed)
 
@@ -52,11 +52,11 @@ def profile(runs: int = 20, seed: int = 1, skip: int = 1) -> dict:
     kernel = stabilizer.run_ticks
 
     def timed_kernel(*a):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         try:
             return kernel(*a)
         finally:
-            acc["  of which the stabilizer kernel (numba)"] += time.perf_counter() - t0
+            acc["  of which the stabilizer kernel (numba)"] += time.process_time() - t0
 
     b = Base()
     cfg0 = b.config()
