@@ -259,3 +259,13 @@ recording:                   # the flight log DIR/log.mcap (MCAP, protobuf; open
 replay:
   filter_order: 4            # Butterworth low-pass order (zero phase: applied forward and back)
   cutoff_hz: 5.0             # the paper: 5 Hz on 20 Hz data
+
+viz:                         # live views (--viz)
+  foxglove:                  # --viz foxglove[:HOST:PORT], gs replay LOG --foxglove: the Foxglove WebSocket server
+    host: 127.0.0.1          # loopback only unless you mean it (from another laptop: ssh -L 8765:127.0.0.1:8765)
+    port: 8765               # Foxglove's default; 0: any free port (printed)
+    rate_hz: 20.0            # [Hz] poses, /tf, scene and status at most this often (mission time; the log's are at recording.viewer_rate_hz)
+    queue_max_records: 100   # [records] gs fly: ticks + events waiting for the publisher thread; beyond it frames are dropped, never the tick delayed
+    backlog: 1024            # [messages] per client, queued by the server; a client that does not read loses the oldest
+    speed: 1.0               # gs sim / gs replay: stream at this factor of the run's own pace (0: as fast as possible)
+    wait_for_client: true    # gs sim / gs replay: start the stream when the first client subscribes (then serve until it ends or Ctrl-C)

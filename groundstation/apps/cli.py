@@ -23,6 +23,7 @@ from groundstation.apps.runner import (  # noqa: F401 - the run API, re-exported
     Signals,
     close_all,
     finish_run,
+    foxglove_overrides,
     print_summary,
     run_fly,
     run_recorders,
@@ -67,7 +68,8 @@ def _add_run_args(p: argparse.ArgumentParser, *, sim: bool) -> None:
         nargs="?",
         const="spawn",
         metavar="MODE",
-        help="Rerun live view: spawn (default), rrd:FILE, or web (served on 127.0.0.1)",
+        help="live view: Rerun's spawn (default), rrd:FILE or web (served on 127.0.0.1), or foxglove[:HOST:PORT]"
+        " (a Foxglove WebSocket server, 127.0.0.1:8765 unless configured: viz.foxglove)",
     )
 
 
@@ -139,6 +141,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--rrd", metavar="FILE", help="with --rerun: write a Rerun recording instead")
     r.add_argument("--web", action="store_true", help="with --rerun: serve the Rerun web viewer on 127.0.0.1")
+    r.add_argument(
+        "--foxglove",
+        nargs="?",
+        const="",
+        metavar="HOST:PORT",
+        help="then stream the log to Foxglove over a WebSocket server (viz.foxglove: 127.0.0.1:8765), at its"
+        " recorded pace from the first subscription, until it ends or Ctrl-C",
+    )
+    r.add_argument("--speed", type=float, metavar="X", help="with --foxglove: X times the recorded pace (0: at once)")
     r.add_argument("--quiet", action="store_true", help="print nothing but errors")
     r.set_defaults(func=cmd_replay)
     return p
@@ -160,7 +171,7 @@ def run_overrides(args) -> list[str]:
         out.append(f"mission.duration_s={args.duration}")
     if getattr(args, "seed", None) is not None:
         out.append(f"sim.seed={args.seed}")
-    return out
+    return out + foxglove_overrides(getattr(args, "viz", None))
 
 
 def load_run_config(args):
@@ -255,12 +266,20 @@ def _sim_one(args, figures) -> int:
     if not args.quiet:
         print(f"gs sim: {cfg.name} with {len(cfg.uavs)} UAVs, {cfg.mission.duration_s:g} s tracking -> {d}/")
     wall0 = time.perf_counter()
-    result, trace = run_sim(cfg, make_recorders=run_recorders(args, cfg, d, "progress", realtime=False))
-    wall = time.perf_counter() - wall0
-    arrays = trace.arrays()  # stacked once: at 100 UAVs x 6,000 ticks that takes seconds
-    sim_s = arrays.t_s[-1] - arrays.t_s[0] if len(arrays.t_s) else 0.0
-    extra = {"wall_s": wall, "realtime_factor": sim_s / wall if wall > 0 else None}
-    return finish_run(d, cfg, arrays, result, extra, quiet=args.quiet, figure_process=figures)
+    make = run_recorders(args, cfg, d, "progress", realtime=False)
+    try:
+        result, trace = run_sim(cfg, make_recorders=make)
+        wall = time.perf_counter() - wall0
+        arrays = trace.arrays()  # stacked once: at 100 UAVs x 6,000 ticks that takes seconds
+        sim_s = arrays.t_s[-1] - arrays.t_s[0] if len(arrays.t_s) else 0.0
+        extra = {"wall_s": wall, "realtime_factor": sim_s / wall if wall > 0 else None}
+        code = finish_run(d, cfg, arrays, result, extra, quiet=args.quiet, figure_process=figures)
+        for view in make.views:  # a paced live view (Foxglove) streams the finished run on
+            view.serve_to_end(stream=sys.stderr)
+        return code
+    finally:
+        for view in make.views:
+            view.stop()
 
 
 # --- gs fly -------------------------------------------------------------------------------------
@@ -388,6 +407,7 @@ def _replay(args, figures) -> int:
                 live.close()
             return sent
 
+    fox = _foxglove_config(args) if args.foxglove is not None else None  # config errors before the work
     s = run_replay(
         args.log, args.out, filter=not args.no_filter, recompute=args.recompute, viewer=viewer, figure_process=figures
     )
@@ -404,7 +424,32 @@ def _replay(args, figures) -> int:
             )
         where = Path(args.out) if args.out else Path(args.log).parent
         print(f"wrote {where / 'summary.json'} and {where / 'figures'}/")
+    if fox is not None:
+        from groundstation.apps.foxglove_live import stream_log
+
+        speed = fox.speed if args.speed is None else args.speed
+        if speed < 0:
+            raise GsError(f"--speed {args.speed}: must be >= 0")
+        sys.stdout.flush()
+        stream_log(
+            args.log,
+            host=fox.host,
+            port=fox.port,
+            speed=speed,
+            backlog=fox.backlog,
+            wait_for_client=fox.wait_for_client,
+            stream=None if args.quiet else sys.stderr,
+        )
     return EXIT_OK
+
+
+def _foxglove_config(args):
+    """viz.foxglove of the shipped defaults, with `--foxglove HOST:PORT` applied (validated)."""
+    from groundstation.apps.runner import address_overrides
+    from groundstation.config import load_config
+
+    over = address_overrides(args.foxglove, "--foxglove ") if args.foxglove else []
+    return load_config(overrides=over).viz.foxglove
 
 
 # --- entry point -------------------------------------------------------------------------------

@@ -56,7 +56,13 @@ def run_recorders(args, cfg, d: Path, style: str, realtime: bool):
             from groundstation.record.writer import open_recorder
 
             out.append(open_recorder(d / "log.mcap", cfg, names, clock=clock, threaded=realtime))
-        if args.viz:
+        if is_foxglove(args.viz):
+            from groundstation.apps.foxglove_live import open_foxglove_view
+
+            view = open_foxglove_view(names, cfg, realtime=realtime, clock=clock, quiet=args.quiet)
+            make.views.append(view)
+            out.append(view)
+        elif args.viz:
             from groundstation.apps.liveview import open_live_view
 
             view = open_live_view(names, args.viz, out_dir=d, rate_hz=cfg.scheduler.rate_hz)
@@ -70,7 +76,33 @@ def run_recorders(args, cfg, d: Path, style: str, realtime: bool):
             out.append(open_status(names, style=style, stream=sys.stderr, duration_s=cfg.mission.duration_s))
         return out
 
+    make.views = []  # the live views opened, for what the command does after the run (serve_to_end)
     return make
+
+
+def is_foxglove(viz: str | None) -> bool:
+    """`--viz foxglove` or `--viz foxglove:HOST:PORT` (anything else is a Rerun mode)."""
+    return bool(viz) and viz.split(":", 1)[0] == "foxglove"
+
+
+def foxglove_overrides(viz: str | None) -> list[str]:
+    """`--viz foxglove:[HOST:]PORT` as `--set viz.foxglove.*` overrides (validated with the config)."""
+    if not is_foxglove(viz) or ":" not in viz:
+        return []
+    return address_overrides(viz.split(":", 1)[1], "--viz foxglove:")
+
+
+def address_overrides(addr: str, flag: str) -> list[str]:
+    """`[HOST:]PORT` -> overrides of viz.foxglove.host/port (HOST may be an IPv6 address)."""
+    from groundstation.core.errors import ConfigError
+
+    host, _, port = addr.rpartition(":")
+    if not port:
+        raise ConfigError(f"{flag}{addr}: expected [HOST:]PORT, e.g. {flag}127.0.0.1:8765")
+    out = [f"viz.foxglove.port={port}"]
+    if host:
+        out.append(f"viz.foxglove.host='{host.strip('[]')}'")
+    return out
 
 
 def close_all(recorders) -> list[str]:

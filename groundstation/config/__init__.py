@@ -30,6 +30,7 @@ from groundstation.config.schema import (
     FailureConfig,
     FaultsConfig,
     FenceConfig,
+    FoxgloveVizConfig,
     MetricsConfig,
     MissionConfig,
     MockConfig,
@@ -48,6 +49,7 @@ from groundstation.config.schema import (
     TargetSimServerConfig,
     UavConfig,
     UavTypeConfig,
+    VizConfig,
 )
 
 __all__ = [
@@ -61,6 +63,7 @@ __all__ = [
     "FailureConfig",
     "FaultsConfig",
     "FenceConfig",
+    "FoxgloveVizConfig",
     "MetricsConfig",
     "MissionConfig",
     "MockConfig",
@@ -80,6 +83,7 @@ __all__ = [
     "TargetSimServerConfig",
     "UavConfig",
     "UavTypeConfig",
+    "VizConfig",
     "apply_override",
     "auto_a_m2",
     "build_config",

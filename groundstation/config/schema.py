@@ -64,6 +64,7 @@ NonNeg = Annotated[float, Strict(), Field(ge=0)]
 Probability = Annotated[float, Strict(), Field(ge=0, le=1)]
 PositiveInt = Annotated[int, Strict(), Field(gt=0)]
 NonNegInt = Annotated[int, Strict(), Field(ge=0)]
+Port = Annotated[int, Strict(), Field(ge=0, le=65535)]
 PositiveOrAuto = Annotated[Positive | Literal["auto"], _number_or_auto("a number > 0")]
 NonNegOrAuto = Annotated[NonNeg | Literal["auto"], _number_or_auto("a number >= 0")]
 IsList = BeforeValidator(_a_list)  # a YAML list (a tuple from code), not a set or a string
@@ -307,6 +308,24 @@ class ReplayConfig:
 
 
 @section
+class FoxgloveVizConfig:
+    """`--viz foxglove`: the live view over the Foxglove WebSocket server (apps/foxglove_live.py)."""
+
+    host: Str  # 127.0.0.1: this machine only (reach it from elsewhere with ssh -L)
+    port: Port  # 0: a free port (printed)
+    rate_hz: Positive  # viewer topics at most this often (mission time)
+    queue_max_records: PositiveInt  # live: records waiting for the publisher; beyond it they are dropped
+    backlog: PositiveInt  # messages the server queues per client; the oldest are dropped when it does not read
+    speed: NonNeg  # gs sim / gs replay: stream at this factor of the run's own pace (0: as fast as possible)
+    wait_for_client: Bool  # gs sim / gs replay: start the stream when the first client subscribes
+
+
+@section
+class VizConfig:
+    foxglove: FoxgloveVizConfig
+
+
+@section
 class TargetEstimatorConfig:
     """How target p, v, a are estimated from odometry (groundstation/core/target_estimator.py)."""
 
@@ -413,6 +432,7 @@ class Config:
     mock: MockConfig
     recording: RecordingConfig
     replay: ReplayConfig
+    viz: VizConfig
     sources: tuple[str, ...] = ()  # the files behind it, first to last (not a YAML key)
 
     @property
