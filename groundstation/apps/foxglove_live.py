@@ -271,10 +271,15 @@ class FoxgloveLiveView:
                 self.published += self.server.publish(self.encoder.event(obj, t_rec, want))
         flush_ticks()
 
+    def _flush_block(self) -> None:
+        """The last, open /gs/tick block (at the end of the run)."""
+        self.published += self.server.publish(self.encoder.flush_block(self.server.subscribed()))
+
     def _run_live(self) -> None:
         while True:
             item = self._queue.get()
             if item is _STOP:
+                self._flush_block()
                 return
             batch = [item]
             while len(batch) < _BATCH_MAX:
@@ -320,6 +325,8 @@ class FoxgloveLiveView:
             except Exception:  # noqa: BLE001
                 log.exception("Foxglove view: cannot publish; the stream stops")
                 break
+        else:
+            self._flush_block()
         self._done.set()
 
 

@@ -42,7 +42,9 @@ class FoxgloveClient:
         sock.settimeout(timeout_s)
         sock.connect((host, int(port)))
         sock.settimeout(None)
-        self.ws = connect(url, sock=sock, subprotocols=SUBPROTOCOLS, open_timeout=timeout_s, max_queue=max_queue)
+        self.ws = connect(
+            url, sock=sock, subprotocols=SUBPROTOCOLS, open_timeout=timeout_s, max_queue=max_queue, ping_interval=None
+        )
         self.timeout_s = timeout_s
         self.server_info: dict | None = None
         self.channels: dict[str, dict] = {}  # topic -> advertised channel

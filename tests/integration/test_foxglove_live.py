@@ -24,6 +24,7 @@ from groundstation.apps.cli import main
 from groundstation.record.live_topics import live_channels, log_messages
 from groundstation.record.reader import read_log
 from tests.integration._foxglove_client import FoxgloveClient
+from tests.integration.test_security_defaults import bound
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]
@@ -77,7 +78,10 @@ def drain(stream, into: list, needle: str | None = None) -> threading.Event:
 
 
 def port_free(port: int) -> bool:
+    """Nothing listens on the port and a new server can bind it (SO_REUSEADDR, as servers do:
+    connections that were open when gs ended linger in TIME_WAIT/FIN_WAIT on its side)."""
     with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind(("127.0.0.1", port))
         except OSError:
@@ -165,17 +169,11 @@ def test_gs_fly_serves_every_uavs_pose_live_and_stalled_or_vanished_clients_chan
     # the same channels and schemas as the log the run wrote, and the same poses as its viewer topics
     log_path = tmp_path / "log.mcap"
     assert {t: v for t, v in log_schemas(log_path).items()} == want
-    _, msgs = log_messages(log_path)
-    from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
-
-    logged = defaultdict(set)
-    for topic, _, data in msgs:
-        if topic in ("/cf1/pose", "/cf4/pose"):
-            p = PoseInFrame.FromString(data).pose.position
-            logged[topic].add((p.x, p.y, p.z))
-    for topic, positions in logged.items():  # the log's 10 Hz poses are among the live 20 Hz ones
-        live = {p for _, p in poses[topic]}
-        assert len(positions & live) >= 0.9 * len(positions), topic  # (the live view may start a tick later)
+    arrays, _, _ = read_log(log_path)  # every live pose is the estimate of one logged tick, exactly
+    for i, n in enumerate(names):
+        logged = {tuple(p) for p in arrays.est_pos_m[:, i].tolist()}
+        live = {p for _, p in poses[f"/{n}/pose"]}
+        assert live <= logged, n
 
 
 def _strip(d):
@@ -192,8 +190,16 @@ def _sim(out: Path, *extra) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
-def test_gs_sim_with_a_foxglove_client_flies_the_same_mission_bit_for_bit_and_streams_it(tmp_path):
-    plain = _sim(tmp_path / "plain")
+@pytest.fixture(scope="module")
+def plain_run(tmp_path_factory) -> Path:
+    """One short gs sim without a viewer: the baseline, and a log to replay."""
+    out = tmp_path_factory.mktemp("plain")
+    _sim(out)
+    return out
+
+
+def test_gs_sim_with_a_foxglove_client_flies_the_same_mission_bit_for_bit_and_streams_it(tmp_path, plain_run):
+    plain = json.loads((plain_run / "summary.json").read_text())
     port = free_port()
     got = defaultdict(list)
     ready = threading.Event()
@@ -230,7 +236,7 @@ def test_gs_sim_with_a_foxglove_client_flies_the_same_mission_bit_for_bit_and_st
     t.join(30)
     assert ready.is_set() and not t.is_alive()
     assert _strip(viewed) == _strip(plain)
-    a, _, _ = read_log(tmp_path / "plain" / "log.mcap")
+    a, _, _ = read_log(plain_run / "log.mcap")
     b, _, _ = read_log(tmp_path / "viewed" / "log.mcap")
     for k in a.__dataclass_fields__:
         if k not in MACHINE_ARRAYS + ("names", "events"):
@@ -246,9 +252,8 @@ def test_gs_sim_with_a_foxglove_client_flies_the_same_mission_bit_for_bit_and_st
     assert {tf.child_frame_id for m in got["/tf"] for tf in m.transforms} == {"cf1", "cf2", "cf3", "target"}
 
 
-def test_gs_replay_foxglove_streams_the_log_with_its_schemas_and_ends_by_itself(tmp_path):
-    _sim(tmp_path)
-    log_path = tmp_path / "log.mcap"
+def test_gs_replay_foxglove_streams_the_log_with_its_schemas_and_ends_by_itself(tmp_path, plain_run):
+    log_path = plain_run / "log.mcap"
     port = free_port()
     proc = gs("replay", str(log_path), "--out", str(tmp_path / "r"), "--quiet", "--foxglove", f"127.0.0.1:{port}",
               "--speed", "0")  # fmt: skip
@@ -306,6 +311,8 @@ def test_a_stop_signal_to_gs_fly_with_foxglove_lands_frees_the_port_and_leaves_n
         stalled = FoxgloveClient(url, rcvbuf=4096, max_queue=1)  # it must not hold gs up on its way out
         stalled.subscribe(list(stalled.wait_advertised(["/cf1/pose"])))
         assert tracking.wait(60), "".join(err[-20:])
+        listening = [(ip, p) for ip, p, kind in bound(proc.pid) if kind == "tcp"]
+        assert ("127.0.0.1", port) in listening and all(ip == "127.0.0.1" for ip, _ in listening), listening
         (os.killpg if group else os.kill)(proc.pid, sig)
         assert proc.wait(timeout=40) == code, "".join(err[-20:])
     finally:
@@ -320,10 +327,9 @@ def test_a_stop_signal_to_gs_fly_with_foxglove_lands_frees_the_port_and_leaves_n
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sig,code", [(signal.SIGINT, 0), (signal.SIGTERM, 143), (signal.SIGHUP, 129)])
-def test_a_stop_signal_to_gs_replay_foxglove_frees_the_port(tmp_path, sig, code):
-    _sim(tmp_path)
+def test_a_stop_signal_to_gs_replay_foxglove_frees_the_port(tmp_path, plain_run, sig, code):
     port = free_port()
-    proc = gs("replay", str(tmp_path / "log.mcap"), "--out", str(tmp_path / "r"), "--foxglove", f"127.0.0.1:{port}",
+    proc = gs("replay", str(plain_run / "log.mcap"), "--out", str(tmp_path / "r"), "--foxglove", f"127.0.0.1:{port}",
               new_session=True)  # fmt: skip
     err: list[str] = []
     streaming = drain(proc.stderr, err, "streaming")

@@ -100,3 +100,19 @@ def test_a_configured_host_is_honoured_so_loopback_is_a_default_not_a_hardwired_
         assert any(ip == "0.0.0.0" for ip, _, _ in new), new
     finally:
         mock.stop()
+
+
+def test_the_foxglove_live_view_binds_to_loopback_by_default_and_honours_a_configured_host():
+    from groundstation.apps.foxglove_live import FoxgloveLiveView
+
+    fc = load_config(uavs=1).viz.foxglove
+    assert (fc.host, fc.port) == ("127.0.0.1", 8765)  # Foxglove's default port, this machine only
+    for host, want in ((fc.host, "127.0.0.1"), ("0.0.0.0", "0.0.0.0")):
+        before = set(bound(os.getpid()))
+        view = FoxgloveLiveView(["cf1"], host=host, port=0)  # 0: a free port, so tests never collide
+        try:
+            new = set(bound(os.getpid())) - before
+            assert (want, view.server.port, "tcp") in new and all(ip == want for ip, _, _ in new), new
+        finally:
+            view.close()
+        assert view.server.port not in {p for _, p, _ in bound(os.getpid())}  # closed with the view
