@@ -313,6 +313,8 @@ class FoxgloveLiveView:
         while True:
             item = self._next_paced()
             if item is None:
+                if not self._stop.is_set():
+                    self._flush_block()
                 break
             kind, obj, _ = item
             if not self._pacer.wait(obj.t_s):
@@ -325,8 +327,6 @@ class FoxgloveLiveView:
             except Exception:  # noqa: BLE001
                 log.exception("Foxglove view: cannot publish; the stream stops")
                 break
-        else:
-            self._flush_block()
         self._done.set()
 
 
