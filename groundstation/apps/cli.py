@@ -275,7 +275,7 @@ def _sim_one(args, figures) -> int:
         extra = {"wall_s": wall, "realtime_factor": sim_s / wall if wall > 0 else None}
         code = finish_run(d, cfg, arrays, result, extra, quiet=args.quiet, figure_process=figures)
         for view in make.views:  # a paced live view (Foxglove) streams the finished run on
-            view.serve_to_end(stream=sys.stderr)
+            view.serve_to_end(stream=None if args.quiet else sys.stderr)
         return code
     finally:
         for view in make.views:
