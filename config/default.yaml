@@ -267,5 +267,6 @@ viz:                         # live views (--viz)
     rate_hz: 20.0            # [Hz] poses, /tf, scene and status at most this often (mission time; the log's are at recording.viewer_rate_hz)
     queue_max_records: 100   # [records] gs fly: ticks + events waiting for the publisher thread; beyond it frames are dropped, never the tick delayed
     backlog: 1024            # [messages] per client, queued by the server; a client that does not read loses the oldest
+    batch_ticks: 1           # [ticks] gs fly: encoded and sent together (each batch costs about as much as one tick; the first waits batch_ticks-1 periods)
     speed: 1.0               # gs sim / gs replay: stream at this factor of the run's own pace (0: as fast as possible)
     wait_for_client: true    # gs sim / gs replay: start the stream when the first client subscribes (then serve until it ends or Ctrl-C)

@@ -95,6 +95,50 @@ def inprocess(n_uav: int, n_ticks: int, with_client: bool) -> dict:
     }
 
 
+def paced(n_uav: int, n_ticks: int, variant: str) -> dict:
+    """A 20 Hz loop on this thread (controller + recorder calls, as the mission's tick) feeding the
+    view: its work per tick and lateness (wake-up after the deadline), variant none | view | client."""
+    from groundstation.apps.foxglove_live import FoxgloveLiveView
+    from groundstation.config import load_config
+    from groundstation.core.controller import ControlParams, control
+
+    names = names_for(n_uav)
+    cfg = load_config(uavs=n_uav)
+    params = ControlParams.from_config(cfg.controller, n_uav)
+    recs = [x for x in synthetic_records(n_uav=n_uav, n_ticks=n_ticks) if hasattr(x, "snapshot")]
+    view = client = None
+    if variant != "none":
+        view = FoxgloveLiveView(names, host="127.0.0.1", port=0)
+        if variant == "client":
+            client = _client(view.url)
+    work, late = [], []
+    dt = 0.05
+    t0 = time.monotonic() + 0.2
+    for k, r in enumerate(recs):
+        deadline = t0 + k * dt
+        while time.monotonic() < deadline:
+            time.sleep(max(0.0, deadline - time.monotonic() - 0.0003))
+        late.append(time.monotonic() - deadline)
+        a = time.perf_counter()
+        control(r.ctrl_pos_m, r.ctrl_vel_m_s, r.active, r.target.pos_m, r.target.vel_m_s, r.target.acc_m_s2, params)
+        if view is not None:
+            view.put(r)
+        work.append(time.perf_counter() - a)
+    dropped = view.dropped if view else 0
+    if view is not None:
+        view.close()
+    if client is not None:
+        client.communicate(timeout=60)
+    w, lt = np.array(work) * 1e3, np.array(late) * 1e3
+    return {
+        "work_ms_p50": float(np.median(w)),
+        "work_ms_p99": float(np.percentile(w, 99)),
+        "lateness_ms_p99": float(np.percentile(lt, 99)),
+        "late_ticks": int((lt > dt * 1e3).sum()),  # woke more than a period late
+        "dropped": dropped,
+    }
+
+
 def fly(n_uav: int, duration_s: float, variant: str, tmp: Path) -> dict:
     """`gs fly` on the mock; variant: none | view (no client) | client. The summary's tick timing."""
     out = tmp / f"fly{n_uav}-{variant}-{time.monotonic_ns()}"
@@ -119,13 +163,15 @@ def fly(n_uav: int, duration_s: float, variant: str, tmp: Path) -> dict:
         m = re.search(r"received (\d+)", client.communicate(timeout=60)[0])
         received = int(m.group(1)) if m else None
     s = json.loads((out / "summary.json").read_text())
-    t = s["timing"]
+    t = s.get("timing") or {}
     return {
-        "work_ms_p50": t["work_ms_p50"],
-        "work_ms_p99": t["work_ms_p99"],
-        "lateness_ms_p99": t["lateness_ms_p99"],
+        "work_ms_p50": t.get("work_ms_p50", float("nan")),
+        "work_ms_p99": t.get("work_ms_p99", float("nan")),
+        "lateness_ms_p99": t.get("lateness_ms_p99", float("nan")),
         "late_ticks": s["late_ticks"],
         "ticks": s["ticks"],
+        "completed": s["completed"],
+        "aborted_reason": s.get("aborted_reason"),
         "landed": all(v == "landed" for v in s["final_modes"].values()),
         "received": received,
     }
@@ -148,7 +194,26 @@ def liveview_rows(quick: bool = False, fly100: bool = True) -> list[dict]:
                 )
             )
     reps = 1 if quick else 2
-    cases = [(4, 8.0 if quick else 15.0)] + ([(100, 8.0 if quick else 15.0)] if fly100 else [])
+    for n in (4, 100):  # the tick thread's view of it, in-process (gs fly at 100 UAVs may not connect here)
+        res = {v: [] for v in ("none", "view", "client")}
+        for _ in range(reps):
+            for v in res:
+                res[v].append(paced(n, 200 if quick else 400, v))
+        for v, label in (("none", "no viewer"), ("view", "live view, no client"), ("client", "live view + a client")):
+            med = {
+                k: float(np.median([r[k] for r in res[v]])) for k in ("work_ms_p50", "work_ms_p99", "lateness_ms_p99")
+            }
+            rows.append(
+                dict(
+                    goal=f"20 Hz loop in-process, {n} UAVs (controller + put), {label}",
+                    value=f"work p50 {med['work_ms_p50']:.3f} ms, p99 {med['work_ms_p99']:.3f} ms; wake-up lateness p99"
+                    f" {med['lateness_ms_p99']:.2f} ms; late {[r['late_ticks'] for r in res[v]]};"
+                    f" dropped {[r['dropped'] for r in res[v]]}",
+                    verdict=None,
+                    raw={"runs": res[v], "load": [round(x, 2) for x in os.getloadavg()]},
+                )
+            )
+    cases = [(4, 8.0 if quick else 15.0)] + ([(100, 8.0 if quick else 15.0)] if fly100 else [])  # gs fly: real links
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         for n, dur in cases:
@@ -167,6 +232,8 @@ def liveview_rows(quick: bool = False, fly100: bool = True) -> list[dict]:
                     for k in ("work_ms_p50", "work_ms_p99", "lateness_ms_p99")
                 }
                 late = [r["late_ticks"] for r in res[v]]
+                if not all(r["completed"] for r in res[v]):
+                    late = [f"{r['late_ticks']} (aborted: {r['aborted_reason']})" for r in res[v]]
                 ratio = med["work_ms_p50"] / float(np.median([r["work_ms_p50"] for r in base])) if v != "none" else None
                 rows.append(
                     dict(
@@ -189,7 +256,7 @@ def main() -> None:
     print(f"load {os.getloadavg()}")
     rows = liveview_rows(args.quick, fly100=not args.no_fly100)
     for r in rows:
-        print(f"{r['goal']:<70} {r['value']}")
+        print(f"{r['goal']:<70} {r['value']}", flush=True)
     print(json.dumps([r["raw"] for r in rows], default=str)[:4000])
 
 

@@ -35,7 +35,8 @@ log = logging.getLogger(__name__)
 
 STOP_WAIT_S = 2.0  # at most this long for the SDK to close its clients (a stalled one included)
 _STOP = object()
-_BATCH_MAX = 20  # ticks encoded together when the worker is behind (one /gs/tick block)
+_BATCH_MAX = 20  # records encoded together at most (when the worker is behind)
+_BATCH_WAIT_S = 0.2  # at most this long for the next tick of a batch (a slow loop: publish what there is)
 
 
 class FoxgloveError(GsError):
@@ -152,6 +153,7 @@ class FoxgloveLiveView:
         rate_hz: float = 20.0,
         queue_max: int = 100,
         backlog: int = 256,
+        batch_ticks: int = 1,
         speed: float | None = None,
         wait_for_client: bool = True,
         clock=None,
@@ -161,6 +163,7 @@ class FoxgloveLiveView:
         self.server = FoxgloveServer([(*c, "protobuf") for c in live_channels(self.names)], host, port, backlog)
         self.url = self.server.url
         self.paced = speed is not None
+        self._batch_ticks = max(1, batch_ticks)
         self._clock = clock
         self.dropped = 0
         self.published = 0
@@ -281,18 +284,28 @@ class FoxgloveLiveView:
             if item is _STOP:
                 self._flush_block()
                 return
+            # Encoding costs mostly per call, not per tick: wait for `batch_ticks` ticks (one
+            # period each) and encode them together; take whatever else is queued (behind: up to
+            # _BATCH_MAX). The first tick of a batch arrives (batch_ticks - 1) periods later.
             batch = [item]
+            ticks = item[0] == "tick"
+            stop = False
             while len(batch) < _BATCH_MAX:
                 try:
-                    nxt = self._queue.get_nowait()
+                    wait = ticks < self._batch_ticks
+                    nxt = self._queue.get(timeout=_BATCH_WAIT_S) if wait else self._queue.get_nowait()
                 except queue.Empty:
                     break
                 if nxt is _STOP:
-                    self._queue.put(_STOP)
+                    stop = True
                     break
                 batch.append(nxt)
+                ticks += nxt[0] == "tick"
             try:
                 self._publish(batch)
+                if stop:
+                    self._flush_block()
+                    return
             except Exception:  # noqa: BLE001 - a broken view must not take the run down
                 log.exception("Foxglove live view: cannot publish; the view stops updating")
                 return
@@ -340,6 +353,7 @@ def open_foxglove_view(names, cfg, *, realtime: bool, clock=None, quiet: bool = 
         rate_hz=fc.rate_hz,
         queue_max=fc.queue_max_records,
         backlog=fc.backlog,
+        batch_ticks=fc.batch_ticks,
         speed=None if realtime else fc.speed,
         wait_for_client=fc.wait_for_client,
         clock=clock,

@@ -316,6 +316,7 @@ class FoxgloveVizConfig:
     rate_hz: Positive  # viewer topics at most this often (mission time)
     queue_max_records: PositiveInt  # live: records waiting for the publisher; beyond it they are dropped
     backlog: PositiveInt  # messages the server queues per client; the oldest are dropped when it does not read
+    batch_ticks: PositiveInt  # live: ticks encoded and sent together (the encoding costs per batch, not per tick)
     speed: NonNeg  # gs sim / gs replay: stream at this factor of the run's own pace (0: as fast as possible)
     wait_for_client: Bool  # gs sim / gs replay: start the stream when the first client subscribes
 
