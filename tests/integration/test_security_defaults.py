@@ -115,4 +115,5 @@ def test_the_foxglove_live_view_binds_to_loopback_by_default_and_honours_a_confi
             assert (want, view.server.port, "tcp") in new and all(ip == want for ip, _, _ in new), new
         finally:
             view.close()
-        assert view.server.port not in {p for _, p, _ in bound(os.getpid())}  # closed with the view
+        # closed with the view (the SDK's runtime closes it asynchronously: promptly, not at once)
+        assert wait_until(lambda: view.server.port not in {p for _, p, _ in bound(os.getpid())}, 5.0)
