@@ -2,7 +2,7 @@
 flight log to it. The only module that imports foxglove.
 
 The server binds `viz.foxglove.host:port` (127.0.0.1:8765 unless configured) and advertises the
-log's own topics with the log's schemas (record/live_topics.py), so a layout made for a log works
+log's own topics with the log's schemas (groundstation/record/live_topics.py), so a layout made for a log works
 live. Only what a client subscribed to is encoded.
 
 Threads: `put`/`event` only enqueue; a worker thread encodes and publishes. Live (`gs fly`) the

@@ -1,5 +1,5 @@
 """The log's topics as a live stream: the same channels, schemas and message bytes as the MCAP
-log, one tick (or a few) at a time, for a live viewer (apps/foxglove_live.py publishes them).
+log, one tick (or a few) at a time, for a live viewer (groundstation/apps/foxglove_live.py publishes them).
 
 * `live_channels(names)`: (topic, schema name, schema encoding, schema bytes) of every topic the
   log has, in the log's order; the schema bytes are the FileDescriptorSet the writer embeds.
