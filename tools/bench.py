@@ -62,7 +62,8 @@ sys.path.insert(0, str(ROOT / "tools"))
 log = logging.getLogger("bench")
 SECTIONS = ("controller", "sim", "radio", "replay", "memory")  # issue 7's goals
 WAIT_SECTIONS = ("wall", "loop", "recording", "campaign", "latency")  # issue 14's: where a user waits
-ALL_SECTIONS = SECTIONS + WAIT_SECTIONS
+LIVE_SECTIONS = ("liveview",)  # issue 15's: what a live view costs the 20 Hz loop
+ALL_SECTIONS = SECTIONS + WAIT_SECTIONS + LIVE_SECTIONS
 RATE_MIN_HZ = 19.5
 CPU_RATIO_MAX = 1.2
 MEMORY_SLOPE_MAX_MB_MIN = 1.0
@@ -531,6 +532,12 @@ def section_latency(quick: bool, before: Path | None) -> list[dict]:
     return _adopt("latency", bench_latency.latency_rows(quick, before_root=before))
 
 
+def section_liveview(quick: bool) -> list[dict]:
+    import bench_liveview
+
+    return _adopt("liveview", bench_liveview.liveview_rows(quick))
+
+
 def run(sections, quick: bool, before: Path | None = None) -> dict:
     fns = {
         "controller": section_controller,
@@ -538,6 +545,7 @@ def run(sections, quick: bool, before: Path | None = None) -> dict:
         "radio": section_radio,
         "replay": section_replay,
         "memory": section_memory,
+        "liveview": section_liveview,
     }
     for name in WAIT_SECTIONS:
         fns[name] = (lambda f, root: lambda q: f(q, root))(globals()[f"section_{name}"], before)
