@@ -48,9 +48,9 @@ def _issue(pl: P.Planner, case: dict, cmd: dict, t) -> int | None:
     )
 
 
-def _replay(case: dict):
-    pl, pending, rows, codes = P.Planner(), list(case["commands"]), [], []
-    for ref_row in case["rows"]:
+def _replay(case: dict, compiled: bool = True, every: int = 1):
+    pl, pending, rows, codes = P.Planner(compiled), list(case["commands"]), [], []
+    for ref_row in case["rows"][::every]:
         t = F(ref_row[0])
         while pending and F(pending[0]["t"]) <= t:
             cmd = pending.pop(0)
@@ -83,6 +83,34 @@ def test_every_golden_planner_case_matches_the_firmware_sample_by_sample():
         valid = ref[:, 0] == 1
         np.testing.assert_allclose(got[valid, 3:], ref[valid, 3:], rtol=1e-5, atol=1e-6, err_msg=case["name"])
         assert np.isnan(got[~valid, 3:6]).all(), case["name"]
+
+
+def test_the_numpy_planner_gives_the_compiled_planners_every_golden_sample_bit_for_bit():
+    # An ideal fleet of a few UAVs runs the numpy twins (no numba to load): they must not change a bit.
+    for case in _cases():  # every 7th row (the commands still come at their times): ~1,000 samples
+        got, codes = _replay(case, compiled=False, every=7)
+        ref, ref_codes = _replay(case, compiled=True, every=7)
+        assert codes == ref_codes, case["name"]
+        np.testing.assert_array_equal(
+            got.astype(F).view(np.uint32), ref.astype(F).view(np.uint32), err_msg=case["name"]
+        )
+
+
+def test_the_numpy_evaluation_equals_the_compiled_kernel_bit_for_bit_on_random_pieces():
+    rng = np.random.default_rng(3)
+    kernel = P._compiled()._piecewise_eval
+    for k in range(300):
+        n = int(rng.integers(1, 4))
+        coeffs = (rng.normal(size=(n, 4, 8)) * rng.uniform(0.01, 10.0)).astype(F)
+        durations = rng.uniform(0.2, 1.5, n).astype(F)
+        shift = rng.normal(size=3)
+        params = np.array(
+            (rng.uniform(0, 0.5), rng.uniform(0.5, 2.0), *shift, rng.uniform(-7, 7), k % 2, rng.uniform(-0.5, 4.0)), F
+        )
+        got, ref = np.empty(16, F), np.empty(16, F)
+        P._piecewise_eval_np(coeffs, durations, params, got)
+        kernel(coeffs, durations, params, ref)
+        np.testing.assert_array_equal(got.view(np.uint32), ref.view(np.uint32), err_msg=f"case {k}: {params}")
 
 
 def test_a_finished_landing_returns_its_last_sample_once_then_idle():

@@ -130,3 +130,29 @@ def test_kalman_variances_run_the_firmware_way_under_a_flow_deck():
     assert abs(end[0, 0] - mid[0, 0]) < 0.1 * end[0, 0] or abs(end[1, 0] - mid[1, 0]) < 0.5 * end[1, 0]
     k.reset(0, 3.0)
     assert k.pos_var_m2()[0, 2] == 1.0 and k.vel_var()[0, 0] == 1e-4
+
+
+def test_the_plain_python_supervisor_steps_exactly_as_the_compiled_one():
+    # An ideal fleet of a few UAVs runs the kernel as plain Python (no numba to load): the same kernel,
+    # so every state, timer, flag and info bit must agree tick by tick, faults and watchdogs included.
+    rng = np.random.default_rng(5)
+    n = 4
+    sups = [Supervisor(n, compiled=c, require_arming=r) for c in (True, False) for r in (False, True)]
+    for k in range(300):
+        t = k * PERIOD_S
+        thrust = rng.random(n) < 0.6
+        acc = np.where(rng.random((n, 1)) < 0.9, LEVEL, rng.normal(0.0, 0.7, (n, 3)))
+        age = rng.exponential(0.4, n)
+        hl = rng.random((3, n)) < 0.5
+        for j, sup in enumerate(sups):
+            if k == 120:
+                sup.emergency_stop(1)
+            if k % 50 == 10:
+                sup.request_arming(k % n, True)
+            if k == 200:
+                sup.notify_estop_watchdog(2, t)
+            sup.update(t, thrust, acc, age, hl_active=hl[0], hl_finished=hl[1], hl_disabled=hl[2])
+        for compiled, plain in ((sups[0], sups[2]), (sups[1], sups[3])):
+            for field in ("state", "tm", "fl", "conditions", "info"):
+                np.testing.assert_array_equal(getattr(plain, field), getattr(compiled, field), err_msg=f"{field} @ {k}")
+    assert len({int(s) for s in sups[0].state}) > 1  # the inputs reached more than one state

@@ -139,3 +139,25 @@ def test_an_emergency_stop_latches(fleet):
     fleet.set_position(0, t + 0.1, [0, 0, 0.5])
     fleet.step_to(t + 1)
     assert not fleet.motors_on[0] and fleet.pos[0, 2] == 0.0
+
+
+def test_a_small_ideal_fleet_takes_off_and_lands_without_loading_numba():
+    # numba's import and first dispatch cost `gs sim` of a few ideal UAVs ~1.5 s: its supervisor and
+    # planner run the same kernels as plain Python / numpy (bit for bit: test_fw_planner, test_fw_supervisor).
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, dataclasses, numpy as np\n"
+        "from groundstation.config import load_config\n"
+        "from gs_drivers.sim.crazyflie.model import CrazyflieFleet\n"
+        "cfg = dataclasses.replace(load_config().sim, model='ideal')\n"
+        "f = CrazyflieFleet([[0, 0, 0], [1, 0, 0]], cfg, np.random.default_rng(0))\n"
+        "f.hl_takeoff(0, 0.0, 0.5, 2.0)\n"
+        "for k in range(1, 51): f.step_to(0.05 * k)\n"
+        "z_up = f.pos[0, 2]; f.hl_land(0, 2.5, 0.0, 2.0)\n"
+        "for k in range(51, 121): f.step_to(0.05 * k)\n"
+        "print(round(float(z_up), 3), round(float(f.pos[0, 2]), 3), 'numba' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60)
+    assert out.stdout.split() == ["0.5", "0.0", "False"], out.stderr

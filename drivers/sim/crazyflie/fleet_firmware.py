@@ -34,6 +34,7 @@ def init_firmware(fleet, cfg, t0_s: float) -> None:
         hl_info_bits=rel.protocol >= 10,
         wdt_warning_s=cfg.watchdog_level_s,
         wdt_timeout_s=cfg.watchdog_cutoff_s,
+        compiled=fleet.compiled,
     )
     fleet.commander = Commander(n, t0_s)
     fleet.kvar = KalmanVariance(n, t0_s)

@@ -54,7 +54,10 @@ from gs_drivers.sim.crazyflie.firmware.hl_commander import HlCommander, HlOutput
 from gs_drivers.sim.crazyflie.firmware.planner import PlanState, warm_up
 from gs_drivers.sim.crazyflie.fleet_firmware import init_firmware, supervise
 
-# The stabilizer's kernels (numba) load only for model="crazyflie"; the planner's load with any fleet.
+# numba loads only for model="crazyflie" (the stabilizer's kernels) or a large fleet: an ideal fleet's
+# supervisor and planner run the same kernels as plain Python / numpy (bit for bit the compiled ones), which
+# spares a `gs sim` of a few ideal UAVs numba's import and first dispatch (~1.5 s).
+COMPILED_MIN_UAVS = 16  # an ideal fleet this large runs the compiled supervisor and planner
 
 log = logging.getLogger(__name__)
 
@@ -103,6 +106,7 @@ class CrazyflieFleet:
         self._rows = np.arange(n)  # every UAV's row, in order
         self.cfg = cfg
         self.ideal = cfg.model == "ideal"
+        self.compiled = not self.ideal or n >= COMPILED_MIN_UAVS  # the firmware kernels by numba (see above)
         self.rng = rng if rng is not None else np.random.default_rng(cfg.seed)
         self.t_s = float(t0_s)
         self.pos = p0.copy()
@@ -126,8 +130,9 @@ class CrazyflieFleet:
         # firmware's uptime (t - boot_s). The commander's priority decides which setpoint the stabilizer
         # gets; hl_sp_* hold the high-level commander's last accepted setpoint (held between its ticks).
         self.boot_s = float(t0_s)
-        warm_up()
-        self.hl = [HlCommander() for _ in range(n)]
+        if self.compiled:
+            warm_up()
+        self.hl = [HlCommander(compiled=self.compiled) for _ in range(n)]
         self.hl_state = np.zeros(n, int)  # mirror of each planner's state (PlanState)
         self.hl_tick = -1  # index of the last high-level tick run
         self.hl_sp_pos = p0.copy()

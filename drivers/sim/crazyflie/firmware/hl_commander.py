@@ -94,8 +94,8 @@ class HlOutput(enum.IntEnum):
 class HlCommander:
     """One Crazyflie's high-level commander and its trajectory memory."""
 
-    def __init__(self, group_mask: int = 0, vtoff_m_s: float = 0.5, vland_m_s: float = 0.5):
-        self.planner = Planner()
+    def __init__(self, group_mask: int = 0, vtoff_m_s: float = 0.5, vland_m_s: float = 0.5, compiled: bool = True):
+        self.planner = Planner(compiled)  # compiled: its kernels by numba, else their numpy twins
         self.group_mask = int(group_mask)
         self.vtoff_m_s = float(vtoff_m_s)
         self.vland_m_s = float(vland_m_s)

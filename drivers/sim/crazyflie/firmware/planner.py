@@ -20,12 +20,17 @@ Times are float32 seconds (the HL commander passes usecTimestamp()/1e6), so prec
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import enum
+import functools
 import math
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+
+from gs_drivers.sim.crazyflie.firmware.jit import compile_kernels
 
 F = np.float32
 GRAV = F(9.81)
@@ -143,7 +148,6 @@ def plan_7th_order_no_jerk(duration, p0, y0, v0, dy0, a0, p1, y1, v1, dy1, a1) -
     return Trajectory(coeffs[None], np.array([duration], np.float32))
 
 
-@njit(cache=True)
 def _eval_piece(c, t, out):
     """One (4, 8) piece at t into out (pos 0:3, vel 3:6, acc 6:9, jerk 9:12, omega 12:15, yaw 15), float32,
     in the firmware's order of operations (Horner, derivative in place, differential flatness)."""
@@ -184,7 +188,6 @@ def _eval_piece(c, t, out):
     out[14] = zz * dyaw
 
 
-@njit(cache=True)
 def _stretched(c, s):
     out = c.copy()
     recip = np.float32(1.0) / s
@@ -196,13 +199,11 @@ def _stretched(c, s):
     return out
 
 
-@njit(cache=True)
 def _normalize_radians(a):
     signed_pi = np.float32(-np.pi) if np.signbit(a) else np.float32(np.pi)
     return np.float32(np.fmod(a + signed_pi, np.float32(2.0) * np.float32(np.pi))) - signed_pi
 
 
-@njit(cache=True)
 def _transform(out, shift, rotation):
     rot = _normalize_radians(rotation)
     s, c1 = np.float32(np.sin(rot)), np.float32(1.0) - np.float32(np.cos(rot))
@@ -220,7 +221,6 @@ def _transform(out, shift, rotation):
         out[k] = out[k] + shift[k]
 
 
-@njit(cache=True)
 def _piecewise_eval(coeffs, durations, params, out):
     """piecewise_eval / piecewise_eval_reversed of the firmware into out (layout of `_eval_piece`); params:
     t_begin, timescale, shift x/y/z, shift_yaw, reversed (0/1), t (few arguments: numba's dispatch is slow)."""
@@ -256,34 +256,157 @@ def _piecewise_eval(coeffs, durations, params, out):
     out[3:15] = np.float32(0.0)
 
 
+@functools.cache
+def _compiled():
+    """The scalar kernels above compiled by numba (loaded from its cache after the first run)."""
+    names = ("_eval_piece", "_stretched", "_normalize_radians", "_transform", "_piecewise_eval")
+    return compile_kernels(sys.modules[__name__], names)
+
+
+# --- the same kernels in numpy, for a planner without numba ----------------------------------------
+# Run as plain Python the scalar kernels above cost ~0.3 ms an evaluation; these evaluate the four axes
+# as float32 arrays, element by element the very operations in the very order of the scalar code (no
+# fused multiply-add, as numba compiles it), and sin/cos by libm's sinf/cosf, which the compiled kernels
+# call (numpy's float32 sin/cos are its own SIMD code and differ in the last bit). Bit for bit the
+# compiled kernels' results (tests/unit/test_fw_planner.py).
+
+
+def _libm():
+    lib = ctypes.CDLL(ctypes.util.find_library("m") or "libm.so.6")
+    for name in ("sinf", "cosf"):
+        fn = getattr(lib, name)
+        fn.argtypes, fn.restype = [ctypes.c_float], ctypes.c_float
+    return lib.sinf, lib.cosf
+
+
+_SINF, _COSF = _libm()
+_DERIV = np.arange(1, PP_SIZE, dtype=np.float32)  # d/dt of ascending powers: coefficient i times i
+_ZERO, _ONE = np.float32(0.0), np.float32(1.0)
+_G_F = np.float32(9.81)
+
+
+def _eval_piece_np(c, t, out):
+    d = c.copy()
+    dyaw = _ZERO
+    for k in range(4):  # value, then three derivatives (the yaw's third is not used)
+        x = np.zeros(4, np.float32)
+        for i in range(PP_SIZE - 1, -1, -1):
+            x = x * t + d[:, i]
+        if k == 0:
+            out[15] = x[3]
+        elif k == 1:
+            dyaw = x[3]
+        out[3 * k : 3 * k + 3] = x[:3]
+        d[:, :-1] = _DERIV * d[:, 1:]
+        d[:, -1] = _ZERO
+    ax, ay, az = out[6], out[7], out[8] + _G_F
+    mag = np.float32(np.sqrt(ax * ax + ay * ay + az * az))
+    inv = _ONE / mag
+    zx, zy, zz = inv * ax, inv * ay, inv * az
+    yaw = out[15]
+    wx, wy = np.float32(_COSF(float(yaw))), np.float32(_SINF(float(yaw)))
+    cx, cy, cz = zy * _ZERO - zz * wy, zz * wx - zx * _ZERO, zx * wy - zy * wx
+    inv = _ONE / np.float32(np.sqrt(cx * cx + cy * cy + cz * cz))
+    yx, yy, yz = inv * cx, inv * cy, inv * cz
+    xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
+    jx, jy, jz = out[9], out[10], out[11]
+    dot = jx * zx + jy * zy + jz * zz
+    ox, oy, oz = jx - dot * zx, jy - dot * zy, jz - dot * zz
+    inv = _ONE / mag
+    hx, hy, hz = inv * ox, inv * oy, inv * oz
+    out[12] = -(hx * yx + hy * yy + hz * yz)
+    out[13] = hx * xx + hy * xy + hz * xz
+    out[14] = zz * dyaw
+
+
+def _stretched_np(c, s):
+    recip = _ONE / s
+    scales = np.empty(PP_SIZE - 1, np.float32)
+    scale = recip
+    for i in range(PP_SIZE - 1):
+        scales[i] = scale
+        scale = scale * recip
+    out = c.copy()
+    out[:, 1:] *= scales
+    return out
+
+
+def _transform_np(out, shift, rotation):
+    rot = _normalize_radians(rotation)  # scalar numpy float32 already
+    s, c1 = np.float32(_SINF(float(rot))), _ONE - np.float32(_COSF(float(rot)))
+    m00 = _ONE + _ZERO + c1 * np.float32(-1.0)
+    m01 = _ZERO + s * np.float32(-1.0) + c1 * _ZERO
+    m10 = _ZERO + s + c1 * _ZERO
+    x, y, z = out[0:9:3].copy(), out[1:9:3].copy(), out[2:9:3].copy()
+    out[0:9:3] = m00 * x + m01 * y + _ZERO * z
+    out[1:9:3] = m10 * x + m00 * y + _ZERO * z
+    out[2:9:3] = _ZERO * x + _ZERO * y + _ONE * z
+    out[15] = out[15] + rot
+    out[0:3] = out[0:3] + shift
+
+
+def _piecewise_eval_np(coeffs, durations, params, out):
+    """`_piecewise_eval` in numpy (same arguments, same result)."""
+    t_begin, timescale, shift, shift_yaw = params[0], params[1], params[2:5], params[5]
+    reversed_, t = params[6] != 0, params[7]
+    t = t - t_begin
+    n = len(durations)
+    for m in range(n):
+        k = n - 1 - m if reversed_ else m
+        scaled = durations[k] * timescale
+        if t <= scaled:
+            if reversed_:
+                c = coeffs[k].copy()
+                c[:3, 0] += shift
+                c = _stretched_np(c, timescale)
+                c[:, 1::2] = -c[:, 1::2]
+                _eval_piece_np(c, t - scaled, out)
+            else:
+                _eval_piece_np(_stretched_np(coeffs[k], timescale), t, out)
+                _transform_np(out, shift, shift_yaw)
+            return
+        t = t - scaled
+    if reversed_:
+        _eval_piece_np(coeffs[0], _ZERO, out)
+        out[0:3] = out[0:3] + shift
+    else:
+        _eval_piece_np(coeffs[n - 1], durations[n - 1], out)
+        _transform_np(out, shift, shift_yaw)
+    out[3:15] = _ZERO
+
+
+def _kernel(compiled: bool):
+    return _compiled()._piecewise_eval if compiled else _piecewise_eval_np
+
+
 def _eval_out(out: np.ndarray) -> TrajEval:
     return TrajEval(out[0:3], out[3:6], out[6:9], out[9:12], out[12:15], out[15])  # views of a fresh array
 
 
-def poly4d_eval(coeffs: np.ndarray, t) -> TrajEval:
+def poly4d_eval(coeffs: np.ndarray, t, compiled: bool = True) -> TrajEval:
     """Position, derivatives, yaw and body rates (differential flatness) of one (4, 8) piece at t."""
     out = np.empty(16, np.float32)
-    _eval_piece(np.ascontiguousarray(coeffs, np.float32), F(t), out)
+    (_compiled()._eval_piece if compiled else _eval_piece_np)(np.ascontiguousarray(coeffs, np.float32), F(t), out)
     return _eval_out(out)
 
 
-def _traj_eval(traj: Trajectory, t, reversed_: bool) -> TrajEval:
+def _traj_eval(traj: Trajectory, t, reversed_: bool, compiled: bool = True) -> TrajEval:
     out = np.empty(16, np.float32)
     sh = traj.shift
     params = np.array(
         (traj.t_begin, traj.timescale, sh[0], sh[1], sh[2], traj.shift_yaw, 1.0 if reversed_ else 0.0, t), np.float32
     )
-    _piecewise_eval(traj.coeffs, traj.durations, params, out)
+    _kernel(compiled)(traj.coeffs, traj.durations, params, out)
     return _eval_out(out)
 
 
-def piecewise_eval(traj: Trajectory, t) -> TrajEval:
-    return _traj_eval(traj, t, False)
+def piecewise_eval(traj: Trajectory, t, compiled: bool = True) -> TrajEval:
+    return _traj_eval(traj, t, False, compiled)
 
 
-def piecewise_eval_reversed(traj: Trajectory, t) -> TrajEval:
+def piecewise_eval_reversed(traj: Trajectory, t, compiled: bool = True) -> TrajEval:
     """The trajectory backwards in time (position shift only; shift_yaw is not applied, as the firmware)."""
-    return _traj_eval(traj, t, True)
+    return _traj_eval(traj, t, True, compiled)
 
 
 # --- the planner state machine ----------------------------------------------------------------
@@ -292,7 +415,8 @@ def piecewise_eval_reversed(traj: Trajectory, t) -> TrajEval:
 class Planner:
     """One UAV's planner (struct planner). Times are seconds on the firmware's clock."""
 
-    def __init__(self):
+    def __init__(self, compiled: bool = True):
+        self.compiled = compiled  # the kernels compiled by numba, or their numpy twins (no numba to load)
         self.state = PlanState.IDLE
         self.reversed = False
         self.trajectory: Trajectory | None = None
@@ -315,9 +439,7 @@ class Planner:
         return True if self.trajectory is None else self.trajectory.is_finished(t)
 
     def _eval(self, t) -> TrajEval:
-        if self.reversed:
-            return piecewise_eval_reversed(self.trajectory, t)
-        return piecewise_eval(self.trajectory, t)
+        return _traj_eval(self.trajectory, t, self.reversed, self.compiled)
 
     def current_goal(self, t) -> TrajEval:
         """The setpoint at t; a landing that is over switches to IDLE here (its final sample still returned)."""
@@ -394,7 +516,7 @@ class Planner:
         traj.shift = np.zeros(3, np.float32)
         traj.shift_yaw = F(0.0)
         if relative_position:
-            init = piecewise_eval_reversed(traj, traj.t_begin) if reversed_ else piecewise_eval(traj, traj.t_begin)
+            init = _traj_eval(traj, traj.t_begin, bool(reversed_), self.compiled)
             traj.shift = _v(start_from) - init.pos
             if relative_yaw:
                 traj_yaw = normalize_radians(init.yaw)

@@ -181,7 +181,8 @@ class Supervisor:
     """The supervisors of N UAVs (all fields arrays of shape (N,); times in seconds, NaN = never).
 
     The fields are views into packed arrays (`tm` times, `fl` flags, `par` parameters) that the
-    numba kernel `supervisor_kernel.update` steps; assign to their elements, never rebind them."""
+    kernel `supervisor_kernel.update` steps; assign to their elements, never rebind them. `compiled`:
+    that kernel compiled by numba (for many UAVs) or run as plain Python (no numba to load)."""
 
     def __init__(
         self,
@@ -192,8 +193,10 @@ class Supervisor:
         hl_info_bits: bool = True,
         wdt_warning_s: float = WDT_STABILIZE_S,
         wdt_timeout_s: float = WDT_SHUTDOWN_S,
+        compiled: bool = True,
     ):
         self.n = n
+        self._update = K.compiled_update() if compiled else K.update  # the same kernel, numba or plain Python
         self.auto_arming = not require_arming
         self.table, self.ntrans = pack_table(_TABLE_2026 if has_arming_state else _TABLE_2025)
         self.hl_info_bits = hl_info_bits
@@ -299,7 +302,7 @@ class Supervisor:
         hl = self._hl
         for col, flags in enumerate((hl_active, hl_finished, hl_disabled)):
             hl[:, col] = False if flags is None else flags
-        K.update(
+        self._update(
             float(t_s),
             np.asarray(thrust_over_idle, bool),
             np.asarray(acc_g, float),

@@ -1,4 +1,5 @@
-"""The supervisor's 25 Hz update as one numba kernel over N UAVs (see `supervisor` for the rules).
+"""The supervisor's 25 Hz update as one kernel over N UAVs (see `supervisor` for the rules): plain
+Python, or compiled by numba (`compiled_update`, the same code; see `jit`).
 
 Scalar code per UAV, as supervisor.c runs it: gather the condition bits (from the state before the
 transition), take the first transition of the state's list whose triggers are met and blockers are
@@ -9,10 +10,13 @@ combiner); `supervisor.pack_table` builds them.
 
 from __future__ import annotations
 
+import functools
 import math
+import sys
 
 import numpy as np
-from numba import njit
+
+from gs_drivers.sim.crazyflie.firmware.jit import compile_kernels
 
 # Condition bits, states and combiners: the same numbers as in `supervisor` (numba wants literals).
 ARMED, IS_FLYING, IS_TUMBLED, WDT_WARNING, WDT_TIMEOUT = 1, 2, 4, 8, 16
@@ -23,7 +27,6 @@ ST_LEVEL_OUT, ST_LOCKED, ST_CRASHED = 8, 10, 11
 ALL, ANY, ALWAYS = 0, 1, 2
 
 
-@njit(cache=True)
 def _met(c, req, neg, comb):
     if comb == ALWAYS:
         return True
@@ -34,7 +37,6 @@ def _met(c, req, neg, comb):
     return False  # NEVER
 
 
-@njit(cache=True)
 def _tumbled(i, t, acc, crash_g, tumble_start_t):
     ax, ay, az = acc[i, 0], acc[i, 1], acc[i, 2]
     if crash_g[i] > 0.0 and abs(math.sqrt(ax * ax + ay * ay + az * az) - 1.0) > crash_g[i]:
@@ -57,7 +59,6 @@ P_PREFLIGHT, P_LANDED, P_CRASH_G, P_SPINUP, P_WDT_WARN, P_WDT_TIMEOUT = 0, 1, 2,
 H_ACTIVE, H_FINISHED, H_DISABLED = 0, 1, 2  # planner state for the info bits
 
 
-@njit(cache=True)
 def _conditions(i, t, thrust, acc, age, state, tm, fl, par):
     c = ARMED if fl[i, F_ARMED] else 0
     if thrust[i]:
@@ -85,7 +86,6 @@ def _conditions(i, t, thrust, acc, age, state, tm, fl, par):
     return c
 
 
-@njit(cache=True)
 def _post_transition(i, new, t, tm, fl, auto_arm, armed_states):
     tm[i, T_ARM_START] = t if new == ST_ARMING else np.nan
     if new == ST_READY:
@@ -100,7 +100,6 @@ def _post_transition(i, new, t, tm, fl, auto_arm, armed_states):
         fl[i, F_ARMED] = True  # supervisorRequestArming(true) succeeds in PreFlChecksPassed
 
 
-@njit(cache=True)
 def update(t, thrust, acc, age, hl, state, tm, fl, par, cond_out, info_out, table, ntrans, auto_arm, hl_bits, lut):
     """One supervisor tick for every UAV (arrays packed as the T_/F_/P_/H_ columns above; `state`,
     `tm`, `fl`, `cond_out`, `info_out` are updated in place). lut (3, n_states) bool, indexed by
@@ -131,3 +130,11 @@ def update(t, thrust, acc, age, hl, state, tm, fl, par, cond_out, info_out, tabl
             b |= 512 if hl[i, H_FINISHED] else 0
             b |= 1024 if hl[i, H_DISABLED] else 0
         info_out[i] = b
+
+
+@functools.cache
+def compiled_update():
+    """`update` compiled by numba (loaded from numba's cache after the first run)."""
+    return compile_kernels(
+        sys.modules[__name__], ("_met", "_tumbled", "_conditions", "_post_transition", "update")
+    ).update
