@@ -48,9 +48,9 @@ class _DuplicateKey(Exception):
         self.key, self.line = key, line
 
 
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """`yaml.SafeLoader` that refuses a mapping with the same key twice (safe_load keeps the last
-    one silently, so `cf2:` written twice would fly one UAV nobody meant)."""
+class _UniqueKeys:
+    """A SafeLoader that refuses a mapping with the same key twice (safe_load keeps the last one
+    silently, so `cf2:` written twice would fly one UAV nobody meant)."""
 
     def construct_mapping(self, node, deep=False):
         if isinstance(node, yaml.MappingNode):
@@ -68,6 +68,26 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
+class _UniqueKeyLoader(_UniqueKeys, yaml.SafeLoader):
+    pass
+
+
+# libyaml's parser (~10x faster than PyYAML's own: the shipped default.yaml alone took ~50 ms) with the
+# same constructor; a file it refuses is read again by the pure-Python loader, whose error we report.
+_FastUniqueKeyLoader = (
+    type("_FastUniqueKeyLoader", (_UniqueKeys, yaml.CSafeLoader), {}) if yaml.__with_libyaml__ else None
+)
+
+
+def _load_yaml(text: str):
+    if _FastUniqueKeyLoader is not None:
+        try:
+            return yaml.load(text, Loader=_FastUniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+        except yaml.YAMLError:
+            pass  # said in PyYAML's words below
+    return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+
+
 def read_yaml(path: Path) -> dict:
     try:
         text = Path(path).read_text()
@@ -76,7 +96,7 @@ def read_yaml(path: Path) -> dict:
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: not valid YAML: not UTF-8 text ({exc.reason})") from None
     try:
-        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+        data = _load_yaml(text)
     except _DuplicateKey as exc:
         raise ConfigError(f"{path}: duplicate key {exc.key!r} (line {exc.line}); each key may appear once") from None
     except yaml.YAMLError as exc:

@@ -126,3 +126,31 @@ def test_number_or_auto_keys_refuse_null_and_non_finite_values_by_name(key, raw)
     # and crashed later with a TypeError; found by the any-value-at-any-key property test
     with pytest.raises(ConfigError, match=rf"{re.escape(key)}: .* must be a number .* or auto"):
         load_config(overrides=[f"{key}={raw}"])
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "version: 1\nname: x\ncontroller: {k1: 1.5, lambda: .inf, a: auto}\nuavs:\n  cf1: {initial_pos_m: [0, 0, 1e-3]}\n",
+        "version: 1\n\nuavs:\n  cf1: {}\n  cf1: {}\n",  # a duplicate key, on line 5
+        "version: 1\ncontroller: {<<: {k1: 2.0}, k1: 3.0}\nyes_no: [yes, no, on, off, ~, 0o17, 0x1f, 1_000]\n",
+        "version: 1\nname: [unclosed\n",  # a syntax error
+        "version: 1\n\tname: tab\n",
+        "version: 1\nname: !!python/object/apply:os.system ['echo pwned']\n",
+    ],
+)
+def test_libyaml_reads_every_file_as_pyyaml_does_and_says_the_same_errors(tmp_path, monkeypatch, text):
+    from groundstation.config import loading
+
+    f = tmp_path / "c.yaml"
+    f.write_text(text)
+
+    def read():
+        try:
+            return loading.read_yaml(f)
+        except ConfigError as e:
+            return f"error: {e}"
+
+    fast = read()
+    monkeypatch.setattr(loading, "_FastUniqueKeyLoader", None)
+    assert repr(fast) == repr(read())
