@@ -21,7 +21,6 @@ Times are float32 seconds (the HL commander passes usecTimestamp()/1e6), so prec
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import enum
 import functools
 import math
@@ -272,7 +271,13 @@ def _compiled():
 
 
 def _libm():
-    lib = ctypes.CDLL(ctypes.util.find_library("m") or "libm.so.6")
+    try:  # the process's own symbols hold libm's (Python links it); else look it up (a subprocess)
+        lib = ctypes.CDLL(None)
+        lib.sinf, lib.cosf  # noqa: B018 - present?
+    except (OSError, AttributeError):
+        from ctypes.util import find_library
+
+        lib = ctypes.CDLL(find_library("m"))
     for name in ("sinf", "cosf"):
         fn = getattr(lib, name)
         fn.argtypes, fn.restype = [ctypes.c_float], ctypes.c_float
