@@ -51,12 +51,14 @@ from gs_drivers.sim.crazyflie.firmware import layout as fw
 from gs_drivers.sim.crazyflie.firmware import supervisor as fw_supervisor
 from gs_drivers.sim.crazyflie.firmware.commander import PRIORITY_CRTP
 from gs_drivers.sim.crazyflie.firmware.hl_commander import HlCommander, HlOutput
+from gs_drivers.sim.crazyflie.firmware.jit import numba_loaded
 from gs_drivers.sim.crazyflie.firmware.planner import PlanState, warm_up
 from gs_drivers.sim.crazyflie.fleet_firmware import init_firmware, supervise
 
 # numba loads only for model="crazyflie" (the stabilizer's kernels) or a large fleet: an ideal fleet's
 # supervisor and planner run the same kernels as plain Python / numpy (bit for bit the compiled ones), which
-# spares a `gs sim` of a few ideal UAVs numba's import and first dispatch (~1.5 s).
+# spares a `gs sim` of a few ideal UAVs numba's import and first dispatch (~1 s of CPU), at ~0.1 ms a tick
+# more; once numba is loaded in the process (a campaign worker's second run), the compiled ones again.
 COMPILED_MIN_UAVS = 16  # an ideal fleet this large runs the compiled supervisor and planner
 
 log = logging.getLogger(__name__)
@@ -106,7 +108,8 @@ class CrazyflieFleet:
         self._rows = np.arange(n)  # every UAV's row, in order
         self.cfg = cfg
         self.ideal = cfg.model == "ideal"
-        self.compiled = not self.ideal or n >= COMPILED_MIN_UAVS  # the firmware kernels by numba (see above)
+        # the firmware kernels by numba (see above); the results are the same either way
+        self.compiled = not self.ideal or n >= COMPILED_MIN_UAVS or numba_loaded()
         self.rng = rng if rng is not None else np.random.default_rng(cfg.seed)
         self.t_s = float(t0_s)
         self.pos = p0.copy()

@@ -9,7 +9,14 @@ kernels: the 1 kHz stabilizer always, the supervisor and the planner of a large 
 
 from __future__ import annotations
 
+import sys
 import types
+
+
+def numba_loaded() -> bool:
+    """numba is imported in this process already (its import and first dispatch are paid): the compiled
+    kernels then cost nothing extra to use (a campaign worker, a test run, a Crazyflie-model fleet)."""
+    return "numba" in sys.modules
 
 
 def compile_kernels(module, names: tuple[str, ...]) -> types.SimpleNamespace:
