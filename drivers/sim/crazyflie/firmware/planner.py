@@ -291,19 +291,19 @@ _G_F = np.float32(9.81)
 
 
 def _eval_piece_np(c, t, out):
-    d = c.copy()
-    dyaw = _ZERO
-    for k in range(4):  # value, then three derivatives (the yaw's third is not used)
-        x = np.zeros(4, np.float32)
-        for i in range(PP_SIZE - 1, -1, -1):
-            x = x * t + d[:, i]
-        if k == 0:
-            out[15] = x[3]
-        elif k == 1:
-            dyaw = x[3]
-        out[3 * k : 3 * k + 3] = x[:3]
-        d[:, :-1] = _DERIV * d[:, 1:]
-        d[:, -1] = _ZERO
+    # The value and three derivatives of the four axes at once: each derivative's coefficients as the
+    # scalar code makes them (i * d[i], shifted down), then one Horner pass over the (4, 4) values.
+    d = np.empty((4, 4, PP_SIZE), np.float32)
+    d[0] = c
+    for k in range(1, 4):
+        d[k, :, :-1] = _DERIV * d[k - 1, :, 1:]
+        d[k, :, -1] = _ZERO
+    x = np.zeros((4, 4), np.float32)
+    for i in range(PP_SIZE - 1, -1, -1):
+        x = x * t + d[:, :, i]
+    out[0:12] = x[:, :3].reshape(12)  # pos, vel, acc, jerk (the yaw's third derivative is not used)
+    out[15] = x[0, 3]
+    dyaw = x[1, 3]
     ax, ay, az = out[6], out[7], out[8] + _G_F
     mag = np.float32(np.sqrt(ax * ax + ay * ay + az * az))
     inv = _ONE / mag
