@@ -257,7 +257,8 @@ def _read_log(path: Path) -> tuple[TraceArrays, dict, dict]:
         )
     if "config.yaml" not in scan.attachments:
         raise RecordingError(f"{path}: the attachment config.yaml is missing")
-    config_dict = yaml.safe_load(scan.attachments["config.yaml"].decode())
+    loader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml: ~20x faster, the same data
+    config_dict = yaml.load(scan.attachments["config.yaml"].decode(), Loader=loader)
     names = tuple(json.loads(session["names"]))
     events = _decode_events(scan.payloads[EVENT_TOPIC])
     ticks = scan.payloads[TICK_TOPIC]
