@@ -44,3 +44,35 @@ def envelope(t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS) -> tuple[n
     if y.ndim == 1:
         return to[:, 0], yo[:, 0]
     return to, yo.reshape(2 * nb, *y.shape[1:])
+
+
+def tight_layout(fig, max_points: int = 2 * ENVELOPE_BINS) -> None:
+    """`fig.tight_layout()`, and every axes legend with loc "best" fixed at the corner matplotlib
+    picks, decided once on every k-th vertex of the lines longer than `max_points` (matplotlib
+    tests every vertex of every line each time it lays the legend out: ~0.8 s for 10 x 72,000
+    points, 3-5 times per figure). The lines keep all their points for drawing; a figure without
+    such long lines is laid out exactly as `fig.tight_layout()` does (same PNG)."""
+    long = [ln for ax in fig.axes for ln in ax.get_lines() if len(ln.get_xdata(orig=False)) > max_points]
+    legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+    best = [leg for leg in legends if getattr(leg, "_loc", None) == 0]  # 0: "best" (matplotlib's code)
+    if not long or not best:
+        fig.tight_layout()
+        return
+    full = [(ln, ln.get_xdata(orig=True), ln.get_ydata(orig=True)) for ln in long]
+    try:
+        for ln, x, y in full:
+            step = -(-len(x) // max_points)
+            ln.set_data(x[::step], y[::step])
+        fig.tight_layout()
+        renderer = fig.canvas.get_renderer()
+        for leg in best:
+            where = leg.get_window_extent(renderer).p0
+            for code in range(1, 11):  # the fixed locations "best" chooses among (Legend.codes)
+                leg.set_loc(code)
+                if np.allclose(leg.get_window_extent(renderer).p0, where, atol=0.5):
+                    break
+            else:
+                leg.set_loc("best")
+    finally:
+        for ln, x, y in full:
+            ln.set_data(x, y)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.analysis.decimate import envelope
+from groundstation.analysis.decimate import envelope, tight_layout
 
 
 def _plt():
@@ -52,7 +52,7 @@ def write_figures(a, out_dir, config=None, title: str | None = None, only=None) 
             continue
         fig = draw()
         path = fig_dir / name
-        fig.tight_layout()
+        tight_layout(fig)
         fig.savefig(path, dpi=110)
         plt.close(fig)
         paths.append(path)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.analysis.decimate import envelope
+from groundstation.analysis.decimate import envelope, tight_layout
 from groundstation.analysis.metrics import pair_distances_m
 from groundstation.record.trace import TraceArrays
 
@@ -68,7 +68,7 @@ def write_replay_figures(a: TraceArrays, out_dir, config=None, raw: TraceArrays 
             continue
         fig = draw()
         path = fig_dir / name
-        fig.tight_layout()
+        tight_layout(fig)
         fig.savefig(path, dpi=100)
         plt.close(fig)
         paths.append(path)
