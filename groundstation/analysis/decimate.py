@@ -51,12 +51,14 @@ def tight_layout(fig, max_points: int = 2 * ENVELOPE_BINS) -> None:
     picks, decided once on every k-th vertex of the lines longer than `max_points` (matplotlib
     tests every vertex of every line each time it lays the legend out: ~0.8 s for 10 x 72,000
     points, 3-5 times per figure). The lines keep all their points for drawing; a figure without
-    such long lines is laid out exactly as `fig.tight_layout()` does (same PNG)."""
+    such long lines is laid out exactly as `fig.tight_layout()` does (same PNG). Then the layout
+    engine is removed, so that savefig draws the figure once."""
     long = [ln for ax in fig.axes for ln in ax.get_lines() if len(ln.get_xdata(orig=False)) > max_points]
     legends = [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
     best = [leg for leg in legends if getattr(leg, "_loc", None) == 0]  # 0: "best" (matplotlib's code)
     if not long or not best:
         fig.tight_layout()
+        fig.set_layout_engine(None)  # see below
         return
     full = [(ln, ln.get_xdata(orig=True), ln.get_ydata(orig=True)) for ln in long]
     try:
@@ -76,3 +78,6 @@ def tight_layout(fig, max_points: int = 2 * ENVELOPE_BINS) -> None:
     finally:
         for ln, x, y in full:
             ln.set_data(x, y)
+    # tight_layout leaves a placeholder layout engine, and savefig draws a figure that has one
+    # twice (once without rendering, a third of a figure's time): the layout is done, drop it
+    fig.set_layout_engine(None)

@@ -36,12 +36,12 @@ SIM_FIELDS = ("t_s", "t_track_s", "phase", "active", "target_pos_m", "target_tru
 # What the replay figures read besides those: the post-filtered ones raw (the child filters them).
 REPLAY_RAW_FIELDS = ("est_pos_m", "true_pos_m", "est_vel_m_s", "target_vel_m_s")
 REPLAY_PLAIN_FIELDS = ("lyapunov", "lateness_s", "work_s")
-# Which child draws which figures (measured on a one-hour, 10-UAV log and on 100 UAVs: the x-y
-# tracks are the slowest figure by far).
+# Which child draws which figures (measured on a one-hour, 10-UAV log: CPU s xy_tracks 0.95,
+# centroid 0.38, pair_distances 0.61, velocity_errors 0.66, lyapunov 0.16, tick_timing 0.37).
 SIM_SHARES = (("xy_tracks.png",), ("centroid.png",))
 REPLAY_SHARES = (
-    ("xy_tracks.png", "lyapunov.png", "tick_timing.png"),
-    ("centroid.png", "pair_distances.png", "velocity_errors.png"),
+    ("xy_tracks.png", "pair_distances.png"),
+    ("centroid.png", "velocity_errors.png", "lyapunov.png", "tick_timing.png"),
 )
 
 
