@@ -1,5 +1,5 @@
-"""Figures drawn in one or two other processes, so that importing matplotlib (and scipy.signal for the
-replay's post-filter) and rendering happen beside the run or the log's reading, not after it.
+"""Figures drawn in one or two other processes, so that importing matplotlib and rendering happen
+beside the run or the log's reading, not after it.
 
 `FigureProcess.start()` is called first thing by `gs sim` and `gs replay`: each child imports its
 libraries and draws a small warm-up figure (fonts, the Agg renderer) while the parent works, then
@@ -12,7 +12,8 @@ returns None, and the caller draws every figure in its own process. A child whos
 without a job (the run failed) exits.
 
 The figures are the same functions as in-process (analysis.figures, analysis.replay_figures) on
-the same numbers: the replay's filtering is `filtering.butterworth_lowpass` on the same raw arrays,
+the same numbers: the replay's filtering is `replay_filter.lowpass` (core.filtering's post-filter
+without scipy, as analysis.replay's `filtered_arrays`) on the same raw arrays,
 applied in each child only to the fields its figures read.
 """
 
@@ -77,7 +78,7 @@ class FigureProcess:
     @classmethod
     def start(cls, *, replay: bool = False, workers: int | None = None) -> FigureProcess | None:
         """Start the children (None if they cannot be started: the figures are then drawn in-process).
-        `replay`: they also import the post-filter (scipy.signal) while they wait. `workers`: how
+        `replay`: they also import the post-filter (analysis.replay_filter) while they wait. `workers`: how
         many (default: idle_workers())."""
         workers = idle_workers() if workers is None else workers
         argv = [sys.executable, "-m", "groundstation.analysis.figure_process", *(["--replay"] if replay else [])]
@@ -222,9 +223,9 @@ def _replay_arrays(data: dict, filter_args) -> tuple[object, SimpleNamespace]:
     raw = SimpleNamespace(**data, best_pos_m=_best_pos_m(data["true_pos_m"], data["est_pos_m"]))
     if filter_args is None or len(raw.t_s) == 0:
         return raw, raw
-    from groundstation.core.filtering import butterworth_lowpass
+    from groundstation.analysis.replay_filter import lowpass
 
-    return _Filtered(raw, lambda x: butterworth_lowpass(x, *filter_args)), raw
+    return _Filtered(raw, lambda x: lowpass(x, *filter_args)), raw
 
 
 def _serve(argv: list[str]) -> int:
@@ -232,7 +233,7 @@ def _serve(argv: list[str]) -> int:
 
     plt = figures._plt()
     if "--replay" in argv:
-        import groundstation.core.filtering  # noqa: F401 - scipy.signal, imported while the parent reads
+        import groundstation.analysis.replay_filter  # noqa: F401 - numpy's FFT only (no scipy.signal)
 
     _warm_up(plt)
     stdin = sys.stdin.buffer

@@ -1,7 +1,8 @@
 """`gs replay log.mcap`: summary, figures, controller re-run and Rerun view of a flight log.
 
 Metrics are computed on the raw logged data, as the run computed them, so a replay's summary
-equals the run's. The post-filter (groundstation.core.filtering) smooths only the plotted measured
+equals the run's. The post-filter (analysis.replay_filter: core.filtering's numbers without scipy)
+smooths only the plotted measured
 series (estimates, ground truth, the target estimate); commands, H and timing are plotted raw, and
 `filter=False` plots everything raw.
 """
@@ -61,13 +62,14 @@ def sample_rate_hz(arrays: TraceArrays, config) -> float:
 
 
 def filtered_arrays(arrays: TraceArrays, fs_hz: float, cutoff_hz: float, order: int) -> TraceArrays:
-    """A copy of `arrays` with the measured series (FILTERED_FIELDS) low-pass filtered."""
-    from groundstation.core.filtering import butterworth_lowpass
+    """A copy of `arrays` with the measured series (FILTERED_FIELDS) low-pass filtered
+    (analysis.replay_filter: core.filtering's Butterworth post-filter without scipy)."""
+    from groundstation.analysis.replay_filter import lowpass
 
     if len(arrays.t_s) == 0:
         return arrays
     return dataclasses.replace(
-        arrays, **{f: butterworth_lowpass(getattr(arrays, f), fs_hz, cutoff_hz, order) for f in FILTERED_FIELDS}
+        arrays, **{f: lowpass(getattr(arrays, f), fs_hz, cutoff_hz, order) for f in FILTERED_FIELDS}
     )
 
 
