@@ -242,19 +242,31 @@ def _transforms(names, pos, finite, meas, tg, tg_ok, t_meas):
     return build
 
 
+_BATCH = 1 << 15  # entries of a (ticks, N, N) batch
+
+
 def _min_distance(pos: np.ndarray, ok: np.ndarray) -> np.ndarray:
     """Per tick, the smallest pairwise distance among the `ok` UAVs (NaN: fewer than two);
-    sqrt of the smallest squared distance, summed as np.linalg.norm sums (same value)."""
+    sqrt of the smallest squared distance, summed as np.linalg.norm sums (same value). Every
+    pair of a few ticks at once, as (ticks, N, N) differences (batches small enough to stay in
+    the cache: larger ones cost more than they save, in page faults and evictions)."""
     k, n = ok.shape
     if n < 2:
         return np.full(k, np.nan)
-    best = np.full(k, np.inf)
-    x, y, z = (np.ascontiguousarray(pos[:, :, j]) for j in range(3))
-    for i in range(n - 1):  # UAV i against every later one, all ticks at once
-        dx, dy, dz = x[:, i + 1 :] - x[:, i : i + 1], y[:, i + 1 :] - y[:, i : i + 1], z[:, i + 1 :] - z[:, i : i + 1]
-        d2 = dx * dx + dy * dy + dz * dz
-        d2[~(ok[:, i + 1 :] & ok[:, i : i + 1])] = np.inf
-        np.minimum(best, d2.min(axis=1), out=best)
+    upper = np.triu(np.ones((n, n), bool), 1)  # [i, j]: j > i, each pair once
+    best = np.empty(k)
+    x, y, z = (np.ascontiguousarray(pos[:, :, c]) for c in range(3))
+    step = max(1, _BATCH // (n * n))
+    for a in range(0, k, step):
+        b = a + step
+        d = x[a:b, None, :] - x[a:b, :, None]  # [t, i, j] = x_j - x_i
+        d2 = d * d
+        np.subtract(y[a:b, None, :], y[a:b, :, None], out=d)
+        d2 += d * d
+        np.subtract(z[a:b, None, :], z[a:b, :, None], out=d)
+        d2 += d * d
+        d2[~(ok[a:b, None, :] & ok[a:b, :, None] & upper)] = np.inf
+        best[a:b] = d2.reshape(len(d2), -1).min(axis=1)
     out = np.sqrt(best)
     out[ok.sum(axis=1) < 2] = np.nan
     return out
