@@ -81,7 +81,11 @@ class FigureProcess:
         `replay`: they also import the post-filter (analysis.replay_filter) while they wait. `workers`: how
         many (default: idle_workers())."""
         workers = idle_workers() if workers is None else workers
-        argv = [sys.executable, "-m", "groundstation.analysis.figure_process", *(["--replay"] if replay else [])]
+        # -P: not the working directory first on the child's sys.path, or a gs run inside another
+        # checkout of gs would draw with that checkout's code (a benchmark of one gs against
+        # another from one folder did)
+        mod = "groundstation.analysis.figure_process"
+        argv = [sys.executable, "-P", "-m", mod, *(["--replay"] if replay else [])]
         procs = []
         try:
             for _ in range(workers):

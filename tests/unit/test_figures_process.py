@@ -102,3 +102,19 @@ def test_pair_distances_per_axis_are_bitwise_np_linalg_norm():
     i, j = np.triu_indices(12, 1)
     want = np.linalg.norm(pos[:, i] - pos[:, j], axis=2)
     np.testing.assert_array_equal(pair_distances_m(pos, i, j), want)
+
+
+@pytest.mark.slow  # a child importing matplotlib (~1 s)
+def test_the_figure_child_imports_the_installed_gs_not_a_checkout_in_the_working_directory(tmp_path, monkeypatch):
+    marker = tmp_path / "imported"
+    pkg = tmp_path / "groundstation"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text(f"open({str(marker)!r}, 'w').close()\nraise SystemExit(3)\n")
+    monkeypatch.chdir(tmp_path)
+    fp = FigureProcess.start(workers=1)
+    assert fp is not None
+    child = fp._procs[0]
+    child.stdin.close()  # no job: the child exits once it has imported its libraries
+    assert child.wait(timeout=120) == 0
+    child.stdout.close()
+    assert not marker.exists()
