@@ -111,7 +111,9 @@ def time_once(gs: Path, key: str, argv: list[str], work: Path) -> float:
         args += ["--out", str(out)]
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    done = subprocess.run(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # not from a checkout: a `python -m` child (the figure process before -P) would import that
+    # checkout's gs instead of its own
+    done = subprocess.run(args, cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     wall = time.perf_counter() - t0
     r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     CPU_S.setdefault(str(gs), []).append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
