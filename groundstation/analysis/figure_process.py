@@ -1,5 +1,5 @@
-"""Figures drawn in one or two other processes, so that importing matplotlib (and scipy.signal for the
-replay's post-filter) and rendering happen beside the run or the log's reading, not after it.
+"""Figures drawn in one or two other processes, so that importing matplotlib and rendering happen
+beside the run or the log's reading, not after it.
 
 `FigureProcess.start()` is called first thing by `gs sim` and `gs replay`: each child imports its
 libraries and draws a small warm-up figure (fonts, the Agg renderer) while the parent works, then
@@ -12,7 +12,8 @@ returns None, and the caller draws every figure in its own process. A child whos
 without a job (the run failed) exits.
 
 The figures are the same functions as in-process (analysis.figures, analysis.replay_figures) on
-the same numbers: the replay's filtering is `filtering.butterworth_lowpass` on the same raw arrays,
+the same numbers: the replay's filtering is `replay_filter.lowpass` (core.filtering's post-filter
+without scipy, as analysis.replay's `filtered_arrays`) on the same raw arrays,
 applied in each child only to the fields its figures read.
 """
 
@@ -36,12 +37,12 @@ SIM_FIELDS = ("t_s", "t_track_s", "phase", "active", "target_pos_m", "target_tru
 # What the replay figures read besides those: the post-filtered ones raw (the child filters them).
 REPLAY_RAW_FIELDS = ("est_pos_m", "true_pos_m", "est_vel_m_s", "target_vel_m_s")
 REPLAY_PLAIN_FIELDS = ("lyapunov", "lateness_s", "work_s")
-# Which child draws which figures (measured on a one-hour, 10-UAV log and on 100 UAVs: the x-y
-# tracks are the slowest figure by far).
+# Which child draws which figures (measured on a one-hour, 10-UAV log: CPU s xy_tracks 0.95,
+# centroid 0.38, pair_distances 0.61, velocity_errors 0.66, lyapunov 0.16, tick_timing 0.37).
 SIM_SHARES = (("xy_tracks.png",), ("centroid.png",))
 REPLAY_SHARES = (
-    ("xy_tracks.png", "lyapunov.png", "tick_timing.png"),
-    ("centroid.png", "pair_distances.png", "velocity_errors.png"),
+    ("xy_tracks.png", "pair_distances.png"),
+    ("centroid.png", "velocity_errors.png", "lyapunov.png", "tick_timing.png"),
 )
 
 
@@ -77,10 +78,14 @@ class FigureProcess:
     @classmethod
     def start(cls, *, replay: bool = False, workers: int | None = None) -> FigureProcess | None:
         """Start the children (None if they cannot be started: the figures are then drawn in-process).
-        `replay`: they also import the post-filter (scipy.signal) while they wait. `workers`: how
+        `replay`: they also import the post-filter (analysis.replay_filter) while they wait. `workers`: how
         many (default: idle_workers())."""
         workers = idle_workers() if workers is None else workers
-        argv = [sys.executable, "-m", "groundstation.analysis.figure_process", *(["--replay"] if replay else [])]
+        # -P: not the working directory first on the child's sys.path, or a gs run inside another
+        # checkout of gs would draw with that checkout's code (a benchmark of one gs against
+        # another from one folder did)
+        mod = "groundstation.analysis.figure_process"
+        argv = [sys.executable, "-P", "-m", mod, *(["--replay"] if replay else [])]
         procs = []
         try:
             for _ in range(workers):
@@ -220,9 +225,9 @@ def _replay_arrays(data: dict, filter_args) -> tuple[object, SimpleNamespace]:
     raw = SimpleNamespace(**data, best_pos_m=_best_pos_m(data["true_pos_m"], data["est_pos_m"]))
     if filter_args is None or len(raw.t_s) == 0:
         return raw, raw
-    from groundstation.core.filtering import butterworth_lowpass
+    from groundstation.analysis.replay_filter import lowpass
 
-    return _Filtered(raw, lambda x: butterworth_lowpass(x, *filter_args)), raw
+    return _Filtered(raw, lambda x: lowpass(x, *filter_args)), raw
 
 
 def _serve(argv: list[str]) -> int:
@@ -230,7 +235,7 @@ def _serve(argv: list[str]) -> int:
 
     plt = figures._plt()
     if "--replay" in argv:
-        import groundstation.core.filtering  # noqa: F401 - scipy.signal, imported while the parent reads
+        import groundstation.analysis.replay_filter  # noqa: F401 - numpy's FFT only (no scipy.signal)
 
     _warm_up(plt)
     stdin = sys.stdin.buffer
