@@ -384,7 +384,7 @@ def cmd_bench(args) -> int:
 def cmd_replay(args) -> int:
     from groundstation.analysis.figure_process import FigureProcess
 
-    figures = FigureProcess.start(replay=True)  # imports matplotlib and scipy.signal while the log is read
+    figures = FigureProcess.start(replay=True)  # imports matplotlib while the log is read
     try:
         return _replay(args, figures)
     finally:
