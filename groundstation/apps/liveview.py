@@ -201,13 +201,13 @@ def uav_colour(i: int) -> tuple[int, int, int]:
     return UAV_PALETTE[i % len(UAV_PALETTE)]
 
 
-def _eye(look_at_m, tracking: str | None):
+def _eye(look_at_m, tracking: str | None, scale: float = 1.0):
     import rerun.blueprint as rrb
 
     look = np.asarray(look_at_m, float)
     return rrb.EyeControls3D(
         kind="Orbital",
-        position=look + np.asarray(EYE_OFFSET_M),
+        position=look + scale * np.asarray(EYE_OFFSET_M),
         look_target=look,
         eye_up=(0.0, 0.0, 1.0),
         tracking_entity=tracking,
@@ -271,10 +271,12 @@ def live_blueprint(names, look_at_m=(0.0, 0.0, 0.5)):
     return _layout(view_3d, "/events", plots, TIMELINE)
 
 
-def replay_blueprint(names, timeline: str = "message_log_time", look_at_m=(0.0, 0.0, 0.5)):
+def replay_blueprint(names, timeline: str = "message_log_time", look_at_m=(0.0, 0.0, 0.5), eye_scale: float = 1.0):
     """`gs replay --rerun`'s arrangement: the MCAP importer's poses (`/<uav>/pose`, `/target/pose`,
     `/formation/centre`) with the shapes and tracks we add, and our `/plots` scalars. `timeline`:
-    the one the plots are on (the importer's `message_log_time` when the log's clock is known)."""
+    the one the plots are on (the importer's `message_log_time` when the log's clock is known).
+    The eye is fixed on the whole flight (`replay_eye`): following the imported centre's pose put
+    the eye inside its sphere in one of three runs."""
     import rerun.blueprint as rrb
 
     shown = [f"/{n}/pose" for n in names] + ["/target/pose", "/formation/centre", "/tracks/**"]
@@ -282,7 +284,7 @@ def replay_blueprint(names, timeline: str = "message_log_time", look_at_m=(0.0, 
         origin="/",
         contents=shown,
         name="swarm (3-D)",
-        eye_controls=_eye(look_at_m, "/formation/centre"),
+        eye_controls=_eye(look_at_m, None, eye_scale),
         line_grid=True,
     )
     plots = [
@@ -600,14 +602,18 @@ def _shapes_and_tracks(rec, a: TraceArrays) -> None:
     rec.log("/tracks", rr.LineStrips3D(strips, radii=0.01, colors=colours), static=True)
 
 
-def first_swarm_pos_m(a: TraceArrays) -> np.ndarray:
-    """Where the 3-D eye looks first: the mean position of the active UAVs at the first tick that
-    has any (else the formation altitude above the origin)."""
-    ok = np.all(np.isfinite(a.est_pos_m), axis=2) & a.active if len(a.t_s) else np.zeros((0, 0), bool)
-    rows = np.flatnonzero(ok.any(axis=1)) if ok.size else []
-    if len(rows):
-        return a.est_pos_m[rows[0]][ok[rows[0]]].mean(axis=0)
-    return np.array([0.0, 0.0, 0.5])
+def replay_eye(a: TraceArrays) -> tuple[np.ndarray, float]:
+    """Where the replay's 3-D eye looks and how far back (a multiple of EYE_OFFSET_M): the middle of
+    every logged UAV and target position, from far enough to see all of them."""
+    pts = (
+        np.concatenate([a.est_pos_m.reshape(-1, 3), a.target_pos_m.reshape(-1, 3)]) if len(a.t_s) else np.zeros((0, 3))
+    )
+    pts = pts[np.all(np.isfinite(pts), axis=1)]
+    if not len(pts):
+        return np.array([0.0, 0.0, 0.5]), 1.0
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    extent = float(np.linalg.norm(hi[:2] - lo[:2]))
+    return (lo + hi) / 2, max(1.0, 0.8 * extent / float(np.linalg.norm(EYE_OFFSET_M)))
 
 
 def send_log_to_rerun(
@@ -628,7 +634,8 @@ def send_log_to_rerun(
     rec = _recording(f"replay-{log_path.parent.name}-{log_path.stem}")
     fallback = (Path(out_dir) if out_dir else log_path.parent) / f"{log_path.stem}.rrd"
     timeline = "message_log_time" if epoch_offset_ns is not None and len(arrays.t_s) else "run_time"
-    blueprint = replay_blueprint(arrays.names, timeline, look_at_m=first_swarm_pos_m(arrays))
+    look_m, scale = replay_eye(arrays)
+    blueprint = replay_blueprint(arrays.names, timeline, look_at_m=look_m, eye_scale=scale)
     sink = connect_sink(rec, mode, fallback, blueprint)
     rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     _shapes_and_tracks(rec, arrays)
