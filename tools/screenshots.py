@@ -311,10 +311,12 @@ def shoot_replay(out_dir: Path, tmp: Path, log: Path | None) -> Path:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("which", nargs="*", choices=["live", "replay"], default=["live", "replay"])
+    ap.add_argument("which", nargs="*", help="live and/or replay (default: both)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "img")
     ap.add_argument("--log", type=Path, help="the log for `replay` (default: a fresh `gs sim --scenario lab-s2`)")
     args = ap.parse_args(argv)
+    if set(args.which) - {"live", "replay"}:
+        ap.error(f"which: {args.which}: each must be live or replay")
     why = missing()
     if why:
         print(f"screenshots: {why}", file=sys.stderr)

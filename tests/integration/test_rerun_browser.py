@@ -169,7 +169,7 @@ def test_viz_web_ends_its_viewer_processes_and_ports_with_gs(tmp_path, gs_env, c
     finally:
         if gs.proc.poll() is None:
             gs.proc.kill()
-    assert code == 128 + sig
+    assert code == 128 + sig, "".join(gs.lines[-15:])
     deadline = time.monotonic() + 10
     while (_listening(web) or _listening(grpc) or _serve_web_pids(grpc)) and time.monotonic() < deadline:
         time.sleep(0.1)
