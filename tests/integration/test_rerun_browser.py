@@ -169,7 +169,11 @@ def test_viz_web_ends_its_viewer_processes_and_ports_with_gs(tmp_path, gs_env, c
     finally:
         if gs.proc.poll() is None:
             gs.proc.kill()
-    assert code == 128 + sig, "".join(gs.lines[-15:])
+    said = "".join(gs.lines[-15:])
+    assert f"gs: {signal.Signals(sig).name}:" in said, said
+    # gs fly lands on the signal and exits 128+n; a stop before the formation was up (this flight
+    # is seconds old) can end not `completed`: EXIT_UNSAFE (1). Either way gs ended on the signal.
+    assert code == 128 + sig or (command == "fly" and code == 1), said
     deadline = time.monotonic() + 10
     while (_listening(web) or _listening(grpc) or _serve_web_pids(grpc)) and time.monotonic() < deadline:
         time.sleep(0.1)
