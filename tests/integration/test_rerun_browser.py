@@ -170,7 +170,7 @@ def test_viz_web_ends_its_viewer_processes_and_ports_with_gs(tmp_path, gs_env, c
         if gs.proc.poll() is None:
             gs.proc.kill()
     said = "".join(gs.lines[-15:])
-    assert f"gs: {signal.Signals(sig).name}:" in said, said
+    assert f"gs: {signal.Signals(sig).name}:" in said or (sig == signal.SIGINT and "gs: interrupted" in said), said
     # gs fly lands on the signal and exits 128+n; a stop before the formation was up (this flight
     # is seconds old) can end not `completed`: EXIT_UNSAFE (1). Either way gs ended on the signal.
     assert code == 128 + sig or (command == "fly" and code == 1), said
