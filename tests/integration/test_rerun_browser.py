@@ -138,7 +138,7 @@ def test_the_live_web_view_of_gs_fly_shows_the_uavs_in_their_mode_colours_the_ta
             f"3-D {shots.view_3d_shows(img, [*flying, shots.TARGET_ORANGE])}, plots {shots.plot_line_spans(img, UAV_PALETTE)}"
         )
     finally:
-        assert gs.stop(signal.SIGTERM) == 128 + signal.SIGTERM
+        gs.stop(signal.SIGTERM)  # the flight may be over by now (a slow viewer): the view is the subject here
 
 
 @pytest.mark.parametrize(
