@@ -535,7 +535,8 @@ def section_latency(quick: bool, before: Path | None) -> list[dict]:
 def section_liveview(quick: bool) -> list[dict]:
     import bench_liveview
 
-    return _adopt("liveview", bench_liveview.liveview_rows(quick))
+    # gs fly at 100 UAVs on the mock did not connect on a loaded 2-core machine: the 100-UAV rows are the in-process loop's
+    return _adopt("liveview", bench_liveview.liveview_rows(quick, fly100=False))
 
 
 def run(sections, quick: bool, before: Path | None = None) -> dict:
