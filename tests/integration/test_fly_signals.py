@@ -81,7 +81,9 @@ def wait_for(proc, needle, timeout_s=40.0):
     "sig,code",
     [
         pytest.param(signal.SIGINT, 130, marks=pytest.mark.slow),  # slow: the very handler SIGTERM runs
-        (signal.SIGTERM, 143),
+        # slow: test_foxglove_live's SIGTERM row flies the same landing (exit 143, every UAV landed,
+        # nothing of the group left) with a live view and a stalled client on top
+        pytest.param(signal.SIGTERM, 143, marks=pytest.mark.slow),
         (signal.SIGHUP, 129),
     ],
     ids=["SIGINT", "SIGTERM", "SIGHUP"],  # the fault matrix names them so
