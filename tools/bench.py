@@ -1,4 +1,4 @@
-"""Every benchmark of issue 7 in one command: one table of goal, measured value and verdict.
+"""Every benchmark (issues 7, 14 and 15) in one command: one table of goal, measured value and verdict.
 
     python tools/bench.py [--quick] [--json FILE] [--only SECTION ...] [--before DIR]
 
