@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -52,3 +53,15 @@ def open_raw_cf(uri: str, rw_cache: str | None = None, timeout_s: float = CONNEC
         cf.close_link()
         raise AssertionError(f"cflib could not connect to {uri}: {failure or 'timeout'}")
     return cf
+
+
+def group_gone(pgid: int, timeout_s: float) -> bool:
+    """Wait until no process of group `pgid` is left; whether none is (within `timeout_s`)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            os.killpg(pgid, 0)
+        except ProcessLookupError:
+            return True
+        time.sleep(0.1)
+    return False

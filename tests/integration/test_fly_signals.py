@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from groundstation.record.reader import read_log
+from tests.integration._mock_helpers import group_gone
 
 pytestmark = pytest.mark.integration
 
@@ -47,17 +48,6 @@ def start_fly(tmp_path, *extra, stdin=subprocess.DEVNULL, new_session=False):
 def _members(pgid: int) -> list[str]:
     out = subprocess.run(["ps", "-o", "pid=,args=", "-g", str(pgid)], capture_output=True, text=True)
     return [line.strip() for line in out.stdout.splitlines() if line.strip()]
-
-
-def _group_gone(pgid: int, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            os.killpg(pgid, 0)
-        except ProcessLookupError:
-            return True
-        time.sleep(0.1)
-    return False
 
 
 def wait_for(proc, needle, timeout_s=40.0):
@@ -106,7 +96,7 @@ def test_a_stop_signal_during_tracking_lands_every_uav_and_closes_the_log(tmp_pa
         if proc.poll() is None:
             proc.kill()
     if group:  # and nothing of the group outlives gs (the link process, the simulated Crazyflies)
-        assert _group_gone(proc.pid, 10.0), f"processes of gs's group still run after it exited: {_members(proc.pid)}"
+        assert group_gone(proc.pid, 10.0), f"processes of gs's group still run after it exited: {_members(proc.pid)}"
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["signals"] == [signal.Signals(sig).name]
     assert s["final_modes"] == {"cf1": "landed", "cf2": "landed", "cf3": "landed"}

@@ -24,6 +24,7 @@ from groundstation.apps.cli import main
 from groundstation.record.live_topics import live_channels, log_messages
 from groundstation.record.reader import read_log
 from tests.integration._foxglove_client import FoxgloveClient
+from tests.integration._mock_helpers import group_gone
 from tests.integration.test_security_defaults import bound
 
 pytestmark = pytest.mark.integration
@@ -319,7 +320,7 @@ def test_a_stop_signal_to_gs_fly_with_foxglove_lands_frees_the_port_and_leaves_n
         if proc.poll() is None:
             proc.kill()
     assert port_free(port)
-    assert _group_gone(proc.pid, 10.0)
+    assert group_gone(proc.pid, 10.0)
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["signals"] == [signal.Signals(sig).name]
     assert all(m == "landed" for m in s["final_modes"].values())
@@ -344,15 +345,4 @@ def test_a_stop_signal_to_gs_replay_foxglove_frees_the_port(tmp_path, plain_run,
         if proc.poll() is None:
             proc.kill()
     assert port_free(port)
-    assert _group_gone(proc.pid, 10.0)
-
-
-def _group_gone(pgid: int, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            os.killpg(pgid, 0)
-        except ProcessLookupError:
-            return True
-        time.sleep(0.1)
-    return False
+    assert group_gone(proc.pid, 10.0)
