@@ -191,7 +191,8 @@ def test_the_web_viewer_binds_to_loopback_only(rerun_env):
 
 @pytest.mark.parametrize(
     "sig",
-    ["SIGTERM", pytest.param("SIGHUP", marks=pytest.mark.slow)],  # slow: the same handler as SIGTERM
+    # slow: SIGHUP runs SIGTERM's handler; SIGINT (Ctrl-C) is how a user ends the serving
+    ["SIGTERM", pytest.param("SIGHUP", marks=pytest.mark.slow), pytest.param("SIGINT", marks=pytest.mark.slow)],
 )
 def test_gs_replay_web_ends_its_viewer_processes_and_ports_on_sigterm_and_sighup(tmp_path, rerun_env, sig):
     """`gs replay LOG --rerun --web` serves the viewer from `rerun --serve-web` in its own session;
