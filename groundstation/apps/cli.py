@@ -29,6 +29,7 @@ from groundstation.apps.runner import (  # noqa: F401 - the run API, re-exported
     run_recorders,
     run_sim,
     sim_uris,
+    viz_modes,
     write_summary,
 )
 from groundstation.core.errors import GsError
@@ -67,9 +68,10 @@ def _add_run_args(p: argparse.ArgumentParser, *, sim: bool) -> None:
         "--viz",
         nargs="?",
         const="spawn",
+        action="append",
         metavar="MODE",
         help="live view: Rerun's spawn (default), rrd:FILE or web (served on 127.0.0.1), or foxglove[:HOST:PORT]"
-        " (a Foxglove WebSocket server, 127.0.0.1:8765 unless configured: viz.foxglove)",
+        " (a Foxglove WebSocket server, 127.0.0.1:8765 unless configured: viz.foxglove); twice for one of each",
     )
 
 
@@ -176,7 +178,7 @@ def run_overrides(args) -> list[str]:
         out.append(f"mission.duration_s={args.duration}")
     if getattr(args, "seed", None) is not None:
         out.append(f"sim.seed={args.seed}")
-    return out + foxglove_overrides(getattr(args, "viz", None))
+    return out + [o for viz in viz_modes(args) for o in foxglove_overrides(viz)]
 
 
 def load_run_config(args):

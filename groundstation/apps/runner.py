@@ -56,19 +56,19 @@ def run_recorders(args, cfg, d: Path, style: str, realtime: bool):
             from groundstation.record.writer import open_recorder
 
             out.append(open_recorder(d / "log.mcap", cfg, names, clock=clock, threaded=realtime))
-        if is_foxglove(args.viz):
-            from groundstation.apps.foxglove_live import open_foxglove_view
+        for viz in viz_modes(args):
+            if is_foxglove(viz):
+                from groundstation.apps.foxglove_live import open_foxglove_view
 
-            view = open_foxglove_view(names, cfg, realtime=realtime, clock=clock, quiet=args.quiet)
-            make.views.append(view)
-            out.append(view)
-        elif args.viz:
-            from groundstation.apps.liveview import open_live_view
+                view = open_foxglove_view(names, cfg, realtime=realtime, clock=clock, quiet=args.quiet)
+                make.views.append(view)
+            else:
+                from groundstation.apps.liveview import open_live_view
 
-            view = open_live_view(names, args.viz, out_dir=d, rate_hz=cfg.scheduler.rate_hz)
-            url = getattr(view, "sink", {}).get("url")
-            if url and not args.quiet:
-                print(f"gs: Rerun web viewer on {url}")
+                view = open_live_view(names, viz, out_dir=d, rate_hz=cfg.scheduler.rate_hz)
+                url = getattr(view, "sink", {}).get("url")
+                if url and not args.quiet:
+                    print(f"gs: Rerun web viewer on {url}")
             out.append(view)
         if not args.quiet:
             from groundstation.apps.status import open_status
@@ -78,6 +78,17 @@ def run_recorders(args, cfg, d: Path, style: str, realtime: bool):
 
     make.views = []  # the live views opened, for what the command does after the run (serve_to_end)
     return make
+
+
+def viz_modes(args) -> list[str]:
+    """The `--viz` values of a run (repeatable: at most one Rerun view and one Foxglove view)."""
+    viz = getattr(args, "viz", None) or []
+    modes = [viz] if isinstance(viz, str) else list(viz)
+    rerun = [m for m in modes if not is_foxglove(m)]
+    foxglove = [m for m in modes if is_foxglove(m)]
+    if len(rerun) > 1 or len(foxglove) > 1:
+        raise GsError(f"--viz {' --viz '.join(modes)}: at most one Rerun view and one Foxglove view")
+    return modes
 
 
 def is_foxglove(viz: str | None) -> bool:

@@ -166,3 +166,34 @@ def test_quiet_adds_no_status_and_otherwise_a_status_on_stderr(tmp_path):
         status = [r for r in recs if isinstance(r, TerminalStatus)]
         assert len(status) == expected
         assert all(s.stream is sys.stderr and s.style == "progress" for s in status)
+
+
+def test_viz_twice_opens_a_rerun_and_a_foxglove_view_side_by_side(tmp_path):
+    from types import SimpleNamespace
+
+    from groundstation.apps.foxglove_live import FoxgloveLiveView
+    from groundstation.apps.liveview import RerunLiveView
+    from groundstation.apps.runner import close_all, run_recorders
+    from groundstation.config import load_config
+
+    cfg = load_config(overrides=["recording.enabled=false", "viz.foxglove.port=0"])
+    args = SimpleNamespace(quiet=True, viz=[f"rrd:{tmp_path / 'live.rrd'}", "foxglove"])
+    recs = run_recorders(args, cfg, tmp_path, "progress", realtime=True)(names_for(2), None)
+    try:
+        for r in synthetic_records(n_uav=2, n_ticks=5):
+            for view in recs:
+                (view.put if isinstance(r, TickRecord) else view.event)(r)
+    finally:
+        assert close_all(recs) == []
+    assert sum(isinstance(r, RerunLiveView) for r in recs) == sum(isinstance(r, FoxgloveLiveView) for r in recs) == 1
+    assert (tmp_path / "live.rrd").stat().st_size > 0
+
+
+@pytest.mark.parametrize("modes", [["web", "spawn"], ["foxglove", "foxglove:127.0.0.1:0"]])
+def test_two_views_of_one_kind_are_refused_in_one_line(tmp_path, capsys, modes):
+    from groundstation.apps.cli import main
+
+    argv = ["sim", "--quiet", "--duration", "0.5", "--out", str(tmp_path)]
+    assert main([*argv, *(a for m in modes for a in ("--viz", m))]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "at most one Rerun view and one Foxglove view" in err[0]
