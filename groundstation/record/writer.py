@@ -4,8 +4,8 @@ Blocks: the recorder collects the ticks (and events) of one flush interval and w
 block: `/gs/tick` as one `gs.TickBlock` (the ticks column-wise), the events and transitions, in
 one chunk; the viewer topics of the same ticks, encoded all at once with numpy
 (viewer_topics), in a second chunk (so `gs replay` never decompresses them). A block closes when
-its ticks span `recording.flush_interval_s` of mission time, when `flush_interval_s` of wall
-time has passed since the last block, or near `chunk_size_bytes`.
+`recording.flush_interval_s` of wall time has passed since the last one (what bounds the loss on a
+crash), or near `chunk_size_bytes`; in virtual time (`gs sim`) that is mostly the size.
 
 Threads and crash safety: `put`/`event` only enqueue (a few microseconds); a writer thread
 encodes and writes each block and flushes it to the OS, at least every `flush_interval_s`, so a
