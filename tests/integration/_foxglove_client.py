@@ -7,6 +7,7 @@ schema each channel advertised (a protobuf FileDescriptorSet, base64)."""
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import socket
 import struct
@@ -42,8 +43,17 @@ class FoxgloveClient:
         sock.settimeout(timeout_s)
         sock.connect((host, int(port)))
         sock.settimeout(None)
-        self.ws = connect(
-            url, sock=sock, subprotocols=SUBPROTOCOLS, open_timeout=timeout_s, max_queue=max_queue, ping_interval=None
+        # Entered as a context manager (websockets >= 17.1 warns otherwise); close() leaves it.
+        self._stack = contextlib.ExitStack()
+        self.ws = self._stack.enter_context(
+            connect(
+                url,
+                sock=sock,
+                subprotocols=SUBPROTOCOLS,
+                open_timeout=timeout_s,
+                max_queue=max_queue,
+                ping_interval=None,
+            )
         )
         self.timeout_s = timeout_s
         self.server_info: dict | None = None
@@ -92,7 +102,7 @@ class FoxgloveClient:
         return cls.FromString(payload)
 
     def close(self) -> None:
-        self.ws.close()
+        self._stack.close()
 
     def drop(self) -> None:
         """Vanish without a closing handshake (a killed app, a dropped network)."""
