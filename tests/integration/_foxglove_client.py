@@ -122,3 +122,17 @@ class FoxgloveClient:
         if op != OP_MESSAGE_DATA:
             return None
         return self.subscriptions[sid], log_ns, bytes(m[_DATA.size :])
+
+
+def connect_when_listening(url: str, timeout_s: float = 60.0, alive=lambda: True) -> FoxgloveClient:
+    """A client of a server that may not listen yet: retried every 50 ms until `timeout_s`, or until
+    `alive()` says the server's process has ended (AssertionError then)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return FoxgloveClient(url)
+        except OSError:
+            assert alive(), f"the server of {url} ended before it listened"
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)

@@ -23,7 +23,7 @@ import pytest
 from groundstation.apps.cli import main
 from groundstation.record.live_topics import live_channels, log_messages
 from groundstation.record.reader import read_log
-from tests.integration._foxglove_client import FoxgloveClient
+from tests.integration._foxglove_client import FoxgloveClient, connect_when_listening
 from tests.integration._mock_helpers import group_gone
 from tests.integration.test_security_defaults import bound
 
@@ -206,15 +206,7 @@ def test_gs_sim_with_a_foxglove_client_flies_the_same_mission_bit_for_bit_and_st
     ready = threading.Event()
 
     def client():
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                c = FoxgloveClient(f"ws://127.0.0.1:{port}")
-                break
-            except OSError:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.05)
+        c = connect_when_listening(f"ws://127.0.0.1:{port}")
         chans = c.wait_advertised(["/cf1/pose"])
         c.subscribe([t for t in chans if t in ("/cf1/pose", "/cf3/pose", "/events", "/gs/tick", "/tf")])
         ready.set()
@@ -259,14 +251,7 @@ def test_gs_replay_foxglove_streams_the_log_with_its_schemas_and_ends_by_itself(
     proc = gs("replay", str(log_path), "--out", str(tmp_path / "r"), "--quiet", "--foxglove", f"127.0.0.1:{port}",
               "--speed", "0")  # fmt: skip
     try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                c = FoxgloveClient(f"ws://127.0.0.1:{port}")
-                break
-            except OSError:
-                assert time.monotonic() < deadline and proc.poll() is None
-                time.sleep(0.05)
+        c = connect_when_listening(f"ws://127.0.0.1:{port}", alive=lambda: proc.poll() is None)
         chans = c.wait_advertised(["/cf1/pose"])
         assert schemas_of(chans) == log_schemas(log_path)
         c.subscribe(["/cf2/pose", "/events"])
