@@ -26,10 +26,24 @@ __all__ = ["count_nonzero", "einsum", "euclidean", "sqeuclidean"]
 _add_reduce = np.add.reduce
 
 
+# From this many pairs on, the squares are summed one coordinate at a time over whole (M, K) planes:
+# the same additions in the same order, but no reduction over a length-D inner axis, which numpy runs
+# slowly (at 100 UAVs 0.44 ms -> 0.03 ms; below ~16 x 16 pairs the extra calls cost more than they save).
+_PLANES_MIN_PAIRS = 256
+
+
 def sqeuclidean(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """`cdist(a, b, "sqeuclidean")`: (M, K) squared distances between the rows of float64 arrays
     a (M, D) and b (K, D), summed over D in order (numpy's reduction of fewer than 8 terms is
-    sequential, as cdist's loop is)."""
+    sequential, as cdist's loop is: ((d0² + d1²) + d2²), also when summed plane by plane)."""
+    if len(a) * len(b) >= _PLANES_MIN_PAIRS and a.shape[1] < 8:
+        s = a[:, 0, None] - b[None, :, 0]
+        s *= s
+        for k in range(1, a.shape[1]):
+            d = a[:, k, None] - b[None, :, k]
+            d *= d
+            s += d
+        return s
     d = a[:, None, :] - b[None, :, :]
     return _add_reduce(d * d, axis=2)
 

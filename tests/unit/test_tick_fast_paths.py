@@ -2,6 +2,7 @@
 general paths give: same values, bit for bit."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -135,6 +136,28 @@ def test_the_unwrapped_kernels_give_what_the_public_functions_give_bit_for_bit(a
     assert np.array_equal(kernels.sqeuclidean(a, a), cdist(a, a, "sqeuclidean"))
     assert np.array_equal(kernels.einsum("ij,ij->i", a, a), np.einsum("ij,ij->i", a, a))
     assert kernels.count_nonzero(a > 0) == np.count_nonzero(a > 0)
+
+
+@pytest.mark.parametrize(
+    "m, k, d",
+    [
+        (16, 16, 3),
+        (15, 17, 3),  # 256 pairs and 255: both sides of kernels._PLANES_MIN_PAIRS
+        (17, 15, 2),
+        (100, 100, 3),
+        (100, 100, 2),
+        (64, 7, 3),
+    ],
+)
+def test_large_distance_matrices_summed_plane_by_plane_are_cdists_bit_for_bit(m, k, d):
+    from scipy.spatial.distance import cdist
+
+    from groundstation.core import kernels
+
+    rng = np.random.default_rng(m * k + d)
+    a, b = rng.normal(0, 5, (m, 3))[:, :d], rng.normal(0, 5, (k, 3))[:, :d]  # strided views when d = 2
+    assert np.array_equal(kernels.sqeuclidean(a, b), cdist(a, b, "sqeuclidean"))
+    assert np.array_equal(kernels.euclidean(a, a), cdist(a, a))
 
 
 def test_a_kept_mode_mask_is_read_only_and_a_mode_change_gives_a_new_one():
