@@ -230,6 +230,33 @@ def _replay_arrays(data: dict, filter_args) -> tuple[object, SimpleNamespace]:
     return _Filtered(raw, lambda x: lowpass(x, *filter_args)), raw
 
 
+def _forked(draw, names) -> list[Path]:
+    """`draw(names)` with each of `names` but the first drawn by a fork of this process (its
+    matplotlib already imported and warmed up: a fork costs milliseconds, not an import), so the
+    figures render on two cores at once where two are free; the paths in `names`' order. Where
+    there is no fork (not Linux), one after the other."""
+    import os
+
+    if len(names) < 2 or not sys.platform.startswith("linux"):
+        return draw(names)
+    pids = []
+    for name in names[1:]:
+        pid = os.fork()
+        if pid == 0:  # the fork: draw one figure, exit without the interpreter's teardown
+            code = 1
+            try:
+                draw((name,))
+                code = 0
+            finally:
+                os._exit(code)
+        pids.append(pid)
+    paths = draw(names[:1])
+    failed = [pid for pid in pids if os.waitpid(pid, 0)[1] != 0]
+    if failed:
+        raise RuntimeError(f"a figure fork failed (pids {failed}); its error is above")
+    return [*paths, *(paths[0].with_name(name) for name in names[1:])]
+
+
 def _serve(argv: list[str]) -> int:
     from groundstation.analysis import figures, replay_figures
 
@@ -246,7 +273,7 @@ def _serve(argv: list[str]) -> int:
     arrays = pickle.load(stdin)
     cfg, out, only = job["config"], job["out_dir"], job["only"]
     if job["kind"] == "sim":
-        paths = figures.write_figures(SimpleNamespace(**arrays), out, cfg, only=only)
+        paths = _forked(lambda names: figures.write_figures(SimpleNamespace(**arrays), out, cfg, only=names), only)
     else:
         plotted, raw = _replay_arrays(arrays, job["filter"])
         Path(out).mkdir(parents=True, exist_ok=True)
@@ -258,4 +285,11 @@ def _serve(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(_serve(sys.argv[1:]))
+    # The figures are written and their paths flushed: exit without the interpreter's teardown of
+    # matplotlib's hundreds of modules (~0.1 s that the user waited for; nothing is left to flush).
+    code = _serve(sys.argv[1:])
+    sys.stdout.flush()
+    sys.stderr.flush()
+    import os
+
+    os._exit(code)

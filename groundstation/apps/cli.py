@@ -252,7 +252,9 @@ def cmd_sim(args) -> int:
         return cmd_campaign(args)
     from groundstation.analysis.figure_process import FigureProcess
 
-    figures = FigureProcess.start()  # imports matplotlib on the other core while the mission flies
+    # one child: it imports matplotlib on the other core while the mission flies, then forks to draw
+    # the two figures at once (a second child would import matplotlib again beside the run)
+    figures = FigureProcess.start(workers=1)
     try:
         return _sim_one(args, figures)
     finally:
@@ -275,7 +277,7 @@ def _sim_one(args, figures) -> int:
     wall0 = time.perf_counter()
     make = run_recorders(args, cfg, d, "progress", realtime=False)
     try:
-        result, trace = run_sim(cfg, make_recorders=make)
+        result, trace = _start_up_frozen(run_sim, cfg, make_recorders=make)
         wall = time.perf_counter() - wall0
         arrays = trace.arrays()  # stacked once: at 100 UAVs x 6,000 ticks that takes seconds
         sim_s = arrays.t_s[-1] - arrays.t_s[0] if len(arrays.t_s) else 0.0
@@ -287,6 +289,20 @@ def _sim_one(args, figures) -> int:
     finally:
         for view in make.views:
             view.stop()
+
+
+def _start_up_frozen(run, *args, **kwargs):
+    """`run(...)` with every object alive before it (the modules, the config) out of the cyclic
+    collector's sight (`gc.freeze`, no collection first: that would cost what it saves), so the
+    run's generation-2 collections do not walk them again (20-70 ms of a 65 s matlab-s2 run).
+    Unfrozen after: a process that runs more than once collects them as before."""
+    import gc
+
+    gc.freeze()
+    try:
+        return run(*args, **kwargs)
+    finally:
+        gc.unfreeze()
 
 
 # --- gs fly -------------------------------------------------------------------------------------
@@ -518,5 +534,30 @@ def main(argv: list[str] | None = None) -> int:
         return 128 + t.signum
 
 
+def entry() -> None:
+    """The `gs` command (pyproject's script): `main()`, then the process ends as the interpreter
+    would end it (non-daemon threads joined, atexit handlers run, stdout and stderr flushed) but
+    without its teardown of every module and object, ~0.1 s after a `gs sim` that the user waited
+    for. Every file gs writes is closed by then; an exception still ends the process the usual way."""
+    _end_process(main())
+
+
+def _end_process(code: int) -> None:
+    import atexit
+    import os
+    import threading
+
+    for t in threading.enumerate():
+        if t is not threading.main_thread() and not t.daemon:
+            t.join()
+    atexit._run_exitfuncs()  # logging's flush, weakref finalizers, the viewers' own handlers
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing left to flush to
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    entry()

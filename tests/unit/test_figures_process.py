@@ -2,13 +2,15 @@
 envelopes of long series (every extreme kept), and the replay's post-filter applied in the child
 only to the drawn fields with the same numbers as analysis.replay.filtered_arrays."""
 
+import os
+import sys
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from groundstation.analysis.decimate import envelope
-from groundstation.analysis.figure_process import FigureProcess, _replay_arrays
+from groundstation.analysis.figure_process import FigureProcess, _forked, _replay_arrays
 from groundstation.analysis.figures import write_figures
 from groundstation.analysis.replay import filtered_arrays
 from groundstation.record.synthetic import names_for, synthetic_records
@@ -68,10 +70,11 @@ def test_the_figure_child_filters_the_drawn_fields_to_the_same_numbers_as_filter
 
 
 @pytest.mark.slow  # a child importing matplotlib; the gs sim CLI test runs this path by default
-def test_figures_from_the_second_process_are_the_same_pngs_as_drawn_in_process(tmp_path):
+@pytest.mark.parametrize("workers", [1, 2])  # one child forks to draw the second figure
+def test_figures_from_the_second_process_are_the_same_pngs_as_drawn_in_process(tmp_path, workers):
     a = _arrays()
     cfg = SimpleNamespace(name="unit")
-    fp = FigureProcess.start()
+    fp = FigureProcess.start(workers=workers)
     assert fp is not None
     fp.submit_sim(a, tmp_path / "child", SimpleNamespace(**_cfg_view()))
     paths = fp.wait()
@@ -79,6 +82,23 @@ def test_figures_from_the_second_process_are_the_same_pngs_as_drawn_in_process(t
     assert [p.name for p in paths] == [p.name for p in here]
     for p, q in zip(paths, here):
         assert p.read_bytes() == q.read_bytes(), p.name
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the figures are forked on Linux only")
+def test_each_figure_but_the_first_is_drawn_by_a_fork_and_a_failed_fork_is_an_error(tmp_path):
+    def draw(names):
+        for name in names:
+            (tmp_path / name).write_text(str(os.getpid()))
+            if name == "bad.png":
+                raise ValueError("cannot draw")
+        return [tmp_path / name for name in names]
+
+    paths = _forked(draw, ("a.png", "b.png", "c.png"))
+    assert paths == [tmp_path / n for n in ("a.png", "b.png", "c.png")]
+    pids = {p.read_text() for p in paths}
+    assert len(pids) == 3 and str(os.getpid()) in pids  # the first here, each other one in a fork
+    with pytest.raises(RuntimeError, match="fork failed"):
+        _forked(draw, ("a.png", "bad.png"))
 
 
 def _cfg_view():

@@ -1,0 +1,44 @@
+"""How a `gs` process starts its run and ends: the start-up's objects out of the collector's sight
+during `gs sim`'s run, and the end of the command without the interpreter's teardown, but with
+everything the interpreter would do first (threads joined, atexit handlers, streams flushed)."""
+
+import gc
+import os
+import subprocess
+import sys
+import textwrap
+
+from groundstation.apps.cli import _start_up_frozen
+
+
+def test_the_start_up_is_frozen_during_the_run_and_unfrozen_after_it():
+    keep = [[i] for i in range(1000)]
+    seen = []
+    out = _start_up_frozen(lambda x: seen.append(gc.get_freeze_count()) or x, 7)
+    assert out == 7 and seen[0] >= len(keep)
+    assert gc.get_freeze_count() == 0  # a process running more runs collects them again
+
+
+def test_the_gs_command_ends_with_mains_code_after_its_threads_atexit_and_output():
+    prog = textwrap.dedent(
+        """
+        import atexit, sys, threading, time
+        from groundstation.apps import cli
+        class Teardown:
+            def __del__(self):
+                print("torn down")
+        cycle = [Teardown()]
+        cycle.append(cycle)  # freed only by the interpreter's teardown, which the command skips
+        atexit.register(lambda: print("atexit ran", flush=False))
+        threading.Thread(target=lambda: (time.sleep(0.05), print("thread done"))).start()
+        cli.main = lambda: (print("main", end=" "), sys.stderr.write("err"), 3)[-1]
+        cli.entry()
+        print("never")
+        """
+    )
+    # stdout a pipe (block-buffered): what is still in the buffer must be written
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    p = subprocess.run([sys.executable, "-c", prog], capture_output=True, text=True, timeout=60, env=env)
+    assert p.returncode == 3, p.stderr
+    assert p.stdout == "main thread done\natexit ran\n"  # not "never", not "torn down"
+    assert p.stderr == "err"
