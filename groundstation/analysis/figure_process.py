@@ -27,8 +27,10 @@ import sys
 import threading
 from pathlib import Path
 from types import SimpleNamespace
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:  # numpy is the children's: gs sim starts its child before importing it (~50 ms)
+    import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -188,6 +190,8 @@ def _warm_up(plt) -> None:
 
 def _best_pos_m(true_pos_m: np.ndarray, est_pos_m: np.ndarray) -> np.ndarray:
     """As TraceArrays.best_pos_m: the true positions where any is known, else the estimates."""
+    import numpy as np
+
     return true_pos_m if np.isfinite(true_pos_m).any() else est_pos_m
 
 
@@ -213,6 +217,8 @@ class _Filtered:
             return getattr(self._raw, name)
         if name not in self._done:
             raw = getattr(self._raw, name)
+            import numpy as np
+
             if name == "target_pos_m" and np.isfinite(self._raw.target_true_pos_m).all():
                 self._done[name] = raw
             else:

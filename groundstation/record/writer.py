@@ -32,7 +32,6 @@ from pathlib import Path
 import numpy as np
 import yaml
 from foxglove_schemas_protobuf.Log_pb2 import Log
-from mcap_protobuf.schema import build_file_descriptor_set
 
 from groundstation import __version__
 from groundstation.core.errors import RecordingError
@@ -54,6 +53,27 @@ _VIEWER_ZSTD_LEVEL = 1  # the viewer chunks: < 1 % larger than at level 2, a qua
 _STOP = object()
 _U64_MAX = 2**64 - 1
 _HEAD = struct.Struct("<BQHIQQ")
+
+
+def file_descriptor_set(cls) -> bytes:
+    """A protobuf message class's schema as MCAP stores it: the serialized FileDescriptorSet of its
+    file and every file it depends on, dependencies first (depth first, each once). The bytes of
+    mcap_protobuf's `build_file_descriptor_set`, without importing the mcap package (~25 ms of
+    gs sim's start)."""
+    from google.protobuf.descriptor_pb2 import FileDescriptorSet
+
+    out = FileDescriptorSet()
+    seen: set[str] = set()
+
+    def add(fd) -> None:
+        for dep in fd.dependencies:
+            if dep.name not in seen:
+                seen.add(dep.name)
+                add(dep)
+        fd.CopyToProto(out.file.add())
+
+    add(cls.DESCRIPTOR.file)
+    return out.SerializeToString()
 
 
 @dataclass(frozen=True)
@@ -154,7 +174,7 @@ class McapRecorder:
         w = self._mcap
 
         def channel(topic: str, cls) -> int:
-            sid = w.schema(cls.DESCRIPTOR.full_name, "protobuf", build_file_descriptor_set(cls).SerializeToString())
+            sid = w.schema(cls.DESCRIPTOR.full_name, "protobuf", file_descriptor_set(cls))
             return w.channel(topic, sid, "protobuf")
 
         g = self._gs

@@ -42,3 +42,14 @@ def test_the_gs_command_ends_with_mains_code_after_its_threads_atexit_and_output
     assert p.returncode == 3, p.stderr
     assert p.stdout == "main thread done\natexit ran\n"  # not "never", not "torn down"
     assert p.stderr == "err"
+
+
+def test_the_cli_and_the_figure_process_import_without_numpy_pydantic_or_mcap():
+    # gs sim starts its figure child first: whatever the cli imports delays the child's start
+    prog = (
+        "import sys\n"
+        "import groundstation.apps.cli, groundstation.analysis.figure_process\n"
+        "print(sorted(m for m in ('numpy', 'pydantic', 'mcap', 'matplotlib') if m in sys.modules))\n"
+    )
+    p = subprocess.run([sys.executable, "-c", prog], capture_output=True, text=True, timeout=60)
+    assert p.stdout.strip() == "[]", p.stderr

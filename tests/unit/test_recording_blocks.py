@@ -149,3 +149,15 @@ def test_viewer_sequence_numbers_count_on_per_channel_across_blocks():
         counts[c] = counts.get(c, 0) + 1
         want.append(counts[c])
     assert got.tolist() == want
+
+
+def test_each_channels_schema_is_the_file_descriptor_set_mcap_protobuf_builds():
+    from foxglove_schemas_protobuf.Log_pb2 import Log
+    from mcap_protobuf.schema import build_file_descriptor_set
+
+    from groundstation.record.writer import file_descriptor_set
+
+    gs = classes()
+    msgs = [gs.TickBlock, gs.Event, gs.Transition, Log, *(c for _, c in viewer_channels(names_for(2), gs))]
+    for cls in msgs:
+        assert file_descriptor_set(cls) == build_file_descriptor_set(cls).SerializeToString(), cls.DESCRIPTOR.full_name
