@@ -156,3 +156,25 @@ def test_the_plain_python_supervisor_steps_exactly_as_the_compiled_one():
             for field in ("state", "tm", "fl", "conditions", "info"):
                 np.testing.assert_array_equal(getattr(plain, field), getattr(compiled, field), err_msg=f"{field} @ {k}")
     assert len({int(s) for s in sups[0].state}) > 1  # the inputs reached more than one state
+
+
+def test_the_plain_python_supervisor_on_lists_gives_the_compiled_ones_bits_every_tick():
+    rng = np.random.default_rng(14)
+    for n, arming in ((5, False), (3, True)):
+        py, nb = Supervisor(n, compiled=False, require_arming=arming), Supervisor(n, require_arming=arming)
+        seen = set()
+        for k in range(600):  # 24 s: boot, arming, flying, stale setpoints, tumbles, locks
+            thrust = rng.random(n) < (0.0 if k < 20 else 0.9)
+            acc = np.tile((0.0, 0.0, 1.0), (n, 1)) + rng.normal(0.0, 0.05, (n, 3))
+            acc[rng.random(n) < 0.02] = rng.normal(0.0, 1.0, 3)  # now and then a tumble or free fall
+            age = rng.uniform(0.0, 3.0 if k % 200 < 10 else 0.3, n)
+            hl = rng.random((n, 3)) < 0.5
+            if arming and k == 30:
+                for s in (py, nb):
+                    s.request_arming(0, True)
+            for s in (py, nb):
+                s.update(k * 0.04, thrust, acc, age, *hl.T)
+            for name in ("state", "tm", "fl", "par", "conditions", "info"):
+                assert getattr(py, name).tobytes() == getattr(nb, name).tobytes(), (n, k, name)
+            seen |= set(py.state.tolist())
+        assert len(seen) >= 5, seen

@@ -196,9 +196,10 @@ class Supervisor:
         compiled: bool = True,
     ):
         self.n = n
-        self._update = K.compiled_update() if compiled else K.update  # the same kernel, numba or plain Python
+        self._compiled = K.compiled_update() if compiled else None  # else the same kernel as plain Python
         self.auto_arming = not require_arming
         self.table, self.ntrans = pack_table(_TABLE_2026 if has_arming_state else _TABLE_2025)
+        self._consts = None if compiled else K.const_lists(self.table, self.ntrans, _LUT)
         self.hl_info_bits = hl_info_bits
         self.state = np.zeros(n, np.int64)
         self.tm = np.full((n, 6), np.nan)
@@ -302,7 +303,7 @@ class Supervisor:
         hl = self._hl
         for col, flags in enumerate((hl_active, hl_finished, hl_disabled)):
             hl[:, col] = False if flags is None else flags
-        self._update(
+        args = (
             float(t_s),
             np.asarray(thrust_over_idle, bool),
             np.asarray(acc_g, float),
@@ -314,9 +315,8 @@ class Supervisor:
             self.par,
             self.conditions,
             self.info,
-            self.table,
-            self.ntrans,
-            self.auto_arming,
-            self.hl_info_bits,
-            _LUT,
         )
+        if self._compiled is not None:
+            self._compiled(*args, self.table, self.ntrans, self.auto_arming, self.hl_info_bits, _LUT)
+        else:
+            K.update_lists(*args, self._consts, self.auto_arming, self.hl_info_bits)

@@ -1,6 +1,12 @@
 """The supervisor's 25 Hz update as one kernel over N UAVs (see `supervisor` for the rules): plain
 Python, or compiled by numba (`compiled_update`, the same code; see `jit`).
 
+Elements are read as `a[i][j]`, which numba compiles as it does `a[i, j]` and which plain Python
+runs on nested lists too: `update_lists` steps the same kernel on the arrays' values as lists (a
+numpy scalar read costs several times a list's, and the arithmetic on numpy scalars too), the same
+IEEE operations on the same doubles, and writes the results back (~20 instead of ~35 us an update
+at 5 UAVs).
+
 Scalar code per UAV, as supervisor.c runs it: gather the condition bits (from the state before the
 transition), take the first transition of the state's list whose triggers are met and blockers are
 not, run the post-transition actions, then refresh the info bitfield. The transition tables arrive
@@ -37,18 +43,18 @@ def _met(c, req, neg, comb):
     return False  # NEVER
 
 
-def _tumbled(i, t, acc, crash_g, tumble_start_t):
-    ax, ay, az = acc[i, 0], acc[i, 1], acc[i, 2]
-    if crash_g[i] > 0.0 and abs(math.sqrt(ax * ax + ay * ay + az * az) - 1.0) > crash_g[i]:
+def _tumbled(i, t, acc, par, tm):
+    ax, ay, az = acc[i][0], acc[i][1], acc[i][2]
+    if par[i][P_CRASH_G] > 0.0 and abs(math.sqrt(ax * ax + ay * ay + az * az) - 1.0) > par[i][P_CRASH_G]:
         return True
     if abs(ax) < 0.1 and abs(ay) < 0.1 and abs(az) < 0.1:
-        tumble_start_t[i] = np.nan  # free fall is a valid flight mode
+        tm[i][T_TUMBLE] = np.nan  # free fall is a valid flight mode
     if az < 0.5:
-        if math.isnan(tumble_start_t[i]):
-            tumble_start_t[i] = t
-        held = t - tumble_start_t[i]
+        if math.isnan(tm[i][T_TUMBLE]):
+            tm[i][T_TUMBLE] = t
+        held = t - tm[i][T_TUMBLE]
         return (az < -0.2 and held > 0.1) or held > 1.0
-    tumble_start_t[i] = np.nan
+    tm[i][T_TUMBLE] = np.nan
     return False
 
 
@@ -60,44 +66,44 @@ H_ACTIVE, H_FINISHED, H_DISABLED = 0, 1, 2  # planner state for the info bits
 
 
 def _conditions(i, t, thrust, acc, age, state, tm, fl, par):
-    c = ARMED if fl[i, F_ARMED] else 0
+    c = ARMED if fl[i][F_ARMED] else 0
     if thrust[i]:
-        tm[i, T_THRUST] = t
-    if not math.isnan(tm[i, T_THRUST]) and t - tm[i, T_THRUST] < 2.0:
+        tm[i][T_THRUST] = t
+    if not math.isnan(tm[i][T_THRUST]) and t - tm[i][T_THRUST] < 2.0:
         c |= IS_FLYING
-    if _tumbled(i, t, acc, par[:, P_CRASH_G], tm[:, T_TUMBLE]) and fl[i, F_TUMBLE_CHECK]:
+    if _tumbled(i, t, acc, par, tm) and fl[i][F_TUMBLE_CHECK]:
         c |= IS_TUMBLED
-    if age[i] > par[i, P_WDT_WARN]:
+    if age[i] > par[i][P_WDT_WARN]:
         c |= WDT_WARNING
-    if age[i] > par[i, P_WDT_TIMEOUT]:
+    if age[i] > par[i][P_WDT_TIMEOUT]:
         c |= WDT_TIMEOUT
-    wdt = tm[i, T_ESTOP_WDT]
-    if (not math.isnan(wdt) and not t < wdt + 1.0) or fl[i, F_ESTOP] or fl[i, F_PARAM_STOP]:
+    wdt = tm[i][T_ESTOP_WDT]
+    if (not math.isnan(wdt) and not t < wdt + 1.0) or fl[i][F_ESTOP] or fl[i][F_PARAM_STOP]:
         c |= EMERGENCY_STOP
-    if fl[i, F_CRASHED]:
+    if fl[i][F_CRASHED]:
         c |= CRASHED
-    if state[i] == ST_READY and t - tm[i, T_ARMING] > par[i, P_PREFLIGHT]:
+    if state[i] == ST_READY and t - tm[i][T_ARMING] > par[i][P_PREFLIGHT]:
         c |= PREFLIGHT_TIMEOUT
-    if t - tm[i, T_LANDING] > par[i, P_LANDED]:  # NaN (never landed): False
+    if t - tm[i][T_LANDING] > par[i][P_LANDED]:  # NaN (never landed): False
         c |= LANDING_TIMEOUT
     c |= RPM_AT_ARMING_VALID  # no DSHOT telemetry simulated: the spin-up check passes
-    if state[i] == ST_ARMING and t - tm[i, T_ARM_START] > par[i, P_SPINUP]:
+    if state[i] == ST_ARMING and t - tm[i][T_ARM_START] > par[i][P_SPINUP]:
         c |= SPINUP_TIMEOUT
     return c
 
 
 def _post_transition(i, new, t, tm, fl, auto_arm, armed_states):
-    tm[i, T_ARM_START] = t if new == ST_ARMING else np.nan
+    tm[i][T_ARM_START] = t if new == ST_ARMING else np.nan
     if new == ST_READY:
-        tm[i, T_ARMING] = t
+        tm[i][T_ARMING] = t
     elif new == ST_LANDED:
-        tm[i, T_LANDING] = t
+        tm[i][T_LANDING] = t
     elif new == ST_CRASHED:
-        fl[i, F_CRASHED] = True
+        fl[i][F_CRASHED] = True
     if not armed_states[new]:
-        fl[i, F_ARMED] = False
+        fl[i][F_ARMED] = False
     if auto_arm and new == ST_PASSED:
-        fl[i, F_ARMED] = True  # supervisorRequestArming(true) succeeds in PreFlChecksPassed
+        fl[i][F_ARMED] = True  # supervisorRequestArming(true) succeeds in PreFlChecksPassed
 
 
 def update(t, thrust, acc, age, hl, state, tm, fl, par, cond_out, info_out, table, ntrans, auto_arm, hl_bits, lut):
@@ -108,28 +114,44 @@ def update(t, thrust, acc, age, hl, state, tm, fl, par, cond_out, info_out, tabl
         c = _conditions(i, t, thrust, acc, age, state, tm, fl, par)
         s = state[i]
         for k in range(ntrans[s]):
-            r = table[s, k]
+            r = table[s][k]
             if _met(c, r[1], r[2], r[3]) and not _met(c, r[4], r[5], r[6]):
                 if r[0] != s:
                     state[i] = r[0]
                     _post_transition(i, r[0], t, tm, fl, auto_arm, lut[2])
                 break
-        fl[i, F_TUMBLED] = (c & IS_TUMBLED) != 0
+        fl[i][F_TUMBLED] = (c & IS_TUMBLED) != 0
         cond_out[i] = c
         s = state[i]
         b = 1 if s == ST_PASSED else 0
-        b |= 2 if fl[i, F_ARMED] else 0
+        b |= 2 if fl[i][F_ARMED] else 0
         b |= 4 if auto_arm else 0
-        b |= 8 if lut[0, s] else 0
+        b |= 8 if lut[0][s] else 0
         b |= 16 if (s == ST_FLYING or s == ST_LEVEL_OUT) else 0
-        b |= 32 if fl[i, F_TUMBLED] else 0
+        b |= 32 if fl[i][F_TUMBLED] else 0
         b |= 64 if s == ST_LOCKED else 0
-        b |= 128 if fl[i, F_CRASHED] else 0
+        b |= 128 if fl[i][F_CRASHED] else 0
         if hl_bits:
-            b |= 256 if hl[i, H_ACTIVE] else 0
-            b |= 512 if hl[i, H_FINISHED] else 0
-            b |= 1024 if hl[i, H_DISABLED] else 0
+            b |= 256 if hl[i][H_ACTIVE] else 0
+            b |= 512 if hl[i][H_FINISHED] else 0
+            b |= 1024 if hl[i][H_DISABLED] else 0
         info_out[i] = b
+
+
+def update_lists(t, thrust, acc, age, hl, state, tm, fl, par, cond_out, info_out, consts, auto_arm, hl_bits) -> None:
+    """`update` in plain Python on lists: the arrays' values are taken as lists, stepped, and written
+    back into `state`, `tm`, `fl`, `cond_out`, `info_out`. `consts`: (table, ntrans, lut) as lists
+    (`const_lists`), made once per supervisor."""
+    table, ntrans, lut = consts
+    st, tml, fll, co, io = state.tolist(), tm.tolist(), fl.tolist(), cond_out.tolist(), info_out.tolist()
+    update(t, thrust.tolist(), acc.tolist(), age.tolist(), hl.tolist(), st, tml, fll, par.tolist(), co, io,
+           table, ntrans, auto_arm, hl_bits, lut)  # fmt: skip
+    state[:], tm[:], fl[:], cond_out[:], info_out[:] = st, tml, fll, co, io
+
+
+def const_lists(table, ntrans, lut) -> tuple[list, list, list]:
+    """The transition table, its lengths and the look-up tables as nested lists, for `update_lists`."""
+    return table.tolist(), ntrans.tolist(), lut.tolist()
 
 
 @functools.cache
