@@ -547,9 +547,13 @@ def _end_process(code: int) -> None:
     import os
     import threading
 
-    for t in threading.enumerate():
-        if t is not threading.main_thread() and not t.daemon:
-            t.join()
+    shutdown = getattr(threading, "_shutdown", None)
+    if shutdown is not None:  # what the interpreter runs first: threading's exit hooks (an executor
+        shutdown()  # left open stops its workers), then it joins every non-daemon thread
+    else:
+        for t in threading.enumerate():
+            if t is not threading.main_thread() and not t.daemon:
+                t.join()
     atexit._run_exitfuncs()  # logging's flush, weakref finalizers, the viewers' own handlers
     for stream in (sys.stdout, sys.stderr):
         try:

@@ -31,6 +31,9 @@ def test_the_gs_command_ends_with_mains_code_after_its_threads_atexit_and_output
         cycle.append(cycle)  # freed only by the interpreter's teardown, which the command skips
         atexit.register(lambda: print("atexit ran", flush=False))
         threading.Thread(target=lambda: (time.sleep(0.05), print("thread done"))).start()
+        from concurrent.futures import ThreadPoolExecutor
+        open_pool = ThreadPoolExecutor(2)  # never shut down: its workers must not hold the end
+        open_pool.submit(time.sleep, 0.01).result()
         cli.main = lambda: (print("main", end=" "), sys.stderr.write("err"), 3)[-1]
         cli.entry()
         print("never")
@@ -38,7 +41,7 @@ def test_the_gs_command_ends_with_mains_code_after_its_threads_atexit_and_output
     )
     # stdout a pipe (block-buffered): what is still in the buffer must be written
     env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
-    p = subprocess.run([sys.executable, "-c", prog], capture_output=True, text=True, timeout=60, env=env)
+    p = subprocess.run([sys.executable, "-c", prog], capture_output=True, text=True, timeout=20, env=env)
     assert p.returncode == 3, p.stderr
     assert p.stdout == "main thread done\natexit ran\n"  # not "never", not "torn down"
     assert p.stderr == "err"
