@@ -3,6 +3,7 @@ envelopes of long series (every extreme kept), and the replay's post-filter appl
 only to the drawn fields with the same numbers as analysis.replay.filtered_arrays."""
 
 import os
+import signal
 import sys
 from types import SimpleNamespace
 
@@ -107,10 +108,13 @@ def _cfg_view():
 
 
 @pytest.mark.slow
-def test_a_figure_process_without_a_job_exits_when_closed():
-    fp = FigureProcess.start()
+def test_figure_processes_without_a_job_are_ended_by_close_while_still_importing():
+    """A run that fails before its figures (a refused config) must not wait for children still
+    importing matplotlib: close() terminates them, and none is left running."""
+    fp = FigureProcess.start(workers=2)
     fp.close()
-    assert [p.returncode for p in fp._procs] == [0, 0]
+    assert len(fp._procs) == 2
+    assert all(p.returncode in (0, -signal.SIGTERM) for p in fp._procs), [p.returncode for p in fp._procs]
 
 
 def test_pair_distances_per_axis_are_bitwise_np_linalg_norm():
