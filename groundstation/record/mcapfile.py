@@ -29,6 +29,9 @@ MESSAGE_HEAD = np.dtype(
 )
 MESSAGE_HEAD_SIZE = MESSAGE_HEAD.itemsize  # 31 bytes; the record's length field counts 22 + data
 _MSG_INDEX_ENTRY = np.dtype([("log_ns", "<u8"), ("offset", "<u8")])
+# a Message Index record's fixed part (its entries follow) and a chunk index's offset entry
+_MSG_INDEX_HEAD = np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("entries_len", "<u4")])
+_CHUNK_INDEX_OFFSET = np.dtype([("channel", "<u2"), ("offset", "<u8")])
 
 
 def _str(s: str) -> bytes:
@@ -74,7 +77,7 @@ class McapFile:
         self._channels: list[bytes] = []
         self._schema_ids: dict[str, int] = {}
         self._n_channels = 0
-        self._counts: dict[int, int] = {}
+        self._counts = np.zeros(0, np.int64)  # messages per channel id
         self._chunk_indexes: list[bytes] = []
         self._attachment_indexes: list[bytes] = []
         self._metadata_indexes: list[bytes] = []
@@ -149,27 +152,38 @@ class McapFile:
         chunk_len = 9 + len(chunk_body) + len(packed)
         self._write(struct.pack("<BQ", OP_CHUNK, len(chunk_body) + len(packed)) + chunk_body)
         self._write(packed)
-        # message indexes, one per channel in the chunk (entries in file order)
+        # message indexes, one per channel in the chunk (entries in file order), built as arrays
         order = np.argsort(channel, kind="stable")
         ch_sorted = channel[order]
-        ids, starts, counts = np.unique(ch_sorted, return_index=True, return_counts=True)
+        ids, counts = np.unique(ch_sorted, return_counts=True)
+        rec_len = _MSG_INDEX_HEAD.itemsize + _MSG_INDEX_ENTRY.itemsize * counts
+        rec_at = np.zeros(len(ids) + 1, np.int64)
+        np.cumsum(rec_len, out=rec_at[1:])
+        heads = np.empty(len(ids), _MSG_INDEX_HEAD)
+        heads["op"] = OP_MESSAGE_INDEX
+        heads["length"] = rec_len - 9
+        heads["channel"] = ids
+        heads["entries_len"] = _MSG_INDEX_ENTRY.itemsize * counts
         entries = np.empty(m, _MSG_INDEX_ENTRY)
         entries["log_ns"] = log_ns[order]
         entries["offset"] = np.asarray(offsets[:-1], np.uint64)[order]
-        eb = entries.tobytes()
-        es = _MSG_INDEX_ENTRY.itemsize
+        out = np.empty(int(rec_at[-1]), np.uint8)
+        first = np.repeat(np.cumsum(counts) - counts, counts)  # each entry's channel's first entry
+        entry_at = (
+            np.repeat(rec_at[:-1] + _MSG_INDEX_HEAD.itemsize, counts)
+            + (np.arange(m) - first) * _MSG_INDEX_ENTRY.itemsize
+        )
+        out[(rec_at[:-1, None] + np.arange(_MSG_INDEX_HEAD.itemsize)).ravel()] = heads.view(np.uint8)
+        out[(entry_at[:, None] + np.arange(_MSG_INDEX_ENTRY.itemsize)).ravel()] = entries.view(np.uint8)
         index_start = self._pos
-        parts, offs = [], []
-        pos = self._pos
-        for cid, s0, n in zip(ids.tolist(), starts.tolist(), counts.tolist()):
-            body = struct.pack("<HI", cid, n * es) + eb[s0 * es : (s0 + n) * es]
-            rec = struct.pack("<BQ", OP_MESSAGE_INDEX, len(body)) + body
-            offs.append((cid, pos))
-            pos += len(rec)
-            parts.append(rec)
-            self._counts[cid] = self._counts.get(cid, 0) + n
-        self._write(b"".join(parts))
-        offsets_map = struct.pack("<I", len(offs) * 10) + b"".join(struct.pack("<HQ", c, o) for c, o in offs)
+        self._write(out.tobytes())
+        if len(self._counts) <= int(ids[-1]):
+            self._counts = np.concatenate([self._counts, np.zeros(int(ids[-1]) + 1 - len(self._counts), np.int64)])
+        self._counts[ids] += counts
+        idx = np.empty(len(ids), _CHUNK_INDEX_OFFSET)
+        idx["channel"] = ids
+        idx["offset"] = index_start + rec_at[:-1]
+        offsets_map = struct.pack("<I", idx.nbytes) + idx.tobytes()
         body = (
             struct.pack("<QQQQ", t0, t1, chunk_start, chunk_len)
             + offsets_map
@@ -187,7 +201,8 @@ class McapFile:
         """Data End, summary, footer; the file is complete (the caller closes it)."""
         self._write(_record(OP_DATA_END, struct.pack("<I", self._crc)))
         summary_start = self._pos
-        counts = b"".join(struct.pack("<HQ", c, n) for c, n in sorted(self._counts.items()))
+        seen = np.flatnonzero(self._counts)
+        counts = b"".join(struct.pack("<HQ", c, n) for c, n in zip(seen.tolist(), self._counts[seen].tolist()))
         stats = (
             struct.pack(
                 "<QHIIIIQQ",

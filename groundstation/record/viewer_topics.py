@@ -2,10 +2,13 @@
 scene, the event log) and the per-UAV and swarm status messages, for Foxglove's panels and Rerun's
 views. Each tick's full data is in `/gs/tick`; these are for looking at, at `viewer_rate_hz`.
 
-`viewer_records` encodes all viewer messages of a batch of ticks at once, with numpy (wire.py),
-straight into MCAP Message records, in the order the file has always had them within a tick
-(per UAV status then pose, the target, `/tf`, `/swarm/status`, the formation). The bytes are
-those protobuf's own serializer writes for the same messages (tests compare them).
+`viewer_records` encodes all viewer messages of a batch of ticks at once, straight into MCAP
+Message records, in the order the file has always had them within a tick (per UAV status then
+pose, the target, `/tf`, `/swarm/status`, the formation): four wire.Layouts, each encoding all
+its rows of the batch in a few dozen whole-array numpy operations (one row per UAV and tick: its
+status and pose records; one per tick: the target, `/tf`, swarm and formation records; one per
+transform of `/tf` and one per point of the outline, spliced into their ticks' records). The
+bytes are those protobuf's own serializer writes for the same messages (tests compare them).
 """
 
 from __future__ import annotations
@@ -23,8 +26,7 @@ from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from groundstation.core.records import MODES_BY_CODE, Event
 from groundstation.record.layout import WORLD
 from groundstation.record.logproto import UAV_MODES
-from groundstation.record.mcapfile import message_heads
-from groundstation.record.wire import Rows, gather, repeated
+from groundstation.record.wire import Layout, field_bytes, field_double, field_string, field_uint
 
 ToNs = Callable[[np.ndarray], np.ndarray]  # clock seconds -> epoch ns (vectorised)
 
@@ -54,7 +56,9 @@ def event_log(e: Event, pub_ns: int) -> Log:
 
 @dataclass
 class ViewerChannels:
-    """Channel ids of the viewer topics and each one's last sequence number."""
+    """Channel ids of the viewer topics and each one's last sequence number. A tick's records
+    have 2N+5 slots, each its own channel: (status, pose) per UAV, then the target, `/tf`, the
+    swarm status, the formation centre and scene."""
 
     swarm: int
     pose: np.ndarray  # (N,) per UAV
@@ -63,7 +67,7 @@ class ViewerChannels:
     centre: int
     tf: int
     scene: int
-    _last: np.ndarray | None = None  # channel id -> last sequence number written
+    _last: np.ndarray | None = None  # (2N+5,) per slot, the last sequence number written
 
     @classmethod
     def from_ids(cls, ids: dict[str, int], names: Sequence[str]) -> ViewerChannels:
@@ -77,30 +81,88 @@ class ViewerChannels:
             ids["/formation/scene"],
         )
 
-    def seqs(self, channel: np.ndarray) -> np.ndarray:
-        """Sequence numbers for messages on `channel` (in order), continuing each channel's count."""
-        channel = np.asarray(channel, np.int64)
-        if not len(channel):
-            return np.zeros(0, np.int64)
-        top = int(channel.max()) + 1
-        if self._last is None or len(self._last) < top:
-            last = np.zeros(top, np.int64)
-            if self._last is not None:
-                last[: len(self._last)] = self._last
-            self._last = last
-        order = np.argsort(channel, kind="stable")
-        ch_sorted = channel[order]
-        first = np.flatnonzero(np.r_[True, ch_sorted[1:] != ch_sorted[:-1]])
-        counts = np.diff(np.r_[first, len(channel)])
-        rank = np.arange(len(channel)) - np.repeat(first, counts)  # 0, 1, ... within each channel
-        out = np.empty(len(channel), np.int64)
-        out[order] = self._last[ch_sorted] + rank + 1
-        self._last[ch_sorted[first]] += counts
+    @property
+    def slots(self) -> np.ndarray:
+        """(2N+5,) the channel id of each slot."""
+        per_uav = np.stack([self.status, self.pose], axis=1).ravel()
+        return np.concatenate([per_uav, [self.target, self.tf, self.swarm, self.centre, self.scene]]).astype(np.int64)
+
+    def seqs(self, present: np.ndarray) -> np.ndarray:
+        """(K, 2N+5) sequence numbers of K ticks' records (`present`: which slots have one; where
+        not, the value is meaningless), continuing each channel's count."""
+        if self._last is None:
+            self._last = np.zeros(present.shape[1], np.int64)
+        out = np.cumsum(present, axis=0, dtype=np.int64)
+        out += self._last
+        if len(out):
+            self._last = out[-1].copy()
         return out
 
 
 def _finite_or(t: np.ndarray, fallback: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(t), t, fallback)
+
+
+def _pose(lay: Layout, t_key, p_key) -> None:
+    """The fields of a foxglove.PoseInFrame (frame world, identity orientation)."""
+    lay.timestamp(1, t_key).const(_FRAME_2)
+    with lay.message(3):
+        lay.vec(1, p_key).const(_QUAT_2)
+
+
+def _uav_layout() -> Layout:
+    """One row per UAV and tick: its gs.UavStatus record, then its pose record (if finite)."""
+    lay = Layout()
+    with lay.record():
+        lay.timestamp(1, "meas").string(2, "uav").uint(3, "mode", width=1).uint(4, "active", width=1)
+        lay.double(5, "battery_v").double(6, "link_age_s")
+        for number, key in ((7, "pos"), (8, "vel"), (9, "sp_pos"), (10, "sp_vel")):
+            lay.vec(number, key)
+        lay.vec(11, "u", present="has_terms")
+        lay.double(12, "error_m").uint(13, "is_flying", width=1).uint(14, "accel_limited", width=1)
+    with lay.record(present="finite"):
+        _pose(lay, "meas", "pos")
+    return lay
+
+
+def _tick_layout() -> Layout:
+    """One row per tick: the target's pose, /tf (its transforms go in the hole), the swarm
+    status, the formation centre and scene (the outline's points go in the hole)."""
+    lay = Layout()
+    with lay.record(present="target_ok"):
+        _pose(lay, "target_ns", "target")
+    with lay.record(present="tf"):
+        lay.hole("tf_len")
+    with lay.record():
+        lay.timestamp(1, "pub").uint(2, "tick").string(3, "phase").uint(4, "n_active")
+        lay.double(5, "lyapunov").vec(6, "centre").double(7, "centre_err").double(8, "min_d")
+        lay.double(9, "target_age_s").uint(10, "target_valid", width=1)
+        lay.double(11, "lateness_ms").double(12, "work_ms")
+    with lay.record(present="formation"):
+        _pose(lay, "pub", "centre")
+    with lay.record(present="formation"):
+        with lay.message(2):  # SceneUpdate.entities: one entity
+            lay.timestamp(1, "pub").const(_FRAME_2 + _FORMATION_ID)
+            with lay.message(9, present="target_ok"):  # a sphere at the target
+                with lay.message(1):
+                    lay.vec(1, "target").const(_QUAT_2)
+                lay.const(_SPHERE_TAIL)
+            with lay.message(11):  # the outline: a loop through the active UAVs
+                lay.const(_LINE_HEAD).hole("points_len").const(_LINE_COLOR)
+    return lay
+
+
+def _transform_layout() -> Layout:
+    """One FrameTransforms.transforms element (world -> a UAV or the target)."""
+    lay = Layout()
+    with lay.message(1):
+        lay.timestamp(1, "t").const(field_string(2, _W)).string(3, "child").vec(4, "p").const(_QUAT_5)
+    return lay
+
+
+def _point_layout() -> Layout:
+    """One LinePrimitive.points element."""
+    return Layout().vec(5, "p")
 
 
 def viewer_records(
@@ -111,135 +173,161 @@ def viewer_records(
     `cols`: the K ticks' columns (tick_codec.block_columns); `log_ns`, `pub_ns`: each tick's log
     time and deadline in epoch ns; `to_ns`: the file's clock, vectorised."""
     k, n = len(log_ns), len(names)
-    slots = 2 * n + 5
+    log_ns = np.asarray(log_ns, np.uint64)
+    pub_ns = np.asarray(pub_ns, np.uint64)
     pos = cols["est_pos_m"]
     active = cols["active"].astype(bool)
     t_s = cols["t_s"]
     meas = to_ns(_finite_or(cols["stamp_s"], t_s[:, None]))  # (K, N)
     finite = np.all(np.isfinite(pos), axis=2)
-    groups = []  # (rows, channel, pub, key) per message kind
-
-    # per-UAV status, every UAV every tick (rows tick-major)
-    kk = np.repeat(np.arange(k), n)
-    ii = np.tile(np.arange(n), k)
-    groups.append((_uav_status(cols, names, active, meas, k, n), ch.status[ii], meas.ravel(), kk * slots + 2 * ii))
-    # poses where the estimate is finite
-    sel = finite.ravel()
-    pk, pi = kk[sel], ii[sel]
-    groups.append(
-        (_pose(pos.reshape(-1, 3)[sel], meas.ravel()[sel]), ch.pose[pi], meas.ravel()[sel], pk * slots + 2 * pi + 1)
-    )
-    # target
     tg = cols["target_pos_m"]
     tg_ok = np.all(np.isfinite(tg), axis=1)
     t_meas = to_ns(_finite_or(cols["target_t_s"] - cols["target_age_s"], t_s))
-    tk = np.flatnonzero(tg_ok)
-    groups.append((_pose(tg[tk], t_meas[tk]), np.full(len(tk), ch.target), t_meas[tk], tk * slots + 2 * n))
-    # /tf: world -> each UAV with a finite estimate, then the target
-    tf_rows = _transforms(names, pos, finite, meas, tg, tg_ok, t_meas)
-    tf_k = np.flatnonzero(finite.any(axis=1) | tg_ok)
-    tf = Rows(len(tf_k)).ragged(None, *tf_rows(tf_k))
-    groups.append((tf, np.full(len(tf_k), ch.tf), pub_ns[tf_k], tf_k * slots + 2 * n + 1))
-    # swarm status and the formation
     pts_ok = active & finite
     cnt = pts_ok.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         centre = np.where(pts_ok[..., None], pos, 0.0).sum(axis=1) / cnt[:, None]
     centre[cnt == 0] = np.nan
-    min_d = _min_distance(pos, pts_ok)
-    groups.append(
-        (
-            _swarm_status(cols, active, centre, min_d, tg, pub_ns),
-            np.full(k, ch.swarm),
-            pub_ns,
-            np.arange(k) * slots + 2 * n + 2,
-        )
-    )
-    fk = np.flatnonzero(cnt > 0)
-    groups.append((_pose(centre[fk], pub_ns[fk]), np.full(len(fk), ch.centre), pub_ns[fk], fk * slots + 2 * n + 3))
-    groups.append(
-        (_scene(pos, pts_ok, tg, tg_ok, pub_ns, fk), np.full(len(fk), ch.scene), pub_ns[fk], fk * slots + 2 * n + 4)
-    )
 
-    row_tick = np.concatenate([(key // slots) for *_, key in groups])
-    channel = np.concatenate([c for _, c, _, _ in groups]).astype(np.int64)
-    keys = np.concatenate([key for *_, key in groups])
-    order = np.argsort(keys, kind="stable")
-    channel_o = channel[order]
-    seq_o = ch.seqs(channel_o)
-    seq = np.empty_like(seq_o)
-    seq[order] = seq_o
-    datas, offs, start = [], [], 0
-    lo = 0
-    for rows, c, pub, key in groups:
-        m = len(c)
-        lens = rows.lengths()
-        rows._parts.insert(0, (message_heads(c, seq[lo : lo + m], log_ns[key // slots], pub, lens), None))
-        d, o = rows.build()
-        datas.append(d)
-        offs.append(o[:-1] + start)
-        start += len(d)
-        lo += m
-    data = np.concatenate(datas) if datas else np.zeros(0, np.uint8)
-    offsets = np.append(np.concatenate(offs), start) if offs else np.zeros(1, np.int64)
-    data, offsets = gather(data, offsets, order)
-    return data, offsets, channel_o, log_ns[row_tick][order]
+    # every record's slot (K, 2N+5): presence, sequence number, publish time
+    present = np.ones((k, 2 * n + 5), bool)
+    present[:, 1 : 2 * n : 2] = finite
+    present[:, 2 * n] = tg_ok
+    present[:, 2 * n + 1] = finite.any(axis=1) | tg_ok
+    present[:, 2 * n + 3] = present[:, 2 * n + 4] = cnt > 0
+    seq = ch.seqs(present)
+    chan = ch.slots
+    pub = np.empty((k, 2 * n + 5), np.uint64)
+    pub[:, : 2 * n] = np.repeat(meas, 2, axis=1)
+    pub[:, 2 * n] = t_meas
+    pub[:, 2 * n + 1 :] = pub_ns[:, None]
 
-
-def _vec(rows: Rows, number: int, xyz, present=None) -> Rows:
-    return rows.vec(number, xyz, present=present)
-
-
-def _uav_status(cols, names, active, meas, k: int, n: int) -> Rows:
+    # per UAV and tick
     kn = k * n
-    rows = Rows(kn).timestamp(1, meas.ravel())
-    rows.string_table(2, [x.encode() for x in names], np.tile(np.arange(n), k))
-    rows.uint(3, _GS_MODE[cols["mode"].ravel()])
-    rows.uint(4, active.ravel())
-    rows.double(5, cols["battery_v"].ravel())
-    rows.double(6, (cols["snapshot_t_s"][:, None] - cols["stamp_s"]).ravel())
-    _vec(rows, 7, cols["est_pos_m"].reshape(kn, 3))
-    _vec(rows, 8, cols["est_vel_m_s"].reshape(kn, 3))
-    _vec(rows, 9, cols["sp_pos_m"].reshape(kn, 3))
-    _vec(rows, 10, cols["sp_vel_m_s"].reshape(kn, 3))
     has = np.repeat(cols["has_terms"].astype(bool), n)
-    _vec(rows, 11, cols["u_m_s2"].reshape(kn, 3), present=has)
     e = cols["e_m"].reshape(kn, 3)
     err = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2])  # as np.linalg.norm of one row
-    rows.double(12, np.where(has & active.ravel(), err, np.nan))
-    rows.uint(13, cols["is_flying"].ravel())
-    rows.uint(14, np.where(has, cols["accel_limited"].ravel(), 0))
-    return rows
+    uav = _UAV.encode(
+        kn,
+        {
+            "meas": meas.ravel(),
+            "uav": ([x.encode() for x in names], np.tile(np.arange(n), k)),
+            "mode": _GS_MODE[cols["mode"].ravel()],
+            "active": active.ravel(),
+            "battery_v": cols["battery_v"].ravel(),
+            "link_age_s": (cols["snapshot_t_s"][:, None] - cols["stamp_s"]).ravel(),
+            "pos": pos.reshape(kn, 3),
+            "vel": cols["est_vel_m_s"].reshape(kn, 3),
+            "sp_pos": cols["sp_pos_m"].reshape(kn, 3),
+            "sp_vel": cols["sp_vel_m_s"].reshape(kn, 3),
+            "has_terms": has,
+            "u": cols["u_m_s2"].reshape(kn, 3),
+            "error_m": np.where(has & active.ravel(), err, np.nan),
+            "is_flying": cols["is_flying"].ravel(),
+            "accel_limited": np.where(has, cols["accel_limited"].ravel(), 0),
+            "finite": finite.ravel(),
+        },
+        (
+            np.broadcast_to(chan[: 2 * n].reshape(1, n, 2), (k, n, 2)).reshape(kn, 2),
+            seq[:, : 2 * n].reshape(kn, 2),
+            np.repeat(log_ns, n)[:, None],
+            pub[:, : 2 * n].reshape(kn, 2),
+        ),
+    )
+    # the transforms of /tf: world -> each UAV with a finite estimate, then the target
+    sel = np.concatenate([finite, tg_ok[:, None]], axis=1)
+    tk, ti = np.nonzero(sel)  # tick-major, UAVs in order then the target
+    tf = _TRANSFORM.encode(
+        len(tk),
+        {
+            "t": np.concatenate([meas, t_meas[:, None]], axis=1)[tk, ti],
+            "child": ([x.encode() for x in names] + [b"target"], ti),
+            "p": np.concatenate([pos, tg[:, None, :]], axis=1)[tk, ti],
+        },
+    )
+    tf_at = _group_starts(tf.starts, tk, k)
+    # the outline's points: the active UAVs with a finite estimate
+    pk, pi = np.nonzero(pts_ok)
+    points = _POINT.encode(len(pk), {"p": pos[pk, pi]})
+    pt_at = _group_starts(points.starts, pk, k)
+    # per tick
+    phases = list(dict.fromkeys(cols["phase"]))
+    d = centre[:, :2] - tg[:, :2]
+    tick = _TICK.encode(
+        k,
+        {
+            "target_ok": tg_ok,
+            "target_ns": t_meas,
+            "target": tg,
+            "tf": present[:, 2 * n + 1],
+            "tf_len": np.diff(tf_at),
+            "pub": pub_ns,
+            "tick": cols["tick"],
+            "phase": ([p.encode() for p in phases], [phases.index(p) for p in cols["phase"]]),
+            "n_active": active.sum(axis=1),
+            "lyapunov": cols["lyapunov"],
+            "centre": centre,
+            "centre_err": np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]),
+            "min_d": _min_distance(pos, pts_ok),
+            "target_age_s": cols["target_age_s"],
+            "target_valid": cols["target_valid"],
+            "lateness_ms": cols["lateness_s"] * 1e3,
+            "work_ms": cols["work_s"] * 1e3,
+            "formation": cnt > 0,
+            "points_len": np.diff(pt_at),
+        },
+        (chan[None, 2 * n :], seq[:, 2 * n :], log_ns[:, None], pub[:, 2 * n :]),
+    )
+
+    # file order, tick by tick: its UAV rows, then its tick row with the transforms and points in
+    # their holes
+    u_at = uav.starts[::n] if n else np.zeros(k + 1, np.int64)
+    t_cut = tick.starts[:-1, None] + tick.before(_TICK.holes) - np.array([0, 1]) * np.diff(tf_at)[:, None]
+    t_rows = tick.starts
+    views = [memoryview(x.data) for x in (uav, tick, tf, points)]
+    uv, tv, fv, pv = views
+    pieces = []
+    for j, (u0, u1, t0, c0, c1, t1, f0, f1, p0, p1) in enumerate(
+        zip(
+            u_at[:-1].tolist(),
+            u_at[1:].tolist(),
+            t_rows[:-1].tolist(),
+            t_cut[:, 0].tolist(),
+            t_cut[:, 1].tolist(),
+            t_rows[1:].tolist(),
+            tf_at[:-1].tolist(),
+            tf_at[1:].tolist(),
+            pt_at[:-1].tolist(),
+            pt_at[1:].tolist(),
+        )
+    ):
+        pieces += [uv[u0:u1], tv[t0:c0], fv[f0:f1], tv[c0:c1], pv[p0:p1], tv[c1:t1]]
+    data = np.frombuffer(b"".join(pieces), np.uint8)
+    # each record's offset: its tick's start, then its row's and its place in the row
+    u_len = np.diff(u_at)
+    tick_len = u_len + tick.lens.sum(axis=1)
+    tick_at = np.zeros(k + 1, np.int64)
+    np.cumsum(tick_len, out=tick_at[1:])
+    at = np.empty((k, 2 * n + 5), np.int64)
+    row_in_tick = (uav.starts[:-1] - np.repeat(u_at[:-1], n))[:, None]
+    at[:, : 2 * n] = (row_in_tick + uav.before(_UAV.records)).reshape(k, 2 * n)
+    at[:, 2 * n :] = u_len[:, None] + tick.before(_TICK.records)
+    at += tick_at[:-1, None]
+    offsets = np.append(at[present], len(data))
+    return (
+        data,
+        offsets,
+        np.broadcast_to(chan, present.shape)[present],
+        np.broadcast_to(log_ns[:, None], present.shape)[present],
+    )
 
 
-def _pose(p: np.ndarray, t_ns: np.ndarray) -> Rows:
-    """foxglove.PoseInFrame rows (frame world, identity orientation)."""
-    m = len(t_ns)
-    pose = Rows(m).vec(1, p).const(_QUAT_2)
-    return Rows(m).timestamp(1, t_ns).const(_FRAME_2).message(3, pose)
-
-
-def _transforms(names, pos, finite, meas, tg, tg_ok, t_meas):
-    """A function of the ticks that have /tf: their transforms, as (bytes, offsets) per tick."""
-    k, n = finite.shape
-    child = [x.encode() for x in names] + [b"target"]
-
-    def build(tf_k):
-        sel = np.zeros((k, n + 1), bool)
-        sel[:, :n] = finite
-        sel[:, n] = tg_ok
-        sel = sel[tf_k]
-        rk, ri = np.nonzero(sel)  # tick-major, UAVs in order then the target
-        tick = tf_k[rk]
-        p = np.concatenate([pos, tg[:, None, :]], axis=1)[tick, ri]
-        t = np.concatenate([meas, t_meas[:, None]], axis=1)[tick, ri]
-        m = len(rk)
-        rows = Rows(m).timestamp(1, t).const(_FRAME_2).string_table(3, child, ri)
-        rows.vec(4, p)
-        rows.const(_QUAT_5)
-        return repeated(1, rows, rk, len(tf_k))
-
-    return build
+def _group_starts(starts: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
+    """(n_groups+1,) offsets of consecutive row groups (`group`: each row's, non-decreasing)."""
+    counts = np.bincount(group, minlength=n_groups)
+    bounds = np.zeros(n_groups + 1, np.int64)
+    np.cumsum(counts, out=bounds[1:])
+    return starts[bounds]
 
 
 _BATCH = 1 << 15  # entries of a (ticks, N, N) batch
@@ -272,75 +360,17 @@ def _min_distance(pos: np.ndarray, ok: np.ndarray) -> np.ndarray:
     return out
 
 
-def _swarm_status(cols, active, centre, min_d, tg, pub_ns) -> Rows:
-    k = len(pub_ns)
-    phases = list(dict.fromkeys(cols["phase"]))
-    rows = Rows(k).timestamp(1, pub_ns).uint(2, cols["tick"])
-    rows.string_table(3, [p.encode() for p in phases], [phases.index(p) for p in cols["phase"]])
-    rows.uint(4, active.sum(axis=1))
-    rows.double(5, cols["lyapunov"])
-    rows.vec(6, centre)
-    d = centre[:, :2] - tg[:, :2]
-    rows.double(7, np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]))
-    rows.double(8, min_d)
-    rows.double(9, cols["target_age_s"])
-    rows.uint(10, cols["target_valid"])
-    rows.double(11, cols["lateness_s"] * 1e3)
-    rows.double(12, cols["work_s"] * 1e3)
-    return rows
+# the fields that are the same in every message, encoded once
+_QUAT_2 = field_bytes(2, field_double(4, 1.0))  # pose.orientation: identity
+_QUAT_5 = field_bytes(5, field_double(4, 1.0))  # transform.rotation: identity
+_FRAME_2 = field_string(2, _W)  # frame_id "world"
+_FORMATION_ID = field_string(3, b"formation")
+# the outline: type LINE_LOOP, pose (identity), thickness; after its points, the colour (g 0.8, a 1)
+_LINE_HEAD = field_uint(1, _LINE_LOOP) + field_bytes(2, _QUAT_2) + field_double(3, 0.01)
+_LINE_COLOR = field_bytes(6, field_double(2, 0.8) + field_double(4, 1.0))
+# the target's sphere after its pose: size 0.2 in x, y, z, colour (r 0.9, a 0.8)
+_SPHERE_TAIL = field_bytes(2, b"".join(field_double(j, 0.2) for j in (1, 2, 3))) + field_bytes(
+    3, field_double(1, 0.9) + field_double(4, 0.8)
+)
 
-
-def _color(m: int, r=0.0, g=0.0, b=0.0, a=0.0) -> Rows:
-    rows = Rows(m)
-    for num, v in ((1, r), (2, g), (3, b), (4, a)):
-        if v:
-            rows.double(num, np.full(m, v))
-    return rows
-
-
-def _scene(pos, ok, tg, tg_ok, pub_ns, fk) -> Rows:
-    """foxglove.SceneUpdate rows for the ticks `fk`: the formation outline (a loop through the
-    active UAVs) and the target as a sphere."""
-    m = len(fk)
-    sel = ok[fk]
-    rk, ri = np.nonzero(sel)
-    pts = pos[fk[rk], ri]
-    points = Rows(len(rk))
-    for j, num in enumerate((1, 2, 3)):
-        points.double(num, pts[:, j])
-    line = Rows(m).const(_LINE_HEAD)
-    line.ragged(None, *repeated(5, points, rk, m))
-    line.const(_LINE_COLOR)
-    has_t = tg_ok[fk]
-    sph_pose = Rows(m).vec(1, np.where(has_t[:, None], tg[fk], 0.0)).const(_QUAT_2)
-    sph = Rows(m).message(1, sph_pose).const(_SPHERE_TAIL)
-    ent = Rows(m).timestamp(1, pub_ns[fk]).const(_FRAME_2).const(_FORMATION_ID)
-    ent.message(9, sph, present=has_t)
-    ent.message(11, line)
-    return Rows(m).message(2, ent)
-
-
-def _size(m: int) -> Rows:
-    rows = Rows(m)
-    for num in (1, 2, 3):
-        rows.double(num, np.full(m, 0.2))
-    return rows
-
-
-def _fixed(fill: Callable[[Rows], Rows]) -> bytes:
-    """The bytes of fields that are the same in every message, encoded once."""
-    data, _ = fill(Rows(1)).build()
-    return data.tobytes()
-
-
-def _unit_quaternion(number: int) -> bytes:
-    return _fixed(lambda r: r.message(number, Rows(1).double(4, np.ones(1))))
-
-
-_QUAT_2, _QUAT_5 = _unit_quaternion(2), _unit_quaternion(5)  # pose.orientation, transform.rotation
-_FRAME_2 = _fixed(lambda r: r.string_table(2, [_W], [0]))  # frame_id "world"
-_FORMATION_ID = _fixed(lambda r: r.string_table(3, [b"formation"], [0]))
-# the outline: type LINE_LOOP, pose (identity), thickness; after its points, the colour
-_LINE_HEAD = _fixed(lambda r: r.uint(1, [_LINE_LOOP]).message(2, Rows(1).const(_QUAT_2)).double(3, [0.01]))
-_LINE_COLOR = _fixed(lambda r: r.message(6, _color(1, g=0.8, a=1.0)))
-_SPHERE_TAIL = _fixed(lambda r: r.message(2, _size(1)).message(3, _color(1, r=0.9, a=0.8)))  # size, colour
+_UAV, _TICK, _TRANSFORM, _POINT = _uav_layout(), _tick_layout(), _transform_layout(), _point_layout()

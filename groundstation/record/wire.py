@@ -1,23 +1,40 @@
-"""Protobuf wire encoding of many messages at once, with numpy: `Rows` builds K messages of one
-type field by field, each field a column, and returns their bytes as one buffer plus lengths.
+"""Protobuf wire encoding of many messages at once, with numpy: a `Layout` is one row of bytes (a
+protobuf message, or a few MCAP Message records each holding one) as a fixed sequence of
+segments, and `Layout.encode` writes R rows in a few dozen whole-array operations, however many
+fields the row has.
+
+Segments: constant bytes, tagged doubles and varints, strings from a table, the length prefix of a
+sub-message, an MCAP Message record's head, and holes (bytes encoded elsewhere, e.g. a repeated
+field's elements, that the caller splices in; their lengths count in the prefixes around them).
+Each segment is a fixed-width slot of an (R, W) byte table with a used length per row, computed as
+arrays: 0 leaves it out (a scalar equal to its default, an absent sub-message or record), a
+varint uses 1..10 bytes, a sub-message's length is the sum of its segments' lengths (innermost
+first). The rows' used bytes, in slot order, are the messages.
 
 The output is what protobuf's own serializer writes for the same values (proto3: a scalar equal
-to its default is left out; fields in number order; a set sub-message is written even when
-empty); tests compare it byte for byte with the real message classes. How: every field is a
-fixed-width slot of a (K, W) byte table with a per-row used length (0 leaves a field out, a
-varint uses 1..10 bytes); the rows' used bytes, in slot order, are the messages. Pure numpy.
+to its default is left out, a double only when its bits are zero, so -0.0 is written; fields in
+number order; a set sub-message is written even when empty); tests compare it byte for byte with
+the real message classes. Pure numpy.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import struct
+from dataclasses import dataclass
 
 import numpy as np
+
+from groundstation.record.mcapfile import MESSAGE_HEAD, MESSAGE_HEAD_SIZE, OP_MESSAGE
 
 _VARINT, _I64, _LEN = 0, 1, 2
 _LIMITS = np.array([1 << (7 * i) for i in range(1, 10)], dtype=np.uint64)
 _SHIFTS = np.arange(0, 70, 7, dtype=np.uint64)
-_CONT = np.arange(1, 11)
+_CONT = np.arange(1, 11, dtype=np.int64)
+_NS_PER_S = np.uint64(1_000_000_000)
+_CONST, _DOUBLE, _UINT, _STRING, _PREFIX, _HEAD, _HOLE = range(7)
+_MAX_SLOT = 255  # bytes: a slot's used length fits the keep mask's uint8
 
 
 def tag(number: int, wire_type: int) -> bytes:
@@ -36,136 +53,37 @@ def varint_bytes(v: int) -> bytes:
             return bytes(out)
 
 
-def varints(values) -> tuple[np.ndarray, np.ndarray]:
-    """(K, w) bytes and (K,) lengths of the varints of `values` (unsigned, < 2**64)."""
-    v = np.asarray(values, dtype=np.uint64)
-    if not len(v) or int(v.max()) < 128:  # one byte each (lengths, flags, small counts)
-        return v.astype(np.uint8)[:, None], np.ones(len(v), np.int64)
-    lens = np.searchsorted(_LIMITS, v, side="right") + 1
-    w = int(lens.max())
-    out = ((v[:, None] >> _SHIFTS[:w]) & np.uint64(0x7F)).astype(np.uint8)
-    out |= (_CONT[:w][None, :] < lens[:, None]).view(np.uint8) << 7  # continuation bit: all but the last byte
-    return out, lens
+# -- one field's bytes, for the parts that are the same in every message
 
 
-class Rows:
-    """K messages under construction; add fields in field-number order, then `build()`."""
+def field_double(number: int, v: float) -> bytes:
+    b = struct.pack("<d", v)
+    return tag(number, _I64) + b if b != bytes(8) else b""
 
-    def __init__(self, k: int):
-        self.k = k
-        self._parts: list[tuple[np.ndarray, np.ndarray | None]] = []  # (K, w) bytes, used length (None: all)
 
-    # -- building blocks
-    def raw(self, data: np.ndarray, lens: np.ndarray | None = None) -> Rows:
-        """A (K, w) byte slot; `lens`: the bytes used in each row (None: all w)."""
-        self._parts.append((data, lens))
-        return self
+def field_uint(number: int, v: int) -> bytes:
+    return tag(number, _VARINT) + varint_bytes(v) if v else b""
 
-    def const(self, b: bytes, present=None) -> Rows:
-        """The same bytes in every row (`present`: per-row bool, False leaves it out)."""
-        if b:
-            data = np.broadcast_to(np.frombuffer(b, np.uint8), (self.k, len(b)))
-            self._parts.append((data, None if present is None else np.where(present, len(b), 0)))
-        return self
 
-    def lengths(self) -> np.ndarray:
-        total = np.zeros(self.k, np.int64)
-        for data, lens in self._parts:
-            total += data.shape[1] if lens is None else lens
-        return total
+def field_bytes(number: int, body: bytes) -> bytes:
+    """A string, bytes or sub-message field (a sub-message is written even when empty)."""
+    return tag(number, _LEN) + varint_bytes(len(body)) + body
 
-    # -- fields
-    def double(self, number: int, values) -> Rows:
-        """A double field; left out where its bits are zero (+0.0), as protobuf does."""
-        v = np.ascontiguousarray(values, dtype="<f8")
-        data = np.empty((self.k, 9), np.uint8)
-        data[:, 0] = number << 3 | _I64
-        data[:, 1:] = v.view(np.uint8).reshape(self.k, 8)
-        return self.raw(data, np.where(v.view(np.uint64) != 0, 9, 0))
 
-    def uint(self, number: int, values) -> Rows:
-        """A varint field (uint32/uint64/enum/bool); left out where 0."""
-        v = np.asarray(values, dtype=np.uint64)
-        t = tag(number, _VARINT)
-        data, lens = varints(v)
-        lens = np.where(v != 0, lens + len(t), 0)
-        return self.raw(_prefixed(t, data), lens)
+def field_string(number: int, s: bytes) -> bytes:
+    return field_bytes(number, s) if s else b""
 
-    def string_table(self, number: int, table: list[bytes], index) -> Rows:
-        """A string field whose value is table[index[k]] (empty strings left out)."""
-        tab, tlens = _string_table(number, tuple(table))
-        index = np.asarray(index, np.intp)
-        return self.raw(tab[index], tlens[index])
 
-    def message(self, number: int, sub: Rows, present=None) -> Rows:
-        """A sub-message field (written even when empty, unless `present` is False)."""
-        n = sub.lengths()
-        data, lens = varints(n)
-        t = tag(number, _LEN)
-        pre = _prefixed(t, data)
-        pre_lens = lens + len(t)
-        if present is None:
-            self.raw(pre, pre_lens)
-            self._parts += sub._parts
-            return self
-        present = np.asarray(present, bool)
-        self.raw(pre, np.where(present, pre_lens, 0))
-        self._parts += [(d, np.where(present, d.shape[1] if ln is None else ln, 0)) for d, ln in sub._parts]
-        return self
-
-    def timestamp(self, number: int, ns) -> Rows:
-        """A google.protobuf.Timestamp from epoch nanoseconds (>= 0), always present."""
-        ns = np.asarray(ns, dtype=np.uint64)
-        sub = Rows(self.k).uint(1, ns // np.uint64(1_000_000_000)).uint(2, ns % np.uint64(1_000_000_000))
-        return self.message(number, sub)
-
-    def vec(self, number: int, xyz, names=(1, 2, 3), present=None) -> Rows:
-        """A sub-message of doubles (Vector3/Point3/Vec3: x, y, z), always present unless `present`."""
-        xyz = np.asarray(xyz, np.float64)
-        sub = Rows(self.k)
-        for j, num in enumerate(names):
-            sub.double(num, xyz[:, j])
-        return self.message(number, sub, present)
-
-    def ragged(self, number: int | None, data: np.ndarray, offsets: np.ndarray) -> Rows:
-        """Row k gets data[offsets[k]:offsets[k+1]] (e.g. its repeated sub-messages, already
-        encoded with their tags); `number`: None for bytes that carry their own tags."""
-        lens = np.diff(offsets).astype(np.int64)
-        w = int(lens.max()) if self.k else 0
-        pad = np.zeros((self.k, max(w, 1)), np.uint8)
-        if len(data):  # rows back to back in data: a row-major mask of the used bytes takes them in order
-            pad[np.arange(pad.shape[1])[None, :] < lens[:, None]] = data[offsets[0] : offsets[-1]]
-        return self.raw(pad, lens)
-
-    # -- output
-    def build(self) -> tuple[np.ndarray, np.ndarray]:
-        """(bytes of all K messages back to back, (K+1,) offsets)."""
-        if not self._parts:
-            return np.zeros(0, np.uint8), np.zeros(self.k + 1, np.int64)
-        width = sum(d.shape[1] for d, _ in self._parts)
-        table = np.empty((self.k, width), np.uint8)
-        keep = np.empty((self.k, width), bool)
-        cols = np.arange(max(d.shape[1] for d, _ in self._parts))
-        a = 0
-        for d, ln in self._parts:
-            b = a + d.shape[1]
-            table[:, a:b] = d
-            if ln is None:
-                keep[:, a:b] = True
-            else:
-                np.less(cols[: b - a], np.asarray(ln)[:, None], out=keep[:, a:b])
-            a = b
-        flat = table[keep]
-        offsets = np.zeros(self.k + 1, np.int64)
-        np.cumsum(self.lengths(), out=offsets[1:])
-        return flat, offsets
+def varint_lengths(v: np.ndarray) -> np.ndarray:
+    """Bytes of each varint of `v` (uint64, any shape), 1..10."""
+    return np.searchsorted(_LIMITS, v.ravel(), side="right").reshape(v.shape) + 1
 
 
 @functools.lru_cache(maxsize=256)
 def _string_table(number: int, table: tuple[bytes, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Each string's encoded field (tag, length, bytes; empty: left out), padded: (table, lengths)."""
-    enc = [tag(number, _LEN) + varint_bytes(len(s)) + s if s else b"" for s in table]
-    w = max(len(e) for e in enc) if enc else 0
+    enc = [field_string(number, s) for s in table]
+    w = max((len(e) for e in enc), default=0)
     tab = np.zeros((len(enc), max(w, 1)), np.uint8)
     for i, e in enumerate(enc):
         tab[i, : len(e)] = np.frombuffer(e, np.uint8)
@@ -173,32 +91,365 @@ def _string_table(number: int, table: tuple[bytes, ...]) -> tuple[np.ndarray, np
     return tab, np.array([len(e) for e in enc], np.int64)
 
 
-def _prefixed(prefix: bytes, data: np.ndarray) -> np.ndarray:
-    """(K, len(prefix) + w): `prefix` then each row of `data`."""
-    out = np.empty((len(data), len(prefix) + data.shape[1]), np.uint8)
-    out[:, : len(prefix)] = np.frombuffer(prefix, np.uint8)
-    out[:, len(prefix) :] = data
-    return out
+@dataclass
+class _Seg:
+    kind: int
+    width: int = 0  # bytes in the table (a slot)
+    tag: bytes = b""  # the slot's first bytes (in the template)
+    src: object = None  # value key (see Layout); STRING: (number, key)
+    present: tuple = ()  # presence keys of the enclosing groups (all must be true)
+    end: int = 0  # PREFIX/HEAD: one past the last segment of their content
+    depth: int = 0
 
 
-def repeated(number: int, rows: Rows, parent, n_parents: int) -> tuple[np.ndarray, np.ndarray]:
-    """Encode `rows` (sorted by `parent`) as the repeated sub-message field `number` of their
-    parents: (bytes, (n_parents+1,) offsets) for `Rows.ragged`."""
-    outer = Rows(rows.k).message(number, rows)
-    data, off = outer.build()
-    counts = np.bincount(np.asarray(parent, np.intp), minlength=n_parents)
-    bounds = np.zeros(n_parents + 1, np.int64)
+@dataclass
+class Encoded:
+    """R rows encoded: `data` their bytes back to back (holes not filled), `starts` (R+1,) each
+    row's offset in it, `lens` (R, S) the used length of every segment (a hole's: what goes in it)."""
+
+    data: np.ndarray
+    starts: np.ndarray
+    lens: np.ndarray
+
+    def before(self, segs) -> np.ndarray:
+        """(R, len(segs)) bytes of each row before segments `segs`, holes filled."""
+        return np.cumsum(self.lens, axis=1)[:, segs] - self.lens[:, segs]
+
+
+@dataclass
+class _Compiled:
+    n_seg: int
+    width: int  # of the table
+    widths: np.ndarray  # (S,) each segment's slot
+    template: np.ndarray
+    off_in_seg: np.ndarray  # (W,) each table column's place in its slot
+    base_lens: np.ndarray
+    in_table: np.ndarray  # segments with bytes in the table (not holes)
+    dbl_runs: list  # the value matrix's columns: (columns, name, part)
+    dbl_seg: np.ndarray
+    dbl_slots: list  # runs of adjacent double slots: (first table column, first matrix column, count)
+    uint_runs: list
+    uint_seg: np.ndarray
+    uint_taglen: np.ndarray
+    var_width: np.ndarray  # every varint column (uints, then prefixes): its slot width
+    var_groups: list  # per varint width w: (w, columns, table positions (columns x w))
+    strings: list  # (seg, first column, width)
+    holes: list  # (seg, key)
+    combos: list  # presence key tuples; index 0 is () (always)
+    seg_combo: np.ndarray
+    levels: list  # per depth, deepest first: (prefix columns, segs, content start, end, tag lengths, combos)
+    n_prefix: int
+    heads: np.ndarray  # HEAD segments in order
+    head_start: np.ndarray
+    head_end: np.ndarray
+    head_at: list  # their first table columns
+
+
+class Layout:
+    """One row's segments, in order; build with the field methods and the `message` / `record`
+    contexts, then `encode` many rows. Value keys: a name (an (R,) array in `values`), (name, j)
+    (column j of an (R, c) array), (name, "s") / (name, "ns") (the seconds / nanoseconds of
+    epoch ns); a STRING's value is (table of bytes, (R,) index)."""
+
+    def __init__(self):
+        self._segs: list[_Seg] = []
+        self._present: list[str] = []  # presence keys of the open groups
+        self._cache: dict = {}
+
+    # -- fields
+    def const(self, b: bytes) -> Layout:
+        for a in range(0, len(b), _MAX_SLOT):
+            piece = b[a : a + _MAX_SLOT]
+            self._add(_Seg(_CONST, len(piece), piece))
+        return self
+
+    def double(self, number: int, key) -> Layout:
+        """A double field; left out where its bits are zero (+0.0), as protobuf does."""
+        return self._add(_Seg(_DOUBLE, 9, tag(number, _I64), key))
+
+    def uint(self, number: int, key, width: int = 10) -> Layout:
+        """A varint field (uint32/uint64/enum/bool, values >= 0) of at most `width` bytes; left out where 0."""
+        t = tag(number, _VARINT)
+        return self._add(_Seg(_UINT, len(t) + width, t, key))
+
+    def string(self, number: int, key) -> Layout:
+        """A string field: table[index] (an empty string is left out)."""
+        return self._add(_Seg(_STRING, 0, b"", (number, key)))
+
+    def vec(self, number: int, key, present: str | None = None) -> Layout:
+        """A sub-message of three doubles (Vector3, Point3, Vec3) from an (R, 3) array."""
+        with self.message(number, present):
+            for j in range(3):
+                self.double(j + 1, (key, j))
+        return self
+
+    def timestamp(self, number: int, key) -> Layout:
+        """A google.protobuf.Timestamp from epoch nanoseconds (uint64), always present."""
+        with self.message(number):
+            self.uint(1, (key, "s"), width=5).uint(2, (key, "ns"), width=5)  # seconds < 2**35, nanos < 2**30
+        return self
+
+    def hole(self, key) -> Layout:
+        """Bytes the caller splices in (`values[key]`: their length in each row)."""
+        return self._add(_Seg(_HOLE, 0, b"", key))
+
+    @contextlib.contextmanager
+    def message(self, number: int, present: str | None = None):
+        """A sub-message field: the fields added inside (written even when empty, unless the
+        bool array `values[present]` is False)."""
+        with self._group(_Seg(_PREFIX, 0, tag(number, _LEN)), present):
+            yield self
+
+    @contextlib.contextmanager
+    def record(self, present: str | None = None):
+        """An MCAP Message record holding the fields added inside (its head: `encode`'s heads)."""
+        if self._present_depth():
+            raise ValueError("MCAP records do not nest")
+        with self._group(_Seg(_HEAD, MESSAGE_HEAD_SIZE), present):
+            yield self
+
+    def _present_depth(self) -> int:
+        return sum(1 for s in self._segs if s.kind in (_PREFIX, _HEAD) and not s.end)
+
+    @contextlib.contextmanager
+    def _group(self, seg: _Seg, present):
+        seg.depth = self._present_depth()
+        self._add(seg)
+        if present is not None:
+            self._present.append(present)
+            seg.present = tuple(self._present)
+        try:
+            yield
+        finally:
+            if present is not None:
+                self._present.pop()
+            seg.end = len(self._segs)
+
+    def _add(self, seg: _Seg) -> Layout:
+        if not seg.present:
+            seg.present = tuple(self._present)
+        if seg.kind not in (_PREFIX, _HEAD):
+            seg.depth = self._present_depth()
+        self._segs.append(seg)
+        self._cache.clear()
+        return self
+
+    @property
+    def records(self) -> list[int]:
+        """Indices of the record heads, in order (for `Encoded.before`)."""
+        return [i for i, s in enumerate(self._segs) if s.kind == _HEAD]
+
+    @property
+    def holes(self) -> list[int]:
+        return [i for i, s in enumerate(self._segs) if s.kind == _HOLE]
+
+    # -- compiling (once per set of string widths)
+    def _compile(self, string_widths: tuple[int, ...]) -> _Compiled:
+        segs = self._segs
+        n = len(segs)
+        kinds = np.array([s.kind for s in segs])
+        sw = iter(string_widths)
+        width = [next(sw) if s.kind == _STRING else s.width for s in segs]
+        # a prefix's varint: as wide as its content can be long (5 bytes if it holds a hole)
+        for i in reversed(range(n)):
+            s = segs[i]
+            if s.kind == _PREFIX:
+                holes = any(x.kind == _HOLE for x in segs[i + 1 : s.end])
+                bound = 1 << 35 if holes else sum(width[i + 1 : s.end])
+                width[i] = len(s.tag) + int(varint_lengths(np.array([bound], np.uint64))[0])
+        if max(width, default=0) > _MAX_SLOT:
+            raise ValueError(f"a slot of {max(width)} bytes (at most {_MAX_SLOT}): a string too long?")
+        starts = np.zeros(n + 1, np.int64)
+        np.cumsum(width, out=starts[1:])
+        template = np.zeros(int(starts[-1]), np.uint8)
+        for s, a in zip(segs, starts[:-1].tolist()):
+            if s.kind == _HEAD:
+                template[a] = OP_MESSAGE
+            elif s.tag:
+                template[a : a + len(s.tag)] = np.frombuffer(s.tag, np.uint8)
+        seg_of_col = np.repeat(np.arange(n), width)
+        off_in_seg = (np.arange(len(template)) - starts[seg_of_col]).astype(np.uint8)
+
+        def runs(kind):
+            """The segments of `kind` and their values as runs of matrix columns: (columns, name,
+            part), part a slice of an (R, c) array's columns, None (an (R,) array) or "s"/"ns"."""
+            idx = np.flatnonzero(kinds == kind)
+            out: list = []
+            for col, i in enumerate(idx.tolist()):
+                name, part = segs[i].src if isinstance(segs[i].src, tuple) else (segs[i].src, None)
+                if isinstance(part, int):
+                    last = out[-1] if out else None
+                    if last and last[1] == name and isinstance(last[2], slice) and last[2].stop == part:
+                        out[-1] = (slice(last[0].start, col + 1), name, slice(last[2].start, part + 1))
+                        continue
+                    part = slice(part, part + 1)
+                out.append((slice(col, col + 1), name, part))
+            return idx, out
+
+        dbl_seg, dbl_runs = runs(_DOUBLE)
+        dbl_slots: list = []
+        for col, i in enumerate(dbl_seg.tolist()):
+            if dbl_slots and dbl_seg[col - 1] == i - 1:
+                a, c0, m = dbl_slots[-1]
+                dbl_slots[-1] = (a, c0, m + 1)
+            else:
+                dbl_slots.append((int(starts[i]), col, 1))
+        uint_seg, uint_runs = runs(_UINT)
+        prefix_seg = np.flatnonzero(kinds == _PREFIX)
+        var_segs = np.concatenate([uint_seg, prefix_seg]).astype(np.intp)
+        tl = np.array([len(segs[i].tag) for i in var_segs.tolist()], np.int64)
+        var_width = np.array([width[i] for i in var_segs.tolist()], np.int64) - tl
+        var_groups = []
+        for w in sorted(set(var_width.tolist())):
+            cols = np.flatnonzero(var_width == w)
+            pos = (starts[var_segs[cols]] + tl[cols])[:, None] + np.arange(w)
+            var_groups.append((w, cols, pos.ravel().astype(np.intp)))
+        combos: list = [()]
+        seg_combo = np.zeros(n, np.intp)
+        for i, s in enumerate(segs):
+            if s.present:
+                if s.present not in combos:
+                    combos.append(s.present)
+                seg_combo[i] = combos.index(s.present)
+        levels = []
+        depth = np.array([segs[i].depth for i in prefix_seg.tolist()], np.int64)
+        for d in sorted(set(depth.tolist()), reverse=True):
+            cols = np.flatnonzero(depth == d)
+            ps = prefix_seg[cols]
+            ends = np.array([segs[i].end for i in ps.tolist()], np.intp)
+            vc = len(uint_seg) + cols
+            levels.append((vc, ps, ps + 1, ends, tl[vc], seg_combo[ps]))
+        heads = np.flatnonzero(kinds == _HEAD)
+        return _Compiled(
+            n_seg=n,
+            width=len(template),
+            widths=np.array(width, np.intp),
+            template=template,
+            off_in_seg=off_in_seg,
+            base_lens=np.array([s.width if s.kind in (_CONST, _HEAD) else 0 for s in segs], np.int64),
+            in_table=np.flatnonzero(kinds != _HOLE),
+            dbl_runs=dbl_runs,
+            dbl_seg=dbl_seg,
+            dbl_slots=dbl_slots,
+            uint_runs=uint_runs,
+            uint_seg=uint_seg,
+            uint_taglen=tl[: len(uint_seg)],
+            var_width=var_width,
+            var_groups=var_groups,
+            strings=[(i, int(starts[i]), width[i]) for i in np.flatnonzero(kinds == _STRING).tolist()],
+            holes=[(i, segs[i].src) for i in np.flatnonzero(kinds == _HOLE).tolist()],
+            combos=combos,
+            seg_combo=seg_combo,
+            levels=levels,
+            n_prefix=len(prefix_seg),
+            heads=heads,
+            head_start=heads + 1,
+            head_end=np.array([segs[i].end for i in heads.tolist()], np.intp),
+            head_at=starts[heads].tolist(),
+        )
+
+    # -- encoding
+    def encode(self, r: int, values: dict, heads=None) -> Encoded:
+        """R rows. `values`: the arrays the keys name (see the class docstring), presence bools
+        and hole lengths; `heads`: (channel, seq, log_ns, pub_ns), each broadcastable to (R, H)
+        for the H records of a row (their lengths are computed)."""
+        string_values = [values[key] for _, key in self._string_fields]
+        tabs = [_string_table(number, tuple(t)) for (number, _), (t, _) in zip(self._string_fields, string_values)]
+        sw = tuple(int(t.shape[1]) for t, _ in tabs)
+        c = self._cache.get(sw)
+        if c is None:
+            c = self._cache[sw] = self._compile(sw)
+        derived: dict = {}
+
+        def value(name, part) -> np.ndarray:
+            """An (R, m) block of a value matrix."""
+            if isinstance(part, slice):
+                return values[name][:, part]
+            if part is None:
+                return np.asarray(values[name])[:, None]
+            got = derived.get((name, part))
+            if got is None:
+                ns = np.asarray(values[name], np.uint64)
+                got = derived[(name, part)] = (ns // _NS_PER_S if part == "s" else ns % _NS_PER_S)[:, None]
+            return got
+
+        lens = np.empty((r, c.n_seg), np.int64)
+        lens[:] = c.base_lens
+        table = np.empty((r, c.width), np.uint8)
+        table[:] = c.template
+        # doubles: 9 bytes (tag, value) or none
+        if len(c.dbl_seg):
+            dmat = np.empty((r, len(c.dbl_seg)), "<f8")
+            for cols, name, part in c.dbl_runs:
+                dmat[:, cols] = value(name, part)
+            lens[:, c.dbl_seg] = np.where(dmat.view(np.uint64) != 0, 9, 0)
+            dbytes = dmat.view(np.uint8).reshape(r, len(c.dbl_seg), 8)
+            for a, c0, m in c.dbl_slots:
+                table[:, a : a + 9 * m].reshape(r, m, 9)[:, :, 1:] = dbytes[:, c0 : c0 + m]
+        # varints (the values now, the sub-message lengths below)
+        vmat = np.empty((r, len(c.uint_seg) + c.n_prefix), np.uint64)
+        if len(c.uint_seg):
+            for cols, name, part in c.uint_runs:
+                vmat[:, cols] = value(name, part)
+            u = vmat[:, : len(c.uint_seg)]
+            lens[:, c.uint_seg] = np.where(u != 0, varint_lengths(u) + c.uint_taglen, 0)
+        for (seg, a, w), (tab, tl), (_, idx) in zip(c.strings, tabs, string_values):
+            idx = np.asarray(idx, np.intp)
+            lens[:, seg] = tl[idx]
+            table[:, a : a + w] = tab[idx]
+        for seg, key in c.holes:
+            lens[:, seg] = values[key]
+        pm = None
+        if len(c.combos) > 1:  # absent groups: every segment in them unused
+            pm = np.empty((r, len(c.combos)), bool)
+            pm[:, 0] = True
+            for j, keys in enumerate(c.combos[1:], 1):
+                pm[:, j] = values[keys[0]] if len(keys) == 1 else np.logical_and.reduce([values[k] for k in keys])
+            lens *= pm[:, c.seg_combo]
+        cs = np.zeros((r, c.n_seg + 1), np.int64)
+        for cols, ps, a, b, tl, combo in c.levels:  # innermost sub-messages first
+            np.cumsum(lens, axis=1, out=cs[:, 1:])
+            v = cs[:, b] - cs[:, a]
+            vmat[:, cols] = v
+            ln = varint_lengths(v.view(np.uint64)) + tl
+            lens[:, ps] = ln if pm is None else ln * pm[:, combo]
+        if vmat.shape[1]:
+            vl = varint_lengths(vmat)
+            if (vl > c.var_width).any():
+                raise ValueError("a varint value is wider than its field's slot")
+            for w, cols, pos in c.var_groups:
+                v = vmat[:, cols]
+                if w == 1:  # < 128: the byte is the value
+                    table[:, pos] = v
+                    continue
+                vb = ((v[:, :, None] >> _SHIFTS[:w]) & np.uint64(0x7F)).astype(np.uint8)
+                vb |= (_CONT[:w] < vl[:, cols, None]).view(np.uint8) << 7  # continuation bit: all but the last
+                table[:, pos] = vb.reshape(r, len(cols) * w)
+        if len(c.heads):
+            np.cumsum(lens, axis=1, out=cs[:, 1:])
+            channel, seq, log_ns, pub_ns = heads
+            h = np.empty((r, len(c.heads)), MESSAGE_HEAD)
+            h["op"] = OP_MESSAGE
+            h["length"] = cs[:, c.head_end] - cs[:, c.head_start] + (MESSAGE_HEAD_SIZE - 9)
+            h["channel"], h["seq"], h["log_ns"], h["pub_ns"] = channel, seq, log_ns, pub_ns
+            hb = h.view(np.uint8).reshape(r, len(c.heads), MESSAGE_HEAD_SIZE)
+            for j, a in enumerate(c.head_at):
+                table[:, a : a + MESSAGE_HEAD_SIZE] = hb[:, j]
+        used = np.repeat(np.minimum(lens, _MAX_SLOT).astype(np.uint8), c.widths, axis=1)
+        keep = np.less(c.off_in_seg, used, out=used.view(bool))
+        data = np.compress(keep.ravel(), table.ravel())
+        starts = np.zeros(r + 1, np.int64)
+        np.cumsum(lens[:, c.in_table].sum(axis=1), out=starts[1:])
+        return Encoded(data, starts, lens)
+
+    @property
+    def _string_fields(self) -> list:
+        return [s.src for s in self._segs if s.kind == _STRING]
+
+
+def group_offsets(starts: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
+    """(n_groups+1,) offsets of consecutive row groups (`group`: each row's, non-decreasing)."""
+    counts = np.bincount(np.asarray(group, np.intp), minlength=n_groups)
+    bounds = np.zeros(n_groups + 1, np.int64)
     np.cumsum(counts, out=bounds[1:])
-    return data, off[bounds]
-
-
-def gather(data: np.ndarray, offsets: np.ndarray, order) -> tuple[np.ndarray, np.ndarray]:
-    """The rows of (data, offsets) taken in `order`, back to back: (bytes, offsets)."""
-    order = np.asarray(order, np.intp)
-    starts = offsets[:-1][order]
-    ends = offsets[1:][order]
-    out_off = np.zeros(len(order) + 1, np.int64)
-    np.cumsum(ends - starts, out=out_off[1:])
-    mv = memoryview(np.ascontiguousarray(data))  # one slice per row: far cheaper than a byte index
-    out = b"".join([mv[a:b] for a, b in zip(starts.tolist(), ends.tolist())])
-    return np.frombuffer(out, np.uint8), out_off
+    return starts[bounds]

@@ -137,15 +137,14 @@ def test_tick_blocks_in_either_layout_decode_to_the_same_columns():
 
 
 def test_viewer_sequence_numbers_count_on_per_channel_across_blocks():
-    ch = ViewerChannels.from_ids(
-        {t: i + 3 for i, (t, _) in enumerate(viewer_channels(names_for(2), classes()))}, names_for(2)
-    )
-    a = np.array([5, 3, 5, 9, 3, 5])
-    b = np.array([9, 9, 12, 5])
-    got = np.concatenate([ch.seqs(a), ch.seqs(b)])
-    counts: dict = {}
-    want = []
-    for c in np.concatenate([a, b]).tolist():
-        counts[c] = counts.get(c, 0) + 1
-        want.append(counts[c])
-    assert got.tolist() == want
+    names = names_for(2)
+    ch = ViewerChannels.from_ids({t: i + 3 for i, (t, _) in enumerate(viewer_channels(names, classes()))}, names)
+    assert sorted(ch.slots.tolist()) == list(range(3, 3 + 2 * 2 + 5))  # every slot its own channel
+    rng = np.random.default_rng(1)
+    blocks = [rng.random((k, 2 * 2 + 5)) < 0.6 for k in (4, 1, 0, 7)]
+    counts = np.zeros(2 * 2 + 5, np.int64)
+    for present in blocks:
+        got = ch.seqs(present)
+        for row, seq in zip(present, got):
+            counts += row
+            assert seq[row].tolist() == counts[row].tolist()
