@@ -32,16 +32,18 @@ from groundstation.record.logproto import classes as gs_classes
 from groundstation.record.mcapfile import MESSAGE_HEAD_SIZE
 from groundstation.record.schema import TICK_FIELDS
 from groundstation.record.tick_codec import block_columns, encode_block
-from groundstation.record.viewer_topics import ViewerChannels, event_log, viewer_channels, viewer_records
+from groundstation.record.viewer_topics import (
+    VIEWER_COLUMNS,
+    ViewerChannels,
+    event_log,
+    viewer_channels,
+    viewer_records,
+)
 
 Message = tuple[str, int, bytes]  # topic, log time [epoch ns], payload
 _U64_MAX = 2**64 - 1
-# the tick columns viewer_records reads (stacking only these is ~10x cheaper than every field)
-_VIEWER_COLUMNS = frozenset(
-    "accel_limited active battery_v e_m est_pos_m est_vel_m_s has_terms is_flying lateness_s lyapunov mode phase"
-    " snapshot_t_s sp_pos_m sp_vel_m_s stamp_s t_s target_age_s target_pos_m target_t_s target_valid tick u_m_s2 work_s".split()
-)
-VIEWER_FIELDS = tuple(f for f in TICK_FIELDS if f.name in _VIEWER_COLUMNS)
+# stacking only the columns viewer_records reads is ~10x cheaper than every field
+VIEWER_FIELDS = tuple(f for f in TICK_FIELDS if f.name in VIEWER_COLUMNS)
 
 
 def schema_of(cls) -> tuple[str, str, bytes]:

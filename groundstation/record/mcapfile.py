@@ -138,7 +138,7 @@ class McapFile:
         m = len(offsets) - 1
         if m <= 0:
             return
-        data = records.tobytes() if isinstance(records, np.ndarray) else bytes(records)
+        data = memoryview(records).cast("B")  # no copy: compressed and checksummed as it is
         channel = np.asarray(channel, np.int64)
         log_ns = np.asarray(log_ns, np.uint64)
         t0, t1 = int(log_ns.min()), int(log_ns.max())

@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from itertools import chain
@@ -20,6 +21,7 @@ from groundstation.core.errors import RecordingError
 from groundstation.core.records import MODE_CODES
 from groundstation.record.logproto import classes
 from groundstation.record.schema import TICK_FIELDS, TickField, TickView, check_shapes, shape_checks, trace_columns
+from groundstation.record.wire import tag, varint_bytes
 
 DECODE_BLOCK_TICKS = 256  # ticks decoded per block into the preallocated arrays
 
@@ -280,9 +282,7 @@ def _byte_planes(c: np.ndarray, k: int) -> bytes:
     return b.transpose(2, 1, 0).tobytes()
 
 
-def encode_block(cols: dict[str, np.ndarray], n_uav: int, msg_cls=None, fields: Sequence[TickField] = TICK_FIELDS):
-    """The `gs.TickBlock` holding `block_columns`' output (float64 columns as byte planes)."""
-    cls = msg_cls or classes().TickBlock
+def _block_values(cols: dict[str, np.ndarray], n_uav: int, fields: Sequence[TickField]) -> dict:
     k = len(cols["tick"])
     kw = {"n_ticks": k, "n_uav": n_uav, "layout": LAYOUT_BYTE_PLANES}
     for f in fields:
@@ -295,7 +295,50 @@ def encode_block(cols: dict[str, np.ndarray], n_uav: int, msg_cls=None, fields: 
             kw[f.name] = _byte_planes(c, k)
         else:
             kw[f.name] = np.ascontiguousarray(c, dtype=block_wire(f)).tobytes()
-    return cls(**kw)
+    return kw
+
+
+def encode_block(cols: dict[str, np.ndarray], n_uav: int, msg_cls=None, fields: Sequence[TickField] = TICK_FIELDS):
+    """The `gs.TickBlock` holding `block_columns`' output (float64 columns as byte planes)."""
+    cls = msg_cls or classes().TickBlock
+    return cls(**_block_values(cols, n_uav, fields))
+
+
+def encode_block_bytes(
+    cols: dict[str, np.ndarray], n_uav: int, msg_cls=None, fields: Sequence[TickField] = TICK_FIELDS
+) -> list[bytes]:
+    """`encode_block(...).SerializeToString()` as pieces to join, written here field by field in
+    number order (the same bytes; tests compare), without copying the columns into a message
+    and out again."""
+    kw = _block_values(cols, n_uav, fields)
+    out: list[bytes] = []
+    for name, key, kind in _wire_fields(msg_cls or classes().TickBlock):
+        v = kw.get(name)
+        if kind == "varint":
+            if v:
+                out += [key, varint_bytes(int(v))]
+        elif kind == "repeated":
+            for x in v or ():
+                b = x.encode()
+                out += [key, varint_bytes(len(b)), b]
+        elif v:
+            out += [key, varint_bytes(len(v)), v]
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _wire_fields(cls) -> tuple[tuple[str, bytes, str], ...]:
+    """(name, tag bytes, varint | bytes | repeated) of a message's fields, in number order."""
+    out = []
+    for f in sorted(cls.DESCRIPTOR.fields, key=lambda f: f.number):
+        if f.type in (f.TYPE_BYTES, f.TYPE_STRING):
+            kind = "repeated" if f.is_repeated else "bytes"
+            out.append((f.name, tag(f.number, 2), kind))
+        elif f.type in (f.TYPE_UINT32, f.TYPE_UINT64) and not f.is_repeated:
+            out.append((f.name, tag(f.number, 0), "varint"))
+        else:
+            raise TypeError(f"{cls.DESCRIPTOR.full_name}.{f.name}: no hand-written encoding for its type")
+    return tuple(out)
 
 
 def decode_blocks(payloads: list[bytes | None], n: int, fields: Sequence[TickField] | None = None, msg_cls=None):

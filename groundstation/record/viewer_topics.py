@@ -34,6 +34,11 @@ _LOG_LEVEL = {"info": Log.INFO, "warning": Log.WARNING, "error": Log.ERROR}
 # logged mode code (MODE_CODES) -> gs.UavMode enum number
 _GS_MODE = np.array([UAV_MODES.index(m.name) if m.name in UAV_MODES else 0 for m in MODES_BY_CODE], np.uint64)
 _LINE_LOOP = LinePrimitive.LINE_LOOP
+# the tick columns viewer_records reads
+VIEWER_COLUMNS = frozenset(
+    "accel_limited active battery_v e_m est_pos_m est_vel_m_s has_terms is_flying lateness_s lyapunov mode phase"
+    " snapshot_t_s sp_pos_m sp_vel_m_s stamp_s t_s target_age_s target_pos_m target_t_s target_valid tick u_m_s2 work_s".split()
+)
 _W = b"world"
 assert WORLD == _W.decode()
 
@@ -305,7 +310,7 @@ def viewer_records(
     data = np.frombuffer(b"".join(pieces), np.uint8)
     # each record's offset: its tick's start, then its row's and its place in the row
     u_len = np.diff(u_at)
-    tick_len = u_len + tick.lens.sum(axis=1)
+    tick_len = u_len + tick.filled
     tick_at = np.zeros(k + 1, np.int64)
     np.cumsum(tick_len, out=tick_at[1:])
     at = np.empty((k, 2 * n + 5), np.int64)

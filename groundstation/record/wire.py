@@ -31,7 +31,8 @@ from groundstation.record.mcapfile import MESSAGE_HEAD, MESSAGE_HEAD_SIZE, OP_ME
 _VARINT, _I64, _LEN = 0, 1, 2
 _LIMITS = np.array([1 << (7 * i) for i in range(1, 10)], dtype=np.uint64)
 _SHIFTS = np.arange(0, 70, 7, dtype=np.uint64)
-_CONT = np.arange(1, 11, dtype=np.int64)
+_CONT = np.arange(1, 11, dtype=np.int32)
+_EXACT = np.uint64(1 << 53)
 _NS_PER_S = np.uint64(1_000_000_000)
 _CONST, _DOUBLE, _UINT, _STRING, _PREFIX, _HEAD, _HOLE = range(7)
 _MAX_SLOT = 255  # bytes: a slot's used length fits the keep mask's uint8
@@ -75,8 +76,17 @@ def field_string(number: int, s: bytes) -> bytes:
 
 
 def varint_lengths(v: np.ndarray) -> np.ndarray:
-    """Bytes of each varint of `v` (uint64, any shape), 1..10."""
-    return np.searchsorted(_LIMITS, v.ravel(), side="right").reshape(v.shape) + 1
+    """Bytes of each varint of `v` (uint64, any shape), 1..10: ceil(bit length / 7), the bit
+    length from the float's exponent (exact below 2**53; larger values looked up)."""
+    v = np.asarray(v, np.uint64)
+    out = np.frexp(v.astype(np.float64))[1]
+    out += 6
+    out //= 7
+    np.maximum(out, 1, out=out)
+    big = v >= _EXACT
+    if big.any():
+        out[big] = np.searchsorted(_LIMITS, v[big], side="right") + 1
+    return out
 
 
 @functools.lru_cache(maxsize=256)
@@ -105,15 +115,21 @@ class _Seg:
 @dataclass
 class Encoded:
     """R rows encoded: `data` their bytes back to back (holes not filled), `starts` (R+1,) each
-    row's offset in it, `lens` (R, S) the used length of every segment (a hole's: what goes in it)."""
+    row's offset in it, `at` (R, S+1) the bytes of each row before each segment and in all,
+    holes filled."""
 
     data: np.ndarray
     starts: np.ndarray
-    lens: np.ndarray
+    at: np.ndarray
 
     def before(self, segs) -> np.ndarray:
         """(R, len(segs)) bytes of each row before segments `segs`, holes filled."""
-        return np.cumsum(self.lens, axis=1)[:, segs] - self.lens[:, segs]
+        return self.at[:, segs]
+
+    @property
+    def filled(self) -> np.ndarray:
+        """(R,) each row's length with its holes filled."""
+        return self.at[:, -1]
 
 
 @dataclass
@@ -124,7 +140,7 @@ class _Compiled:
     template: np.ndarray
     off_in_seg: np.ndarray  # (W,) each table column's place in its slot
     base_lens: np.ndarray
-    in_table: np.ndarray  # segments with bytes in the table (not holes)
+    hole_seg: np.ndarray
     dbl_runs: list  # the value matrix's columns: (columns, name, part)
     dbl_seg: np.ndarray
     dbl_slots: list  # runs of adjacent double slots: (first table column, first matrix column, count)
@@ -327,7 +343,7 @@ class Layout:
             template=template,
             off_in_seg=off_in_seg,
             base_lens=np.array([s.width if s.kind in (_CONST, _HEAD) else 0 for s in segs], np.int64),
-            in_table=np.flatnonzero(kinds != _HOLE),
+            hole_seg=np.flatnonzero(kinds == _HOLE),
             dbl_runs=dbl_runs,
             dbl_seg=dbl_seg,
             dbl_slots=dbl_slots,
@@ -373,7 +389,7 @@ class Layout:
                 got = derived[(name, part)] = (ns // _NS_PER_S if part == "s" else ns % _NS_PER_S)[:, None]
             return got
 
-        lens = np.empty((r, c.n_seg), np.int64)
+        lens = np.empty((r, c.n_seg), np.int32)
         lens[:] = c.base_lens
         table = np.empty((r, c.width), np.uint8)
         table[:] = c.template
@@ -388,11 +404,13 @@ class Layout:
                 table[:, a : a + 9 * m].reshape(r, m, 9)[:, :, 1:] = dbytes[:, c0 : c0 + m]
         # varints (the values now, the sub-message lengths below)
         vmat = np.empty((r, len(c.uint_seg) + c.n_prefix), np.uint64)
+        vlen = np.empty(vmat.shape, np.int32)
         if len(c.uint_seg):
             for cols, name, part in c.uint_runs:
                 vmat[:, cols] = value(name, part)
             u = vmat[:, : len(c.uint_seg)]
-            lens[:, c.uint_seg] = np.where(u != 0, varint_lengths(u) + c.uint_taglen, 0)
+            vl = vlen[:, : len(c.uint_seg)] = varint_lengths(u)
+            lens[:, c.uint_seg] = np.where(u != 0, vl + c.uint_taglen, 0)
         for (seg, a, w), (tab, tl), (_, idx) in zip(c.strings, tabs, string_values):
             idx = np.asarray(idx, np.intp)
             lens[:, seg] = tl[idx]
@@ -406,16 +424,15 @@ class Layout:
             for j, keys in enumerate(c.combos[1:], 1):
                 pm[:, j] = values[keys[0]] if len(keys) == 1 else np.logical_and.reduce([values[k] for k in keys])
             lens *= pm[:, c.seg_combo]
-        cs = np.zeros((r, c.n_seg + 1), np.int64)
+        cs = np.zeros((r, c.n_seg + 1), np.int32)
         for cols, ps, a, b, tl, combo in c.levels:  # innermost sub-messages first
             np.cumsum(lens, axis=1, out=cs[:, 1:])
             v = cs[:, b] - cs[:, a]
             vmat[:, cols] = v
-            ln = varint_lengths(v.view(np.uint64)) + tl
-            lens[:, ps] = ln if pm is None else ln * pm[:, combo]
+            vl = vlen[:, cols] = varint_lengths(vmat[:, cols])
+            lens[:, ps] = vl + tl if pm is None else (vl + tl) * pm[:, combo]
         if vmat.shape[1]:
-            vl = varint_lengths(vmat)
-            if (vl > c.var_width).any():
+            if (vlen > c.var_width).any():
                 raise ValueError("a varint value is wider than its field's slot")
             for w, cols, pos in c.var_groups:
                 v = vmat[:, cols]
@@ -423,10 +440,10 @@ class Layout:
                     table[:, pos] = v
                     continue
                 vb = ((v[:, :, None] >> _SHIFTS[:w]) & np.uint64(0x7F)).astype(np.uint8)
-                vb |= (_CONT[:w] < vl[:, cols, None]).view(np.uint8) << 7  # continuation bit: all but the last
+                vb |= (_CONT[:w] < vlen[:, cols, None]).view(np.uint8) << 7  # continuation bit: all but the last
                 table[:, pos] = vb.reshape(r, len(cols) * w)
+        np.cumsum(lens, axis=1, out=cs[:, 1:])
         if len(c.heads):
-            np.cumsum(lens, axis=1, out=cs[:, 1:])
             channel, seq, log_ns, pub_ns = heads
             h = np.empty((r, len(c.heads)), MESSAGE_HEAD)
             h["op"] = OP_MESSAGE
@@ -435,12 +452,14 @@ class Layout:
             hb = h.view(np.uint8).reshape(r, len(c.heads), MESSAGE_HEAD_SIZE)
             for j, a in enumerate(c.head_at):
                 table[:, a : a + MESSAGE_HEAD_SIZE] = hb[:, j]
-        used = np.repeat(np.minimum(lens, _MAX_SLOT).astype(np.uint8), c.widths, axis=1)
+        # the used bytes of each slot (a hole has none in the table; every slot is <= 255 bytes)
+        used = np.repeat(lens.astype(np.uint8), c.widths, axis=1)
         keep = np.less(c.off_in_seg, used, out=used.view(bool))
-        data = np.compress(keep.ravel(), table.ravel())
+        data = table[keep]
         starts = np.zeros(r + 1, np.int64)
-        np.cumsum(lens[:, c.in_table].sum(axis=1), out=starts[1:])
-        return Encoded(data, starts, lens)
+        row = cs[:, -1] - lens[:, c.hole_seg].sum(axis=1) if len(c.hole_seg) else cs[:, -1]
+        np.cumsum(row, out=starts[1:])
+        return Encoded(data, starts, cs)
 
     @property
     def _string_fields(self) -> list:

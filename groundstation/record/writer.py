@@ -41,8 +41,14 @@ from groundstation.record.layout import EVENT_LOG_TOPIC, EVENT_TOPIC, FORMAT, LI
 from groundstation.record.logproto import classes as _gs_classes
 from groundstation.record.mcapfile import MESSAGE_HEAD_SIZE, OP_MESSAGE, McapFile
 from groundstation.record.schema import TICK_FIELDS
-from groundstation.record.tick_codec import block_columns, encode_block
-from groundstation.record.viewer_topics import ViewerChannels, event_log, viewer_channels, viewer_records
+from groundstation.record.tick_codec import block_columns, encode_block_bytes
+from groundstation.record.viewer_topics import (
+    VIEWER_COLUMNS,
+    ViewerChannels,
+    event_log,
+    viewer_channels,
+    viewer_records,
+)
 
 log = logging.getLogger(__name__)
 
@@ -321,14 +327,15 @@ class McapRecorder:
         if recs and cols is None:
             cols = block_columns(recs, self.names)
         t_rec = np.array([t for kind, _, t in items if kind == "tick"], np.float64)
-        msgs: list[bytes] = []  # chunk 1: /gs/*, /events
+        msgs: list[bytes] = []  # chunk 1: /gs/*, /events (the records' pieces, in order)
+        sizes: list[int] = []  # each record's length
         chans: list[int] = []
         logs: list[int] = []
         if recs:
             log_ns = clk.ns_array(t_rec)
             pub_ns = clk.ns_array(cols["t_s"])
-            block = encode_block(cols, len(self.names), self._gs.TickBlock).SerializeToString()
-            self._message(msgs, chans, logs, TICK_TOPIC, block, int(log_ns[0]), int(pub_ns[0]))
+            block = encode_block_bytes(cols, len(self.names), self._gs.TickBlock)
+            self._message(msgs, sizes, chans, logs, TICK_TOPIC, block, int(log_ns[0]), int(pub_ns[0]))
             trans = self._transitions(cols, pub_ns)
         k = 0
         for kind, obj, t in items:
@@ -337,20 +344,29 @@ class McapRecorder:
                     m = self._gs.Transition(t_s=obj.t_s, uav=uav, from_state=a, to_state=b)
                     m.timestamp.FromNanoseconds(int(pub_ns[k]))
                     self._message(
-                        msgs, chans, logs, TRANSITION_TOPIC, m.SerializeToString(), int(log_ns[k]), int(pub_ns[k])
+                        msgs,
+                        sizes,
+                        chans,
+                        logs,
+                        TRANSITION_TOPIC,
+                        [m.SerializeToString()],
+                        int(log_ns[k]),
+                        int(pub_ns[k]),
                     )
                 k += 1
             else:
-                self._event(msgs, chans, logs, obj, clk.ns(t), clk)
+                self._event(msgs, sizes, chans, logs, obj, clk.ns(t), clk)
         data = b"".join(msgs)
-        offsets = np.zeros(len(msgs) + 1, np.int64)
-        np.cumsum([len(m) for m in msgs], out=offsets[1:])
+        offsets = np.zeros(len(sizes) + 1, np.int64)
+        np.cumsum(sizes, out=offsets[1:])
         self._mcap.chunk(data, offsets, chans, logs)
         if recs and self._viewer:
             sel = self._viewer_ticks(cols["t_s"])
             if len(sel):
                 vcols = {
-                    name: (v[sel] if isinstance(v, np.ndarray) else [v[i] for i in sel]) for name, v in cols.items()
+                    name: (v[sel] if isinstance(v, np.ndarray) else [v[i] for i in sel])
+                    for name, v in cols.items()
+                    if name in VIEWER_COLUMNS
                 }
                 with np.errstate(over="ignore", invalid="ignore"):  # inf/NaN estimates stay as they are
                     vdata, voff, vch, vlog = viewer_records(
@@ -369,21 +385,23 @@ class McapRecorder:
                 sel.append(k)
         return np.array(sel, np.intp)
 
-    def _message(self, msgs, chans, logs, topic: str, data: bytes, log_ns: int, pub_ns: int) -> None:
+    def _message(self, msgs, sizes, chans, logs, topic: str, data: list[bytes], log_ns: int, pub_ns: int) -> None:
+        """A Message record: its head, then the pieces of its data."""
         cid = self._ch[topic]
         self._seq[cid] += 1
-        msgs.append(
-            _HEAD.pack(OP_MESSAGE, MESSAGE_HEAD_SIZE - 9 + len(data), cid, self._seq[cid], log_ns, pub_ns) + data
-        )
+        n = sum(map(len, data))
+        msgs.append(_HEAD.pack(OP_MESSAGE, MESSAGE_HEAD_SIZE - 9 + n, cid, self._seq[cid], log_ns, pub_ns))
+        msgs += data
+        sizes.append(MESSAGE_HEAD_SIZE + n)
         chans.append(cid)
         logs.append(log_ns)
 
-    def _event(self, msgs, chans, logs, e: Event, log_ns: int, clk: _Clock) -> None:
+    def _event(self, msgs, sizes, chans, logs, e: Event, log_ns: int, clk: _Clock) -> None:
         pub = clk.ns(e.t_s)
         m = self._gs.Event(t_s=e.t_s, kind=e.kind, uav=e.uav or "", message=e.message, level=e.level)
         m.timestamp.FromNanoseconds(pub)
-        self._message(msgs, chans, logs, EVENT_TOPIC, m.SerializeToString(), log_ns, pub)
-        self._message(msgs, chans, logs, EVENT_LOG_TOPIC, event_log(e, pub).SerializeToString(), log_ns, pub)
+        self._message(msgs, sizes, chans, logs, EVENT_TOPIC, [m.SerializeToString()], log_ns, pub)
+        self._message(msgs, sizes, chans, logs, EVENT_LOG_TOPIC, [event_log(e, pub).SerializeToString()], log_ns, pub)
 
     def _transitions(self, cols, pub_ns) -> dict[int, list]:
         """Tick row -> its (uav, from, to) phase and mode changes (the first tick: from "")."""
