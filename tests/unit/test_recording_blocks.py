@@ -1,13 +1,17 @@
 """gs-log/2: the vectorised viewer encoding writes exactly protobuf's bytes, every topic decodes
 with its schema as Foxglove decodes it, and logs written by the gs-log/1 writer still read."""
 
+import dataclasses
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from groundstation.config import load_config
+from groundstation.core.types import frozen_array
 from groundstation.record.logproto import classes
 from groundstation.record.reader import read_log
 from groundstation.record.synthetic import names_for, synthetic_records
@@ -22,10 +26,8 @@ import viewer_reference  # noqa: E402
 FIXTURE = Path(__file__).resolve().parents[1] / "data" / "gs_log_1_3uav_60ticks.mcap"
 
 
-@pytest.mark.parametrize("n", [1, 2, 5, 12])
-def test_the_viewer_messages_are_byte_for_byte_what_protobuf_writes(n):
-    names = names_for(n)
-    recs = [r for r in synthetic_records(n, 90, fail_at_tick=40) if isinstance(r, TickRecord)]
+def _viewer_bytes_against_the_reference(recs, names):
+    """viewer_records' records of `recs` in one block, and the old per-message encoder's."""
     gs = classes()
     ids = {t: i + 10 for i, (t, _) in enumerate(viewer_channels(names, gs))}
     clk = _Clock(1_700_000_000_000_000_000)
@@ -49,7 +51,85 @@ def test_the_viewer_messages_are_byte_for_byte_what_protobuf_writes(n):
             want.append((cid, seqs[cid], t_ns, m.SerializeToString()))
 
         viewer_reference.write_viewer(add, gs, r, names, int(pub[k]), clk.ns)
+    return got, want
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 12, 100])
+def test_the_viewer_messages_are_byte_for_byte_what_protobuf_writes(n):
+    names = names_for(n)
+    recs = [r for r in synthetic_records(n, 90 if n < 100 else 12, fail_at_tick=40) if isinstance(r, TickRecord)]
+    got, want = _viewer_bytes_against_the_reference(recs, names)
     assert len(got) == len(want)
+    assert got == want
+
+
+_ODD = [np.nan, -0.0, 0.0, np.inf, -np.inf, 1e308, -1e308, 5e-324, -1e-300, 123.456, 2.0**53]
+
+
+def _perturbed(r, rng, odd):
+    """Record `r` with odd float values scattered into what the viewer topics show, random
+    active/flying/limited flags, and no terms or setpoints now and then."""
+    n = len(r.snapshot.names)
+
+    def sprinkle(a):
+        a = np.array(a, float)
+        flat = a.reshape(-1)
+        for _ in range(int(rng.integers(0, 4)) if flat.size else 0):
+            flat[rng.integers(len(flat))] = odd[rng.integers(len(odd))]
+        return frozen_array(a)
+
+    snap = dataclasses.replace(
+        r.snapshot,
+        pos_m=sprinkle(r.snapshot.pos_m),
+        vel_m_s=sprinkle(r.snapshot.vel_m_s),
+        stamp_s=sprinkle(r.snapshot.stamp_s),
+        battery_v=sprinkle(r.snapshot.battery_v),
+        is_flying=frozen_array(rng.random(n) < 0.5, bool),
+    )
+    terms = r.terms
+    if terms is not None:
+        terms = dataclasses.replace(
+            terms,
+            u_m_s2=sprinkle(terms.u_m_s2),
+            e_m=sprinkle(terms.e_m),
+            lyapunov=float(sprinkle([terms.lyapunov])[0]),
+            accel_limited=rng.random(n) < 0.5,
+        )
+    if rng.random() < 0.2:
+        terms = None
+    target = dataclasses.replace(
+        r.target, pos_m=sprinkle(r.target.pos_m), age_s=float(sprinkle([r.target.age_s])[0]), valid=rng.random() < 0.7
+    )
+    sp = r.setpoints
+    if sp is not None:
+        sp = dataclasses.replace(sp, pos_m=sprinkle(sp.pos_m), vel_m_s=sprinkle(sp.vel_m_s))
+    return dataclasses.replace(
+        r,
+        snapshot=snap,
+        terms=terms,
+        target=target,
+        setpoints=sp if rng.random() < 0.9 else None,
+        active=rng.random(n) < 0.8,
+        lateness_s=float(sprinkle([r.lateness_s])[0]),
+        work_s=float(sprinkle([r.work_s])[0]),
+        phase=["takeoff", "track", "", "landing"][int(rng.integers(4))],
+    )
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    n=st.sampled_from([1, 2, 3, 7, 40]),
+    ticks=st.integers(1, 4),
+    seed=st.integers(0, 2**32 - 1),
+    odd=st.lists(st.sampled_from(_ODD), min_size=1, max_size=4),
+)
+def test_the_viewer_messages_match_protobuf_for_odd_values_flags_and_failed_uavs(n, ticks, seed, odd):
+    names = names_for(n)
+    rng = np.random.default_rng(seed)
+    start = int(rng.integers(0, 60))  # from before the first estimates (UAV 1 unheard) to after a failure
+    recs = [r for r in synthetic_records(n, start + ticks, fail_at_tick=30) if isinstance(r, TickRecord)][start:]
+    recs = [_perturbed(r, rng, odd) for r in recs]
+    got, want = _viewer_bytes_against_the_reference(recs, names)
     assert got == want
 
 
@@ -148,3 +228,14 @@ def test_viewer_sequence_numbers_count_on_per_channel_across_blocks():
         for row, seq in zip(present, got):
             counts += row
             assert seq[row].tolist() == counts[row].tolist()
+
+
+@pytest.mark.parametrize("n, ticks", [(1, 1), (3, 50), (100, 4)])
+def test_the_hand_written_tick_block_is_the_bytes_protobuf_writes(n, ticks):
+    from groundstation.record.tick_codec import encode_block, encode_block_bytes
+
+    names = names_for(n)
+    recs = [r for r in synthetic_records(n, 30 + ticks, fail_at_tick=31) if isinstance(r, TickRecord)][30:]
+    recs[0] = dataclasses.replace(recs[0], phase="", tick=0, lateness_s=0.0)  # defaults: left out or empty
+    cols = block_columns(recs, names)
+    assert b"".join(encode_block_bytes(cols, n)) == encode_block(cols, n).SerializeToString()
