@@ -89,6 +89,13 @@ def varint_lengths(v: np.ndarray) -> np.ndarray:
     return out
 
 
+def _varint_table(v: np.ndarray, vl: np.ndarray, w: int) -> np.ndarray:
+    """(R, F, w) the varint bytes of (R, F) values `v` of lengths `vl` (bytes past them: don't care)."""
+    vb = ((v[:, :, None] >> _SHIFTS[:w]) & np.uint64(0x7F)).astype(np.uint8)
+    vb |= (_CONT[:w] < vl[:, :, None]).view(np.uint8) << 7  # continuation bit: all but the last byte
+    return vb
+
+
 @functools.lru_cache(maxsize=256)
 def _string_table(number: int, table: tuple[bytes, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Each string's encoded field (tag, length, bytes; empty: left out), padded: (table, lengths)."""
@@ -145,16 +152,14 @@ class _Compiled:
     dbl_seg: np.ndarray
     dbl_slots: list  # runs of adjacent double slots: (first table column, first matrix column, count)
     uint_runs: list
-    uint_seg: np.ndarray
-    uint_taglen: np.ndarray
-    var_width: np.ndarray  # every varint column (uints, then prefixes): its slot width
-    var_groups: list  # per varint width w: (w, columns, table positions (columns x w))
+    n_uint: int
+    uint_groups: list  # per varint width w: (w, value columns, segments, tag lengths, table positions)
+    small: tuple  # sub-messages shorter than 128 bytes: (segments, content start, end, length byte positions)
+    wide_levels: list  # the others, per depth, deepest first: [(seg, start, end, tag length, combo, w, positions)]
     strings: list  # (seg, first column, width)
     holes: list  # (seg, key)
     combos: list  # presence key tuples; index 0 is () (always)
     seg_combo: np.ndarray
-    levels: list  # per depth, deepest first: (prefix columns, segs, content start, end, tag lengths, combos)
-    n_prefix: int
     heads: np.ndarray  # HEAD segments in order
     head_start: np.ndarray
     head_end: np.ndarray
@@ -311,15 +316,6 @@ class Layout:
             else:
                 dbl_slots.append((int(starts[i]), col, 1))
         uint_seg, uint_runs = runs(_UINT)
-        prefix_seg = np.flatnonzero(kinds == _PREFIX)
-        var_segs = np.concatenate([uint_seg, prefix_seg]).astype(np.intp)
-        tl = np.array([len(segs[i].tag) for i in var_segs.tolist()], np.int64)
-        var_width = np.array([width[i] for i in var_segs.tolist()], np.int64) - tl
-        var_groups = []
-        for w in sorted(set(var_width.tolist())):
-            cols = np.flatnonzero(var_width == w)
-            pos = (starts[var_segs[cols]] + tl[cols])[:, None] + np.arange(w)
-            var_groups.append((w, cols, pos.ravel().astype(np.intp)))
         combos: list = [()]
         seg_combo = np.zeros(n, np.intp)
         for i, s in enumerate(segs):
@@ -327,14 +323,32 @@ class Layout:
                 if s.present not in combos:
                     combos.append(s.present)
                 seg_combo[i] = combos.index(s.present)
-        levels = []
-        depth = np.array([segs[i].depth for i in prefix_seg.tolist()], np.int64)
-        for d in sorted(set(depth.tolist()), reverse=True):
-            cols = np.flatnonzero(depth == d)
-            ps = prefix_seg[cols]
-            ends = np.array([segs[i].end for i in ps.tolist()], np.intp)
-            vc = len(uint_seg) + cols
-            levels.append((vc, ps, ps + 1, ends, tl[vc], seg_combo[ps]))
+        tl = {i: len(segs[i].tag) for i in range(n)}
+        uint_groups = []
+        uint_w = np.array([width[i] - tl[i] for i in uint_seg.tolist()], np.int64)
+        for w in sorted(set(uint_w.tolist())):
+            cols = np.flatnonzero(uint_w == w)
+            sg = uint_seg[cols]
+            t = np.array([tl[i] for i in sg.tolist()], np.int32)
+            pos = ((starts[sg] + t)[:, None] + np.arange(w)).ravel().astype(np.intp)
+            uint_groups.append((w, cols, sg, t, pos))
+        prefix_seg = np.flatnonzero(kinds == _PREFIX).tolist()
+        small = [i for i in prefix_seg if width[i] == tl[i] + 1]
+        wide = [i for i in prefix_seg if width[i] > tl[i] + 1]
+        wide_levels = []
+        for d in sorted({segs[i].depth for i in wide}, reverse=True):
+            level = []
+            for i in (i for i in wide if segs[i].depth == d):
+                w = width[i] - tl[i]
+                pos = (starts[i] + tl[i] + np.arange(w)).astype(np.intp)
+                level.append((i, i + 1, segs[i].end, tl[i], int(seg_combo[i]), w, pos))
+            wide_levels.append(level)
+        small_at = (
+            np.array(small, np.intp),
+            np.array(small, np.intp) + 1,
+            np.array([segs[i].end for i in small], np.intp),
+            np.array([starts[i] + tl[i] for i in small], np.intp),
+        )
         heads = np.flatnonzero(kinds == _HEAD)
         return _Compiled(
             n_seg=n,
@@ -342,22 +356,26 @@ class Layout:
             widths=np.array(width, np.intp),
             template=template,
             off_in_seg=off_in_seg,
-            base_lens=np.array([s.width if s.kind in (_CONST, _HEAD) else 0 for s in segs], np.int64),
+            base_lens=np.array(
+                [
+                    s.width if s.kind in (_CONST, _HEAD) else len(s.tag) + 1 if i in small else 0
+                    for i, s in enumerate(segs)
+                ],
+                np.int32,
+            ),
             hole_seg=np.flatnonzero(kinds == _HOLE),
             dbl_runs=dbl_runs,
             dbl_seg=dbl_seg,
             dbl_slots=dbl_slots,
             uint_runs=uint_runs,
-            uint_seg=uint_seg,
-            uint_taglen=tl[: len(uint_seg)],
-            var_width=var_width,
-            var_groups=var_groups,
+            n_uint=len(uint_seg),
+            uint_groups=uint_groups,
+            small=small_at,
+            wide_levels=wide_levels,
             strings=[(i, int(starts[i]), width[i]) for i in np.flatnonzero(kinds == _STRING).tolist()],
             holes=[(i, segs[i].src) for i in np.flatnonzero(kinds == _HOLE).tolist()],
             combos=combos,
             seg_combo=seg_combo,
-            levels=levels,
-            n_prefix=len(prefix_seg),
             heads=heads,
             head_start=heads + 1,
             head_end=np.array([segs[i].end for i in heads.tolist()], np.intp),
@@ -402,15 +420,24 @@ class Layout:
             dbytes = dmat.view(np.uint8).reshape(r, len(c.dbl_seg), 8)
             for a, c0, m in c.dbl_slots:
                 table[:, a : a + 9 * m].reshape(r, m, 9)[:, :, 1:] = dbytes[:, c0 : c0 + m]
-        # varints (the values now, the sub-message lengths below)
-        vmat = np.empty((r, len(c.uint_seg) + c.n_prefix), np.uint64)
-        vlen = np.empty(vmat.shape, np.int32)
-        if len(c.uint_seg):
+        # varints (the values now, the sub-messages' lengths below)
+        if c.n_uint:
+            vmat = np.empty((r, c.n_uint), np.uint64)
             for cols, name, part in c.uint_runs:
                 vmat[:, cols] = value(name, part)
-            u = vmat[:, : len(c.uint_seg)]
-            vl = vlen[:, : len(c.uint_seg)] = varint_lengths(u)
-            lens[:, c.uint_seg] = np.where(u != 0, vl + c.uint_taglen, 0)
+            for w, cols, sg, tl, pos in c.uint_groups:
+                u = vmat[:, cols]
+                if w == 1:  # < 128: the byte is the value
+                    if (u >= 128).any():
+                        raise ValueError("a varint value is wider than its field's slot")
+                    lens[:, sg] = (u != 0) * (tl + 1)
+                    table[:, pos] = u
+                    continue
+                vl = varint_lengths(u)
+                if (vl > w).any():
+                    raise ValueError("a varint value is wider than its field's slot")
+                lens[:, sg] = np.where(u != 0, vl + tl, 0)
+                table[:, pos] = _varint_table(u, vl, w).reshape(r, len(cols) * w)
         for (seg, a, w), (tab, tl), (_, idx) in zip(c.strings, tabs, string_values):
             idx = np.asarray(idx, np.intp)
             lens[:, seg] = tl[idx]
@@ -425,24 +452,17 @@ class Layout:
                 pm[:, j] = values[keys[0]] if len(keys) == 1 else np.logical_and.reduce([values[k] for k in keys])
             lens *= pm[:, c.seg_combo]
         cs = np.zeros((r, c.n_seg + 1), np.int32)
-        for cols, ps, a, b, tl, combo in c.levels:  # innermost sub-messages first
+        for level in c.wide_levels:  # sub-messages of 128 bytes or more (holding a hole), innermost first
             np.cumsum(lens, axis=1, out=cs[:, 1:])
-            v = cs[:, b] - cs[:, a]
-            vmat[:, cols] = v
-            vl = vlen[:, cols] = varint_lengths(vmat[:, cols])
-            lens[:, ps] = vl + tl if pm is None else (vl + tl) * pm[:, combo]
-        if vmat.shape[1]:
-            if (vlen > c.var_width).any():
-                raise ValueError("a varint value is wider than its field's slot")
-            for w, cols, pos in c.var_groups:
-                v = vmat[:, cols]
-                if w == 1:  # < 128: the byte is the value
-                    table[:, pos] = v
-                    continue
-                vb = ((v[:, :, None] >> _SHIFTS[:w]) & np.uint64(0x7F)).astype(np.uint8)
-                vb |= (_CONT[:w] < vlen[:, cols, None]).view(np.uint8) << 7  # continuation bit: all but the last
-                table[:, pos] = vb.reshape(r, len(cols) * w)
+            for seg, a, b, tl, combo, w, pos in level:
+                v = (cs[:, b] - cs[:, a]).astype(np.uint64)
+                vl = varint_lengths(v)
+                lens[:, seg] = (vl + tl) if pm is None else (vl + tl) * pm[:, combo]
+                table[:, pos] = _varint_table(v[:, None], vl[:, None], w).reshape(r, w)
         np.cumsum(lens, axis=1, out=cs[:, 1:])
+        seg, a, b, pos = c.small
+        if len(seg):  # the others: one length byte each
+            table[:, pos] = cs[:, b] - cs[:, a]
         if len(c.heads):
             channel, seq, log_ns, pub_ns = heads
             h = np.empty((r, len(c.heads)), MESSAGE_HEAD)
