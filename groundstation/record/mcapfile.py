@@ -155,7 +155,8 @@ class McapFile:
         # message indexes, one per channel in the chunk (entries in file order), built as arrays
         order = np.argsort(channel, kind="stable")
         ch_sorted = channel[order]
-        ids, counts = np.unique(ch_sorted, return_counts=True)
+        first = np.flatnonzero(np.r_[True, ch_sorted[1:] != ch_sorted[:-1]])
+        ids, counts = ch_sorted[first], np.diff(np.r_[first, m])
         rec_len = _MSG_INDEX_HEAD.itemsize + _MSG_INDEX_ENTRY.itemsize * counts
         rec_at = np.zeros(len(ids) + 1, np.int64)
         np.cumsum(rec_len, out=rec_at[1:])

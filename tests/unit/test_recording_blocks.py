@@ -239,3 +239,43 @@ def test_the_hand_written_tick_block_is_the_bytes_protobuf_writes(n, ticks):
     recs[0] = dataclasses.replace(recs[0], phase="", tick=0, lateness_s=0.0)  # defaults: left out or empty
     cols = block_columns(recs, names)
     assert b"".join(encode_block_bytes(cols, n)) == encode_block(cols, n).SerializeToString()
+
+
+def test_every_message_index_entry_points_at_its_message_in_the_chunk_before_it(tmp_path):
+    import struct
+
+    import zstandard
+    from mcap.records import Chunk, ChunkIndex, MessageIndex
+    from mcap.stream_reader import StreamReader
+
+    def message_at(raw, offset):  # opcode, length, channel, sequence, log time, publish time, data
+        op, length, channel, seq, log_ns, _ = struct.unpack_from("<BQHIQQ", raw, offset)
+        assert op == 0x05
+        return offset + 9 + length, (channel, seq, log_ns)
+
+    cfg = load_config(overrides=["recording.viewer_rate_hz=20"])
+    names = names_for(3)
+    with open_recorder(tmp_path / "log.mcap", cfg, names, threaded=False) as rec:
+        for item in synthetic_records(3, 40):
+            (rec.put if isinstance(item, TickRecord) else rec.event)(item)
+    raw, in_chunk, indexed, n_chunks, chunk_indexes = b"", {}, 0, 0, []
+    with open(tmp_path / "log.mcap", "rb") as f:
+        for record in StreamReader(f, emit_chunks=True, validate_crcs=True).records:
+            if isinstance(record, Chunk):
+                assert indexed == sum(len(v) for v in in_chunk.values())  # the last chunk: all indexed
+                raw = zstandard.ZstdDecompressor().decompress(record.data, record.uncompressed_size)
+                in_chunk, indexed, at = {}, 0, 0
+                while at < len(raw):
+                    nxt, (channel, seq, log_ns) = message_at(raw, at)
+                    in_chunk.setdefault(channel, []).append((log_ns, at, seq))
+                    at = nxt
+                n_chunks += 1
+            elif isinstance(record, MessageIndex):
+                want = in_chunk[record.channel_id]
+                assert [(t, o) for t, o, _ in want] == list(record.records)  # file order, each at its record
+                assert [s for *_, s in want] == sorted(s for *_, s in want)
+                indexed += len(record.records)
+            elif isinstance(record, ChunkIndex):
+                chunk_indexes.append(record)
+    assert indexed == sum(len(v) for v in in_chunk.values())
+    assert n_chunks == len(chunk_indexes) > 1
