@@ -13,6 +13,7 @@ bytes are those protobuf's own serializer writes for the same messages (tests co
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -86,7 +87,7 @@ class ViewerChannels:
             ids["/formation/scene"],
         )
 
-    @property
+    @functools.cached_property
     def slots(self) -> np.ndarray:
         """(2N+5,) the channel id of each slot."""
         per_uav = np.stack([self.status, self.pose], axis=1).ravel()
@@ -102,6 +103,11 @@ class ViewerChannels:
         if len(out):
             self._last = out[-1].copy()
         return out
+
+
+@functools.lru_cache(maxsize=16)
+def _encoded(names: tuple[str, ...]) -> tuple[bytes, ...]:
+    return tuple(x.encode() for x in names)
 
 
 def _finite_or(t: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -216,7 +222,7 @@ def viewer_records(
         kn,
         {
             "meas": meas.ravel(),
-            "uav": ([x.encode() for x in names], np.tile(np.arange(n), k)),
+            "uav": (_encoded(tuple(names)), np.tile(np.arange(n), k)),
             "mode": _GS_MODE[cols["mode"].ravel()],
             "active": active.ravel(),
             "battery_v": cols["battery_v"].ravel(),
@@ -246,7 +252,7 @@ def viewer_records(
         len(tk),
         {
             "t": np.concatenate([meas, t_meas[:, None]], axis=1)[tk, ti],
-            "child": ([x.encode() for x in names] + [b"target"], ti),
+            "child": (_encoded((*names, "target")), ti),
             "p": np.concatenate([pos, tg[:, None, :]], axis=1)[tk, ti],
         },
     )

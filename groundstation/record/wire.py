@@ -148,9 +148,7 @@ class _Compiled:
     off_in_seg: np.ndarray  # (W,) each table column's place in its slot
     base_lens: np.ndarray
     hole_seg: np.ndarray
-    dbl_runs: list  # the value matrix's columns: (columns, name, part)
-    dbl_seg: np.ndarray
-    dbl_slots: list  # runs of adjacent double slots: (first table column, first matrix column, count)
+    dbl_runs: list  # adjacent double slots of one source: (first table column, first segment, count, name, part)
     uint_runs: list
     n_uint: int
     uint_groups: list  # per varint width w: (w, value columns, segments, tag lengths, table positions)
@@ -307,14 +305,16 @@ class Layout:
                 out.append((slice(col, col + 1), name, part))
             return idx, out
 
-        dbl_seg, dbl_runs = runs(_DOUBLE)
-        dbl_slots: list = []
-        for col, i in enumerate(dbl_seg.tolist()):
-            if dbl_slots and dbl_seg[col - 1] == i - 1:
-                a, c0, m = dbl_slots[-1]
-                dbl_slots[-1] = (a, c0, m + 1)
-            else:
-                dbl_slots.append((int(starts[i]), col, 1))
+        dbl_seg, runs_d = runs(_DOUBLE)
+        dbl_runs: list = []
+        for cols, name, part in runs_d:  # split where the slots are not adjacent
+            sg = dbl_seg[cols].tolist()
+            j0 = 0
+            for j in range(1, len(sg) + 1):
+                if j == len(sg) or sg[j] != sg[j - 1] + 1:
+                    sub = part if part is None else slice(part.start + j0, part.start + j)
+                    dbl_runs.append((int(starts[sg[j0]]), sg[j0], j - j0, name, sub))
+                    j0 = j
         uint_seg, uint_runs = runs(_UINT)
         combos: list = [()]
         seg_combo = np.zeros(n, np.intp)
@@ -365,8 +365,6 @@ class Layout:
             ),
             hole_seg=np.flatnonzero(kinds == _HOLE),
             dbl_runs=dbl_runs,
-            dbl_seg=dbl_seg,
-            dbl_slots=dbl_slots,
             uint_runs=uint_runs,
             n_uint=len(uint_seg),
             uint_groups=uint_groups,
@@ -412,14 +410,11 @@ class Layout:
         table = np.empty((r, c.width), np.uint8)
         table[:] = c.template
         # doubles: 9 bytes (tag, value) or none
-        if len(c.dbl_seg):
-            dmat = np.empty((r, len(c.dbl_seg)), "<f8")
-            for cols, name, part in c.dbl_runs:
-                dmat[:, cols] = value(name, part)
-            lens[:, c.dbl_seg] = np.where(dmat.view(np.uint64) != 0, 9, 0)
-            dbytes = dmat.view(np.uint8).reshape(r, len(c.dbl_seg), 8)
-            for a, c0, m in c.dbl_slots:
-                table[:, a : a + 9 * m].reshape(r, m, 9)[:, :, 1:] = dbytes[:, c0 : c0 + m]
+        for a, s0, m, name, part in c.dbl_runs:
+            v = values[name] if part is None else values[name][:, part]
+            v = np.ascontiguousarray(v, "<f8").reshape(r, m)
+            lens[:, s0 : s0 + m] = (v.view(np.uint64) != 0) * 9
+            table[:, a : a + 9 * m].reshape(r, m, 9)[:, :, 1:] = v.view(np.uint8).reshape(r, m, 8)
         # varints (the values now, the sub-messages' lengths below)
         if c.n_uint:
             vmat = np.empty((r, c.n_uint), np.uint64)
