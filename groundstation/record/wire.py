@@ -12,9 +12,10 @@ varint uses 1..10 bytes, a sub-message's length is the sum of its segments' leng
 first). The rows' used bytes, in slot order, are the messages.
 
 The output is what protobuf's own serializer writes for the same values (proto3: a scalar equal
-to its default is left out, a double only when its bits are zero, so -0.0 is written; fields in
+to its default is left out, a double only where its bits are zero, so -0.0 is written; fields in
 number order; a set sub-message is written even when empty); tests compare it byte for byte with
-the real message classes. Pure numpy.
+the real message classes, for odd values too. Pure numpy (no compiled kernel: `gs sim` loads no
+numba at start).
 """
 
 from __future__ import annotations
@@ -222,17 +223,17 @@ class Layout:
     @contextlib.contextmanager
     def record(self, present: str | None = None):
         """An MCAP Message record holding the fields added inside (its head: `encode`'s heads)."""
-        if self._present_depth():
+        if self._open_groups():
             raise ValueError("MCAP records do not nest")
         with self._group(_Seg(_HEAD, MESSAGE_HEAD_SIZE), present):
             yield self
 
-    def _present_depth(self) -> int:
+    def _open_groups(self) -> int:
         return sum(1 for s in self._segs if s.kind in (_PREFIX, _HEAD) and not s.end)
 
     @contextlib.contextmanager
     def _group(self, seg: _Seg, present):
-        seg.depth = self._present_depth()
+        seg.depth = self._open_groups()
         self._add(seg)
         if present is not None:
             self._present.append(present)
@@ -248,7 +249,7 @@ class Layout:
         if not seg.present:
             seg.present = tuple(self._present)
         if seg.kind not in (_PREFIX, _HEAD):
-            seg.depth = self._present_depth()
+            seg.depth = self._open_groups()
         self._segs.append(seg)
         self._cache.clear()
         return self
@@ -479,11 +480,3 @@ class Layout:
     @property
     def _string_fields(self) -> list:
         return [s.src for s in self._segs if s.kind == _STRING]
-
-
-def group_offsets(starts: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
-    """(n_groups+1,) offsets of consecutive row groups (`group`: each row's, non-decreasing)."""
-    counts = np.bincount(np.asarray(group, np.intp), minlength=n_groups)
-    bounds = np.zeros(n_groups + 1, np.int64)
-    np.cumsum(counts, out=bounds[1:])
-    return starts[bounds]
