@@ -202,9 +202,17 @@ def _child_sim5(tmp: Path) -> dict:
     return _time_recorder(cfg, tuple(cfg.uavs), items, tmp / "sim5.mcap")
 
 
-def _child_fly100(tmp: Path, n_ticks: int) -> dict:
-    """gs fly's recorder at 100 UAVs with viewer topics, fed synthetic TickRecords (inline)."""
-    cfg = load_config(overrides=["scheduler.rate_hz=20"], uavs=100)
+def _child_fly100(tmp: Path, n_ticks: int, block_ticks: int = 0) -> dict:
+    """gs fly's recorder at 100 UAVs with viewer topics, fed synthetic TickRecords (inline).
+    Inline and faster than real time, its blocks close at `chunk_size_bytes` (28 ticks at 100
+    UAVs); `block_ticks` > 0 sizes them to that many ticks instead, e.g. 20: `gs fly`'s blocks,
+    closed by `flush_interval_s` (1 s of wall time) at 20 Hz."""
+    overrides = ["scheduler.rate_hz=20"]
+    if block_ticks:
+        from groundstation.record.writer import _tick_bytes
+
+        overrides.append(f"recording.chunk_size_bytes={_tick_bytes(100) * block_ticks}")
+    cfg = load_config(overrides=overrides, uavs=100)
     items = list(synthetic_records(100, n_ticks))
     return _time_recorder(cfg, tuple(cfg.uavs), items, tmp / "fly100.mcap")
 
@@ -262,7 +270,7 @@ def _child_main(argv) -> None:
         if what == "sim5":
             out = _child_sim5(tmp)
         elif what == "fly100":
-            out = _child_fly100(tmp, int(argv[1]))
+            out = _child_fly100(tmp, int(argv[1]), int(argv[2]) if len(argv) > 2 else 0)
         else:
             out = _child_read(tmp, float(argv[1]), int(argv[2]))
     finally:
@@ -297,11 +305,12 @@ def recording_rows(quick: bool = False, before_root: Path | None = None) -> list
     reps = 2 if quick else 3
     n100 = 200 if quick else 600
     hours = 0.1 if quick else 1.0
-    res: dict = {k: {"sim5": [], "fly100": [], "read": []} for k in roots}
+    res: dict = {k: {"sim5": [], "fly100": [], "fly100_20": [], "read": []} for k in roots}
     for _ in range(reps):
         for k, (root, py) in roots.items():
             res[k]["sim5"].append(_run_child(root, py, ["sim5"]))
             res[k]["fly100"].append(_run_child(root, py, ["fly100", str(n100)]))
+            res[k]["fly100_20"].append(_run_child(root, py, ["fly100", str(n100), "20"]))
     for k, (root, py) in roots.items():
         res[k]["read"].append(_run_child(root, py, ["read", str(hours), "3"]))
 
@@ -321,6 +330,13 @@ def recording_rows(quick: bool = False, before_root: Path | None = None) -> list
         (
             "recording CPU per tick, 100 UAVs with viewer topics (gs fly's recorder)",
             "fly100",
+            "cpu_ms_per_tick",
+            "ms",
+            0.5,
+        ),
+        (
+            "... the same in 20-tick blocks (gs fly closes one a second)",
+            "fly100_20",
             "cpu_ms_per_tick",
             "ms",
             0.5,
