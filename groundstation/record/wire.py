@@ -36,7 +36,7 @@ _CONT = np.arange(1, 11, dtype=np.int32)
 _EXACT = np.uint64(1 << 53)
 _NS_PER_S = np.uint64(1_000_000_000)
 _CONST, _DOUBLE, _UINT, _STRING, _PREFIX, _HEAD, _HOLE = range(7)
-_MAX_SLOT = 255  # bytes: a slot's used length fits the keep mask's uint8
+_MAX_SLOT = 255  # bytes: a constant's slots are at most this long (the keep mask's lengths: uint8)
 
 
 def tag(number: int, wire_type: int) -> bytes:
@@ -277,8 +277,8 @@ class Layout:
                 holes = any(x.kind == _HOLE for x in segs[i + 1 : s.end])
                 bound = 1 << 35 if holes else sum(width[i + 1 : s.end])
                 width[i] = len(s.tag) + int(varint_lengths(np.array([bound], np.uint64))[0])
-        if max(width, default=0) > _MAX_SLOT:
-            raise ValueError(f"a slot of {max(width)} bytes (at most {_MAX_SLOT}): a string too long?")
+        # the keep mask compares each column's place in its slot with the slot's used length
+        mask_dtype = np.uint8 if max(width, default=0) <= _MAX_SLOT else np.uint32  # a long string
         starts = np.zeros(n + 1, np.int64)
         np.cumsum(width, out=starts[1:])
         template = np.zeros(int(starts[-1]), np.uint8)
@@ -288,7 +288,7 @@ class Layout:
             elif s.tag:
                 template[a : a + len(s.tag)] = np.frombuffer(s.tag, np.uint8)
         seg_of_col = np.repeat(np.arange(n), width)
-        off_in_seg = (np.arange(len(template)) - starts[seg_of_col]).astype(np.uint8)
+        off_in_seg = (np.arange(len(template)) - starts[seg_of_col]).astype(mask_dtype)
 
         def runs(kind):
             """The segments of `kind` and their values as runs of matrix columns: (columns, name,
@@ -468,9 +468,9 @@ class Layout:
             hb = h.view(np.uint8).reshape(r, len(c.heads), MESSAGE_HEAD_SIZE)
             for j, a in enumerate(c.head_at):
                 table[:, a : a + MESSAGE_HEAD_SIZE] = hb[:, j]
-        # the used bytes of each slot (a hole has none in the table; every slot is <= 255 bytes)
-        used = np.repeat(lens.astype(np.uint8), c.widths, axis=1)
-        keep = np.less(c.off_in_seg, used, out=used.view(bool))
+        # the used bytes of each slot, in order (a hole has no columns in the table)
+        used = np.repeat(lens.astype(c.off_in_seg.dtype), c.widths, axis=1)
+        keep = np.less(c.off_in_seg, used, out=used.view(bool) if used.dtype == np.uint8 else None)
         data = table[keep]
         starts = np.zeros(r + 1, np.int64)
         row = cs[:, -1] - lens[:, c.hole_seg].sum(axis=1) if len(c.hole_seg) else cs[:, -1]

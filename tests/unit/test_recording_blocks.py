@@ -279,3 +279,14 @@ def test_every_message_index_entry_points_at_its_message_in_the_chunk_before_it(
                 chunk_indexes.append(record)
     assert indexed == sum(len(v) for v in in_chunk.values())
     assert n_chunks == len(chunk_indexes) > 1
+
+
+def test_a_string_longer_than_a_small_slot_is_encoded_whole():
+    from groundstation.record.wire import Layout, field_double, field_string
+
+    names = (b"x" * 300, b"", b"cf2")
+    lay = Layout().string(1, "name").double(2, "v")
+    out = lay.encode(3, {"name": (names, [0, 1, 2]), "v": np.array([1.5, 0.0, -0.0])})
+    want = [field_string(1, s) + field_double(2, v) for s, v in zip(names, (1.5, 0.0, -0.0))]
+    assert out.data.tobytes() == b"".join(want)
+    assert np.diff(out.starts).tolist() == [len(w) for w in want]
