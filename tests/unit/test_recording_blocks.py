@@ -116,7 +116,7 @@ def _perturbed(r, rng, odd):
     )
 
 
-@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")  # huge values squared: inf, as intended
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")  # inf and huge values: overflow, inf - inf, as intended
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     n=st.sampled_from([1, 2, 3, 7, 40]),
