@@ -13,15 +13,11 @@ import numpy as np
 ENVELOPE_BINS = 1000  # >= 1 bin per pixel column of every time axis drawn (at most ~850 px wide)
 
 
-def envelope(t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS) -> tuple[np.ndarray, np.ndarray]:
-    """(t, y) of the min/max envelope of `y` (K,) or (K, M) over `t` (K,). With columns, `t` comes
-    back (2B, M): each column's extremes sit at their own times. NaN only where a whole bin is NaN
-    (a gap wider than a bin stays a gap)."""
-    t = np.asarray(t)
-    y = np.asarray(y)
+def _bin_extremes(t: np.ndarray, y: np.ndarray, bins: int):
+    """Per bin of `step` samples (the last one shorter) the indices of the minimum and maximum of
+    each column of y (K, M), and whether the bin holds no finite value: (i_min, i_max, empty),
+    each (B, M), indices into y's rows."""
     k = len(t)
-    if k <= 2 * bins:
-        return t, y
     step = -(-k // bins)  # ceil: every bin but the last holds `step` samples
     nb = -(-k // step)
     pad = nb * step - k
@@ -33,17 +29,99 @@ def envelope(t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS) -> tuple[n
     with np.errstate(invalid="ignore"):
         i_min = np.where(nan, np.inf, yb).argmin(axis=1)  # (nb, M) index inside the bin
         i_max = np.where(nan, -np.inf, yb).argmax(axis=1)
-    first, second = np.minimum(i_min, i_max), np.maximum(i_min, i_max)
     base = (np.arange(nb) * step)[:, None]
-    idx = np.stack([base + first, base + second], axis=1).reshape(2 * nb, -1)  # (2B, M) in time order
-    empty = np.repeat(nan.all(axis=1), 2, axis=0)
-    idx = np.minimum(idx, k - 1)  # the padded tail never holds an extreme of a non-empty bin
+    # the padded tail never holds an extreme of a non-empty bin
+    return np.minimum(base + i_min, k - 1), np.minimum(base + i_max, k - 1), nan.all(axis=1)
+
+
+def envelope(t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) of the min/max envelope of `y` (K,) or (K, M) over `t` (K,). With columns, `t` comes
+    back (2B, M): each column's extremes sit at their own times. NaN only where a whole bin is NaN
+    (a gap wider than a bin stays a gap)."""
+    t = np.asarray(t)
+    y = np.asarray(y)
+    k = len(t)
+    if k <= 2 * bins:
+        return t, y
+    i_min, i_max, empty = _bin_extremes(t, y, bins)
+    nb = len(i_min)
+    idx = np.stack([np.minimum(i_min, i_max), np.maximum(i_min, i_max)], axis=1).reshape(2 * nb, -1)  # time order
+    y2 = y.reshape(k, -1)
     cols = np.arange(y2.shape[1])[None, :]
-    yo = np.where(empty, np.nan, y2[idx, cols])
+    yo = np.where(np.repeat(empty, 2, axis=0), np.nan, y2[idx, cols])
     to = t[idx]
     if y.ndim == 1:
         return to[:, 0], yo[:, 0]
     return to, yo.reshape(2 * nb, *y.shape[1:])
+
+
+def envelope_bands(t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS) -> list[list[np.ndarray]] | None:
+    """The min/max envelope of each column of `y` (K,) or (K, M) over `t` (K,) as closed outlines:
+    per column a list of (V, 2) vertex arrays, one per run of bins holding a finite value, each
+    going along the bins' maxima (at the times they occur) and back along their minima. Filled
+    and stroked, an outline covers what `envelope`'s zig-zag line covers (every extreme, a bin of
+    NaN a gap), with a few thousand short edges instead of a thousand tall strokes (~3x cheaper for
+    matplotlib to draw). None for a series of up to 2 * bins samples (draw it whole)."""
+    t = np.asarray(t)
+    y = np.asarray(y)
+    k = len(t)
+    if k <= 2 * bins:
+        return None
+    y2 = y.reshape(k, -1)
+    if not np.isfinite(t).all():  # a sample without a time is not drawn (a line has a gap there)
+        y2 = np.where(np.isfinite(t)[:, None], y2, np.nan)
+    i_min, i_max, empty = _bin_extremes(t, y2, bins)
+    out = []
+    for j in range(y2.shape[1]):
+        full = ~empty[:, j]
+        d = np.diff(np.concatenate(([0], full.astype(np.int8), [0])))
+        top = np.stack([t[i_max[:, j]], y2[i_max[:, j], j]], axis=1)
+        bottom = np.stack([t[i_min[:, j]], y2[i_min[:, j], j]], axis=1)
+        out.append(
+            [
+                np.concatenate([top[a:b], bottom[a:b][::-1]])
+                for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1))
+            ]
+        )
+    return out
+
+
+def plot_envelope(ax, t, y, labels=None, *, bins: int = ENVELOPE_BINS, **line_kw) -> list:
+    """Draw `y` (K,) or (K, M) over `t` on `ax`, one line per column in matplotlib's colour cycle
+    (`labels`: one per column, or None). A series of up to 2 * bins samples is plotted whole
+    (`ax.plot`); a longer one as the filled and stroked outline of its envelope (envelope_bands),
+    with an empty line of the same style carrying its label and colour (the legend shows a line,
+    as before). Returns the lines."""
+    from matplotlib.patches import PathPatch
+    from matplotlib.path import Path as MplPath
+
+    y = np.asarray(y)
+    cols = y.reshape(len(y), -1)
+    labels = [None] * cols.shape[1] if labels is None else list(labels)
+    bands = envelope_bands(t, cols, bins)
+    lines = []
+    for j in range(cols.shape[1]):
+        if bands is None:
+            lines += ax.plot(t, cols[:, j], label=labels[j], **line_kw)
+            continue
+        (line,) = ax.plot([], [], label=labels[j], **line_kw)
+        lines.append(line)
+        runs = bands[j]
+        if not runs:
+            continue
+        # each run closed by returning to its first vertex, not by CLOSEPOLY: a path of MOVETO and
+        # LINETO only is simplified by matplotlib at drawing (as a line is; a closed one is not)
+        verts = np.concatenate([np.concatenate([r, r[:1]]) for r in runs])
+        codes = np.full(len(verts), MplPath.LINETO, dtype=MplPath.code_type)
+        codes[np.cumsum([0] + [len(r) + 1 for r in runs[:-1]])] = MplPath.MOVETO
+        color = line.get_color()
+        band = PathPatch(MplPath(verts, codes), facecolor=color, edgecolor=color, lw=line.get_linewidth())
+        band.set_zorder(line.get_zorder())
+        # add_artist + update_datalim: add_patch computes the data limits vertex by vertex in Python
+        ax.add_artist(band)
+        ax.update_datalim(verts)
+        ax._request_autoscale_view()
+    return lines
 
 
 def tight_layout(fig, max_points: int = 2 * ENVELOPE_BINS) -> None:

@@ -3,10 +3,13 @@ beside the run or the log's reading, not after it.
 
 `FigureProcess.start()` is called first thing by `gs sim` and `gs replay`: each child imports its
 libraries and draws a small warm-up figure (fonts, the Agg renderer) while the parent works, then
-waits for one job on its stdin. `submit_sim` / `submit_replay` send only the arrays the figures
-read (pickled, written from a thread so the parent never waits on a child's imports), and each
-child draws its share of the figures (SIM_SHARES, REPLAY_SHARES: about equal drawing times), so
-two cores draw at once when two are idle (idle_workers). `wait()` returns the paths once every figure is written: the user still
+reads the arrays and then one job from its stdin. `submit_sim` / `submit_replay` send only the
+arrays the figures read (pickled once, written from one thread per child, so the parent never
+waits on a child's imports); `gs replay` sends the arrays as soon as the log is read
+(`send_replay_arrays`) and the job once its config is built (`submit_replay_job`), so a child
+unpickles and filters while the parent still works. Each child draws its share of the figures
+(SIM_SHARES, REPLAY_SHARES: about equal drawing times), so two cores draw at once when two are
+idle (idle_workers). `wait()` returns the paths once every figure is written: the user still
 waits for the figures, the command ends after `wait()`. If a child fails, `wait()` logs why and
 returns None, and the caller draws every figure in its own process. A child whose stdin closes
 without a job (the run failed) exits.
@@ -14,7 +17,10 @@ without a job (the run failed) exits.
 The figures are the same functions as in-process (analysis.figures, analysis.replay_figures) on
 the same numbers: the replay's filtering is `replay_filter.lowpass` (core.filtering's post-filter
 without scipy, as analysis.replay's `filtered_arrays`) on the same raw arrays,
-applied in each child only to the fields its figures read.
+applied in each child only to the fields its figures read. The children run with one OpenBLAS
+thread (OPENBLAS_NUM_THREADS=1, unless set): they need no BLAS, and numpy's import otherwise
+leaves a BLAS thread spinning for ~0.1 s of CPU in each, on the cores the parent and the other
+child are using.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from __future__ import annotations
 import json
 import logging
 import pickle
+import queue
 import subprocess
 import sys
 import threading
@@ -72,66 +79,99 @@ def _config_view(cfg) -> SimpleNamespace:
 class FigureProcess:
     def __init__(self, procs: list[subprocess.Popen]):
         self._procs = procs
-        self._senders: list[threading.Thread] = []
+        self._queues: list[queue.Queue] = [queue.Queue() for _ in procs]  # bytes to write; None: done
+        self._senders = [
+            threading.Thread(target=self._write, args=(p, q), name="gs-figures-send", daemon=True)
+            for p, q in zip(procs, self._queues)
+        ]
         self._send_errors: list[BaseException] = []
+        self._sent_arrays = False
+        self._done = False
 
     @classmethod
     def start(cls, *, replay: bool = False, workers: int | None = None) -> FigureProcess | None:
         """Start the children (None if they cannot be started: the figures are then drawn in-process).
         `replay`: they also import the post-filter (analysis.replay_filter) while they wait. `workers`: how
         many (default: idle_workers())."""
+        import os
+
         workers = idle_workers() if workers is None else workers
         # -P: not the working directory first on the child's sys.path, or a gs run inside another
         # checkout of gs would draw with that checkout's code (a benchmark of one gs against
         # another from one folder did)
         mod = "groundstation.analysis.figure_process"
         argv = [sys.executable, "-P", "-m", mod, *(["--replay"] if replay else [])]
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1")}
         procs = []
         try:
             for _ in range(workers):
-                procs.append(subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE))
+                procs.append(subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env))
         except OSError as exc:
             log.warning("figures: cannot start a figure process (%s); drawing them in this one", exc)
             for p in procs:
                 p.stdin.close()
                 p.wait()
             return None
-        return cls(procs)
+        fp = cls(procs)
+        for t in fp._senders:
+            t.start()
+        return fp
 
     def submit_sim(self, a, out_dir, cfg) -> None:
         """The paper figures of a run (analysis.figures.write_figures) into out_dir/figures/."""
         data = {f: getattr(a, f) for f in SIM_FIELDS}
         data.update(names=a.names, events=tuple(a.events), best_pos_m=a.best_pos_m)
-        self._send({"kind": "sim", "out_dir": str(out_dir), "config": _config_view(cfg), "arrays": data}, SIM_SHARES)
+        self._send_arrays(data)
+        self._submit({"kind": "sim", "out_dir": str(out_dir), "config": _config_view(cfg)}, SIM_SHARES)
 
     def submit_replay(self, a, out_dir, cfg, *, filter: bool, fs_hz: float) -> None:
         """The replay's figures (paper + replay figures, post-filtered unless `filter` is False)."""
+        self.send_replay_arrays(a)
+        self.submit_replay_job(out_dir, cfg, filter=filter, fs_hz=fs_hz)
+
+    def send_replay_arrays(self, a) -> None:
+        """The first half of submit_replay: the arrays its figures read (the children start
+        unpickling them while the job is still being prepared)."""
         data = {f: getattr(a, f) for f in (*SIM_FIELDS, *REPLAY_RAW_FIELDS, *REPLAY_PLAIN_FIELDS)}
         data.update(names=a.names, events=tuple(a.events))
+        self._send_arrays(data)
+
+    def submit_replay_job(self, out_dir, cfg, *, filter: bool, fs_hz: float) -> None:
+        """The second half of submit_replay, after send_replay_arrays."""
         rc = cfg.replay
         job = {
             "kind": "replay",
             "out_dir": str(out_dir),
             "config": _config_view(cfg),
-            "arrays": data,
             "filter": (fs_hz, rc.cutoff_hz, rc.filter_order) if filter else None,
         }
-        self._send(job, REPLAY_SHARES)
+        self._submit(job, REPLAY_SHARES)
 
-    def _send(self, job: dict, shares) -> None:
+    def _send_arrays(self, data: dict) -> None:
+        if self._sent_arrays:
+            raise RuntimeError("figures: the arrays were sent already")
+        self._sent_arrays = True
+        arrays = pickle.dumps(data, protocol=pickle.HIGHEST_PROTOCOL)  # once for all children
+        for q in self._queues:
+            q.put(arrays)
+
+    def _submit(self, job: dict, shares) -> None:
         if len(self._procs) < len(shares):  # fewer children: the shares merged into the last
             shares = (*shares[: len(self._procs) - 1], tuple(f for s in shares[len(self._procs) - 1 :] for f in s))
-        arrays = pickle.dumps(job.pop("arrays"), protocol=pickle.HIGHEST_PROTOCOL)  # once for all children
-        for proc, share in zip(self._procs, shares):
-            head = pickle.dumps({**job, "only": share}, protocol=pickle.HIGHEST_PROTOCOL)
-            t = threading.Thread(target=self._write, args=(proc, head, arrays), name="gs-figures-send", daemon=True)
-            t.start()
-            self._senders.append(t)
+        for q, share in zip(self._queues, shares):
+            q.put(pickle.dumps({**job, "only": share}, protocol=pickle.HIGHEST_PROTOCOL))
+        self._finish_sending()
 
-    def _write(self, proc, head: bytes, arrays: bytes) -> None:
+    def _finish_sending(self) -> None:
+        if not self._done:
+            self._done = True
+            for q in self._queues:
+                q.put(None)
+
+    def _write(self, proc, q: queue.Queue) -> None:
         try:
-            proc.stdin.write(head)
-            proc.stdin.write(arrays)
+            while (item := q.get()) is not None:
+                proc.stdin.write(item)
             proc.stdin.close()
         except BaseException as exc:  # noqa: BLE001 - reported by wait()
             self._send_errors.append(exc)
@@ -139,6 +179,7 @@ class FigureProcess:
     def wait(self) -> list[Path] | None:
         """Every written figure's path, once the children are done; None if one failed (logged: the
         caller then draws the figures itself)."""
+        self._finish_sending()
         for t in self._senders:
             t.join()
         paths, codes = [], []
@@ -159,6 +200,7 @@ class FigureProcess:
     def close(self) -> None:
         """End the children if the run failed before wait(): they are terminated, job or not (a
         child still importing matplotlib would otherwise hold an error's exit for seconds)."""
+        self._finish_sending()
         for proc in self._procs:
             if proc.poll() is not None:
                 continue
@@ -240,10 +282,10 @@ def _serve(argv: list[str]) -> int:
     _warm_up(plt)
     stdin = sys.stdin.buffer
     try:
+        arrays = pickle.load(stdin)  # first: sent as soon as they exist, the job when it is ready
         job = pickle.load(stdin)
     except EOFError:  # the run ended without figures
         return 0
-    arrays = pickle.load(stdin)
     cfg, out, only = job["config"], job["out_dir"], job["only"]
     if job["kind"] == "sim":
         paths = figures.write_figures(SimpleNamespace(**arrays), out, cfg, only=only)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.analysis.decimate import envelope, tight_layout
+from groundstation.analysis.decimate import plot_envelope, tight_layout
 
 
 def _plt():
@@ -103,7 +103,7 @@ def _centroid_figure(plt, a, pos, tgt):
     ax1.set_title("formation centre vs target (x-y)")
     err = np.linalg.norm(cen[:, :2] - tgt[:, :2], axis=1)
     tt = track_time(a)
-    ax2.plot(*envelope(tt[track], err[track]), "r")
+    plot_envelope(ax2, tt[track], err[track], color="r")
     for _, k in _failure_points(a):
         ax2.axvline(tt[k], color="k", ls=":", lw=1)
     ax2.set_xlabel("time since tracking started [s]")

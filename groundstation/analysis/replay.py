@@ -192,13 +192,15 @@ def run_replay(
     log_path = Path(log_path)
     out = Path(out_dir) if out_dir is not None else log_path.parent
     arrays, config_dict, metadata = read_log(log_path)
+    if figures and figure_process is not None:  # the children unpickle them while the config is built
+        figure_process.send_replay_arrays(arrays)
     cfg = config_from_log(config_dict, f"{log_path} (config.yaml)")
     t_read = time.perf_counter()
     rc = cfg.replay
     fs = sample_rate_hz(arrays, cfg)
     if figures and figure_process is not None:
         out.mkdir(parents=True, exist_ok=True)
-        figure_process.submit_replay(arrays, out, cfg, filter=filter, fs_hz=fs)
+        figure_process.submit_replay_job(out, cfg, filter=filter, fs_hz=fs)
     summary = summarize(arrays, cfg)
     info = {
         "log": str(log_path),

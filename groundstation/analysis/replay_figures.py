@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.analysis.decimate import envelope, tight_layout
+from groundstation.analysis.decimate import plot_envelope, tight_layout
 from groundstation.analysis.metrics import pair_distances_m
 from groundstation.record.trace import TraceArrays
 
@@ -78,10 +78,8 @@ def write_replay_figures(a: TraceArrays, out_dir, config=None, raw: TraceArrays 
 def _pair_distances_figure(plt, a: TraceArrays, safety):
     pairs, d = pair_distances(a)
     fig, ax = plt.subplots(figsize=(9, 4.5))
-    tb, db = envelope(a.t_track_s, d)
     show_labels = len(pairs) <= 10
-    for p, (u, v) in enumerate(pairs):
-        ax.plot(tb[:, p] if tb.ndim > 1 else tb, db[:, p], lw=0.8, label=f"{u}-{v}" if show_labels else None)
+    plot_envelope(ax, a.t_track_s, d, [f"{u}-{v}" for u, v in pairs] if show_labels else None, lw=0.8)
     if safety is not None:
         ax.axhline(safety.min_separation_m, color="orange", ls="--", lw=1, label="min separation")
         ax.axhline(safety.collision_distance_m, color="red", ls="--", lw=1, label="collision")
@@ -94,10 +92,8 @@ def _pair_distances_figure(plt, a: TraceArrays, safety):
 
 
 def _velocity_errors_figure(plt, a: TraceArrays):
-    t, ve = envelope(a.t_track_s, velocity_errors(a))
     fig, ax = plt.subplots(figsize=(9, 4.5))
-    for i, name in enumerate(a.names):
-        ax.plot(t[:, i] if t.ndim > 1 else t, ve[:, i], lw=0.8, label=name)
+    plot_envelope(ax, a.t_track_s, velocity_errors(a), a.names, lw=0.8)
     ax.set_xlabel("time since tracking started [s]")
     ax.set_ylabel("|v_i - v_target| (x-y) [m/s]")
     ax.set_title("velocity errors")
@@ -109,7 +105,7 @@ def _velocity_errors_figure(plt, a: TraceArrays):
 def _lyapunov_figure(plt, raw: TraceArrays):
     fig, ax = plt.subplots(figsize=(9, 4.5))
     h = raw.lyapunov
-    ax.plot(*envelope(raw.t_track_s, h), lw=1)
+    plot_envelope(ax, raw.t_track_s, h, lw=1)
     if np.any(np.isfinite(h)) and np.nanmin(h) > 0 and np.nanmax(h) / np.nanmin(h) > 100:
         ax.set_yscale("log")
     for e in raw.events:
@@ -134,8 +130,8 @@ def _tick_timing_figure(plt, raw: TraceArrays, rate_hz: float | None):
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [3, 1]})
     late, work = raw.lateness_s * 1e3, raw.work_s * 1e3
     tt = raw.t_s - raw.t_s[0]
-    ax1.plot(*envelope(tt, late), lw=0.7, label="lateness")
-    ax1.plot(*envelope(tt, work), lw=0.7, label="work (previous tick)")
+    plot_envelope(ax1, tt, late, ["lateness"], lw=0.7)
+    plot_envelope(ax1, tt, work, ["work (previous tick)"], lw=0.7)
     if rate_hz:
         ax1.axhline(1e3 / rate_hz, color="red", ls="--", lw=1, label="tick period")
     ax1.set_xlabel("run time [s]")
