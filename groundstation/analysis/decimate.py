@@ -13,6 +13,14 @@ import numpy as np
 ENVELOPE_BINS = 1000  # >= 1 bin per pixel column of every time axis drawn (at most ~850 px wide)
 
 
+def long_line(n_points: int) -> dict:
+    """Line style for an x-y line of n_points: bevel joins from 2 * ENVELOPE_BINS points on (at
+    ~1.8 px wide they differ from the default round joins by a sub-pixel of antialiasing, and
+    matplotlib strokes a 72,000-point track ~20 % faster), nothing for a shorter one (drawn as
+    ever)."""
+    return {"solid_joinstyle": "bevel"} if n_points > 2 * ENVELOPE_BINS else {}
+
+
 def _bin_extremes(t: np.ndarray, y: np.ndarray, bins: int):
     """Per bin of `step` samples (the last one shorter) the indices of the minimum and maximum of
     each column of y (K, M), and whether the bin holds no finite value: (i_min, i_max, empty),

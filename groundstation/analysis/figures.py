@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.analysis.decimate import plot_envelope, tight_layout
+from groundstation.analysis.decimate import long_line, plot_envelope, tight_layout
 
 
 def _plt():
@@ -63,8 +63,9 @@ def _tracks_figure(plt, a, pos, tgt, title: str):
     flying = a.phase != "connect"
     fig, ax = plt.subplots(figsize=(7, 6))
     ax.plot(tgt[flying, 0], tgt[flying, 1], "k--", lw=2, label="target")
+    style = long_line(int(flying.sum()))
     for i, name in enumerate(a.names):
-        ax.plot(pos[flying, i, 0], pos[flying, i, 1], lw=1.2, label=name)
+        ax.plot(pos[flying, i, 0], pos[flying, i, 1], lw=1.2, label=name, **style)
         if flying.any():
             k0 = np.flatnonzero(flying)[0]
             ax.plot(pos[k0, i, 0], pos[k0, i, 1], "o", ms=4, color=ax.lines[-1].get_color())
@@ -91,7 +92,7 @@ def _centroid_figure(plt, a, pos, tgt):
         cen = np.where(act[..., None], pos, 0).sum(axis=1) / cnt[:, None]
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 5))
     ax1.plot(tgt[track, 0], tgt[track, 1], "k--", lw=2, label="target")
-    ax1.plot(cen[track, 0], cen[track, 1], "r", lw=1.5, label="formation centre")
+    ax1.plot(cen[track, 0], cen[track, 1], "r", lw=1.5, label="formation centre", **long_line(int(track.sum())))
     for _, k in _failure_points(a):
         if track[k]:
             ax1.plot(cen[k, 0], cen[k, 1], "o", mfc="none", mec="k", ms=10, mew=2)

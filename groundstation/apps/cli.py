@@ -384,6 +384,12 @@ def cmd_bench(args) -> int:
 
 
 def cmd_replay(args) -> int:
+    import os
+
+    # one OpenBLAS thread (unless the user chose): a replay multiplies no large matrices, and
+    # numpy's import otherwise leaves a BLAS thread spinning for ~0.1 s of CPU on the cores the
+    # figure processes are starting on (set before numpy is imported; the children inherit it)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     from groundstation.analysis.figure_process import FigureProcess
 
     figures = FigureProcess.start(replay=True)  # imports matplotlib while the log is read
