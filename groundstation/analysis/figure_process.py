@@ -41,8 +41,9 @@ log = logging.getLogger(__name__)
 
 # What the paper figures read (analysis.figures): `best_pos_m` is sent resolved.
 SIM_FIELDS = ("t_s", "t_track_s", "phase", "active", "target_pos_m", "target_true_pos_m")
-# What the replay figures read besides those: the post-filtered ones raw (the child filters them).
-REPLAY_RAW_FIELDS = ("est_pos_m", "true_pos_m", "est_vel_m_s", "target_vel_m_s")
+# What the replay figures read besides those (and best_pos_m, sent resolved): the post-filtered
+# ones raw (the child filters them).
+REPLAY_RAW_FIELDS = ("est_vel_m_s", "target_vel_m_s")
 REPLAY_PLAIN_FIELDS = ("lyapunov", "lateness_s", "work_s")
 # Which child draws which figures (measured on a one-hour, 10-UAV log: CPU s xy_tracks 0.95,
 # centroid 0.38, pair_distances 0.61, velocity_errors 0.66, lyapunov 0.16, tick_timing 0.37).
@@ -133,7 +134,9 @@ class FigureProcess:
         """The first half of submit_replay: the arrays its figures read (the children start
         unpickling them while the job is still being prepared)."""
         data = {f: getattr(a, f) for f in (*SIM_FIELDS, *REPLAY_RAW_FIELDS, *REPLAY_PLAIN_FIELDS)}
-        data.update(names=a.names, events=tuple(a.events))
+        # resolved here: a log's arrays decode a column when it is first read, and the estimates
+        # are not needed where the truth is known
+        data.update(names=a.names, events=tuple(a.events), best_pos_m=a.best_pos_m)
         self._send_arrays(data)
 
     def submit_replay_job(self, out_dir, cfg, *, filter: bool, fs_hz: float) -> None:
@@ -228,11 +231,6 @@ def _warm_up(plt) -> None:
     plt.close(fig)
 
 
-def _best_pos_m(true_pos_m: np.ndarray, est_pos_m: np.ndarray) -> np.ndarray:
-    """As TraceArrays.best_pos_m: the true positions where any is known, else the estimates."""
-    return true_pos_m if np.isfinite(true_pos_m).any() else est_pos_m
-
-
 class _Filtered:
     """The replay's plotted arrays: what analysis.replay's `filtered_arrays` gives for every field
     the figures draw, by the same butterworth_lowpass call on the same array, computed when a figure
@@ -249,8 +247,6 @@ class _Filtered:
     def __getattr__(self, name: str):
         if name.startswith("_"):
             raise AttributeError(name)
-        if name in ("true_pos_m", "est_pos_m"):
-            raise AttributeError(f"{name}: the figures draw best_pos_m")
         if name not in ("best_pos_m", "target_true_pos_m", "target_pos_m", "est_vel_m_s", "target_vel_m_s"):
             return getattr(self._raw, name)
         if name not in self._done:
@@ -264,7 +260,7 @@ class _Filtered:
 
 def _replay_arrays(data: dict, filter_args) -> tuple[object, SimpleNamespace]:
     """(plotted, raw) for the replay's figures (see _Filtered)."""
-    raw = SimpleNamespace(**data, best_pos_m=_best_pos_m(data["true_pos_m"], data["est_pos_m"]))
+    raw = SimpleNamespace(**data)
     if filter_args is None or len(raw.t_s) == 0:
         return raw, raw
     from groundstation.analysis.replay_filter import lowpass

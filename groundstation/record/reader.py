@@ -214,11 +214,12 @@ def _scan_chunk(buf, body: int, off: int, scan: _Scan, path: Path, index: dict |
         _scan_records(data, 0, len(data), scan)
 
 
-def _decode_ticks(session: dict, payloads: list, n: int, fields) -> dict[str, np.ndarray]:
-    """/gs/tick's messages into columns, by the log's format (gs-log/1: per tick, else blocks)."""
+def _decode_ticks(session: dict, payloads: list, n: int, fields, lazy: bool = False) -> dict[str, np.ndarray]:
+    """/gs/tick's messages into columns, by the log's format (gs-log/1: per tick, else blocks;
+    `lazy`: blocks' float columns decoded when first looked up)."""
     if session.get("format") == "gs-log/1":
         return decode_tick_columns(payloads, n, fields)
-    return decode_blocks(payloads, n, fields)
+    return decode_blocks(payloads, n, fields, lazy=lazy)
 
 
 def _decode_events(payloads: list[bytes]) -> tuple[Event, ...]:
@@ -236,7 +237,9 @@ def read_log(path: str | Path) -> tuple[TraceArrays, dict, dict]:
     The arrays equal those the run's in-memory `Trace` produced (residual = k1 e + k2 h with the
     logged config's gains). A file without a footer (a crashed writer) is read up to its last
     complete chunk. `metadata`: the file's metadata records by name, plus `read` =
-    {complete: "true"/"false", bad_chunks: "0"}.
+    {complete: "true"/"false", bad_chunks: "0"}. The float64 fields of a gs-log/2 log (and
+    `residual`) are decoded from the parsed blocks when first read: a float column of the wrong
+    length raises RecordingError then, not here.
     """
     path = Path(path)
     try:
@@ -270,14 +273,16 @@ def _read_log(path: Path) -> tuple[TraceArrays, dict, dict]:
         for e in events:
             empty.event(e)
         return empty.arrays(), config_dict, metadata
-    cols = _decode_ticks(session, ticks, len(names), trace_columns())
+    # lazy: a float column is decoded when first read (gs replay's summary and figures read about
+    # a third of them; ~0.15-0.6 s and ~180 MB less for a one-hour, 10-UAV log)
+    cols = _decode_ticks(session, ticks, len(names), trace_columns(), lazy=True)
     # the file's one clock: publish_time(tick) = offset + t_s (also for a crashed log without "recording")
     metadata["read"]["epoch_offset_ns"] = str(scan.first_publish_ns[TICK_TOPIC] - int(round(cols["t_s"][0] * 1e9)))
     try:
         remap = np.array([MODE_CODES[UavMode(v)] for v in json.loads(session["mode_codes"])], dtype=np.int64)
     except ValueError as exc:
         raise RecordingError(f"{path}: unknown UAV mode in the log: {exc}") from None
-    arrays = trace_arrays_from_columns(names, cols, k1=k1, k2=k2, events=events, mode_remap=remap)
+    arrays = trace_arrays_from_columns(names, cols, k1=k1, k2=k2, events=events, mode_remap=remap, lazy=True)
     return arrays, config_dict, metadata
 
 

@@ -10,7 +10,8 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import threading
+from collections.abc import Mapping, Sequence
 from itertools import chain
 from operator import attrgetter
 
@@ -298,10 +299,15 @@ def encode_block(cols: dict[str, np.ndarray], n_uav: int, msg_cls=None, fields: 
     return cls(**kw)
 
 
-def decode_blocks(payloads: list[bytes | None], n: int, fields: Sequence[TickField] | None = None, msg_cls=None):
+def decode_blocks(
+    payloads: list[bytes | None], n: int, fields: Sequence[TickField] | None = None, msg_cls=None, *, lazy: bool = False
+):
     """Decode `gs.TickBlock` messages into columns (K, *shape), as `decode_tick_columns` does
     for per-tick messages (consumes `payloads`). float64 columns are preallocated and each
-    block's bytes copied (byte planes: transposed back) straight into them."""
+    block's bytes copied (byte planes: transposed back) straight into them. `lazy`: a mapping
+    that decodes each float64 column when it is first looked up (`gs replay` reads about a third
+    of them), holding the parsed blocks until then; a float column of the wrong length raises
+    RecordingError then."""
     fields = trace_columns() if fields is None else tuple(fields)
     fields = tuple(f for f in fields if f.name != "n_uav")
     cls = msg_cls or classes().TickBlock
@@ -316,29 +322,8 @@ def decode_blocks(payloads: list[bytes | None], n: int, fields: Sequence[TickFie
             raise RecordingError(f"tick block {i}: unknown layout {m.layout}")
         msgs.append(m)
         k_all += m.n_ticks
-    floats = [f for f in fields if f.kind == "f64"]
-    out = {f.name: np.empty((k_all, *f.dims(n)), np.float64) for f in floats}
-    width = {f.name: int(np.prod(f.dims(n), dtype=np.int64)) for f in floats}
-    parts = {f.name: [] for f in fields if f.kind != "f64"}
-    k0 = 0
-    for m in msgs:
-        k = m.n_ticks
-        planes = m.layout == LAYOUT_BYTE_PLANES
-        for f in floats:
-            v = getattr(m, f.name)
-            w = width[f.name]
-            if len(v) != 8 * k * w:
-                raise RecordingError(f"tick blocks: field {f.name} holds {len(v) // 8} values, expected {k * w}")
-            dest = out[f.name][k0 : k0 + k].reshape(k, w)
-            if planes and k:  # one plane at a time: a contiguous read each, ~1.7x faster than one transpose
-                src, dest_b = np.frombuffer(v, np.uint8).reshape(8, w, k), dest.view(np.uint8).reshape(k, w, 8)
-                for p in range(8):
-                    dest_b[:, :, p] = src[p].T
-            elif k:
-                dest[:] = np.frombuffer(v, "<f8").reshape(k, w)
-        for name, lst in parts.items():
-            lst.append(getattr(m, name))
-        k0 += k
+    out = {}
+    parts = {f.name: [getattr(m, f.name) for m in msgs] for f in fields if f.kind != "f64"}
     for f in fields:
         if f.kind == "f64":
             continue
@@ -352,4 +337,57 @@ def decode_blocks(payloads: list[bytes | None], n: int, fields: Sequence[TickFie
         out[f.name] = col.reshape((k_all, *f.dims(n))).astype(f.dtype, copy=False)
     if any(len(v) != k_all for v in out.values()):
         raise RecordingError("tick blocks: a string field does not hold one value per tick")
+    floats = {f.name: f for f in fields if f.kind == "f64"}
+    if lazy:
+        return _BlockColumns(msgs, k_all, n, floats, out, tuple(f.name for f in fields))
+    for f in floats.values():
+        out[f.name] = _decode_float_column(msgs, f, k_all, n)
     return {f.name: out[f.name] for f in fields}
+
+
+def _decode_float_column(msgs, f: TickField, k_all: int, n: int) -> np.ndarray:
+    """One float64 column of every block, copied (byte planes: transposed back) into one array."""
+    out = np.empty((k_all, *f.dims(n)), np.float64)
+    w = int(np.prod(f.dims(n), dtype=np.int64))
+    k0 = 0
+    for m in msgs:
+        k = m.n_ticks
+        v = getattr(m, f.name)
+        if len(v) != 8 * k * w:
+            raise RecordingError(f"tick blocks: field {f.name} holds {len(v) // 8} values, expected {k * w}")
+        dest = out[k0 : k0 + k].reshape(k, w)
+        if (
+            m.layout == LAYOUT_BYTE_PLANES and k
+        ):  # one plane at a time: a contiguous read each, ~1.7x faster than one transpose
+            src, dest_b = np.frombuffer(v, np.uint8).reshape(8, w, k), dest.view(np.uint8).reshape(k, w, 8)
+            for p in range(8):
+                dest_b[:, :, p] = src[p].T
+        elif k:
+            dest[:] = np.frombuffer(v, "<f8").reshape(k, w)
+        k0 += k
+    return out
+
+
+class _BlockColumns(Mapping):
+    """decode_blocks(lazy=True): the columns, float64 ones decoded when first looked up (then
+    kept; the parsed blocks are released once every one is decoded)."""
+
+    def __init__(self, msgs: list, k_all: int, n: int, floats: dict, done: dict, order: tuple[str, ...]):
+        self._msgs, self._k_all, self._n = msgs, k_all, n
+        self._floats, self._done, self._order = dict(floats), done, order
+        self._lock = threading.Lock()
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        with self._lock:
+            if name not in self._done:
+                f = self._floats.pop(name)  # KeyError: not a column
+                self._done[name] = _decode_float_column(self._msgs, f, self._k_all, self._n)
+                if not self._floats:
+                    self._msgs = None
+            return self._done[name]
+
+    def __iter__(self):
+        return iter(self._order)
+
+    def __len__(self) -> int:
+        return len(self._order)

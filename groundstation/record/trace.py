@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Mapping, Sequence
+import threading
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -43,6 +44,43 @@ def _best_pos_m(self) -> np.ndarray:
     return self.true_pos_m if self.has_truth else self.est_pos_m
 
 
+_LAZY_LOCK = threading.Lock()
+
+
+def _lazy_field(self, name: str):
+    """A field built by `_with_lazy` without its value: computed now, once (then a plain attribute)."""
+    lazy = self.__dict__.get("_lazy")
+    if lazy is None:
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+    with _LAZY_LOCK:
+        if name in self.__dict__:
+            return self.__dict__[name]
+        make = lazy.get(name)
+        if make is None:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        value = make()
+        object.__setattr__(self, name, value)
+        del lazy[name]
+    return value
+
+
+def _with_lazy(cls, lazy: Mapping[str, Callable[[], object]], **values):
+    """An instance whose fields in `lazy` are computed by their function when first read (and
+    then kept); the others given in `values`. Equal to one built with every value at once:
+    anything that reads every field (==, repr, dataclasses.replace, pickle) computes them."""
+    obj = cls.__new__(cls)
+    for k, v in values.items():
+        object.__setattr__(obj, k, v)
+    object.__setattr__(obj, "_lazy", dict(lazy))
+    return obj
+
+
+def _getstate(self) -> dict:
+    for f in dataclasses.fields(self):
+        getattr(self, f.name)
+    return {k: v for k, v in self.__dict__.items() if k != "_lazy"}
+
+
 def trace_arrays_class(fields: Sequence[TickField] = TICK_FIELDS) -> type:
     """The frozen dataclass `TraceArrays` for a field table: `names`, one (K, ...) array per trace
     field, `residual` (K, N, 3) = k1 e + k2 h, `events`. One class per table."""
@@ -57,7 +95,14 @@ def _trace_arrays_class(fields: tuple[TickField, ...]) -> type:
     doc = ["A whole run as arrays: K ticks × N UAVs. NaN where a value does not exist.", ""]
     doc += [f"{f.name} {_SHAPE_DOC[f.shape]} <- TickRecord.{f.source}" for f in fields if f.trace]
     doc += ["residual (K, N, 3) = k1 e + k2 h", "", "mode: int codes into MODES_BY_CODE; active, target_valid: bool."]
-    namespace = {"has_truth": property(_has_truth), "best_pos_m": property(_best_pos_m), "__doc__": "\n".join(doc)}
+    namespace = {
+        "has_truth": property(_has_truth),
+        "best_pos_m": property(_best_pos_m),
+        "__doc__": "\n".join(doc),
+        "__getattr__": _lazy_field,
+        "__getstate__": _getstate,
+        "_with_lazy": classmethod(_with_lazy),
+    }
     cls = dataclasses.make_dataclass("TraceArrays", attrs, frozen=True, namespace=namespace)
     cls.__module__ = __name__
     return cls
@@ -75,21 +120,29 @@ def trace_arrays_from_columns(
     events: Sequence[Event] = (),
     mode_remap: np.ndarray = _IDENTITY_MODES,
     fields: Sequence[TickField] = TICK_FIELDS,
+    lazy: bool = False,
 ):
     """TraceArrays from the columns of `trace_columns(fields)` (stacked records or a decoded
-    log). `mode_remap`: logged mode code -> MODE_CODES code (the log's own table)."""
-    kw = {}
-    for f in fields:
-        if not f.trace:
-            continue
+    log). `mode_remap`: logged mode code -> MODE_CODES code (the log's own table). `lazy`: the
+    float64 fields (and `residual`) are looked up in `cols` only when first read (for a lazy
+    mapping of columns, tick_codec.decode_blocks(lazy=True): a replay reads about a third)."""
+
+    def column(f: TickField):
         c = cols[f.name]
         if f.kind == "mode":
             c = mode_remap[c]
         elif f.kind == "bool" and f.shape:
             c = c.astype(bool)
-        kw[f.name] = c
-    residual = k1 * cols["e_m"] + k2 * cols["h"]
-    return trace_arrays_class(fields)(names=names, **kw, residual=residual, events=tuple(events))
+        return c
+
+    make = {f.name: functools.partial(column, f) for f in fields if f.trace}
+    make["residual"] = lambda: k1 * cols["e_m"] + k2 * cols["h"]
+    cls = trace_arrays_class(fields)
+    later = {f.name for f in fields if f.trace and f.kind == "f64"} | {"residual"} if lazy else set()
+    values = {k: m() for k, m in make.items() if k not in later}
+    if not later:
+        return cls(names=names, **values, events=tuple(events))
+    return cls._with_lazy({k: make[k] for k in later}, names=names, events=tuple(events), **values)
 
 
 @dataclass

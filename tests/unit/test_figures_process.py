@@ -53,8 +53,7 @@ def test_the_figure_child_filters_the_drawn_fields_to_the_same_numbers_as_filter
             "active",
             "target_pos_m",
             "target_true_pos_m",
-            "est_pos_m",
-            "true_pos_m",
+            "best_pos_m",
             "est_vel_m_s",
             "target_vel_m_s",
         )

@@ -257,3 +257,22 @@ def test_the_file_passes_the_mcap_readers_checks_and_its_indexes_find_every_mess
             assert seqs == list(range(1, len(got) + 1)), topic
         times = [m.log_time for _, _, m in reader.iter_messages(log_time_order=True)]
         assert times == sorted(times) and len(times) == len(streamed)
+
+
+def test_a_logs_float_columns_are_decoded_only_when_first_read_and_equal_the_traces(tmp_path, cfg):
+    import pickle
+
+    names = names_for(3)
+    want = record_both(tmp_path / "log.mcap", cfg, synthetic_records(3, 80), names)
+    got, _, _ = read_log(tmp_path / "log.mcap")
+    assert "u_m_s2" not in vars(got) and "residual" not in vars(got)  # not decoded yet
+    assert "active" in vars(got) and "phase" in vars(got)  # the cheap ones are
+    np.testing.assert_array_equal(got.u_m_s2, want.u_m_s2)
+    assert "u_m_s2" in vars(got) and got.u_m_s2 is got.u_m_s2  # decoded once, then kept
+    np.testing.assert_array_equal(got.residual, want.residual)
+    again = pickle.loads(pickle.dumps(got))  # reads every field
+    assert "_lazy" not in vars(again)
+    assert_arrays_equal(again, want)
+    assert_arrays_equal(dataclasses.replace(got), want)
+    with pytest.raises(AttributeError):
+        got.no_such_field  # noqa: B018
