@@ -1,26 +1,27 @@
-"""Figures drawn in one or two other processes, so that importing matplotlib and rendering happen
-beside the run or the log's reading, not after it.
+"""Figures drawn in another process, so that importing matplotlib and rendering happen beside
+the run or the log's reading, not after it.
 
-`FigureProcess.start()` is called first thing by `gs sim` and `gs replay`: each child imports its
+`FigureProcess.start()` is called first thing by `gs sim` and `gs replay`: its child imports its
 libraries and draws a small warm-up figure (fonts, the Agg renderer) while the parent works, then
 reads the arrays and then one job from its stdin. `submit_sim` / `submit_replay` send only the
-arrays the figures read (pickled once, written from one thread per child, so the parent never
-waits on a child's imports); `gs replay` sends the arrays as soon as the log is read
-(`send_replay_arrays`) and the job once its config is built (`submit_replay_job`), so a child
-unpickles and filters while the parent still works. Each child draws its share of the figures
-(SIM_SHARES, REPLAY_SHARES: about equal drawing times), so two cores draw at once when two are
-idle (idle_workers). `wait()` returns the paths once every figure is written: the user still
-waits for the figures, the command ends after `wait()`. If a child fails, `wait()` logs why and
-returns None, and the caller draws every figure in its own process. A child whose stdin closes
-without a job (the run failed) exits.
+arrays the figures read (pickled, written from a thread, so the parent never waits on the child's
+imports); `gs replay` sends the arrays as soon as the log is read (`send_replay_arrays`) and the
+job once its config is built (`submit_replay_job`), so the child unpickles them while the parent
+still works. The figures are drawn in `workers` processes at once (two where there are two
+cores: drawing_workers): with the job in hand the child forks, after its imports and after the
+filtering both halves read, so the second drawing process costs a fork, not a second
+interpreter importing matplotlib (~0.5 s of CPU); each draws its share (SIM_SHARES,
+REPLAY_SHARES: about equal drawing times). `wait()` returns the paths once every figure is
+written: the user still waits for the figures, the command ends after `wait()`. If the child (or
+its fork) fails, `wait()` logs why and returns None, and the caller draws every figure in its own
+process. A child whose stdin closes without a job (the run failed) exits.
 
 The figures are the same functions as in-process (analysis.figures, analysis.replay_figures) on
 the same numbers: the replay's filtering is `replay_filter.lowpass` (core.filtering's post-filter
-without scipy, as analysis.replay's `filtered_arrays`) on the same raw arrays,
-applied in each child only to the fields its figures read. The children run with one OpenBLAS
-thread (OPENBLAS_NUM_THREADS=1, unless set): they need no BLAS, and numpy's import otherwise
-leaves a BLAS thread spinning for ~0.1 s of CPU in each, on the cores the parent and the other
-child are using.
+without scipy, as analysis.replay's `filtered_arrays`) on the same raw arrays, applied only to the
+fields the figures read. The child runs with one OpenBLAS thread (OPENBLAS_NUM_THREADS=1, unless
+set): it needs no BLAS, numpy's import otherwise leaves a BLAS thread spinning for ~0.1 s of CPU
+on the cores the parent is using, and a fork is safe only without other threads.
 """
 
 from __future__ import annotations
@@ -54,16 +55,19 @@ REPLAY_SHARES = (
 )
 
 
-def idle_workers() -> int:
-    """Two figure processes when about two cores are idle beside this one (the load average), else
-    one: on a busy machine a second child only adds its imports' CPU to what everyone waits for."""
+def drawing_workers() -> int:
+    """How many processes draw the figures: two where this process may run on two CPUs or more
+    and can fork (the second one is a fork of the first: it adds no imports, so a busy machine
+    pays little for it), else one."""
     import os
 
-    try:
-        idle = (os.cpu_count() or 1) - os.getloadavg()[0]
-    except OSError:
+    if not hasattr(os, "fork"):
         return 1
-    return 2 if idle >= 1.5 else 1
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    return 2 if cpus >= 2 else 1
 
 
 def _config_view(cfg) -> SimpleNamespace:
@@ -78,44 +82,36 @@ def _config_view(cfg) -> SimpleNamespace:
 
 
 class FigureProcess:
-    def __init__(self, procs: list[subprocess.Popen]):
-        self._procs = procs
-        self._queues: list[queue.Queue] = [queue.Queue() for _ in procs]  # bytes to write; None: done
-        self._senders = [
-            threading.Thread(target=self._write, args=(p, q), name="gs-figures-send", daemon=True)
-            for p, q in zip(procs, self._queues)
-        ]
+    def __init__(self, proc: subprocess.Popen, workers: int):
+        self._procs = [proc]
+        self._workers = workers
+        self._queue: queue.Queue = queue.Queue()  # bytes to write; None: done
+        self._sender = threading.Thread(target=self._write, name="gs-figures-send", daemon=True)
         self._send_errors: list[BaseException] = []
         self._sent_arrays = False
         self._done = False
 
     @classmethod
     def start(cls, *, replay: bool = False, workers: int | None = None) -> FigureProcess | None:
-        """Start the children (None if they cannot be started: the figures are then drawn in-process).
-        `replay`: they also import the post-filter (analysis.replay_filter) while they wait. `workers`: how
-        many (default: idle_workers())."""
+        """Start the child (None if it cannot be started: the figures are then drawn in-process).
+        `replay`: it also imports the post-filter (analysis.replay_filter) while it waits. `workers`:
+        how many processes draw (default: drawing_workers())."""
         import os
 
-        workers = idle_workers() if workers is None else workers
+        workers = drawing_workers() if workers is None else max(1, workers)
         # -P: not the working directory first on the child's sys.path, or a gs run inside another
         # checkout of gs would draw with that checkout's code (a benchmark of one gs against
         # another from one folder did)
         mod = "groundstation.analysis.figure_process"
         argv = [sys.executable, "-P", "-m", mod, *(["--replay"] if replay else [])]
         env = {**os.environ, "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1")}
-        procs = []
         try:
-            for _ in range(workers):
-                procs.append(subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env))
+            proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
         except OSError as exc:
             log.warning("figures: cannot start a figure process (%s); drawing them in this one", exc)
-            for p in procs:
-                p.stdin.close()
-                p.wait()
             return None
-        fp = cls(procs)
-        for t in fp._senders:
-            t.start()
+        fp = cls(proc, workers)
+        fp._sender.start()
         return fp
 
     def submit_sim(self, a, out_dir, cfg) -> None:
@@ -131,7 +127,7 @@ class FigureProcess:
         self.submit_replay_job(out_dir, cfg, filter=filter, fs_hz=fs_hz)
 
     def send_replay_arrays(self, a) -> None:
-        """The first half of submit_replay: the arrays its figures read (the children start
+        """The first half of submit_replay: the arrays its figures read (the child starts
         unpickling them while the job is still being prepared)."""
         data = {f: getattr(a, f) for f in (*SIM_FIELDS, *REPLAY_RAW_FIELDS, *REPLAY_PLAIN_FIELDS)}
         # resolved here: a log's arrays decode a column when it is first read, and the estimates
@@ -154,55 +150,51 @@ class FigureProcess:
         if self._sent_arrays:
             raise RuntimeError("figures: the arrays were sent already")
         self._sent_arrays = True
-        arrays = pickle.dumps(data, protocol=pickle.HIGHEST_PROTOCOL)  # once for all children
-        for q in self._queues:
-            q.put(arrays)
+        self._queue.put(pickle.dumps(data, protocol=pickle.HIGHEST_PROTOCOL))
 
     def _submit(self, job: dict, shares) -> None:
-        if len(self._procs) < len(shares):  # fewer children: the shares merged into the last
-            shares = (*shares[: len(self._procs) - 1], tuple(f for s in shares[len(self._procs) - 1 :] for f in s))
-        for q, share in zip(self._queues, shares):
-            q.put(pickle.dumps({**job, "only": share}, protocol=pickle.HIGHEST_PROTOCOL))
+        n = self._workers
+        if n < len(shares):  # fewer drawing processes: the shares merged into the last
+            shares = (*shares[: n - 1], tuple(f for s in shares[n - 1 :] for f in s))
+        self._queue.put(pickle.dumps({**job, "shares": tuple(shares)}, protocol=pickle.HIGHEST_PROTOCOL))
         self._finish_sending()
 
     def _finish_sending(self) -> None:
         if not self._done:
             self._done = True
-            for q in self._queues:
-                q.put(None)
+            self._queue.put(None)
 
-    def _write(self, proc, q: queue.Queue) -> None:
+    def _write(self) -> None:
+        stdin = self._procs[0].stdin
         try:
-            while (item := q.get()) is not None:
-                proc.stdin.write(item)
-            proc.stdin.close()
+            while (item := self._queue.get()) is not None:
+                stdin.write(item)
+            stdin.close()
         except BaseException as exc:  # noqa: BLE001 - reported by wait()
             self._send_errors.append(exc)
 
     def wait(self) -> list[Path] | None:
-        """Every written figure's path, once the children are done; None if one failed (logged: the
+        """Every written figure's path, once the child is done; None if it failed (logged: the
         caller then draws the figures itself)."""
         self._finish_sending()
-        for t in self._senders:
-            t.join()
-        paths, codes = [], []
-        for proc in self._procs:
-            out = proc.stdout.read()
-            codes.append(proc.wait())
-            if codes[-1] == 0 and out:
-                paths += [Path(p) for p in json.loads(out)]
-        if self._send_errors or any(codes):
+        self._sender.join()
+        proc = self._procs[0]
+        out = proc.stdout.read()
+        code = proc.wait()
+        if self._send_errors or code:
             why = self._send_errors[0] if self._send_errors else "its error is above"
-            log.warning("figures: a figure process failed (exit %s; %s); drawing them in this one", codes, why)
+            log.warning("figures: the figure process failed (exit %s; %s); drawing them in this one", code, why)
             return None
         from groundstation.analysis import figures, replay_figures
 
+        paths = [Path(p) for p in json.loads(out)] if out else []
         order = {name: k for k, name in enumerate((*figures.FIGURES, *replay_figures.FIGURES))}
         return sorted(paths, key=lambda p: order.get(p.name, len(order)))  # the in-process order
 
     def close(self) -> None:
-        """End the children if the run failed before wait(): they are terminated, job or not (a
-        child still importing matplotlib would otherwise hold an error's exit for seconds)."""
+        """End the child if the run failed before wait(): it is terminated, job or not (a child
+        still importing matplotlib would otherwise hold an error's exit for seconds; a drawing
+        child ends its fork with it)."""
         self._finish_sending()
         for proc in self._procs:
             if proc.poll() is not None:
@@ -268,6 +260,93 @@ def _replay_arrays(data: dict, filter_args) -> tuple[object, SimpleNamespace]:
     return _Filtered(raw, lambda x: lowpass(x, *filter_args)), raw
 
 
+# the filtered fields each figure reads (see _Filtered): those read by more than one share are
+# filtered before the fork, once
+FILTERED_BY_FIGURE = {
+    "xy_tracks.png": ("best_pos_m", "target_true_pos_m", "target_pos_m"),
+    "centroid.png": ("best_pos_m", "target_true_pos_m", "target_pos_m"),
+    "pair_distances.png": ("best_pos_m",),
+    "velocity_errors.png": ("est_vel_m_s", "target_vel_m_s"),
+}
+
+
+def _shared_fields(shares) -> list[str]:
+    seen: dict[str, int] = {}
+    for share in shares:
+        for f in {f for name in share for f in FILTERED_BY_FIGURE.get(name, ())}:
+            seen[f] = seen.get(f, 0) + 1
+    return [f for f, n in seen.items() if n > 1]
+
+
+def _draw_shares(draw, shares) -> list[str]:
+    """`draw(share)` for every share, the first here and the others in forks of this process (one
+    each), at once; every written path. A fork that fails raises here (after the others end)."""
+    import os
+    import signal
+    import traceback
+
+    if len(shares) == 1:
+        return [str(p) for p in draw(shares[0])]
+    sys.stdout.flush()
+    sys.stderr.flush()
+    forks = []  # (pid, read end of its pipe)
+
+    def end_forks():
+        for pid, _ in forks:
+            try:
+                os.kill(pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+
+    def terminated(signum, _frame):  # terminated while drawing: the forks end too
+        end_forks()
+        signal.signal(signum, signal.SIG_DFL)
+        os.kill(os.getpid(), signum)
+
+    before = signal.signal(signal.SIGTERM, terminated)
+    try:
+        for share in shares[1:]:
+            # SIGTERM held while forking: a fork is in `forks` before the handler can run
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})
+            r, w = os.pipe()
+            pid = os.fork()
+            if pid == 0:  # a drawing fork: its share, its paths to the pipe, and out (never back)
+                code = 1
+                try:
+                    os.close(r)
+                    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+                    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
+                    with os.fdopen(w, "w") as f:
+                        f.write(json.dumps([str(p) for p in draw(share)]))
+                    code = 0
+                except BaseException:  # noqa: BLE001 - reported, then this process ends
+                    traceback.print_exc()
+                finally:
+                    os._exit(code)
+            os.close(w)
+            forks.append((pid, r))
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGTERM})
+        try:
+            paths = [str(p) for p in draw(shares[0])]
+        except BaseException:
+            end_forks()
+            raise
+        failed = []
+        for pid, r in forks:
+            with os.fdopen(r) as f:
+                theirs = f.read()
+            _, status = os.waitpid(pid, 0)
+            if status:
+                failed.append(os.waitstatus_to_exitcode(status))
+            else:
+                paths += json.loads(theirs)
+    finally:
+        signal.signal(signal.SIGTERM, before)
+    if failed:
+        raise RuntimeError(f"a drawing fork failed (exit {failed}); its error is above")
+    return paths
+
+
 def _serve(argv: list[str]) -> int:
     from groundstation.analysis import figures, replay_figures
 
@@ -282,15 +361,25 @@ def _serve(argv: list[str]) -> int:
         job = pickle.load(stdin)
     except EOFError:  # the run ended without figures
         return 0
-    cfg, out, only = job["config"], job["out_dir"], job["only"]
+    cfg, out, shares = job["config"], job["out_dir"], job["shares"]
     if job["kind"] == "sim":
-        paths = figures.write_figures(SimpleNamespace(**arrays), out, cfg, only=only)
+        data = SimpleNamespace(**arrays)
+
+        def draw(only):
+            return figures.write_figures(data, out, cfg, only=only)
+
     else:
         plotted, raw = _replay_arrays(arrays, job["filter"])
         Path(out).mkdir(parents=True, exist_ok=True)
-        paths = list(figures.write_figures(plotted, out, cfg, only=only) or [])
-        paths += replay_figures.write_replay_figures(plotted, out, cfg, raw=raw, only=only)
-    sys.stdout.write(json.dumps([str(p) for p in paths]))
+        for f in _shared_fields(shares):
+            getattr(plotted, f)
+
+        def draw(only):
+            paths = list(figures.write_figures(plotted, out, cfg, only=only) or [])
+            return paths + replay_figures.write_replay_figures(plotted, out, cfg, raw=raw, only=only)
+
+    paths = _draw_shares(draw, shares)
+    sys.stdout.write(json.dumps(paths))
     sys.stdout.flush()
     return 0
 

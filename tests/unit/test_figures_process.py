@@ -86,10 +86,10 @@ def _cfg_view():
 
 
 @pytest.mark.slow
-def test_a_figure_process_without_a_job_exits_when_closed():
+def test_a_figure_process_without_a_job_ends_when_closed():
     fp = FigureProcess.start()
     fp.close()
-    assert [p.returncode for p in fp._procs] == [0, 0]
+    assert [p.poll() is not None for p in fp._procs] == [True]
 
 
 def test_pair_distances_per_axis_are_bitwise_np_linalg_norm():
@@ -117,3 +117,83 @@ def test_the_figure_child_imports_the_installed_gs_not_a_checkout_in_the_working
     assert child.wait(timeout=120) == 0
     child.stdout.close()
     assert not marker.exists()
+
+
+def test_shares_are_drawn_in_forks_at_once_and_every_path_comes_back():
+    import os
+
+    from groundstation.analysis.figure_process import _draw_shares
+
+    me = os.getpid()
+    got = _draw_shares(lambda share: [f"{name}@{os.getpid() == me}" for name in share], (("a", "b"), ("c",), ("d",)))
+    assert got == ["a@True", "b@True", "c@False", "d@False"]  # the first share here, the others forked
+
+
+def test_a_failing_drawing_fork_fails_the_whole_job():
+    import os
+
+    from groundstation.analysis.figure_process import _draw_shares
+
+    me = os.getpid()
+
+    def draw(share):
+        if os.getpid() != me:
+            raise ValueError("a broken figure")
+        return list(share)
+
+    with pytest.raises(RuntimeError, match="drawing fork failed"):
+        _draw_shares(draw, (("a",), ("b",)))
+
+
+def test_the_filtered_fields_both_shares_read_are_filtered_before_the_fork():
+    from groundstation.analysis.figure_process import REPLAY_SHARES, _shared_fields
+
+    assert sorted(_shared_fields(REPLAY_SHARES)) == ["best_pos_m", "target_pos_m", "target_true_pos_m"]
+    assert _shared_fields((("xy_tracks.png", "velocity_errors.png"),)) == []
+
+
+@pytest.mark.slow  # ~2 s: the orphaned fork is reaped by init, which psutil waits for
+def test_a_terminated_drawing_process_ends_its_forks_with_it(tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    import psutil
+
+    code = (
+        "import os, signal, sys\n"
+        "from groundstation.analysis.figure_process import _draw_shares\n"
+        "me = os.getpid()\n"
+        "def draw(share):\n"
+        "    if os.getpid() != me:\n"
+        "        print(os.getpid(), flush=True)\n"  # the fork says who it is, then waits for ever
+        "    signal.pause()\n"
+        "_draw_shares(draw, (('a',), ('b',)))\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        fork = psutil.Process(int(proc.stdout.readline()))
+        proc.terminate()
+        assert proc.wait(timeout=30) == -signal.SIGTERM
+        _, alive = psutil.wait_procs([fork], timeout=10)
+        assert alive == []
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+@pytest.mark.slow  # a child importing matplotlib
+@pytest.mark.parametrize("n_ticks", [120, 2500])  # whole lines; envelopes (> 2 x ENVELOPE_BINS)
+def test_replay_figures_drawn_by_two_processes_are_the_same_pngs_as_drawn_in_process(tmp_path, n_ticks):
+    from groundstation.analysis.replay import _write_replay_figures_here
+
+    a = _arrays(n_ticks=n_ticks)
+    cfg = SimpleNamespace(**_cfg_view(), replay=SimpleNamespace(cutoff_hz=2.0, filter_order=4))
+    fp = FigureProcess.start(replay=True, workers=2)
+    assert fp is not None
+    fp.submit_replay(a, tmp_path / "child", cfg, filter=True, fs_hz=20.0)
+    paths = fp.wait()
+    here = _write_replay_figures_here(a, tmp_path / "here", cfg, True, 20.0)
+    assert [p.name for p in paths] == [p.name for p in here] and len(here) == 6
+    for p, q in zip(paths, here):
+        assert p.read_bytes() == q.read_bytes(), p.name
