@@ -21,6 +21,13 @@ def long_line(n_points: int) -> dict:
     return {"solid_joinstyle": "bevel"} if n_points > 2 * ENVELOPE_BINS else {}
 
 
+def png_options(n_points: int) -> dict:
+    """savefig keywords for a figure of a series of n_points: zlib level 1 from 2 * ENVELOPE_BINS
+    points on (a long run's busy pixels take the default level 6 about twice as long to compress,
+    for files ~13 % smaller), nothing for a shorter one (its PNG as ever). The pixels are the same."""
+    return {"pil_kwargs": {"compress_level": 1}} if n_points > 2 * ENVELOPE_BINS else {}
+
+
 def _bin_extremes(t: np.ndarray, y: np.ndarray, bins: int):
     """Per bin of `step` samples (the last one shorter) the indices of the minimum and maximum of
     each column of y (K, M), and whether the bin holds no finite value: (i_min, i_max, empty),

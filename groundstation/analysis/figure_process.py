@@ -223,13 +223,18 @@ def _warm_up(plt) -> None:
     plt.close(fig)
 
 
+_XY_ONLY = ("est_vel_m_s", "target_vel_m_s")  # the figures draw their x-y part (velocity_errors)
+
+
 class _Filtered:
     """The replay's plotted arrays: what analysis.replay's `filtered_arrays` gives for every field
     the figures draw, by the same butterworth_lowpass call on the same array, computed when a figure
     first reads it (a child filters only what its figures draw). The post-filter keeps each value's
     finiteness, so the filtered `best_pos_m` is the filtered true positions exactly when the raw
     one is the raw true positions; `target_pos_m` is drawn only where the target's truth is not
-    finite, so it is filtered only if some truth is not finite (else it is the raw one, unused)."""
+    finite, so it is filtered only if some truth is not finite (else it is the raw one, unused).
+    The velocities are drawn in the x-y plane only: their x and y are filtered (each column on its
+    own, the same numbers), their z is NaN."""
 
     def __init__(self, raw: SimpleNamespace, lowpass):
         self._raw = raw
@@ -245,6 +250,10 @@ class _Filtered:
             raw = getattr(self._raw, name)
             if name == "target_pos_m" and np.isfinite(self._raw.target_true_pos_m).all():
                 self._done[name] = raw
+            elif name in _XY_ONLY:
+                xy = np.full(raw.shape, np.nan)
+                xy[..., :2] = self._lowpass(raw[..., :2])
+                self._done[name] = xy
             else:
                 self._done[name] = self._lowpass(raw)
         return self._done[name]
@@ -287,8 +296,14 @@ def _draw_shares(draw, shares) -> list[str]:
 
     if len(shares) == 1:
         return [str(p) for p in draw(shares[0])]
+    import gc
+
     sys.stdout.flush()
     sys.stderr.flush()
+    # the objects so far out of the collector's passes: a full pass in a fork writes to every
+    # object's header, and each page written to is copied instead of shared (~5,000 pages after
+    # matplotlib's import, ~100 frozen)
+    gc.freeze()
     forks = []  # (pid, read end of its pipe)
 
     def end_forks():

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.analysis.decimate import long_line, plot_envelope, tight_layout
+from groundstation.analysis.decimate import long_line, plot_envelope, png_options, tight_layout
 
 
 def _plt():
@@ -53,7 +53,7 @@ def write_figures(a, out_dir, config=None, title: str | None = None, only=None) 
         fig = draw()
         path = fig_dir / name
         tight_layout(fig)
-        fig.savefig(path, dpi=110)
+        fig.savefig(path, dpi=110, **png_options(len(a.t_s)))
         plt.close(fig)
         paths.append(path)
     return paths

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.analysis.decimate import plot_envelope, tight_layout
+from groundstation.analysis.decimate import plot_envelope, png_options, tight_layout
 from groundstation.analysis.metrics import pair_distances_m
 from groundstation.record.trace import TraceArrays
 
@@ -69,7 +69,7 @@ def write_replay_figures(a: TraceArrays, out_dir, config=None, raw: TraceArrays 
         fig = draw()
         path = fig_dir / name
         tight_layout(fig)
-        fig.savefig(path, dpi=100)
+        fig.savefig(path, dpi=100, **png_options(len(a.t_s)))
         plt.close(fig)
         paths.append(path)
     return paths

@@ -60,8 +60,9 @@ def test_the_figure_child_filters_the_drawn_fields_to_the_same_numbers_as_filter
     }
     plotted, _ = _replay_arrays({**data, "names": a.names, "events": a.events}, (20.0, 2.0, 4))
     np.testing.assert_array_equal(plotted.best_pos_m, ref.best_pos_m)
-    np.testing.assert_array_equal(plotted.est_vel_m_s, ref.est_vel_m_s)
-    np.testing.assert_array_equal(plotted.target_vel_m_s, ref.target_vel_m_s)
+    for f in ("est_vel_m_s", "target_vel_m_s"):  # drawn in x-y only: z is not filtered
+        np.testing.assert_array_equal(getattr(plotted, f)[..., :2], getattr(ref, f)[..., :2])
+        assert np.isnan(getattr(plotted, f)[..., 2]).all()
     tgt = lambda x: np.where(np.isfinite(x.target_true_pos_m), x.target_true_pos_m, x.target_pos_m)  # noqa: E731
     np.testing.assert_array_equal(tgt(plotted), tgt(ref))
 
