@@ -28,15 +28,24 @@ def png_options(n_points: int) -> dict:
     return {"pil_kwargs": {"compress_level": 1}} if n_points > 2 * ENVELOPE_BINS else {}
 
 
-def _bin_extremes(t: np.ndarray, y: np.ndarray, bins: int):
-    """Per bin of `step` samples (the last one shorter) the indices of the minimum and maximum of
-    each column of y (K, M), and whether the bin holds no finite value: (i_min, i_max, empty),
-    each (B, M), indices into y's rows."""
-    k = len(t)
-    step = -(-k // bins)  # ceil: every bin but the last holds `step` samples
+def _columns(y) -> np.ndarray:
+    """y (K,) or (K, ...) as (K, M) (M may be 0)."""
+    y = np.asarray(y)
+    return y[:, None] if y.ndim == 1 else y.reshape(len(y), int(np.prod(y.shape[1:], dtype=np.int64)))
+
+
+def _step(k: int, bins: int) -> int:
+    return -(-k // bins)  # ceil: every bin but the last holds `step` samples
+
+
+def _bin_extremes(y2: np.ndarray, step: int):
+    """Per bin of `step` rows of y2 (L, M) (the last one shorter) the indices of the minimum and
+    maximum of each column, and whether the bin holds no finite value: (i_min, i_max, empty),
+    each (B, M), indices into y2's rows."""
+    k = len(y2)
     nb = -(-k // step)
     pad = nb * step - k
-    y2 = y.reshape(k, -1).astype(float, copy=False)
+    y2 = y2.astype(float, copy=False)
     if pad:
         y2 = np.concatenate([y2, np.full((pad, y2.shape[1]), np.nan)])
     yb = y2.reshape(nb, step, -1)
@@ -58,10 +67,10 @@ def envelope(t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS) -> tuple[n
     k = len(t)
     if k <= 2 * bins:
         return t, y
-    i_min, i_max, empty = _bin_extremes(t, y, bins)
+    y2 = y.reshape(k, -1)
+    i_min, i_max, empty = _bin_extremes(y2, _step(k, bins))
     nb = len(i_min)
     idx = np.stack([np.minimum(i_min, i_max), np.maximum(i_min, i_max)], axis=1).reshape(2 * nb, -1)  # time order
-    y2 = y.reshape(k, -1)
     cols = np.arange(y2.shape[1])[None, :]
     yo = np.where(np.repeat(empty, 2, axis=0), np.nan, y2[idx, cols])
     to = t[idx]
@@ -70,28 +79,43 @@ def envelope(t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS) -> tuple[n
     return to, yo.reshape(2 * nb, *y.shape[1:])
 
 
-def envelope_bands(t: np.ndarray, y: np.ndarray, bins: int = ENVELOPE_BINS) -> list[list[np.ndarray]] | None:
+CHUNK_BINS = 64  # bins computed at once by envelope_bands from a function of rows
+
+
+def envelope_bands(t: np.ndarray, y, bins: int = ENVELOPE_BINS) -> list[list[np.ndarray]] | None:
     """The min/max envelope of each column of `y` (K,) or (K, M) over `t` (K,) as closed outlines:
     per column a list of (V, 2) vertex arrays, one per run of bins holding a finite value, each
     going along the bins' maxima (at the times they occur) and back along their minima. Filled
     and stroked, an outline covers what `envelope`'s zig-zag line covers (every extreme, a bin of
     NaN a gap), with a few thousand short edges instead of a thousand tall strokes (~3x cheaper for
-    matplotlib to draw). None for a series of up to 2 * bins samples (draw it whole)."""
+    matplotlib to draw). None for a series of up to 2 * bins samples (draw it whole).
+
+    `y` may also be a function of a slice of rows returning those rows of y: it is then called
+    CHUNK_BINS bins at a time, so that a long (K, M) series (45 pair distances of an hour at
+    20 Hz: 26 MB, several temporaries) never exists at once; the bins are the same."""
     t = np.asarray(t)
-    y = np.asarray(y)
     k = len(t)
     if k <= 2 * bins:
         return None
-    y2 = y.reshape(k, -1)
-    if not np.isfinite(t).all():  # a sample without a time is not drawn (a line has a gap there)
-        y2 = np.where(np.isfinite(t)[:, None], y2, np.nan)
-    i_min, i_max, empty = _bin_extremes(t, y2, bins)
+    whole = None if callable(y) else np.asarray(y)
+    rows_of = y if whole is None else whole.__getitem__
+    step = _step(k, bins)
+    timed = np.isfinite(t)
+    parts = []  # per chunk: global (i_min, i_max), their values, empty
+    for r0 in range(0, k, step * CHUNK_BINS):
+        rows = slice(r0, min(k, r0 + step * CHUNK_BINS))
+        yc = _columns(rows_of(rows))
+        if not timed[rows].all():  # a sample without a time is not drawn (a line has a gap there)
+            yc = np.where(timed[rows, None], yc, np.nan)
+        i_min, i_max, empty = _bin_extremes(yc, step)
+        cols = np.arange(yc.shape[1])[None, :]
+        parts.append((r0 + i_min, r0 + i_max, yc[i_min, cols], yc[i_max, cols], empty))
+    i_min, i_max, lo, hi, empty = (np.concatenate(x) for x in zip(*parts))
     out = []
-    for j in range(y2.shape[1]):
-        full = ~empty[:, j]
-        d = np.diff(np.concatenate(([0], full.astype(np.int8), [0])))
-        top = np.stack([t[i_max[:, j]], y2[i_max[:, j], j]], axis=1)
-        bottom = np.stack([t[i_min[:, j]], y2[i_min[:, j], j]], axis=1)
+    for j in range(lo.shape[1]):
+        d = np.diff(np.concatenate(([0], (~empty[:, j]).astype(np.int8), [0])))
+        top = np.stack([t[i_max[:, j]], hi[:, j]], axis=1)
+        bottom = np.stack([t[i_min[:, j]], lo[:, j]], axis=1)
         out.append(
             [
                 np.concatenate([top[a:b], bottom[a:b][::-1]])
@@ -110,15 +134,15 @@ def plot_envelope(ax, t, y, labels=None, *, bins: int = ENVELOPE_BINS, **line_kw
     from matplotlib.patches import PathPatch
     from matplotlib.path import Path as MplPath
 
-    y = np.asarray(y)
-    cols = y.reshape(len(y), -1)
-    labels = [None] * cols.shape[1] if labels is None else list(labels)
-    bands = envelope_bands(t, cols, bins)
+    bands = envelope_bands(t, y, bins)
+    if bands is None:
+        y = y(slice(0, len(t))) if callable(y) else y
+        cols = _columns(y)
+        labels = [None] * cols.shape[1] if labels is None else list(labels)
+        return [line for j in range(cols.shape[1]) for line in ax.plot(t, cols[:, j], label=labels[j], **line_kw)]
+    labels = [None] * len(bands) if labels is None else list(labels)
     lines = []
-    for j in range(cols.shape[1]):
-        if bands is None:
-            lines += ax.plot(t, cols[:, j], label=labels[j], **line_kw)
-            continue
+    for j in range(len(bands)):
         (line,) = ax.plot([], [], label=labels[j], **line_kw)
         lines.append(line)
         runs = bands[j]
@@ -132,10 +156,10 @@ def plot_envelope(ax, t, y, labels=None, *, bins: int = ENVELOPE_BINS, **line_kw
         color = line.get_color()
         band = PathPatch(MplPath(verts, codes), facecolor=color, edgecolor=color, lw=line.get_linewidth())
         band.set_zorder(line.get_zorder())
-        # add_artist + update_datalim: add_patch computes the data limits vertex by vertex in Python
+        # add_artist + update_datalim: add_patch computes the data limits vertex by vertex in
+        # Python (the empty line above asked for the autoscaling, done when the figure is drawn)
         ax.add_artist(band)
         ax.update_datalim(verts)
-        ax._request_autoscale_view()
     return lines
 
 

@@ -26,20 +26,21 @@ def _plt():
     return plt
 
 
-def pair_distances(a: TraceArrays) -> tuple[list[tuple[str, str]], np.ndarray]:
-    """(pairs, (K, P) distances of each pair, NaN unless both UAVs are active)."""
-    pos = a.best_pos_m
+def pair_distances(a: TraceArrays, rows: slice = slice(None)) -> tuple[list[tuple[str, str]], np.ndarray]:
+    """(pairs, (K, P) distances of each pair, NaN unless both UAVs are active), of the ticks `rows`."""
+    pos = a.best_pos_m[rows]
     n = len(a.names)
     i, j = np.triu_indices(n, 1)
     d = pair_distances_m(pos, i, j)
-    both = a.active[:, i] & a.active[:, j]
+    act = a.active[rows]
+    both = act[:, i] & act[:, j]
     return [(a.names[p], a.names[q]) for p, q in zip(i, j)], np.where(both, d, np.nan)
 
 
-def velocity_errors(a: TraceArrays) -> np.ndarray:
-    """(K, N) |v_i - v_target| in the x-y plane, NaN where the UAV is not active."""
-    err = np.linalg.norm(a.est_vel_m_s[..., :2] - a.target_vel_m_s[:, None, :2], axis=2)
-    return np.where(a.active, err, np.nan)
+def velocity_errors(a: TraceArrays, rows: slice = slice(None)) -> np.ndarray:
+    """(K, N) |v_i - v_target| in the x-y plane, NaN where the UAV is not active, of the ticks `rows`."""
+    err = np.linalg.norm(a.est_vel_m_s[rows, :, :2] - a.target_vel_m_s[rows, None, :2], axis=2)
+    return np.where(a.active[rows], err, np.nan)
 
 
 FIGURES = ("pair_distances.png", "velocity_errors.png", "lyapunov.png", "tick_timing.png")
@@ -76,10 +77,13 @@ def write_replay_figures(a: TraceArrays, out_dir, config=None, raw: TraceArrays 
 
 
 def _pair_distances_figure(plt, a: TraceArrays, safety):
-    pairs, d = pair_distances(a)
+    n = len(a.names)
+    pairs = [(a.names[p], a.names[q]) for p, q in zip(*np.triu_indices(n, 1))]
     fig, ax = plt.subplots(figsize=(9, 4.5))
     show_labels = len(pairs) <= 10
-    plot_envelope(ax, a.t_track_s, d, [f"{u}-{v}" for u, v in pairs] if show_labels else None, lw=0.8)
+    labels = [f"{u}-{v}" for u, v in pairs] if show_labels else [None] * len(pairs)
+    # computed a few thousand ticks at a time (45 pairs of an hour at 20 Hz: 26 MB an array)
+    plot_envelope(ax, a.t_track_s, lambda rows: pair_distances(a, rows)[1], labels, lw=0.8)
     if safety is not None:
         ax.axhline(safety.min_separation_m, color="orange", ls="--", lw=1, label="min separation")
         ax.axhline(safety.collision_distance_m, color="red", ls="--", lw=1, label="collision")
@@ -93,7 +97,7 @@ def _pair_distances_figure(plt, a: TraceArrays, safety):
 
 def _velocity_errors_figure(plt, a: TraceArrays):
     fig, ax = plt.subplots(figsize=(9, 4.5))
-    plot_envelope(ax, a.t_track_s, velocity_errors(a), a.names, lw=0.8)
+    plot_envelope(ax, a.t_track_s, lambda rows: velocity_errors(a, rows), a.names, lw=0.8)
     ax.set_xlabel("time since tracking started [s]")
     ax.set_ylabel("|v_i - v_target| (x-y) [m/s]")
     ax.set_title("velocity errors")

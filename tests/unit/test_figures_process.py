@@ -40,6 +40,53 @@ def test_an_envelope_keeps_every_bins_extremes_in_time_order_and_whole_nan_bins_
     assert short_t is t[:100] or np.array_equal(short_t, t[:100])  # a short series is drawn whole
 
 
+def test_envelope_bands_outline_every_bins_extremes_and_split_at_whole_nan_bins():
+    from groundstation.analysis.decimate import envelope_bands
+
+    rng = np.random.default_rng(2)
+    k = 150_000  # bins of 150 samples: 16 chunks of CHUNK_BINS bins
+    t = np.arange(k) * 0.05
+    y = np.stack([np.sin(t / 40) + rng.normal(0, 0.01, k), rng.normal(0, 1, k)], axis=1)
+    y[1234, 0] = 7.0  # a one-sample spike
+    y[99_000:99_800, 0] = np.nan  # a gap of several bins
+    bands = envelope_bands(t, y, bins=1000)
+    assert len(bands) == 2 and [len(b) for b in bands] == [2, 1]  # the gap splits column 0
+    for j, runs in enumerate(bands):
+        v = np.concatenate(runs)
+        assert v[:, 1].max() == np.nanmax(y[:, j]) and v[:, 1].min() == np.nanmin(y[:, j])
+        assert np.isin(v[:, 0], t).all()  # every vertex a sample, at its own time
+    assert any((r[:, 1] == 7.0).any() for r in bands[0])
+    by_rows = envelope_bands(t, lambda rows: y[rows], bins=1000)  # computed CHUNK_BINS bins at a time
+    assert all(np.array_equal(a, b) for ra, rb in zip(bands, by_rows) for a, b in zip(ra, rb))
+    assert envelope_bands(t[:2000], y[:2000], bins=1000) is None  # short: drawn whole
+
+
+def test_a_long_series_is_drawn_as_one_band_a_column_with_its_label_on_a_line():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import PathPatch
+
+    from groundstation.analysis.decimate import plot_envelope
+
+    t = np.arange(10_000) * 0.05
+    y = np.stack([np.sin(t), np.cos(t) + 5], axis=1)
+    fig, ax = plt.subplots()
+    lines = plot_envelope(ax, t, y, ["a", "b"], lw=0.8)
+    patches = [c for c in ax.get_children() if isinstance(c, PathPatch)]
+    assert [ln.get_label() for ln in lines] == ["a", "b"] and all(len(ln.get_xdata()) == 0 for ln in lines)
+    assert [p.get_facecolor() for p in patches] == [matplotlib.colors.to_rgba(ln.get_color()) for ln in lines]
+    lo, hi = ax.get_ylim()
+    assert lo < -1 and hi > 6  # autoscaled to the bands
+    assert all(isinstance(h, Line2D) for h in ax.get_legend_handles_labels()[0])
+    plt.close(fig)
+    fig, ax = plt.subplots()
+    assert len(plot_envelope(ax, t[:100], y[:100], ["a", "b"])[0].get_xdata()) == 100  # short: whole lines
+    plt.close(fig)
+
+
 @pytest.mark.parametrize("truth", [True, False])
 def test_the_figure_child_filters_the_drawn_fields_to_the_same_numbers_as_filtered_arrays(truth):
     a = _arrays(truth=truth)
