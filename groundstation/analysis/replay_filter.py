@@ -25,6 +25,10 @@ import numpy as np
 from groundstation.core.errors import ConfigError
 
 _TAIL = 1e-18  # the impulse response is cut where |h| stays below this fraction of its peak
+# columns filtered at once: the FFTs' temporaries of an hour at 20 Hz stay ~5 MB and are reused
+# (30 columns at once: ~18 MB each, a hundred MB of fresh memory to fault in); each column's
+# numbers do not depend on its neighbours
+_COLUMNS_AT_ONCE = 8
 
 
 def _check(fs_hz: float, cutoff_hz: float, order: int) -> None:
@@ -127,8 +131,10 @@ def lowpass(x, fs_hz: float, cutoff_hz: float, order: int) -> np.ndarray:
         return out.reshape(x.shape)
     finite = np.isfinite(flat)
     whole = finite.all(axis=0)
-    if whole.any():  # the finite columns at once
-        out[:, whole] = _filtfilt(flat[:, whole], h, pad)
+    cols = np.flatnonzero(whole)
+    for c in range(0, len(cols), _COLUMNS_AT_ONCE):  # the finite columns a few at a time
+        at = cols[c : c + _COLUMNS_AT_ONCE]
+        out[:, at] = _filtfilt(flat[:, at], h, pad)
     for j in np.flatnonzero(~whole):  # each finite stretch of the others
         d = np.diff(np.concatenate(([0], finite[:, j].astype(np.int8), [0])))
         for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):

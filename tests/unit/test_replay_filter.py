@@ -26,6 +26,18 @@ def test_lowpass_equals_butterworth_lowpass_to_rounding_edges_and_nan_stretches_
     assert np.nanmax(np.abs(got - ref)) <= 1e-12 * (np.nanmax(x) - np.nanmin(x))
 
 
+def test_columns_filtered_a_few_at_a_time_are_bitwise_each_column_filtered_alone():
+    from groundstation.analysis import replay_filter
+
+    rng = np.random.default_rng(9)
+    x = np.cumsum(rng.normal(size=(3000, 7, 3)), axis=0)  # 21 columns: batches of 8, 8 and 5
+    assert x.shape[1] * x.shape[2] > 2 * replay_filter._COLUMNS_AT_ONCE
+    got = lowpass(x, 20.0, 5.0, 4)
+    for i in range(7):
+        for c in range(3):
+            np.testing.assert_array_equal(got[:, i, c], lowpass(x[:, i, c], 20.0, 5.0, 4))
+
+
 def test_a_series_not_longer_than_the_padding_comes_back_unfiltered_and_bad_settings_name_their_key():
     x = np.arange(15.0)
     np.testing.assert_array_equal(lowpass(x, 20.0, 5.0, 4), butterworth_lowpass(x, 20.0, 5.0, 4))
