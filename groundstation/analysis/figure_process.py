@@ -8,7 +8,7 @@ arrays the figures read (pickled, written from a thread, so the parent never wai
 imports); `gs replay` sends the arrays as soon as the log is read (`send_replay_arrays`) and the
 job once its config is built (`submit_replay_job`), so the child unpickles them while the parent
 still works. The figures are drawn in `workers` processes at once (two where there are two
-cores: drawing_workers): with the job in hand the child forks, after its imports and after the
+cores, on Linux: drawing_workers): with the job in hand the child forks, after its imports and after the
 filtering both halves read, so the second drawing process costs a fork, not a second
 interpreter importing matplotlib (~0.5 s of CPU); each draws its share (SIM_SHARES,
 REPLAY_SHARES: about equal drawing times). `wait()` returns the paths once every figure is
@@ -35,8 +35,10 @@ import sys
 import threading
 from pathlib import Path
 from types import SimpleNamespace
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:  # numpy is the children's: gs sim starts its child before importing it (~50 ms)
+    import numpy as np
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +63,7 @@ def drawing_workers() -> int:
     pays little for it), else one."""
     import os
 
-    if not hasattr(os, "fork"):
+    if not sys.platform.startswith("linux"):  # a fork of a process that imported matplotlib: Linux only
         return 1
     try:
         cpus = len(os.sched_getaffinity(0))
@@ -242,6 +244,8 @@ class _Filtered:
         self._done: dict[str, np.ndarray] = {}
 
     def __getattr__(self, name: str):
+        import numpy as np
+
         if name.startswith("_"):
             raise AttributeError(name)
         if name not in ("best_pos_m", "target_true_pos_m", "target_pos_m", "est_vel_m_s", "target_vel_m_s"):
@@ -400,4 +404,11 @@ def _serve(argv: list[str]) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(_serve(sys.argv[1:]))
+    # The figures are written and their paths flushed: exit without the interpreter's teardown of
+    # matplotlib's hundreds of modules (~0.1 s that the user waited for; nothing is left to flush).
+    code = _serve(sys.argv[1:])
+    sys.stdout.flush()
+    sys.stderr.flush()
+    import os
+
+    os._exit(code)

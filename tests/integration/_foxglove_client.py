@@ -7,6 +7,7 @@ schema each channel advertised (a protobuf FileDescriptorSet, base64)."""
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import socket
 import struct
@@ -42,8 +43,17 @@ class FoxgloveClient:
         sock.settimeout(timeout_s)
         sock.connect((host, int(port)))
         sock.settimeout(None)
-        self.ws = connect(
-            url, sock=sock, subprotocols=SUBPROTOCOLS, open_timeout=timeout_s, max_queue=max_queue, ping_interval=None
+        # Entered as a context manager (websockets >= 17.1 warns otherwise); close() leaves it.
+        self._stack = contextlib.ExitStack()
+        self.ws = self._stack.enter_context(
+            connect(
+                url,
+                sock=sock,
+                subprotocols=SUBPROTOCOLS,
+                open_timeout=timeout_s,
+                max_queue=max_queue,
+                ping_interval=None,
+            )
         )
         self.timeout_s = timeout_s
         self.server_info: dict | None = None
@@ -92,7 +102,7 @@ class FoxgloveClient:
         return cls.FromString(payload)
 
     def close(self) -> None:
-        self.ws.close()
+        self._stack.close()
 
     def drop(self) -> None:
         """Vanish without a closing handshake (a killed app, a dropped network)."""
@@ -112,3 +122,17 @@ class FoxgloveClient:
         if op != OP_MESSAGE_DATA:
             return None
         return self.subscriptions[sid], log_ns, bytes(m[_DATA.size :])
+
+
+def connect_when_listening(url: str, timeout_s: float = 60.0, alive=lambda: True) -> FoxgloveClient:
+    """A client of a server that may not listen yet: retried every 50 ms until `timeout_s`, or until
+    `alive()` says the server's process has ended (AssertionError then)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return FoxgloveClient(url)
+        except OSError:
+            assert alive(), f"the server of {url} ended before it listened"
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)

@@ -2,6 +2,9 @@
 envelopes of long series (every extreme kept), and the replay's post-filter applied in the child
 only to the drawn fields with the same numbers as analysis.replay.filtered_arrays."""
 
+import os
+import signal
+import sys
 from types import SimpleNamespace
 
 import numpy as np
@@ -115,10 +118,11 @@ def test_the_figure_child_filters_the_drawn_fields_to_the_same_numbers_as_filter
 
 
 @pytest.mark.slow  # a child importing matplotlib; the gs sim CLI test runs this path by default
-def test_figures_from_the_second_process_are_the_same_pngs_as_drawn_in_process(tmp_path):
+@pytest.mark.parametrize("workers", [1, 2])  # 2: the child forks to draw the second figure
+def test_figures_from_the_second_process_are_the_same_pngs_as_drawn_in_process(tmp_path, workers):
     a = _arrays()
     cfg = SimpleNamespace(name="unit")
-    fp = FigureProcess.start()
+    fp = FigureProcess.start(workers=workers)
     assert fp is not None
     fp.submit_sim(a, tmp_path / "child", SimpleNamespace(**_cfg_view()))
     paths = fp.wait()
@@ -134,10 +138,14 @@ def _cfg_view():
 
 
 @pytest.mark.slow
-def test_a_figure_process_without_a_job_ends_when_closed():
-    fp = FigureProcess.start()
+def test_a_figure_process_without_a_job_is_ended_by_close_while_still_importing():
+    """A run that fails before its figures (a refused config) must not wait for a child still
+    importing matplotlib: close() terminates it (one child, whatever the drawing processes), and
+    none is left running."""
+    fp = FigureProcess.start(workers=2)
     fp.close()
-    assert [p.poll() is not None for p in fp._procs] == [True]
+    assert len(fp._procs) == 1
+    assert all(p.returncode in (0, -signal.SIGTERM) for p in fp._procs), [p.returncode for p in fp._procs]
 
 
 def test_pair_distances_per_axis_are_bitwise_np_linalg_norm():
@@ -168,7 +176,6 @@ def test_the_figure_child_imports_the_installed_gs_not_a_checkout_in_the_working
 
 
 def test_shares_are_drawn_in_forks_at_once_and_every_path_comes_back():
-    import os
 
     from groundstation.analysis.figure_process import _draw_shares
 
@@ -178,7 +185,6 @@ def test_shares_are_drawn_in_forks_at_once_and_every_path_comes_back():
 
 
 def test_a_failing_drawing_fork_fails_the_whole_job():
-    import os
 
     from groundstation.analysis.figure_process import _draw_shares
 
@@ -204,7 +210,6 @@ def test_the_filtered_fields_both_shares_read_are_filtered_before_the_fork():
 def test_a_terminated_drawing_process_ends_its_forks_with_it(tmp_path):
     import signal
     import subprocess
-    import sys
 
     import psutil
 
