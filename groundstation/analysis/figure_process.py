@@ -6,9 +6,10 @@ libraries and draws a small warm-up figure (fonts, the Agg renderer) while the p
 reads the arrays and then one job from its stdin. `submit_sim` / `submit_replay` send only the
 arrays the figures read (pickled, written from a thread, so the parent never waits on the child's
 imports); `gs replay` sends the arrays as soon as the log is read (`send_replay_arrays`) and the
-job once its config is built (`submit_replay_job`), so the child unpickles them while the parent
-still works. The figures are drawn in `workers` processes at once (two where there are two
-cores, on Linux: drawing_workers): with the job in hand the child forks, after its imports and after the
+job once its config is built (`submit_replay_job`), so the child unpickles them, and filters what
+both shares draw with the log's own filter settings, while the parent still works. The figures
+are drawn in `workers` processes at once (two where there are two cores, on Linux:
+drawing_workers): with the job in hand the child forks, after its imports and after the
 filtering both halves read, so the second drawing process costs a fork, not a second
 interpreter importing matplotlib (~0.5 s of CPU); each draws its share (SIM_SHARES,
 REPLAY_SHARES: about equal drawing times). `wait()` returns the paths once every figure is
@@ -128,13 +129,18 @@ class FigureProcess:
         self.send_replay_arrays(a)
         self.submit_replay_job(out_dir, cfg, filter=filter, fs_hz=fs_hz)
 
-    def send_replay_arrays(self, a) -> None:
+    def send_replay_arrays(self, a, filter_ahead: tuple | None = None) -> None:
         """The first half of submit_replay: the arrays its figures read (the child starts
-        unpickling them while the job is still being prepared)."""
+        unpickling them while the job is still being prepared). `filter_ahead`: the post-filter's
+        (sample rate, cutoff, order) as the log's config gives them before it is validated: the
+        child filters what both shares draw with them while it waits for the job, and filters
+        again should the job's settings differ."""
         data = {f: getattr(a, f) for f in (*SIM_FIELDS, *REPLAY_RAW_FIELDS, *REPLAY_PLAIN_FIELDS)}
         # resolved here: a log's arrays decode a column when it is first read, and the estimates
         # are not needed where the truth is known
         data.update(names=a.names, events=tuple(a.events), best_pos_m=a.best_pos_m)
+        if filter_ahead is not None:
+            data["_filter_ahead"] = {"filter": tuple(filter_ahead), "shares": self._shares(REPLAY_SHARES)}
         self._send_arrays(data)
 
     def submit_replay_job(self, out_dir, cfg, *, filter: bool, fs_hz: float) -> None:
@@ -154,11 +160,14 @@ class FigureProcess:
         self._sent_arrays = True
         self._queue.put(pickle.dumps(data, protocol=pickle.HIGHEST_PROTOCOL))
 
-    def _submit(self, job: dict, shares) -> None:
+    def _shares(self, shares) -> tuple:
         n = self._workers
         if n < len(shares):  # fewer drawing processes: the shares merged into the last
             shares = (*shares[: n - 1], tuple(f for s in shares[n - 1 :] for f in s))
-        self._queue.put(pickle.dumps({**job, "shares": tuple(shares)}, protocol=pickle.HIGHEST_PROTOCOL))
+        return tuple(shares)
+
+    def _submit(self, job: dict, shares) -> None:
+        self._queue.put(pickle.dumps({**job, "shares": self._shares(shares)}, protocol=pickle.HIGHEST_PROTOCOL))
         self._finish_sending()
 
     def _finish_sending(self) -> None:
@@ -377,6 +386,11 @@ def _serve(argv: list[str]) -> int:
     stdin = sys.stdin.buffer
     try:
         arrays = pickle.load(stdin)  # first: sent as soon as they exist, the job when it is ready
+        ahead = arrays.pop("_filter_ahead", None)
+        if ahead is not None:  # filter with the log's own settings while the parent validates them
+            early = (ahead["filter"], *_replay_arrays(arrays, ahead["filter"]))
+            for f in _shared_fields(ahead["shares"]):
+                getattr(early[1], f)
         job = pickle.load(stdin)
     except EOFError:  # the run ended without figures
         return 0
@@ -388,7 +402,10 @@ def _serve(argv: list[str]) -> int:
             return figures.write_figures(data, out, cfg, only=only)
 
     else:
-        plotted, raw = _replay_arrays(arrays, job["filter"])
+        if ahead is not None and early[0] == job["filter"]:
+            plotted, raw = early[1:]
+        else:
+            plotted, raw = _replay_arrays(arrays, job["filter"])
         Path(out).mkdir(parents=True, exist_ok=True)
         for f in _shared_fields(shares):
             getattr(plotted, f)

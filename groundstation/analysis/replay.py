@@ -57,6 +57,17 @@ def config_from_log(config_dict: dict, source: str):
         return cfg
 
 
+def _filter_ahead(config_dict: dict) -> tuple[float, float, int] | None:
+    """The post-filter's (sample rate, cutoff, order) as a logged config gives them, before it is
+    validated (None where one is missing or not a number): the figure child starts filtering with
+    them; the validated config's settings decide (a difference is filtered again)."""
+    try:
+        rc = config_dict["replay"]
+        return (float(config_dict["scheduler"]["rate_hz"]), float(rc["cutoff_hz"]), int(rc["filter_order"]))
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
 def sample_rate_hz(arrays: TraceArrays, config) -> float:
     return float(config.scheduler.rate_hz)
 
@@ -192,8 +203,8 @@ def run_replay(
     log_path = Path(log_path)
     out = Path(out_dir) if out_dir is not None else log_path.parent
     arrays, config_dict, metadata = read_log(log_path)
-    if figures and figure_process is not None:  # the children unpickle them while the config is built
-        figure_process.send_replay_arrays(arrays)
+    if figures and figure_process is not None:  # the child unpickles and filters while the config is built
+        figure_process.send_replay_arrays(arrays, _filter_ahead(config_dict) if filter else None)
     cfg = config_from_log(config_dict, f"{log_path} (config.yaml)")
     t_read = time.perf_counter()
     rc = cfg.replay

@@ -236,17 +236,35 @@ def test_a_terminated_drawing_process_ends_its_forks_with_it(tmp_path):
 
 
 @pytest.mark.slow  # a child importing matplotlib
-@pytest.mark.parametrize("n_ticks", [120, 2500])  # whole lines; envelopes (> 2 x ENVELOPE_BINS)
-def test_replay_figures_drawn_by_two_processes_are_the_same_pngs_as_drawn_in_process(tmp_path, n_ticks):
+@pytest.mark.parametrize(
+    ("n_ticks", "ahead"),
+    [
+        (120, None),  # whole lines
+        (2500, None),  # envelopes (> 2 x ENVELOPE_BINS)
+        (2500, (20.0, 2.0, 4)),  # filtered ahead with the job's settings
+        (2500, (20.0, 1.0, 4)),  # ... with other ones: filtered again with the job's
+    ],
+)
+def test_replay_figures_drawn_by_two_processes_are_the_same_pngs_as_drawn_in_process(tmp_path, n_ticks, ahead):
     from groundstation.analysis.replay import _write_replay_figures_here
 
     a = _arrays(n_ticks=n_ticks)
     cfg = SimpleNamespace(**_cfg_view(), replay=SimpleNamespace(cutoff_hz=2.0, filter_order=4))
     fp = FigureProcess.start(replay=True, workers=2)
     assert fp is not None
-    fp.submit_replay(a, tmp_path / "child", cfg, filter=True, fs_hz=20.0)
+    fp.send_replay_arrays(a, filter_ahead=ahead)
+    fp.submit_replay_job(tmp_path / "child", cfg, filter=True, fs_hz=20.0)
     paths = fp.wait()
     here = _write_replay_figures_here(a, tmp_path / "here", cfg, True, 20.0)
     assert [p.name for p in paths] == [p.name for p in here] and len(here) == 6
     for p, q in zip(paths, here):
         assert p.read_bytes() == q.read_bytes(), p.name
+
+
+def test_the_filter_settings_sent_ahead_are_the_logged_configs_or_none():
+    from groundstation.analysis.replay import _filter_ahead
+
+    logged = {"scheduler": {"rate_hz": 20}, "replay": {"cutoff_hz": 5, "filter_order": 4}}
+    assert _filter_ahead(logged) == (20.0, 5.0, 4)
+    assert _filter_ahead({"scheduler": {"rate_hz": 20}}) is None  # an older log: the job decides
+    assert _filter_ahead({**logged, "replay": {"cutoff_hz": "x", "filter_order": 4}}) is None
