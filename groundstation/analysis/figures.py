@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.analysis.decimate import envelope, tight_layout
+from groundstation.analysis.decimate import long_line, plot_envelope, png_options, tight_layout
 
 
 def _plt():
@@ -53,7 +53,7 @@ def write_figures(a, out_dir, config=None, title: str | None = None, only=None) 
         fig = draw()
         path = fig_dir / name
         tight_layout(fig)
-        fig.savefig(path, dpi=110)
+        fig.savefig(path, dpi=110, **png_options(len(a.t_s)))
         plt.close(fig)
         paths.append(path)
     return paths
@@ -63,8 +63,9 @@ def _tracks_figure(plt, a, pos, tgt, title: str):
     flying = a.phase != "connect"
     fig, ax = plt.subplots(figsize=(7, 6))
     ax.plot(tgt[flying, 0], tgt[flying, 1], "k--", lw=2, label="target")
+    style = long_line(int(flying.sum()))
     for i, name in enumerate(a.names):
-        ax.plot(pos[flying, i, 0], pos[flying, i, 1], lw=1.2, label=name)
+        ax.plot(pos[flying, i, 0], pos[flying, i, 1], lw=1.2, label=name, **style)
         if flying.any():
             k0 = np.flatnonzero(flying)[0]
             ax.plot(pos[k0, i, 0], pos[k0, i, 1], "o", ms=4, color=ax.lines[-1].get_color())
@@ -91,7 +92,7 @@ def _centroid_figure(plt, a, pos, tgt):
         cen = np.where(act[..., None], pos, 0).sum(axis=1) / cnt[:, None]
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 5))
     ax1.plot(tgt[track, 0], tgt[track, 1], "k--", lw=2, label="target")
-    ax1.plot(cen[track, 0], cen[track, 1], "r", lw=1.5, label="formation centre")
+    ax1.plot(cen[track, 0], cen[track, 1], "r", lw=1.5, label="formation centre", **long_line(int(track.sum())))
     for _, k in _failure_points(a):
         if track[k]:
             ax1.plot(cen[k, 0], cen[k, 1], "o", mfc="none", mec="k", ms=10, mew=2)
@@ -103,7 +104,7 @@ def _centroid_figure(plt, a, pos, tgt):
     ax1.set_title("formation centre vs target (x-y)")
     err = np.linalg.norm(cen[:, :2] - tgt[:, :2], axis=1)
     tt = track_time(a)
-    ax2.plot(*envelope(tt[track], err[track]), "r")
+    plot_envelope(ax2, tt[track], err[track], color="r")
     for _, k in _failure_points(a):
         ax2.axvline(tt[k], color="k", ls=":", lw=1)
     ax2.set_xlabel("time since tracking started [s]")

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.analysis.decimate import envelope, tight_layout
+from groundstation.analysis.decimate import plot_envelope, png_options, tight_layout
 from groundstation.analysis.metrics import pair_distances_m
 from groundstation.record.trace import TraceArrays
 
@@ -26,20 +26,21 @@ def _plt():
     return plt
 
 
-def pair_distances(a: TraceArrays) -> tuple[list[tuple[str, str]], np.ndarray]:
-    """(pairs, (K, P) distances of each pair, NaN unless both UAVs are active)."""
-    pos = a.best_pos_m
+def pair_distances(a: TraceArrays, rows: slice = slice(None)) -> tuple[list[tuple[str, str]], np.ndarray]:
+    """(pairs, (K, P) distances of each pair, NaN unless both UAVs are active), of the ticks `rows`."""
+    pos = a.best_pos_m[rows]
     n = len(a.names)
     i, j = np.triu_indices(n, 1)
     d = pair_distances_m(pos, i, j)
-    both = a.active[:, i] & a.active[:, j]
+    act = a.active[rows]
+    both = act[:, i] & act[:, j]
     return [(a.names[p], a.names[q]) for p, q in zip(i, j)], np.where(both, d, np.nan)
 
 
-def velocity_errors(a: TraceArrays) -> np.ndarray:
-    """(K, N) |v_i - v_target| in the x-y plane, NaN where the UAV is not active."""
-    err = np.linalg.norm(a.est_vel_m_s[..., :2] - a.target_vel_m_s[:, None, :2], axis=2)
-    return np.where(a.active, err, np.nan)
+def velocity_errors(a: TraceArrays, rows: slice = slice(None)) -> np.ndarray:
+    """(K, N) |v_i - v_target| in the x-y plane, NaN where the UAV is not active, of the ticks `rows`."""
+    err = np.linalg.norm(a.est_vel_m_s[rows, :, :2] - a.target_vel_m_s[rows, None, :2], axis=2)
+    return np.where(a.active[rows], err, np.nan)
 
 
 FIGURES = ("pair_distances.png", "velocity_errors.png", "lyapunov.png", "tick_timing.png")
@@ -69,19 +70,20 @@ def write_replay_figures(a: TraceArrays, out_dir, config=None, raw: TraceArrays 
         fig = draw()
         path = fig_dir / name
         tight_layout(fig)
-        fig.savefig(path, dpi=100)
+        fig.savefig(path, dpi=100, **png_options(len(a.t_s)))
         plt.close(fig)
         paths.append(path)
     return paths
 
 
 def _pair_distances_figure(plt, a: TraceArrays, safety):
-    pairs, d = pair_distances(a)
+    n = len(a.names)
+    pairs = [(a.names[p], a.names[q]) for p, q in zip(*np.triu_indices(n, 1))]
     fig, ax = plt.subplots(figsize=(9, 4.5))
-    tb, db = envelope(a.t_track_s, d)
     show_labels = len(pairs) <= 10
-    for p, (u, v) in enumerate(pairs):
-        ax.plot(tb[:, p] if tb.ndim > 1 else tb, db[:, p], lw=0.8, label=f"{u}-{v}" if show_labels else None)
+    labels = [f"{u}-{v}" for u, v in pairs] if show_labels else [None] * len(pairs)
+    # computed a few thousand ticks at a time (45 pairs of an hour at 20 Hz: 26 MB an array)
+    plot_envelope(ax, a.t_track_s, lambda rows: pair_distances(a, rows)[1], labels, lw=0.8)
     if safety is not None:
         ax.axhline(safety.min_separation_m, color="orange", ls="--", lw=1, label="min separation")
         ax.axhline(safety.collision_distance_m, color="red", ls="--", lw=1, label="collision")
@@ -94,10 +96,8 @@ def _pair_distances_figure(plt, a: TraceArrays, safety):
 
 
 def _velocity_errors_figure(plt, a: TraceArrays):
-    t, ve = envelope(a.t_track_s, velocity_errors(a))
     fig, ax = plt.subplots(figsize=(9, 4.5))
-    for i, name in enumerate(a.names):
-        ax.plot(t[:, i] if t.ndim > 1 else t, ve[:, i], lw=0.8, label=name)
+    plot_envelope(ax, a.t_track_s, lambda rows: velocity_errors(a, rows), a.names, lw=0.8)
     ax.set_xlabel("time since tracking started [s]")
     ax.set_ylabel("|v_i - v_target| (x-y) [m/s]")
     ax.set_title("velocity errors")
@@ -109,7 +109,7 @@ def _velocity_errors_figure(plt, a: TraceArrays):
 def _lyapunov_figure(plt, raw: TraceArrays):
     fig, ax = plt.subplots(figsize=(9, 4.5))
     h = raw.lyapunov
-    ax.plot(*envelope(raw.t_track_s, h), lw=1)
+    plot_envelope(ax, raw.t_track_s, h, lw=1)
     if np.any(np.isfinite(h)) and np.nanmin(h) > 0 and np.nanmax(h) / np.nanmin(h) > 100:
         ax.set_yscale("log")
     for e in raw.events:
@@ -134,8 +134,8 @@ def _tick_timing_figure(plt, raw: TraceArrays, rate_hz: float | None):
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(12, 4.5), gridspec_kw={"width_ratios": [3, 1]})
     late, work = raw.lateness_s * 1e3, raw.work_s * 1e3
     tt = raw.t_s - raw.t_s[0]
-    ax1.plot(*envelope(tt, late), lw=0.7, label="lateness")
-    ax1.plot(*envelope(tt, work), lw=0.7, label="work (previous tick)")
+    plot_envelope(ax1, tt, late, ["lateness"], lw=0.7)
+    plot_envelope(ax1, tt, work, ["work (previous tick)"], lw=0.7)
     if rate_hz:
         ax1.axhline(1e3 / rate_hz, color="red", ls="--", lw=1, label="tick period")
     ax1.set_xlabel("run time [s]")
