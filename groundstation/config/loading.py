@@ -82,9 +82,14 @@ _FastUniqueKeyLoader = (
 def _load_yaml(text: str):
     if _FastUniqueKeyLoader is not None:
         try:
-            return yaml.load(text, Loader=_FastUniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+            data = yaml.load(text, Loader=_FastUniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
         except yaml.YAMLError:
             pass  # said in PyYAML's words below
+        else:
+            # A config is a mapping; anything else (rare, and cheap to read twice) is PyYAML's answer:
+            # the two differ on some degenerate documents (a lone `!` is '' to libyaml, None to PyYAML).
+            if isinstance(data, dict):
+                return data
     return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
 
 

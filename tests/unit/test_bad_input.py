@@ -170,6 +170,7 @@ def test_random_text_as_a_config_file_loads_or_is_refused_with_a_config_error(te
 @given(st.binary(max_size=100))
 @example(b"\xff\xfe")
 @example(b"\x00: 1")
+@example(b"!")  # libyaml reads it as an empty string, PyYAML as null (the empty document)
 def test_random_bytes_as_a_config_file_are_refused_with_a_config_error(data):
     _loads_only_if_empty_else_refused_by_name(data)
 

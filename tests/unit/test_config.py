@@ -137,6 +137,8 @@ def test_number_or_auto_keys_refuse_null_and_non_finite_values_by_name(key, raw)
         "version: 1\nname: [unclosed\n",  # a syntax error
         "version: 1\n\tname: tab\n",
         "version: 1\nname: !!python/object/apply:os.system ['echo pwned']\n",
+        "!\n",  # libyaml: an empty string, PyYAML: null (the empty document, which loads the defaults)
+        "- a list\n",
     ],
 )
 def test_libyaml_reads_every_file_as_pyyaml_does_and_says_the_same_errors(tmp_path, monkeypatch, text):
