@@ -13,6 +13,19 @@ import numpy as np
 ENVELOPE_BINS = 1000  # >= 1 bin per pixel column of every time axis drawn (at most ~850 px wide)
 
 
+LEGEND_MAX_UAVS = 12  # more UAVs than this: one legend entry for all of them, not one each
+
+
+def uav_labels(ax, names, **line_kw) -> list:
+    """The legend labels of one line per UAV: their names for a team of up to LEGEND_MAX_UAVS;
+    for a larger swarm none, and one entry standing for every UAV's line (an empty line drawn in
+    grey with `line_kw`), since a hundred names would cover the plot."""
+    if len(names) <= LEGEND_MAX_UAVS:
+        return list(names)
+    ax.plot([], [], color="0.45", label=f"{len(names)} UAVs, a line each", **line_kw)
+    return [None] * len(names)
+
+
 def long_line(n_points: int) -> dict:
     """Line style for an x-y line of n_points: bevel joins from 2 * ENVELOPE_BINS points on (at
     ~1.8 px wide they differ from the default round joins by a sub-pixel of antialiasing, and

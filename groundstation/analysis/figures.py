@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.analysis.decimate import long_line, plot_envelope, png_options, tight_layout
+from groundstation.analysis.decimate import long_line, plot_envelope, png_options, tight_layout, uav_labels
 
 
 def _plt():
@@ -64,8 +64,9 @@ def _tracks_figure(plt, a, pos, tgt, title: str):
     fig, ax = plt.subplots(figsize=(7, 6))
     ax.plot(tgt[flying, 0], tgt[flying, 1], "k--", lw=2, label="target")
     style = long_line(int(flying.sum()))
-    for i, name in enumerate(a.names):
-        ax.plot(pos[flying, i, 0], pos[flying, i, 1], lw=1.2, label=name, **style)
+    labels = uav_labels(ax, a.names, lw=1.2)
+    for i, label in enumerate(labels):
+        ax.plot(pos[flying, i, 0], pos[flying, i, 1], lw=1.2, label=label, **style)
         if flying.any():
             k0 = np.flatnonzero(flying)[0]
             ax.plot(pos[k0, i, 0], pos[k0, i, 1], "o", ms=4, color=ax.lines[-1].get_color())

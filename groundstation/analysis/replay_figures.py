@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.analysis.decimate import plot_envelope, png_options, tight_layout
+from groundstation.analysis.decimate import plot_envelope, png_options, tight_layout, uav_labels
 from groundstation.analysis.metrics import pair_distances_m
 from groundstation.record.trace import TraceArrays
 
@@ -97,7 +97,8 @@ def _pair_distances_figure(plt, a: TraceArrays, safety):
 
 def _velocity_errors_figure(plt, a: TraceArrays):
     fig, ax = plt.subplots(figsize=(9, 4.5))
-    plot_envelope(ax, a.t_track_s, lambda rows: velocity_errors(a, rows), a.names, lw=0.8)
+    labels = uav_labels(ax, a.names, lw=0.8)
+    plot_envelope(ax, a.t_track_s, lambda rows: velocity_errors(a, rows), labels, lw=0.8)
     ax.set_xlabel("time since tracking started [s]")
     ax.set_ylabel("|v_i - v_target| (x-y) [m/s]")
     ax.set_title("velocity errors")

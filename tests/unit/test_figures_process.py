@@ -268,3 +268,27 @@ def test_the_filter_settings_sent_ahead_are_the_logged_configs_or_none():
     assert _filter_ahead(logged) == (20.0, 5.0, 4)
     assert _filter_ahead({"scheduler": {"rate_hz": 20}}) is None  # an older log: the job decides
     assert _filter_ahead({**logged, "replay": {"cutoff_hz": "x", "filter_order": 4}}) is None
+
+
+@pytest.mark.parametrize("n", [12, 13])
+def test_a_large_swarm_gets_one_legend_entry_for_all_its_uavs_not_one_each(n):
+    # a hundred names covered the plot (gs sim --uavs 100); a team of up to 12 keeps its names
+    from groundstation.analysis.figures import _plt, _tracks_figure
+    from groundstation.analysis.replay_figures import _velocity_errors_figure
+
+    a = _arrays(n_uav=n, n_ticks=40)
+    plt = _plt()
+    tracks = _tracks_figure(plt, a, a.best_pos_m, a.target_pos_m, "unit")
+    velocities = _velocity_errors_figure(plt, a)
+    legends = [[t.get_text() for t in f.axes[0].get_legend().get_texts()] for f in (tracks, velocities)]
+    from matplotlib.colors import to_hex
+
+    colours = [to_hex(ln.get_color()) for ln in tracks.axes[0].get_lines()[1::2]]  # [0]: the target's
+    plt.close("all")
+    if n <= 12:
+        assert legends == [["target", *a.names], list(a.names)]
+    else:
+        assert legends == [["target", f"{n} UAVs, a line each"], [f"{n} UAVs, a line each"]]
+        assert (
+            colours[0] == to_hex("0.45") and colours[1] == "#1f77b4"
+        )  # the stand-in is grey; cf1 keeps the first colour
