@@ -545,7 +545,12 @@ def entry() -> None:
     would end it (non-daemon threads joined, atexit handlers run, stdout and stderr flushed) but
     without its teardown of every module and object, ~0.1 s after a `gs sim` that the user waited
     for. Every file gs writes is closed by then; an exception still ends the process the usual way."""
-    _end_process(main())
+    code = main()
+    if sys.getprofile() is not None or sys.gettrace() is not None:
+        # under a profiler or a tracer (`python -m cProfile`, a debugger, coverage): the usual end,
+        # so that whatever runs it gets control back to write its results
+        sys.exit(code)
+    _end_process(code)
 
 
 def _end_process(code: int) -> None:

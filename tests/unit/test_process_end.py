@@ -47,6 +47,14 @@ def test_the_gs_command_ends_with_mains_code_after_its_threads_atexit_and_output
     assert p.stderr == "err"
 
 
+def test_under_a_profiler_the_gs_command_ends_the_usual_way_so_the_profile_is_written(tmp_path):
+    prog = "from groundstation.apps import cli\ncli.main = lambda: 0\ncli.entry()\n"
+    (tmp_path / "prog.py").write_text(prog)
+    out = tmp_path / "prof.out"
+    p = subprocess.run([sys.executable, "-m", "cProfile", "-o", str(out), str(tmp_path / "prog.py")], timeout=30)
+    assert p.returncode == 0 and out.stat().st_size > 0
+
+
 def test_the_cli_and_the_figure_process_import_without_numpy_pydantic_or_mcap():
     # gs sim starts its figure child first: whatever the cli imports delays the child's start
     prog = (
