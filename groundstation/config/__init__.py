@@ -1,9 +1,9 @@
 """Configuration: YAML layered (default → scenario → file → --set), parsed once into frozen,
 validated objects; every bad key or value names the key, the value and the file it came from.
 
-schema.py declares the types (pydantic dataclasses), messages.py says pydantic's errors in our
+schema.py declares the types (frozen dataclasses), rules.py checks them, messages.py says errors in our
 words, checks.py checks across keys, loading.py reads and layers the YAML. The package imports
-groundstation.core only, and yaml and pydantic. Everything else imports config through here.
+groundstation.core only, and yaml. Everything else imports config through here.
 """
 
 from groundstation.config.checks import AUTO_A_UAVS_PER_M2, auto_a_m2, ring_radius_m

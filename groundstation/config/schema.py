@@ -1,86 +1,43 @@
-"""The config's types: one frozen pydantic dataclass per YAML section, with the bounds and choices
-declared on the fields. Every scalar is strict (an int is taken where a float is wanted, nothing else
-is converted), unknown keys are refused, non-finite numbers too. The objects are plain dataclasses
-as well (`dataclasses.replace`, `asdict`, `fields` work on them). How the YAML layers become one of
-these and how pydantic's errors are said is in loading.py and messages.py.
+"""The config's types: one frozen dataclass per YAML section, with the bounds and choices declared
+on the fields' annotations. Every scalar is strict (an int is taken where a float is wanted, nothing
+else is converted), unknown keys are refused, non-finite numbers too. The checks are compiled from
+the annotations by rules.py (plain Python: importing and building these classes costs a few ms, where
+pydantic cost ~0.3 s of every gs command's start); the objects are plain dataclasses
+(`dataclasses.replace` validates again, `asdict`, `fields` work on them). How the YAML layers become
+one of these and how errors are said is in loading.py and messages.py.
 """
-
-from __future__ import annotations
 
 import dataclasses
 import enum
-import types
 from collections.abc import Mapping
 from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BeforeValidator, ConfigDict, Field, Strict, ValidationError, WrapValidator
-from pydantic.dataclasses import dataclass
-from pydantic_core import PydanticCustomError
-
+from groundstation.config.rules import NOT_KEYS, Bounds, Length, OrAuto, section, yaml_key
 from groundstation.core.types import FailMode, SetpointKind
 
 CONFIG_VERSION = 1
-NOT_KEYS = frozenset({"sources"})  # fields that are not YAML keys (refused in a file like any unknown key)
-OWN_ERRORS = frozenset({"not_a_list", "number_or_auto"})  # the validators below say these in our words
+__all__ = ["NOT_KEYS", "section", "yaml_key"]  # re-exported for messages.py and the tests
 
 # --- field types ---------------------------------------------------------------------------------
 
-
-@dataclasses.dataclass(frozen=True)
-class Elements:
-    """Marks a list of fixed length: what its elements are, for the error message ("[x, y, z]")."""
-
-    names: str
-
-
-def _a_list(v):
-    if isinstance(v, (list, tuple)):
-        return v
-    raise PydanticCustomError("not_a_list", "must be a list")
-
-
-def _frozen_mapping(m):
-    return types.MappingProxyType(m)
-
-
-def _number_or_auto(what: str) -> WrapValidator:
-    """`auto` or a number: one message for every wrong value (null, a bool, a list, .inf ...)."""
-
-    def wrap(value, handler):
-        try:
-            return handler(value)
-        except ValidationError:
-            raise PydanticCustomError("number_or_auto", "must be {what} or auto", {"what": what}) from None
-
-    return WrapValidator(wrap)
-
-
-Bool = Annotated[bool, Strict()]
-Int = Annotated[int, Strict()]  # a bool or a float is not an int
-Float = Annotated[float, Strict()]  # an int is taken (as a float); a bool or a string is not
-Str = Annotated[str, Strict()]
-Positive = Annotated[float, Strict(), Field(gt=0)]
-NonNeg = Annotated[float, Strict(), Field(ge=0)]
-Probability = Annotated[float, Strict(), Field(ge=0, le=1)]
-PositiveInt = Annotated[int, Strict(), Field(gt=0)]
-NonNegInt = Annotated[int, Strict(), Field(ge=0)]
-Port = Annotated[int, Strict(), Field(ge=0, le=65535)]
-PositiveOrAuto = Annotated[Positive | Literal["auto"], _number_or_auto("a number > 0")]
-NonNegOrAuto = Annotated[NonNeg | Literal["auto"], _number_or_auto("a number >= 0")]
-IsList = BeforeValidator(_a_list)  # a YAML list (a tuple from code), not a set or a string
-Frozen = AfterValidator(_frozen_mapping)  # a mapping kept read-only
-Vec3 = Annotated[tuple[Float, ...], IsList, Field(min_length=3, max_length=3), Elements("[x, y, z]")]
-Vec2 = Annotated[tuple[Float, ...], IsList, Field(min_length=2, max_length=2), Elements("[x, y]")]
-XyYaw = Annotated[tuple[Float, ...], IsList, Field(min_length=3, max_length=3), Elements("[x_m, y_m, yaw_deg]")]
-Names = Annotated[tuple[Str, ...], IsList]
-AnyMap = Annotated[Mapping[Str, Any], Frozen]
-
-_SECTION = ConfigDict(extra="forbid", allow_inf_nan=False, validate_by_name=True, validate_by_alias=True)
-
-
-def section(cls):
-    """A config section: a frozen dataclass validated by pydantic (unknown keys refused)."""
-    return dataclass(frozen=True, config=_SECTION)(cls)
+Bool = bool
+Int = int  # a bool or a float is not an int
+Float = float  # an int is taken (as a float); a bool or a string is not
+Str = str
+Positive = Annotated[float, Bounds(gt=0)]
+NonNeg = Annotated[float, Bounds(ge=0)]
+Probability = Annotated[float, Bounds(ge=0, le=1)]
+PositiveInt = Annotated[int, Bounds(gt=0)]
+NonNegInt = Annotated[int, Bounds(ge=0)]
+Port = Annotated[int, Bounds(ge=0, le=65535)]
+PositiveOrAuto = Annotated[Positive | Literal["auto"], OrAuto("a number > 0")]
+NonNegOrAuto = Annotated[NonNeg | Literal["auto"], OrAuto("a number >= 0")]
+# lists: a YAML list (a tuple from code), not a set or a string; kept as tuples
+Vec3 = Annotated[tuple[Float, ...], Length(3, "[x, y, z]")]
+Vec2 = Annotated[tuple[Float, ...], Length(2, "[x, y]")]
+XyYaw = Annotated[tuple[Float, ...], Length(3, "[x_m, y_m, yaw_deg]")]
+Names = tuple[Str, ...]
+AnyMap = Mapping[Str, Any]  # kept read-only (a MappingProxyType), as every mapping here
 
 
 # --- sections ----------------------------------------------------------------------------------
@@ -90,7 +47,7 @@ def section(cls):
 class ControllerConfig:
     k1: Positive
     k2: Positive
-    lambda_: Annotated[Positive, Field(alias="lambda")]
+    lambda_: Positive = dataclasses.field(metadata={"key": "lambda"})
     # a number, or `auto` (resolved when the config is built, from the number of UAVs: auto_a_m2)
     a: PositiveOrAuto
     mass: Positive
@@ -114,7 +71,7 @@ class WakeOnStateConfig:
     enabled: Bool
     min_spacing_s: Positive  # never two ticks closer; below 1/rate_hz
     stale_s: Positive  # a UAV whose estimate is older is not waited for
-    quorum: Annotated[Positive, Field(le=1.0)]  # fraction of the live UAVs whose new estimate fires the tick
+    quorum: Annotated[Positive, Bounds(le=1.0)]  # fraction of the live UAVs whose new estimate fires the tick
     grace_s: Positive  # or this long after the slot's first new estimate
     phase_lock: Bool  # deadlines half a period after the arrivals (PhaseLockParams.centre)
 
@@ -278,7 +235,7 @@ class MockConfig:
     base_port: NonNegInt  # UAV k listens on base_port + k (19850 upwards); 0: free ports
     faults: FaultsConfig
     uavs: AnyMap  # name -> {faults: {...partial FaultsConfig...}}
-    events: Annotated[tuple[MockEventConfig, ...], IsList]
+    events: tuple[MockEventConfig, ...]
     process_min_uavs: NonNegInt  # this many simulated UAVs or more: served from a child process
 
     def faults_for(self, name: str) -> FaultsConfig:
@@ -362,7 +319,7 @@ class TargetSimServerConfig:
     clock_offset_s: Float  # robot clock minus station wall clock
     drive: Literal["cmd_vel", "profile", "idle"]
     cmd_vel_timeout_s: NonNeg  # 0: the last command holds forever (ROS 2 TB3)
-    events: Annotated[tuple[TargetSimEventConfig, ...], IsList]
+    events: tuple[TargetSimEventConfig, ...]
 
 
 @section
@@ -416,8 +373,8 @@ class Config:
     description: Str
     swarm: SwarmConfig
     uav_defaults: AnyMap  # keys applied to every UAV before its own (all → type → UAV)
-    uav_types: Annotated[Mapping[Str, UavTypeConfig], Frozen]
-    uavs: Annotated[Mapping[Str, UavConfig], Frozen]
+    uav_types: Mapping[Str, UavTypeConfig]
+    uavs: Mapping[Str, UavConfig]
     controller: ControllerConfig
     scheduler: SchedulerConfig
     mission: MissionConfig
@@ -446,11 +403,6 @@ class Config:
     def to_dict(self) -> dict:
         """The plain mapping this config was built from (for logs and summaries)."""
         return _to_plain(self)
-
-
-def yaml_key(cls, name: str) -> str:
-    """The YAML key of field `name` of section `cls` (its alias, e.g. `lambda` for `lambda_`)."""
-    return cls.__pydantic_fields__[name].alias or name
 
 
 def _to_plain(obj):

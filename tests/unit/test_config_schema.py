@@ -1,6 +1,6 @@
-"""The config package's parts: pydantic dataclasses that still behave as dataclasses, pydantic's errors
-said in our one line (and the first one in the schema's order), the ring radius (Newton on its cubic,
-checked against brentq and the older bisection)."""
+"""The config package's parts: its sections are plain frozen dataclasses checked by their annotations
+(groundstation/config/rules.py), a refusal said in our one line (and the first one in the schema's
+order), the ring radius (Newton on its cubic, checked against brentq and the older bisection)."""
 
 import dataclasses
 import math
@@ -51,7 +51,7 @@ def test_config_objects_are_still_dataclasses_and_replace_validates_again():
     assert "lambda_" in [f.name for f in dataclasses.fields(ControllerConfig)]
     faster = dataclasses.replace(cfg, scheduler=dataclasses.replace(cfg.scheduler, rate_hz=50))
     assert faster.scheduler.rate_hz == 50.0 and isinstance(faster.scheduler.rate_hz, float)
-    with pytest.raises(ValueError):  # pydantic's ValidationError is a ValueError
+    with pytest.raises(ValueError):  # as pydantic's ValidationError was
         dataclasses.replace(cfg.scheduler, rate_hz=-1.0)
     with pytest.raises(TypeError):
         cfg.uavs["cf9"] = cfg.uavs["cf1"]  # the fleet is read-only too
@@ -100,9 +100,15 @@ def test_a_python_field_name_is_not_a_yaml_key(tmp_path, key):
             "uav_types={1: {battery_warn_v: 3.6, battery_critical_v: 3.3}}",
             "uav_types: 1 is not a valid key: must be a string",
         ),
+        ("controller={b: 2, 1: 3}", "controller.1: 1 is not valid (Keys should be strings)"),
+        ("controller.k1=1" + "0" * 400, "0 must be a number"),  # an int too large for a float
+        ("safety.fence.min_m=[0, 0, 0, x]", "safety.fence.min_m[3]: 'x' must be a number"),  # elements first
+        ("controller.a=[1, 2]", "controller.a: [1, 2] must be a number > 0 or auto"),
+        ("controller.setpoint=!!binary cG9zaXRpb24=", "b'position' is not one of ['position', 'full_state']"),
+        ("target.start_pos_m=[.inf, 2]", "target.start_pos_m[0]: inf must be finite"),
     ],
 )
-def test_pydantic_errors_are_said_in_one_line_naming_key_value_and_the_first_bad_one(override, message):
+def test_refusals_are_said_in_one_line_naming_key_value_and_the_first_bad_one(override, message):
     with pytest.raises(ConfigError) as e:
         load_config(overrides=[override])
     text = str(e.value)
@@ -112,3 +118,11 @@ def test_pydantic_errors_are_said_in_one_line_naming_key_value_and_the_first_bad
 def test_null_is_taken_where_the_key_is_optional():
     cfg = load_config(overrides=["target.odom_origin_in_world=null", "failure.at_s=null", "target.source=null"])
     assert cfg.target.odom_origin_in_world is None and cfg.failure.at_s is None
+
+
+def test_code_builds_sections_from_field_names_and_keeps_mappings_read_only():
+    cfg = load_config()
+    again = dataclasses.replace(cfg, controller=dataclasses.asdict(cfg.controller), uavs=dict(cfg.uavs))
+    assert again == cfg and type(again.uavs).__name__ == "mappingproxy"
+    with pytest.raises(ValueError, match="seed: True must be an integer"):
+        dataclasses.replace(cfg.sim, seed=True)

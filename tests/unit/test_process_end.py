@@ -8,6 +8,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 from groundstation.apps.cli import _start_up_frozen
 
 
@@ -56,3 +58,37 @@ def test_the_cli_and_the_figure_process_import_without_numpy_pydantic_or_mcap():
     )
     p = subprocess.run([sys.executable, "-c", prog], capture_output=True, text=True, timeout=60)
     assert p.stdout.strip() == "[]", p.stderr
+
+
+def test_loading_a_config_imports_no_pydantic():
+    # the config's schema is checked by groundstation/config/rules.py: pydantic cost ~0.3 s of every start
+    prog = (
+        "import sys\n"
+        "from groundstation.config import load_config\n"
+        "load_config('matlab-s2', overrides=['controller.a=auto'])\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('pydantic', 'pydantic_core', 'annotated_types')))\n"
+    )
+    p = subprocess.run([sys.executable, "-c", prog], capture_output=True, text=True, timeout=60)
+    assert p.stdout.strip() == "[]", p.stderr
+
+
+@pytest.mark.slow  # a whole gs sim run (~1 s)
+def test_a_whole_gs_sim_run_and_its_children_import_no_pydantic(tmp_path):
+    # a `pydantic` ahead of the installed one on every process's path notes who imports it
+    stub = tmp_path / "stub"
+    stub.mkdir()
+    mark = tmp_path / "imported"
+    (stub / "pydantic.py").write_text(
+        f"import os, pathlib\npathlib.Path({str(mark)!r}).write_text(str(os.getpid()))\nraise ImportError('no pydantic')\n"
+    )
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(stub), *os.environ.get("PYTHONPATH", "").split(os.pathsep)]),
+    }
+    cmd = [sys.executable, "-m", "groundstation.apps.cli", "sim", "--scenario", "matlab-s2", "--duration", "1"]
+    p = subprocess.run(
+        [*cmd, "--quiet", "--out", str(tmp_path / "run")], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "run" / "summary.json").is_file()
+    assert not mark.exists(), f"process {mark.read_text()} imported pydantic"
