@@ -352,7 +352,7 @@ def build(cls, data, by_name: bool = False):
         raise _bad(data, "must be a mapping")
     rules, keys = cls.__config_rules__, cls.__config_keys__
     if by_name:
-        rules, keys = cls.__config_code_rules__, keys | {r.name for r in rules}
+        rules, keys = _code_rules(cls), keys | {r.name for r in rules}
     extra = [k for k in data if k not in keys]
     if extra:
         k = min(extra, key=str)
@@ -376,10 +376,24 @@ def build(cls, data, by_name: bool = False):
     return obj
 
 
+def _code_rules(cls) -> tuple[Rule, ...]:
+    """The rules of construction from code, where a nested section may come as a mapping of field
+    names too (compiled when first needed: a config load replaces two sections only)."""
+    rules = cls.__dict__.get("__config_code_rules__")
+    if rules is None:
+        fields = dataclasses.fields(cls)
+        rules = tuple(
+            dataclasses.replace(r, check=compile_annotation(f.type, by_name=True))
+            for r, f in zip(cls.__config_rules__, fields)
+        )
+        cls.__config_code_rules__ = rules
+    return rules
+
+
 def _post_init(self):
     """Construction from code (and `dataclasses.replace`) checks every field as YAML would."""
     cls = type(self)
-    for r in cls.__config_code_rules__:
+    for r in _code_rules(cls):
         v = self.__dict__[r.name]
         try:
             out = r.check(v)
@@ -399,10 +413,6 @@ def section(cls):
         default = f.default if f.default is not dataclasses.MISSING else dataclasses.MISSING
         rules.append(Rule(f.name, f.metadata.get("key", f.name), compile_annotation(f.type), default))
     cls.__config_rules__ = tuple(rules)
-    cls.__config_code_rules__ = tuple(
-        dataclasses.replace(r, check=compile_annotation(f.type, by_name=True))
-        for r, f in zip(rules, dataclasses.fields(cls))
-    )
     cls.__config_keys__ = frozenset(r.key for r in rules if r.name not in NOT_KEYS)
     return cls
 
