@@ -410,8 +410,7 @@ def section(cls):
     cls = dataclasses.dataclass(frozen=True)(cls)
     rules = []
     for f in dataclasses.fields(cls):
-        default = f.default if f.default is not dataclasses.MISSING else dataclasses.MISSING
-        rules.append(Rule(f.name, f.metadata.get("key", f.name), compile_annotation(f.type), default))
+        rules.append(Rule(f.name, f.metadata.get("key", f.name), compile_annotation(f.type), f.default))
     cls.__config_rules__ = tuple(rules)
     cls.__config_keys__ = frozenset(r.key for r in rules if r.name not in NOT_KEYS)
     return cls

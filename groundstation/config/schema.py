@@ -1,8 +1,8 @@
 """The config's types: one frozen dataclass per YAML section, with the bounds and choices declared
 on the fields' annotations. Every scalar is strict (an int is taken where a float is wanted, nothing
 else is converted), unknown keys are refused, non-finite numbers too. The checks are compiled from
-the annotations by rules.py (plain Python: importing and building these classes costs a few ms, where
-pydantic cost ~0.3 s of every gs command's start); the objects are plain dataclasses
+the annotations by rules.py (plain Python: importing and building these classes costs ~20 ms, where
+pydantic cost 0.15-0.3 s of every gs command's start); the objects are plain dataclasses
 (`dataclasses.replace` validates again, `asdict`, `fields` work on them). How the YAML layers become
 one of these and how errors are said is in loading.py and messages.py.
 """
@@ -16,7 +16,6 @@ from groundstation.config.rules import NOT_KEYS, Bounds, Length, OrAuto, section
 from groundstation.core.types import FailMode, SetpointKind
 
 CONFIG_VERSION = 1
-__all__ = ["NOT_KEYS", "section", "yaml_key"]  # re-exported for messages.py and the tests
 
 # --- field types ---------------------------------------------------------------------------------
 
