@@ -19,9 +19,11 @@ The tick never blocks on the child:
   child is never stuck behind a dead reader.
 * setpoints: two slots, each with its own lock and batch number. The tick writes into the slot
   not holding the newest batch (so the newest stays readable while it writes) and takes it with
-  acquire(block=False); the child holds at most one slot at a time, so one is always free. The
-  child takes the newest batch it can lock; the tick rings the doorbell after every write, so a
-  batch the child could not lock is read at the next ring.
+  acquire(block=False); the child holds at most one slot at a time, but may move from one to the
+  other between the tick's two tries, so if both were busy the tick waits for the older slot for at
+  most SLOT_WAIT_S (the child holds one only for a copy). The child takes the newest batch it can
+  lock; the tick rings the doorbell after every write, so a batch the child could not lock is read
+  at the next ring.
 * emergency stop: one flag byte per UAV, written without a lock (the signal handler may interrupt
   the tick while it holds any lock). A flag carries no other data, so no store order matters: the
   child reads it after the doorbell, whose pipe write and read go through the kernel, and polls it
@@ -176,12 +178,17 @@ class SharedBlock:
     # --- setpoints -----------------------------------------------------------------------------------
 
     def write_setpoints(self, batch_no: int, kind: int, idx: list[int], values: np.ndarray) -> bool:
-        """The tick's batch into a free slot (never waits); `values`: (len(idx), SP_LEN). False if no
-        slot was free, which the child's one-slot-at-a-time reading rules out."""
+        """The tick's batch into a free slot; `values`: (len(idx), SP_LEN). Waits at most SLOT_WAIT_S,
+        and only when the child's reading moved from one slot to the other between the tick's tries.
+        False if a slot stayed busy that long (a child preempted or killed while copying)."""
         order = [(self._newest + k) % N_SLOTS for k in range(1, N_SLOTS + 1)]  # the newest one last
-        for j in order:
+        # First every slot without waiting. The child holds one slot at a time, but between two of
+        # these tries it may let go of one and take the other, so both can be found busy: then the
+        # slot not holding the newest batch is waited for, as long as the child may hold it for a copy.
+        tries = [(j, False) for j in order] + [(order[0], True)]
+        for j, wait in tries:
             lock = self.handle.slot_locks[j]
-            if lock.acquire(False):
+            if lock.acquire(True, SLOT_WAIT_S) if wait else lock.acquire(False):
                 try:
                     s = self.lay.slots[j]
                     s.mask[:] = False
