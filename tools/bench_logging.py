@@ -266,6 +266,10 @@ def _child_main(argv) -> None:
     import json
 
     what, tmp = argv[0], Path(tempfile.mkdtemp(prefix="bench_rec_"))
+    # One wall clock for every run: the writer stamps each message with epoch nanoseconds from
+    # time.time_ns(), whose varints differ in length from run to run (+-0.05 % of a file), so the
+    # size rows compare the code, not the clock. The CPU rows are time.process_time, not affected.
+    time.time_ns = lambda: 1_766_534_400_000_000_000  # 2025-12-24T00:00:00Z
     try:
         if what == "sim5":
             out = _child_sim5(tmp)
