@@ -253,34 +253,40 @@ def live_fly_args(out: Path, uavs: int = 4, duration_s: float = 60) -> list[str]
     ]
 
 
-def shoot_live(out_dir: Path, tmp: Path, settle_s: float = 20.0) -> Path:
+def _shoot(gs: Gs, tmp: Path, what: str, ready, settle_s: float):
+    """Open gs's viewer URL in the browser, wait until `ready(img)` (at most 120 s), let it draw for
+    `settle_s` more, and return the page's picture; gs is stopped whatever happens."""
     from playwright.sync_api import sync_playwright
 
-    from groundstation.apps.liveview import MODE_COLOURS, UAV_PALETTE
-    from groundstation.core.types import UavMode
-
-    gs = Gs(*live_fly_args(tmp / "fly"))
     try:
         url = gs.wait_url()
         with sync_playwright() as p:
             browser = launch(p, tmp)
             page = open_viewer(browser, url)
             t0 = time.monotonic()
-            tracking = MODE_COLOURS[UavMode.TRACKING]
-            img, ok = wait_for_view(page, lambda im: view_3d_shows(im, [tracking])[tracking] > 30, 120)
-            print(f"live: UAVs tracking in the 3-D view {time.monotonic() - t0:.0f} s after the page opened ({ok})")
-            time.sleep(settle_s)  # some trail and plot history
+            _, ok = wait_for_view(page, ready, 120)
+            print(f"{what} {time.monotonic() - t0:.0f} s after the page opened ({ok})")
+            time.sleep(settle_s)
             img = capture(page)
             browser.close()
-        print("live: 3-D", view_3d_shows(img, [tracking, TARGET_ORANGE]), "plots", plot_line_spans(img, UAV_PALETTE))
-        return save_png(img, out_dir / "rerun-live.png")
+        return img
     finally:
         gs.stop()
 
 
-def shoot_replay(out_dir: Path, tmp: Path, log: Path | None) -> Path:
-    from playwright.sync_api import sync_playwright
+def shoot_live(out_dir: Path, tmp: Path, settle_s: float = 20.0) -> Path:
+    from groundstation.apps.liveview import MODE_COLOURS, UAV_PALETTE
+    from groundstation.core.types import UavMode
 
+    tracking = MODE_COLOURS[UavMode.TRACKING]
+    gs = Gs(*live_fly_args(tmp / "fly"))
+    ready = lambda im: view_3d_shows(im, [tracking])[tracking] > 30  # noqa: E731
+    img = _shoot(gs, tmp, "live: UAVs tracking in the 3-D view", ready, settle_s)  # settle: trails, plots
+    print("live: 3-D", view_3d_shows(img, [tracking, TARGET_ORANGE]), "plots", plot_line_spans(img, UAV_PALETTE))
+    return save_png(img, out_dir / "rerun-live.png")
+
+
+def shoot_replay(out_dir: Path, tmp: Path, log: Path | None) -> Path:
     from groundstation.apps.liveview import UAV_PALETTE
 
     if log is None:
@@ -292,21 +298,10 @@ def shoot_replay(out_dir: Path, tmp: Path, log: Path | None) -> Path:
         )
         log = tmp / "sim" / "log.mcap"
     gs = Gs("replay", str(log), "--rerun", "--web", "--quiet", "--out", str(tmp / "replay"))
-    try:
-        url = gs.wait_url()
-        with sync_playwright() as p:
-            browser = launch(p, tmp)
-            page = open_viewer(browser, url)
-            t0 = time.monotonic()
-            img, ok = wait_for_view(page, lambda im: min(plot_line_spans(im, UAV_PALETTE)[:2]) > 10, 120)
-            print(f"replay: plots drawn {time.monotonic() - t0:.0f} s after the page opened ({ok})")
-            time.sleep(3)
-            img = capture(page)
-            browser.close()
-        print("replay: 3-D", view_3d_shows(img, [TARGET_ORANGE]), "plots", plot_line_spans(img, UAV_PALETTE))
-        return save_png(img, out_dir / "rerun-replay.png")
-    finally:
-        gs.stop()
+    ready = lambda im: min(plot_line_spans(im, UAV_PALETTE)[:2]) > 10  # noqa: E731
+    img = _shoot(gs, tmp, "replay: plots drawn", ready, 3.0)
+    print("replay: 3-D", view_3d_shows(img, [TARGET_ORANGE]), "plots", plot_line_spans(img, UAV_PALETTE))
+    return save_png(img, out_dir / "rerun-replay.png")
 
 
 def main(argv=None) -> int:
