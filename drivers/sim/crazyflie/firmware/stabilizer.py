@@ -15,6 +15,8 @@ import threading
 
 import numpy as np
 from numba import njit, prange
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from . import layout as L
 from .lpf2p import LPF2P_WIDTH, lpf2p_apply, lpf2p_init
@@ -32,7 +34,7 @@ PARALLEL_MIN_UAVS = 32  # from here on run_ticks_parallel beats the serial kerne
 _DEG = 180.0 / np.pi
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def controller_step(cid, pid_state, mel_state, sp, st, tick, out):
     """The controller of one UAV for one tick (stabilizer.controller: PID or Mellinger)."""
     if cid == L.CONTROLLER_MELLINGER:
@@ -41,7 +43,7 @@ def controller_step(cid, pid_state, mel_state, sp, st, tick, out):
         pid_update(pid_state, sp, st, tick, out)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def controller_reset(cid, pid_state, mel_state):
     """controllerInit of the selected controller (at boot, and when stabilizer.controller changes)."""
     if cid == L.CONTROLLER_MELLINGER:  # controllerMellingerInit: integrators to 0, ctrlMel gains kept
@@ -50,7 +52,7 @@ def controller_reset(cid, pid_state, mel_state):
         pid_reset(pid_state)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def gyro_lpf_init(buf):
     """Fresh sensor filters for every UAV: buf is (N, GYRO_LPF_WIDTH) float32."""
     for i in range(buf.shape[0]):
@@ -58,14 +60,14 @@ def gyro_lpf_init(buf):
             lpf2p_init(buf[i], a * LPF2P_WIDTH, SENSOR_RATE_HZ, GYRO_LPF_HZ)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def fill_state(st, pos, vel, acc, q, omega, gyro_lpf):
     """state_t + sensorData_t row of one UAV from its ground truth (the gyro filter steps once)."""
     fill_state_core(st, pos, vel, acc, q, omega, gyro_lpf)
     fill_state_attitude(st, acc, q)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def fill_state_core(st, pos, vel, acc, q, omega, gyro_lpf):
     """The part of `fill_state` needed on every tick: position, velocity, acceleration, quaternion, and
     the gyro (its filter has to step every tick)."""
@@ -78,7 +80,7 @@ def fill_state_core(st, pos, vel, acc, q, omega, gyro_lpf):
         st[L.ST_GYRO + k] = lpf2p_apply(gyro_lpf, k * LPF2P_WIDTH, np.float32(omega[k] * _DEG))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def fill_state_attitude(st, acc, q):
     """The rest of `fill_state`: Euler angles and the body-frame accelerometer (pure functions of q, acc)."""
     x, y, z, w = q[0], q[1], q[2], q[3]
@@ -93,7 +95,7 @@ def fill_state_attitude(st, acc, q):
     st[L.ST_SENS_ACC + 2] = 2 * (x * z + w * y) * fx + 2 * (y * z - w * x) * fy + (1 - 2 * (x * x + y * y)) * fz
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def attitude_read(cid, pid_state, sp, tick):
     """Whether the controller reads the state's attitude or accelerometer on this tick. Both controllers
     read them on attitude ticks (even); on odd ticks only the PID does, when it reinitialises (a setpoint
@@ -104,34 +106,64 @@ def attitude_read(cid, pid_state, sp, tick):
     return cid != L.CONTROLLER_MELLINGER and pid_reads_attitude_odd(pid_state, sp)
 
 
-@njit(cache=True)
+@intrinsic
+def _unowned(typingctx, arr):
+    """arr without its owner (no meminfo): taking views of it and passing it on then skip the atomic
+    reference counting numba does for owned arrays (~2/3 of a UAV-tick's cost when it was done per tick
+    for every row view and call argument). Only for arrays that outlive the kernel call, which its
+    arguments do (the caller holds them)."""
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, value=args[0])
+        ary.meminfo = cgutils.get_null_value(ary.meminfo.type)
+        ary.parent = cgutils.get_null_value(ary.parent.type)
+        return ary._getvalue()
+
+    return arr(arr), codegen
+
+
+@njit(cache=True, error_model="numpy")
 def run_uav(
     i, n_ticks, tick, ctrl_id, sp, pid_state, mel_state, ctl, st, gyro_lpf,
     pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact, lag, arm,
 ):  # fmt: skip
-    """UAV i's n_ticks stabilizer ticks (one UAV touches only its own rows: UAVs are independent)."""
-    cmd = np.zeros(4, np.int64)
+    """UAV i's n_ticks stabilizer ticks (one UAV touches only its own rows: UAVs are independent).
+
+    Its rows are taken once per call, unowned (no reference counting in the tick loop), and its scalars
+    (tick, filtered battery voltage) kept in locals; battery_v and enabled are constant over a call."""
+    cmd = np.zeros(4, np.int64)  # (owned: an unowned copy of a temporary would outlive its memory)
     memo = np.zeros(MEMO_WIDTH, np.float32)  # motors_from_control's memo, fresh per call
     cid = ctrl_id[i]
-    st_i, q_i, acc_i, sp_i, pid_i = st[i], quat[i], acc[i], sp[i], pid_state[i]
+    st_i, q_i, acc_i, sp_i = _unowned(st[i]), _unowned(quat[i]), _unowned(acc[i]), _unowned(sp[i])
+    pid_i, mel_i, ctl_i = _unowned(pid_state[i]), _unowned(mel_state[i]), _unowned(ctl[i])
+    pos_i, vel_i, omega_i, gyro_i = _unowned(pos[i]), _unowned(vel[i]), _unowned(omega[i]), _unowned(gyro_lpf[i])
+    motor_f_i, pwm_i, impact_i, prm = (
+        _unowned(motor_f[i]),
+        _unowned(pwm[i]),
+        _unowned(impact[i : i + 1]),
+        _unowned(params),
+    )
+    on, supply_v, vbat, t = enabled[i], battery_v[i], vbat_filt[i], tick[i]
     for k in range(n_ticks):
-        fill_state_core(st_i, pos[i], vel[i], acc_i, q_i, omega[i], gyro_lpf[i])
+        fill_state_core(st_i, pos_i, vel_i, acc_i, q_i, omega_i, gyro_i)
         # The Euler angles and the accelerometer only where read, and on the call's last tick (st is the
         # last state row the controller saw).
-        if k == n_ticks - 1 or attitude_read(cid, pid_i, sp_i, tick[i]):
+        if k == n_ticks - 1 or attitude_read(cid, pid_i, sp_i, t):
             fill_state_attitude(st_i, acc_i, q_i)
-        controller_step(cid, pid_i, mel_state[i], sp_i, st_i, tick[i], ctl[i])
-        vbat_filt[i] = vbat_filt[i] + BATTERY_LPF_B * (np.float32(battery_v[i]) - vbat_filt[i])
-        if enabled[i]:
-            motors_from_control_memo(ctl[i], vbat_filt[i], cmd, pwm[i], memo)
+        controller_step(cid, pid_i, mel_i, sp_i, st_i, t, ctl_i)
+        vbat = vbat + BATTERY_LPF_B * (np.float32(supply_v) - vbat)
+        if on:
+            motors_from_control_memo(ctl_i, vbat, cmd, pwm_i, memo)
         else:
-            pwm[i, :] = 0
-        physics_step_fixed(pos[i], vel[i], acc_i, q_i, omega[i], motor_f[i], pwm[i], battery_v[i], TICK_S,
-                           params, impact[i:i + 1], lag, arm)  # fmt: skip
-        tick[i] += 1
+            pwm_i[:] = 0
+        physics_step_fixed(pos_i, vel_i, acc_i, q_i, omega_i, motor_f_i, pwm_i, supply_v, TICK_S,
+                           prm, impact_i, lag, arm)  # fmt: skip
+        t += 1
+    tick[i] = t
+    vbat_filt[i] = vbat
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def run_ticks(
     n_ticks, tick, ctrl_id, sp, pid_state, mel_state, ctl, st, gyro_lpf,
     pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact,
@@ -150,7 +182,7 @@ def run_ticks(
                 pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact, lag, arm)  # fmt: skip
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def run_ticks_parallel(
     n_ticks, tick, ctrl_id, sp, pid_state, mel_state, ctl, st, gyro_lpf,
     pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact,
