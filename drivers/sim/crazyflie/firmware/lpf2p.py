@@ -20,7 +20,7 @@ _TWO = np.float32(2.0)
 _FOUR = np.float32(4.0)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def lpf2p_init(buf, off, sample_hz, cutoff_hz):
     """lpf2pInit: a cut-off <= 0 leaves the filter untouched, as the firmware does."""
     fs = np.float32(sample_hz)
@@ -41,13 +41,13 @@ def lpf2p_init(buf, off, sample_hz, cutoff_hz):
     buf[off + _D2] = np.float32(0.0)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def lpf2p_reset_delays(buf, off):
     buf[off + _D1] = np.float32(0.0)
     buf[off + _D2] = np.float32(0.0)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def lpf2p_apply(buf, off, sample):
     """lpf2pApply: one sample in, one out; a non-finite internal value restarts from the sample."""
     x = np.float32(sample)

@@ -123,14 +123,14 @@ _MODE_VELOCITY = np.float32(L.MODE_VELOCITY)
 _MODE_DISABLE = np.float32(L.MODE_DISABLE)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def mellinger_reset(state):
     """The controller as the firmware boots it: default gains, every helper and log value at 0."""
     for k in range(MEL_STATE_WIDTH):  # a loop: a slice assignment costs seconds of compile time
         state[k] = _DEFAULT_ROW[k]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def mellinger_reset_integrators(state):
     """controllerMellingerReset: the six integrators to 0 (what controllerMellingerInit does on a switch)."""
     for k in range(3):
@@ -138,7 +138,7 @@ def mellinger_reset_integrators(state):
         state[MEL_I_ERR_M + k] = _F0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _clamp(value, lo, hi):
     if value < lo:
         return lo
@@ -147,13 +147,13 @@ def _clamp(value, lo, hi):
     return value
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _normalize(x, y, z):
     inv = _F1 / np.float32(math.sqrt(x * x + y * y + z * z))  # vdiv: multiply by the reciprocal
     return inv * x, inv * y, inv * z
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _axes_from_thrust(tx, ty, tz, yaw_deg):
     """z_des = F/|F|; y_des = normalize(z_des x [cos yaw, sin yaw, 0]); x_des = y_des x z_des."""
     zx, zy, zz = _normalize(tx, ty, tz)
@@ -163,7 +163,7 @@ def _axes_from_thrust(tx, ty, tz, yaw_deg):
     return yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx, yx, yy, yz, zx, zy, zz
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _axes_from_rpy(roll_rad, pitch_rad, yaw_rad):
     """Columns of quat2rotmat(rpy2quat(rpy)): the desired axes of manual attitude flight."""
     h = _F2
@@ -181,13 +181,13 @@ def _axes_from_rpy(roll_rad, pitch_rad, yaw_rad):
     return xd[0], xd[1], xd[2], yd[0], yd[1], yd[2], zd[0], zd[1], zd[2]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _yaw_deg_from_quat(x, y, z, w):
     """degrees(quat2rpy(q).z)."""
     return _RAD2DEG * np.float32(math.atan2(_F2 * (w * z + x * y), _F1 - _F2 * (y * y + z * z)))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _attitude_error(q, xd, yd, zd):
     """eR of the firmware's 'fast version' (vee of Rdes^T R - R^T Rdes), in its own term order; y negated."""
     x, y, z, w = q
@@ -220,12 +220,12 @@ def _attitude_error(q, xd, yd, zd):
     return ex, -ey, ez
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _integrate(state, col, err, lim):
     state[col] = _clamp(state[col] + err * _DT_S, -lim, lim)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _desired_yaw_deg(sp, st):
     if sp[L.SP_MODE_YAW] == _MODE_VELOCITY:
         return st[L.ST_ATT + 2] + sp[L.SP_ATT_RATE + 2] * _DT_S
@@ -237,7 +237,7 @@ def _desired_yaw_deg(sp, st):
     return _F0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _position_part(state, sp, st, zb):
     """Integrators, desired axes and the thrust along the current body z (the three mode branches)."""
     ep = (sp[L.SP_POS] - st[L.ST_POS], sp[L.SP_POS + 1] - st[L.ST_POS + 1], sp[L.SP_POS + 2] - st[L.ST_POS + 2])
@@ -267,7 +267,7 @@ def _position_part(state, sp, st, zb):
     return axes, thrust
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _rate_part(state, sp, st):
     """ew and the roll/pitch D term (the firmware's NaN check on prev_omega_roll is kept)."""
     rr = _DEG2RAD * st[L.ST_GYRO]
@@ -288,7 +288,7 @@ def _rate_part(state, sp, st):
     return ew, d_roll, d_pitch
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def mellinger_update(state, sp, st, tick, out):
     """controllerMellinger for one UAV at stabilizer tick `tick`: rows per layout, `out` a control row."""
     if tick % 2 != 0:  # RATE_DO_EXECUTE(ATTITUDE_RATE, tick)

@@ -40,14 +40,14 @@ def default_params() -> np.ndarray:
     return p
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def body_z_world(q):
     """Third column of the rotation matrix of quaternion q (x, y, z, w): the body z axis in world."""
     x, y, z, w = q[0], q[1], q[2], q[3]
     return 2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _level_keep_yaw(q):
     x, y, z, w = q[0], q[1], q[2], q[3]
     yaw = np.arctan2(2.0 * (x * y + w * z), w * w + x * x - y * y - z * z)
@@ -57,25 +57,25 @@ def _level_keep_yaw(q):
     q[3] = np.cos(0.5 * yaw)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def motor_lag(dt, tau):
     """The motors' first-order lag factor over dt (constant for a fixed tick: hoist it out of loops)."""
     return 1.0 - np.exp(-dt / tau)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def arm_xy_m(p):
     """The motors' x/y offset from the centre [m] (arm at 45 degrees)."""
     return p[PHYS_ARM] / np.sqrt(2.0)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _motors(motor_f, pwm, supply_v, a):
     for m in range(4):
         motor_f[m] += (motor_thrust_n(pwm[m], supply_v) - motor_f[m]) * a
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _rotate(q, omega, dt):
     """q <- q * exp(omega dt / 2) (first order), renormalised."""
     x, y, z, w = q[0], q[1], q[2], q[3]
@@ -88,14 +88,14 @@ def _rotate(q, omega, dt):
     q[0], q[1], q[2], q[3] = nx / n, ny / n, nz / n, nw / n
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def physics_step(pos, vel, acc, q, omega, motor_f, pwm, supply_v, dt, p, impact):
     """Advance one UAV by dt seconds with the motors at PWM ratios pwm (semi-implicit Euler)."""
     physics_step_fixed(pos, vel, acc, q, omega, motor_f, pwm, supply_v, dt, p, impact,
                        motor_lag(dt, p[PHYS_TAU_MOTOR]), arm_xy_m(p))  # fmt: skip
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def physics_step_fixed(pos, vel, acc, q, omega, motor_f, pwm, supply_v, dt, p, impact, lag, d):
     """`physics_step` with its per-dt constants given: lag = motor_lag(dt, tau), d = arm_xy_m(p)
     (the same values, computed once per call of the stabilizer instead of on every tick)."""

@@ -65,7 +65,7 @@ _PI = f32(np.pi)
 _ZERO = f32(0.0)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def pid_reset(state):
     """controllerPidInit on a fresh process: everything zero, the pos/vel D filters initialised."""
     state[:] = f32(0.0)
@@ -73,12 +73,12 @@ def pid_reset(state):
         lpf2p_init(state, k * PID_OBJ_WIDTH + _FILT, 100.0, 20.0)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _constrain(v, lo, hi):
     return min(hi, max(lo, v))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _pid_step(state, k, desired, measured, dt, is_yaw):
     """pidSetDesired + pidUpdate of PidObject k."""
     b = k * PID_OBJ_WIDTH
@@ -113,14 +113,14 @@ def _pid_step(state, k, desired, measured, dt, is_yaw):
     return output
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _pid_reset_obj(state, k, actual):
     b = k * PID_OBJ_WIDTH
     state[b + _PREV] = actual
     state[b + _INTEG] = _ZERO
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _reinitialize(state, st):
     """controllerPidReinitialize: reset all PIDs to the state, pos/vel filters to zero."""
     _pid_reset_obj(state, PID_X, st[L.ST_POS])
@@ -139,7 +139,7 @@ def _reinitialize(state, st):
     state[PID_ATT_DES + 1] = st[L.ST_ATT + 1]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _cap_angle(a):
     while a > f32(180.0):
         a -= f32(360.0)
@@ -148,7 +148,7 @@ def _cap_angle(a):
     return a
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _sat_int16(v):
     """saturateSignedInt16: clamp to +-32767, else truncate toward zero."""
     if v > _INT16_MAX:
@@ -158,7 +158,7 @@ def _sat_int16(v):
     return f32(int(v))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _mode_changed(state, sp):
     changed = False
     for j in range(7):
@@ -168,7 +168,7 @@ def _mode_changed(state, sp):
     return changed
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _position_controller(state, sp, st):
     """positionController + velocityController: attitudeDesired roll/pitch and actuatorThrust."""
     yaw_rad = st[L.ST_ATT + 2] * _PI / f32(180.0)
@@ -212,7 +212,7 @@ def _position_controller(state, sp, st):
     state[PID_ACT_THRUST] = _constrain(thrust, _ZERO, _PWM_MAX)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _desired_yaw(state, sp):
     """The attitude tick's yaw setpoint (yawMaxDelta is 0 on cf2: no clamp to the current yaw)."""
     yaw = state[PID_ATT_DES + 2]
@@ -227,7 +227,7 @@ def _desired_yaw(state, sp):
     state[PID_ATT_DES + 2] = _cap_angle(yaw)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def _attitude_rate(state, sp, st, out):
     """The 500 Hz part: attitude PIDs -> rateDesired, rate PIDs on the gyro -> int16 outputs."""
     if sp[L.SP_MODE_Z] == L.MODE_DISABLE:
@@ -250,7 +250,7 @@ def _attitude_rate(state, sp, st, out):
     out[L.CT_YAW] = -_sat_int16(_pid_step(state, PID_YAW_RATE, yr, st[L.ST_GYRO + 2], _ATT_DT, False))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def pid_reads_attitude_odd(state, sp):
     """Whether `pid_update` on an odd (non-attitude) tick reads the state's attitude: only when it
     reinitialises, on a setpoint mode change or a zero actuator thrust (the thrust is set on even ticks)."""
@@ -262,7 +262,7 @@ def pid_reads_attitude_odd(state, sp):
     return False
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def pid_update(state, sp, st, tick, out):
     """controllerPid for one stabilizer tick."""
     if _mode_changed(state, sp):

@@ -38,7 +38,7 @@ _R = VMOTOR2THRUST1 / (f32(3.0) * VMOTOR2THRUST3)
 _UINT16_MAX_F = f32(65535.0)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def power_distribution_legacy(ctl, uncapped):
     """powerDistributionLegacy: control row -> int32 motor commands (uncapped)."""
     t = ctl[L.CT_THRUST]
@@ -51,13 +51,13 @@ def power_distribution_legacy(ctl, uncapped):
     uncapped[3] = int(t + r + p - y)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def compensate_battery_voltage(i_thrust, supply_v):
     """motorsCompensateBatteryVoltage: PWM-scale command -> PWM ratio giving that thrust at supply_v."""
     return ratio_from_motor_volts(motor_volts(i_thrust), supply_v)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def motor_volts(i_thrust):
     """The voltage-independent half of `compensate_battery_voltage`: the motor voltage that gives the
     thrust of PWM-scale command i_thrust (the motor-voltage cubic inverted), or -1 below THRUST_MIN_N."""
@@ -72,7 +72,7 @@ def motor_volts(i_thrust):
     return np.cbrt(q + qrp) + np.cbrt(q - qrp) + _P
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def ratio_from_motor_volts(motor_v, supply_v):
     """The rest of `compensate_battery_voltage`: the PWM ratio of motor_v (from `motor_volts`) at supply_v."""
     v = f32(supply_v)
@@ -84,7 +84,7 @@ def ratio_from_motor_volts(motor_v, supply_v):
     return _UINT16_MAX_F * ratio
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def power_distribution_cap(cmd, pwm):
     """powerDistributionCap: int32 commands -> uint16 PWM; returns whether it capped."""
     highest = 0
@@ -102,7 +102,7 @@ def power_distribution_cap(cmd, pwm):
     return capped
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def motors_from_control(ctl, supply_v, cmd, pwm):
     """The stabilizer's order: mix -> battery compensation -> cap. cmd (int64[4]) is scratch."""
     power_distribution_legacy(ctl, cmd)
@@ -114,7 +114,7 @@ def motors_from_control(ctl, supply_v, cmd, pwm):
 MEMO_WIDTH = 2 * L.CT_WIDTH + 1  # control row seen, motor volts per motor, valid flag
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def motors_from_control_memo(ctl, supply_v, cmd, pwm, memo):
     """`motors_from_control`, same bits, remembering the motor volts of the last control row in memo
     (float32[MEMO_WIDTH], valid flag last): the controller changes its output on attitude ticks only,
@@ -135,7 +135,7 @@ def motors_from_control_memo(ctl, supply_v, cmd, pwm, memo):
     return power_distribution_cap(cmd, pwm)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def motor_thrust_n(pwm, supply_v):
     """Steady thrust [N] of one motor at PWM ratio pwm (0..65535) and supply voltage supply_v."""
     if pwm <= 0:

@@ -34,7 +34,7 @@ PARALLEL_MIN_UAVS = 32  # from here on run_ticks_parallel beats the serial kerne
 _DEG = 180.0 / np.pi
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def controller_step(cid, pid_state, mel_state, sp, st, tick, out):
     """The controller of one UAV for one tick (stabilizer.controller: PID or Mellinger)."""
     if cid == L.CONTROLLER_MELLINGER:
@@ -43,7 +43,7 @@ def controller_step(cid, pid_state, mel_state, sp, st, tick, out):
         pid_update(pid_state, sp, st, tick, out)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def controller_reset(cid, pid_state, mel_state):
     """controllerInit of the selected controller (at boot, and when stabilizer.controller changes)."""
     if cid == L.CONTROLLER_MELLINGER:  # controllerMellingerInit: integrators to 0, ctrlMel gains kept
@@ -52,7 +52,7 @@ def controller_reset(cid, pid_state, mel_state):
         pid_reset(pid_state)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def gyro_lpf_init(buf):
     """Fresh sensor filters for every UAV: buf is (N, GYRO_LPF_WIDTH) float32."""
     for i in range(buf.shape[0]):
@@ -60,14 +60,14 @@ def gyro_lpf_init(buf):
             lpf2p_init(buf[i], a * LPF2P_WIDTH, SENSOR_RATE_HZ, GYRO_LPF_HZ)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def fill_state(st, pos, vel, acc, q, omega, gyro_lpf):
     """state_t + sensorData_t row of one UAV from its ground truth (the gyro filter steps once)."""
     fill_state_core(st, pos, vel, acc, q, omega, gyro_lpf)
     fill_state_attitude(st, acc, q)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def fill_state_core(st, pos, vel, acc, q, omega, gyro_lpf):
     """The part of `fill_state` needed on every tick: position, velocity, acceleration, quaternion, and
     the gyro (its filter has to step every tick)."""
@@ -80,7 +80,7 @@ def fill_state_core(st, pos, vel, acc, q, omega, gyro_lpf):
         st[L.ST_GYRO + k] = lpf2p_apply(gyro_lpf, k * LPF2P_WIDTH, np.float32(omega[k] * _DEG))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def fill_state_attitude(st, acc, q):
     """The rest of `fill_state`: Euler angles and the body-frame accelerometer (pure functions of q, acc)."""
     x, y, z, w = q[0], q[1], q[2], q[3]
@@ -95,7 +95,7 @@ def fill_state_attitude(st, acc, q):
     st[L.ST_SENS_ACC + 2] = 2 * (x * z + w * y) * fx + 2 * (y * z - w * x) * fy + (1 - 2 * (x * x + y * y)) * fz
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def attitude_read(cid, pid_state, sp, tick):
     """Whether the controller reads the state's attitude or accelerometer on this tick. Both controllers
     read them on attitude ticks (even); on odd ticks only the PID does, when it reinitialises (a setpoint
@@ -122,7 +122,7 @@ def _unowned(typingctx, arr):
     return arr(arr), codegen
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def run_uav(
     i, n_ticks, tick, ctrl_id, sp, pid_state, mel_state, ctl, st, gyro_lpf,
     pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact, lag, arm,
@@ -163,7 +163,7 @@ def run_uav(
     vbat_filt[i] = vbat
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def run_ticks(
     n_ticks, tick, ctrl_id, sp, pid_state, mel_state, ctl, st, gyro_lpf,
     pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact,
@@ -182,7 +182,7 @@ def run_ticks(
                 pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact, lag, arm)  # fmt: skip
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@njit(cache=True, parallel=True)
 def run_ticks_parallel(
     n_ticks, tick, ctrl_id, sp, pid_state, mel_state, ctl, st, gyro_lpf,
     pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact,

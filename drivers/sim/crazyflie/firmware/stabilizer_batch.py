@@ -17,7 +17,7 @@ from .physics import PHYS_TAU_MOTOR, arm_xy_m, motor_lag
 from .stabilizer import TICK_S, run_uav
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True)
 def run_ticks_each(
     n_ticks, tick, ctrl_id, sp, pid_state, mel_state, ctl, st, gyro_lpf,
     pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact,
