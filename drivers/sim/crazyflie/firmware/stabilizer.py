@@ -15,6 +15,8 @@ import threading
 
 import numpy as np
 from numba import njit, prange
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from . import layout as L
 from .lpf2p import LPF2P_WIDTH, lpf2p_apply, lpf2p_init
@@ -104,31 +106,61 @@ def attitude_read(cid, pid_state, sp, tick):
     return cid != L.CONTROLLER_MELLINGER and pid_reads_attitude_odd(pid_state, sp)
 
 
+@intrinsic
+def _unowned(typingctx, arr):
+    """arr without its owner (no meminfo): taking views of it and passing it on then skip the atomic
+    reference counting numba does for owned arrays (~2/3 of a UAV-tick's cost when it was done per tick
+    for every row view and call argument). Only for arrays that outlive the kernel call, which its
+    arguments do (the caller holds them)."""
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, value=args[0])
+        ary.meminfo = cgutils.get_null_value(ary.meminfo.type)
+        ary.parent = cgutils.get_null_value(ary.parent.type)
+        return ary._getvalue()
+
+    return arr(arr), codegen
+
+
 @njit(cache=True)
 def run_uav(
     i, n_ticks, tick, ctrl_id, sp, pid_state, mel_state, ctl, st, gyro_lpf,
     pos, vel, acc, quat, omega, motor_f, pwm, enabled, battery_v, vbat_filt, params, impact, lag, arm,
 ):  # fmt: skip
-    """UAV i's n_ticks stabilizer ticks (one UAV touches only its own rows: UAVs are independent)."""
-    cmd = np.zeros(4, np.int64)
+    """UAV i's n_ticks stabilizer ticks (one UAV touches only its own rows: UAVs are independent).
+
+    Its rows are taken once per call, unowned (no reference counting in the tick loop), and its scalars
+    (tick, filtered battery voltage) kept in locals; battery_v and enabled are constant over a call."""
+    cmd = np.zeros(4, np.int64)  # (owned: an unowned copy of a temporary would outlive its memory)
     memo = np.zeros(MEMO_WIDTH, np.float32)  # motors_from_control's memo, fresh per call
     cid = ctrl_id[i]
-    st_i, q_i, acc_i, sp_i, pid_i = st[i], quat[i], acc[i], sp[i], pid_state[i]
+    st_i, q_i, acc_i, sp_i = _unowned(st[i]), _unowned(quat[i]), _unowned(acc[i]), _unowned(sp[i])
+    pid_i, mel_i, ctl_i = _unowned(pid_state[i]), _unowned(mel_state[i]), _unowned(ctl[i])
+    pos_i, vel_i, omega_i, gyro_i = _unowned(pos[i]), _unowned(vel[i]), _unowned(omega[i]), _unowned(gyro_lpf[i])
+    motor_f_i, pwm_i, impact_i, prm = (
+        _unowned(motor_f[i]),
+        _unowned(pwm[i]),
+        _unowned(impact[i : i + 1]),
+        _unowned(params),
+    )
+    on, supply_v, vbat, t = enabled[i], battery_v[i], vbat_filt[i], tick[i]
     for k in range(n_ticks):
-        fill_state_core(st_i, pos[i], vel[i], acc_i, q_i, omega[i], gyro_lpf[i])
+        fill_state_core(st_i, pos_i, vel_i, acc_i, q_i, omega_i, gyro_i)
         # The Euler angles and the accelerometer only where read, and on the call's last tick (st is the
         # last state row the controller saw).
-        if k == n_ticks - 1 or attitude_read(cid, pid_i, sp_i, tick[i]):
+        if k == n_ticks - 1 or attitude_read(cid, pid_i, sp_i, t):
             fill_state_attitude(st_i, acc_i, q_i)
-        controller_step(cid, pid_i, mel_state[i], sp_i, st_i, tick[i], ctl[i])
-        vbat_filt[i] = vbat_filt[i] + BATTERY_LPF_B * (np.float32(battery_v[i]) - vbat_filt[i])
-        if enabled[i]:
-            motors_from_control_memo(ctl[i], vbat_filt[i], cmd, pwm[i], memo)
+        controller_step(cid, pid_i, mel_i, sp_i, st_i, t, ctl_i)
+        vbat = vbat + BATTERY_LPF_B * (np.float32(supply_v) - vbat)
+        if on:
+            motors_from_control_memo(ctl_i, vbat, cmd, pwm_i, memo)
         else:
-            pwm[i, :] = 0
-        physics_step_fixed(pos[i], vel[i], acc_i, q_i, omega[i], motor_f[i], pwm[i], battery_v[i], TICK_S,
-                           params, impact[i:i + 1], lag, arm)  # fmt: skip
-        tick[i] += 1
+            pwm_i[:] = 0
+        physics_step_fixed(pos_i, vel_i, acc_i, q_i, omega_i, motor_f_i, pwm_i, supply_v, TICK_S,
+                           prm, impact_i, lag, arm)  # fmt: skip
+        t += 1
+    tick[i] = t
+    vbat_filt[i] = vbat
 
 
 @njit(cache=True)
