@@ -106,6 +106,36 @@ def _post_transition(i, new, t, tm, fl, auto_arm, armed_states):
         fl[i][F_ARMED] = True  # supervisorRequestArming(true) succeeds in PreFlChecksPassed
 
 
+def _target(c, s, table, ntrans):
+    """The state a UAV in state s with conditions c moves to: the first transition of s's list whose
+    triggers are met and blockers are not; s itself if none is (a function of (s, c) alone)."""
+    for k in range(ntrans[s]):
+        r = table[s][k]
+        if _met(c, r[1], r[2], r[3]) and not _met(c, r[4], r[5], r[6]):
+            return r[0]
+    return s
+
+
+def _finish(i, c, state, fl, hl, cond_out, info_out, auto_arm, hl_bits, lut):
+    """After the transition: the tumble flag, the conditions and the info bitfield of UAV i."""
+    fl[i][F_TUMBLED] = (c & IS_TUMBLED) != 0
+    cond_out[i] = c
+    s = state[i]
+    b = 1 if s == ST_PASSED else 0
+    b |= 2 if fl[i][F_ARMED] else 0
+    b |= 4 if auto_arm else 0
+    b |= 8 if lut[0][s] else 0
+    b |= 16 if (s == ST_FLYING or s == ST_LEVEL_OUT) else 0
+    b |= 32 if fl[i][F_TUMBLED] else 0
+    b |= 64 if s == ST_LOCKED else 0
+    b |= 128 if fl[i][F_CRASHED] else 0
+    if hl_bits:
+        b |= 256 if hl[i][H_ACTIVE] else 0
+        b |= 512 if hl[i][H_FINISHED] else 0
+        b |= 1024 if hl[i][H_DISABLED] else 0
+    info_out[i] = b
+
+
 def update(t, thrust, acc, age, hl, state, tm, fl, par, cond_out, info_out, table, ntrans, auto_arm, hl_bits, lut):
     """One supervisor tick for every UAV (arrays packed as the T_/F_/P_/H_ columns above; `state`,
     `tm`, `fl`, `cond_out`, `info_out` are updated in place). lut (3, n_states) bool, indexed by
@@ -113,50 +143,50 @@ def update(t, thrust, acc, age, hl, state, tm, fl, par, cond_out, info_out, tabl
     for i in range(len(state)):
         c = _conditions(i, t, thrust, acc, age, state, tm, fl, par)
         s = state[i]
-        for k in range(ntrans[s]):
-            r = table[s][k]
-            if _met(c, r[1], r[2], r[3]) and not _met(c, r[4], r[5], r[6]):
-                if r[0] != s:
-                    state[i] = r[0]
-                    _post_transition(i, r[0], t, tm, fl, auto_arm, lut[2])
-                break
-        fl[i][F_TUMBLED] = (c & IS_TUMBLED) != 0
-        cond_out[i] = c
+        new = _target(c, s, table, ntrans)
+        if new != s:
+            state[i] = new
+            _post_transition(i, new, t, tm, fl, auto_arm, lut[2])
+        _finish(i, c, state, fl, hl, cond_out, info_out, auto_arm, hl_bits, lut)
+
+
+def _update_memo(t, thrust, acc, age, hl, state, tm, fl, par, cond_out, info_out, consts, auto_arm, hl_bits):
+    """`update` with each (state, conditions) pair's transition looked up in `consts`' memo (a dict,
+    filled on first sight: `_target` depends on nothing else), as plain Python only: the usual tick
+    (flying, the same conditions as the last) then runs no transition search."""
+    table, ntrans, lut, memo = consts
+    for i in range(len(state)):
+        c = _conditions(i, t, thrust, acc, age, state, tm, fl, par)
         s = state[i]
-        b = 1 if s == ST_PASSED else 0
-        b |= 2 if fl[i][F_ARMED] else 0
-        b |= 4 if auto_arm else 0
-        b |= 8 if lut[0][s] else 0
-        b |= 16 if (s == ST_FLYING or s == ST_LEVEL_OUT) else 0
-        b |= 32 if fl[i][F_TUMBLED] else 0
-        b |= 64 if s == ST_LOCKED else 0
-        b |= 128 if fl[i][F_CRASHED] else 0
-        if hl_bits:
-            b |= 256 if hl[i][H_ACTIVE] else 0
-            b |= 512 if hl[i][H_FINISHED] else 0
-            b |= 1024 if hl[i][H_DISABLED] else 0
-        info_out[i] = b
+        key = (s, c)
+        new = memo.get(key)
+        if new is None:
+            new = memo[key] = _target(c, s, table, ntrans)
+        if new != s:
+            state[i] = new
+            _post_transition(i, new, t, tm, fl, auto_arm, lut[2])
+        _finish(i, c, state, fl, hl, cond_out, info_out, auto_arm, hl_bits, lut)
 
 
 def update_lists(t, thrust, acc, age, hl, state, tm, fl, par, cond_out, info_out, consts, auto_arm, hl_bits) -> None:
     """`update` in plain Python on lists: the arrays' values are taken as lists, stepped, and written
-    back into `state`, `tm`, `fl`, `cond_out`, `info_out`. `consts`: (table, ntrans, lut) as lists
+    back into `state`, `tm`, `fl`, `cond_out`, `info_out`. `consts`: (table, ntrans, lut, memo)
     (`const_lists`), made once per supervisor."""
-    table, ntrans, lut = consts
     st, tml, fll, co, io = state.tolist(), tm.tolist(), fl.tolist(), cond_out.tolist(), info_out.tolist()
-    update(t, thrust.tolist(), acc.tolist(), age.tolist(), hl.tolist(), st, tml, fll, par.tolist(), co, io,
-           table, ntrans, auto_arm, hl_bits, lut)  # fmt: skip
+    _update_memo(t, thrust.tolist(), acc.tolist(), age.tolist(), hl.tolist(), st, tml, fll, par.tolist(), co, io,
+                 consts, auto_arm, hl_bits)  # fmt: skip
     state[:], tm[:], fl[:], cond_out[:], info_out[:] = st, tml, fll, co, io
 
 
-def const_lists(table, ntrans, lut) -> tuple[list, list, list]:
-    """The transition table, its lengths and the look-up tables as nested lists, for `update_lists`."""
-    return table.tolist(), ntrans.tolist(), lut.tolist()
+def const_lists(table, ntrans, lut) -> tuple[list, list, list, dict]:
+    """The transition table, its lengths and the look-up tables as nested lists, and an empty memo of
+    transitions by (state, conditions), for `update_lists` (one per supervisor: its table's)."""
+    return table.tolist(), ntrans.tolist(), lut.tolist(), {}
 
 
 @functools.cache
 def compiled_update():
     """`update` compiled by numba (loaded from numba's cache after the first run)."""
     return compile_kernels(
-        sys.modules[__name__], ("_met", "_tumbled", "_conditions", "_post_transition", "update")
+        sys.modules[__name__], ("_met", "_tumbled", "_conditions", "_post_transition", "_target", "_finish", "update")
     ).update
