@@ -40,6 +40,7 @@ def init_firmware(fleet, cfg, t0_s: float) -> None:
     fleet.kvar = KalmanVariance(n, t0_s)
     fleet.hl_planner_enabled = np.zeros(n, bool)  # False until a HL command or a CRTP setpoint
     fleet._sup_next_t = float(t0_s) - 0.2
+    fleet._sup_key = None  # the supervisor states the masks below were derived from (`supervise`)
     supervise(fleet, float(t0_s))
 
 
@@ -66,11 +67,18 @@ def supervise(fleet, t: float) -> np.ndarray:
             hl_disabled=~fleet.hl_planner_enabled,
         )
         fleet._sup_next_t = ts + fw_supervisor.PERIOD_S
-        fleet._sup_blocked = sup.motors_blocked
-        fleet._sup_grounded = ~sup.can_fly
-        fleet._sup_level = sup.level_out
-        fleet.locked |= sup.locks
-        fleet._sup_any = bool(np.count_nonzero(fleet._sup_blocked | fleet._sup_grounded | fleet.locked))
+        key = sup.state.tobytes()
+        if key != fleet._sup_key:  # the masks are functions of the states alone: kept while none moves
+            fleet._sup_key = key
+            fleet._sup_blocked = sup.motors_blocked
+            fleet._sup_grounded = ~sup.can_fly
+            fleet._sup_level = sup.level_out
+            locks = sup.locks
+            fleet._sup_locks = locks if np.count_nonzero(locks) else None
+            fleet._sup_held = bool(np.count_nonzero(fleet._sup_blocked | fleet._sup_grounded))
+        if fleet._sup_locks is not None:
+            fleet.locked |= fleet._sup_locks
+        fleet._sup_any = fleet._sup_held or bool(np.count_nonzero(fleet.locked))
     if not fleet._sup_any:  # nothing blocked (the usual case): skip the per-step masks
         return fleet.source == _LOW
     blocked = fleet._sup_blocked | fleet.locked
