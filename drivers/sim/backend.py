@@ -91,6 +91,7 @@ class SimSwarmLink:
         self.world = world
         self.names = names
         self._k = {n: k for k, n in enumerate(names)}
+        self._ks: dict[tuple[str, ...], np.ndarray] = {}  # batch names -> their link indices (`send`)
         self._idx = np.array([world.names.index(n) for n in names], int)
         n = len(names)
         self.silent = np.zeros(n, bool)
@@ -295,7 +296,12 @@ class SimSwarmLink:
 
     def send(self, batch: SetpointBatch) -> None:
         t = self.world.sync()
-        ks = np.array([self._k[n] for n in batch.names], int)
+        ks = self._ks.get(batch.names)
+        if ks is None:  # the batch's links, by its names: the same few tuples each flight
+            if len(self._ks) > 64:
+                self._ks.clear()
+            ks = self._ks[batch.names] = np.array([self._k[n] for n in batch.names], int)
+            ks.setflags(write=False)
         if len(ks) == 0:
             return
         ok = (self.connected & ~self.silent)[ks]

@@ -67,8 +67,9 @@ class Commander:
         """The high-level commander's 100 Hz setpoint: stamps the UAVs whose planner is enabled and whose
         priority lets it through; returns that mask."""
         writes = np.asarray(planner_enabled, bool) & (self.priority <= PRIORITY_HIGHLEVEL)
-        self.stamp_t[writes] = t_s
-        self.priority[writes] = PRIORITY_HIGHLEVEL
+        if np.count_nonzero(writes):  # none while a streamed setpoint holds every UAV (the usual tick)
+            self.stamp_t[writes] = t_s
+            self.priority[writes] = PRIORITY_HIGHLEVEL
         return writes
 
     def age_s(self, t_s: float) -> np.ndarray:

@@ -300,23 +300,19 @@ class Supervisor:
         thrust_over_idle (N,) bool: a motor runs above the idle thrust; acc_g (N, 3): the body-frame
         accelerometer [g]; setpoint_age_s (N,): age of the commander's setpoint; hl_*: the planner's
         state for supervisor.info bits 8-10 (None: 0)."""
-        hl = self._hl
-        for col, flags in enumerate((hl_active, hl_finished, hl_disabled)):
-            hl[:, col] = False if flags is None else flags
-        args = (
-            float(t_s),
-            np.asarray(thrust_over_idle, bool),
-            np.asarray(acc_g, float),
-            np.asarray(setpoint_age_s, float),
-            hl,
-            self.state,
-            self.tm,
-            self.fl,
-            self.par,
-            self.conditions,
-            self.info,
-        )
+        flags = (hl_active, hl_finished, hl_disabled)
+        thrust, acc, age = np.asarray(thrust_over_idle, bool), np.asarray(acc_g, float), np.asarray(setpoint_age_s, float)
+        state = (self.state, self.tm, self.fl, self.par, self.conditions, self.info)
         if self._compiled is not None:
-            self._compiled(*args, self.table, self.ntrans, self.auto_arming, self.hl_info_bits, _LUT)
-        else:
-            K.update_lists(*args, self._consts, self.auto_arming, self.hl_info_bits)
+            hl = self._hl
+            for col, f in enumerate(flags):
+                hl[:, col] = False if f is None else f
+            self._compiled(float(t_s), thrust, acc, age, hl, *state, self.table, self.ntrans, self.auto_arming,
+                           self.hl_info_bits, _LUT)  # fmt: skip
+            return
+        # Plain Python on lists: the planner's bits as rows of bools (only read when info carries them).
+        hl_rows = None
+        if self.hl_info_bits:
+            n = self.n
+            hl_rows = list(zip(*([False] * n if f is None else np.asarray(f, bool).tolist() for f in flags)))
+        K.update_lists(float(t_s), thrust, acc, age, hl_rows, *state, self._consts, self.auto_arming, self.hl_info_bits)

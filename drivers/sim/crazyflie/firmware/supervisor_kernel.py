@@ -170,10 +170,11 @@ def _update_memo(t, thrust, acc, age, hl, state, tm, fl, par, cond_out, info_out
 
 def update_lists(t, thrust, acc, age, hl, state, tm, fl, par, cond_out, info_out, consts, auto_arm, hl_bits) -> None:
     """`update` in plain Python on lists: the arrays' values are taken as lists, stepped, and written
-    back into `state`, `tm`, `fl`, `cond_out`, `info_out`. `consts`: (table, ntrans, lut, memo)
-    (`const_lists`), made once per supervisor."""
+    back into `state`, `tm`, `fl`, `cond_out`, `info_out`; `hl` arrives as rows already (a list of
+    (active, finished, disabled) bools, or None when `hl_bits` is off: then it is not read).
+    `consts`: (table, ntrans, lut, memo) (`const_lists`), made once per supervisor."""
     st, tml, fll, co, io = state.tolist(), tm.tolist(), fl.tolist(), cond_out.tolist(), info_out.tolist()
-    _update_memo(t, thrust.tolist(), acc.tolist(), age.tolist(), hl.tolist(), st, tml, fll, par.tolist(), co, io,
+    _update_memo(t, thrust.tolist(), acc.tolist(), age.tolist(), hl, st, tml, fll, par.tolist(), co, io,
                  consts, auto_arm, hl_bits)  # fmt: skip
     state[:], tm[:], fl[:], cond_out[:], info_out[:] = st, tml, fll, co, io
 
