@@ -301,7 +301,8 @@ class Supervisor:
         accelerometer [g]; setpoint_age_s (N,): age of the commander's setpoint; hl_*: the planner's
         state for supervisor.info bits 8-10 (None: 0)."""
         flags = (hl_active, hl_finished, hl_disabled)
-        thrust, acc, age = np.asarray(thrust_over_idle, bool), np.asarray(acc_g, float), np.asarray(setpoint_age_s, float)
+        thrust, acc = np.asarray(thrust_over_idle, bool), np.asarray(acc_g, float)
+        age = np.asarray(setpoint_age_s, float)
         state = (self.state, self.tm, self.fl, self.par, self.conditions, self.info)
         if self._compiled is not None:
             hl = self._hl
