@@ -474,11 +474,13 @@ class CrazyflieFleet:
             return
         self.hl_tick = k
         up = k / HL_RATE_HZ
-        idle = int(PlanState.IDLE)
-        busy = (self.hl_state != idle).nonzero()[0]
-        relaxed = (self.priority <= _PRIO_HL) & (self.source != _NONE)
-        if not len(busy) and not np.count_nonzero(relaxed):
+        idle = _IDLE
+        planning = self.hl_state != idle
+        if not np.count_nonzero(planning) and not np.count_nonzero(
+            (self.priority <= _PRIO_HL) & (self.source != _NONE)
+        ):
             return  # no plan and no streamed setpoint to replace (the usual tracking tick): nothing changes
+        busy = planning.nonzero()[0]
         blocked = self._hl_blocked()
         for i in busy:
             hl = self.hl[i]
