@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from groundstation.core.frozen import fast_init
 from groundstation.core.kernels import count_nonzero, einsum, euclidean
 
 Z_UP = np.array([0.0, 0.0, 1.0])
@@ -59,6 +60,7 @@ def resolve_neighbour_radius(value, a: float, n_uavs: int) -> float:
     return float(value)
 
 
+@fast_init
 @dataclass(frozen=True)
 class ControlTerms:
     """The command and its parts, for every UAV (zeros where inactive), plus H of eq. 9."""

@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
+from groundstation.core.frozen import fast_init
 from groundstation.core.types import SetpointBatch, SwarmSnapshot, TargetState, UavMode
 
 if TYPE_CHECKING:  # an annotation only: reading a log (gs replay) needs no controller nor scipy.spatial
@@ -32,6 +33,7 @@ class Event:
     level: str = "info"  # info | warning | error
 
 
+@fast_init
 @dataclass(frozen=True)
 class TickRecord:
     tick: int

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from groundstation.core.frozen import fast_init
+
 
 def frozen_array(values, dtype=float) -> np.ndarray:
     """Copy `values` into a new read-only array."""
@@ -60,6 +62,7 @@ class UavSample:
     is_tumbled: bool = False
 
 
+@fast_init
 @dataclass(frozen=True)
 class SwarmSnapshot:
     """One consistent view of the whole swarm, frozen at the start of a tick."""
@@ -103,6 +106,7 @@ class SwarmSnapshot:
         return SwarmSnapshot(t_s, names, pos, vel, stamp, vbat, flying, locked, tumbled)
 
 
+@fast_init
 @dataclass(frozen=True)
 class TargetState:
     """The target's estimated state in the world frame at the time `t_s` it was asked for."""
@@ -116,6 +120,7 @@ class TargetState:
     reason: str = ""
 
 
+@fast_init
 @dataclass(frozen=True)
 class SetpointBatch:
     """One setpoint per named UAV for one tick; sent from one place (`SwarmLink.send`)."""
