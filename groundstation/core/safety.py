@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from groundstation.core.frozen import fast_init
 from groundstation.core.kernels import count_nonzero, einsum, sqeuclidean
 from groundstation.core.types import SetpointBatch
 
@@ -60,6 +61,7 @@ class Fence:
         return out.any(axis=1) if count_nonzero(out) else np.zeros(len(pos_m), bool)
 
 
+@fast_init
 @dataclass(frozen=True)
 class Limited:
     """Which UAVs of a batch a limit touched this tick."""

@@ -14,10 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from groundstation.core.frozen import fast_init
 from groundstation.core.kernels import count_nonzero
 from groundstation.core.types import SetpointBatch, SetpointKind
 
 
+@fast_init
 @dataclass(frozen=True)
 class Reference:
     """The reference double integrators of `reference` feedback, one row per UAV."""

@@ -6,6 +6,8 @@ import pytest
 from groundstation.core.controller import ControlTerms
 from groundstation.core.frozen import fast_init
 from groundstation.core.records import TickRecord
+from groundstation.core.safety import Limited
+from groundstation.core.setpoints import Reference
 from groundstation.core.types import SetpointBatch, SwarmSnapshot, TargetState
 
 
@@ -52,7 +54,9 @@ def test_fast_init_refuses_what_it_cannot_build():
             fast_init(cls)
 
 
-@pytest.mark.parametrize("cls", [SwarmSnapshot, TargetState, SetpointBatch, TickRecord, ControlTerms])
+@pytest.mark.parametrize(
+    "cls", [SwarmSnapshot, TargetState, SetpointBatch, TickRecord, ControlTerms, Reference, Limited]
+)
 def test_the_per_tick_values_use_it_with_their_dataclass_signature(cls):
     names = [f.name for f in dataclasses.fields(cls)]
     assert list(inspect.signature(cls.__init__).parameters)[1:] == names
