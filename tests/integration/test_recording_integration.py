@@ -219,7 +219,9 @@ def test_gs_replay_web_ends_its_viewer_processes_and_ports_on_sigterm_and_sighup
         web, grpc = url
         assert _listening(web) and _listening(grpc)
         proc.send_signal(getattr(signal, sig))
-        assert proc.wait(timeout=30) == 128 + getattr(signal, sig)
+        # Ctrl-C is how a user ends the serving (a normal end, 0, as in gs mock); SIGTERM and SIGHUP
+        # end gs from outside: 128 + n
+        assert proc.wait(timeout=30) == (0 if sig == "SIGINT" else 128 + getattr(signal, sig))
     finally:
         if proc.poll() is None:
             proc.kill()
